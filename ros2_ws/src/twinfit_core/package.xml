@@ -1,0 +1,18 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>twinfit_core</name>
+  <version>0.1.0</version>
+  <description>twinfit algorithms and models (pure Python, importable without rclpy): UR5e kinematics, cell collision world, tight free-flying planner, path-wise IK, placement search, trajectory timing.</description>
+  <maintainer email="dev@twinfit.example.org">twinfit developers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

@@ -1,0 +1,1 @@
+"""Benchmarks run by ``twinfit bench`` / ``make bench`` (one module per area)."""

@@ -1,0 +1,1 @@
+"""twinfit rclpy nodes: thin translators between ROS messages and twinfit_core."""
