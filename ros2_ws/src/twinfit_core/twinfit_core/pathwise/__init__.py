@@ -1,0 +1,64 @@
+"""Path-wise IK for one and two arms: turn a relative path of B2 in B1's frame into joint paths.
+
+Built descartes_light-style from small pieces -- :mod:`.samplers` (IK layers, one batch per path),
+:mod:`.evaluators` (joint-step edges, the delta bound, lazy collision queries), :mod:`.solvers`
+(min-max / min-sum DP, brute force) -- and three algorithms: :mod:`.single_cpw` (R1 holds B1 still),
+:mod:`.dual_cpw` (both arms do half of every segment) and :mod:`.gpw` (greedy split by solo effort).
+:mod:`.metrics` measures the results. Entry point: :func:`solve`.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+from twinfit_core.errors import InputError
+from twinfit_core.pathwise.problem import PathwiseConfig, PathwiseProblem, PathwiseResult, Placement
+
+ALGORITHMS = ("single_cpw", "dual_cpw", "gpw")
+
+
+def make_world(problem: PathwiseProblem) -> Any:
+    """The cell's collision world with the problem's parts attached to their grippers.
+
+    Build it once per process and pass it to :func:`solve` for every placement.
+    """
+    from twinfit_core.collision.world import CellCollisionWorld
+
+    world = CellCollisionWorld(problem.cell)
+    if problem.static_part is not None:
+        world.set_part("left", problem.static_part[0], problem.static_part[1], problem.left_grasp)
+    if problem.moving_part is not None:
+        world.set_part("right", problem.moving_part[0], problem.moving_part[1], problem.right_grasp)
+    return world
+
+
+def solve(algorithm: str, problem: PathwiseProblem, placement: Placement, config: PathwiseConfig,
+          world: Any | None = None) -> PathwiseResult:
+    """Run one algorithm at one placement. ``world=None`` builds one from the problem when collisions
+    are checked (``config.check_collisions``); pass a reused world in loops.
+
+    ``result.metrics`` always has ``seconds`` (wall time of the algorithm) and ``waypoints``; a
+    success also has ``makespan_deg``, ``makespan_s``, ``max_joint_step_rad``, ``path_error_m`` and
+    ``path_error_bound_m`` (unless ``config.path_error_points == 0``), ``joint_step_limit_rad`` (the
+    delta used), ``objective_value`` (CPW) or ``predicted_makespan_deg`` (GPW), and collision counters
+    ``states_checked`` / ``edges_checked``.
+    """
+    if algorithm not in ALGORITHMS:
+        raise InputError(f"algorithm must be one of {', '.join(ALGORITHMS)}, got {algorithm!r}")
+    if world is None and config.check_collisions:
+        world = make_world(problem)
+    t0 = time.perf_counter()
+    if algorithm == "single_cpw":
+        from twinfit_core.pathwise.single_cpw import solve_single_cpw as run
+    elif algorithm == "dual_cpw":
+        from twinfit_core.pathwise.dual_cpw import solve_dual_cpw as run
+    else:
+        from twinfit_core.pathwise.gpw import solve_gpw as run
+    result = run(problem, placement, config, world)
+    result.metrics["seconds"] = time.perf_counter() - t0
+    result.metrics.setdefault("waypoints", problem.waypoints)
+    return result
+
+
+__all__ = ["ALGORITHMS", "PathwiseConfig", "PathwiseProblem", "PathwiseResult", "Placement", "make_world", "solve"]
