@@ -1,0 +1,189 @@
+"""Tight-fit engine on real meshes: sparse SDF vs exact coal distance, signs, depths, gradients,
+contacts, exact checks and the on-disk cache (built-in bayonet; dataset 16505 when present)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+from twinfit_core import se3
+from twinfit_core.freeflying import TightFitEngine, builtin_assembly, datasets_root, load_dataset_assembly
+from twinfit_core.freeflying.builtin_assembly import CLEARANCE
+from twinfit_core.freeflying.meshes import part_from_arrays
+from twinfit_core.freeflying.sdf import build_sparse_sdf
+
+H_BAYONET = 2e-4  # SDF spacing for the tests (m); the default is finer
+
+
+@pytest.fixture(scope="module")
+def bayonet():
+    a = builtin_assembly()
+    return a, TightFitEngine(a.static, a.moving, resolution=H_BAYONET)
+
+
+def _perturbed(q0: np.ndarray, n: int, sigma_t: float, sigma_r: float, seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    xi = rng.normal(size=(n, 6)) * np.r_[[sigma_t] * 3, [sigma_r] * 3]
+    return q0 @ se3.make(se3.exp_so3(xi[:, 3:]), xi[:, :3])
+
+
+def _shifted(q0: np.ndarray, d) -> np.ndarray:
+    """Translate the moving part by ``d`` in the STATIC frame."""
+    return se3.make(np.eye(3), d) @ q0
+
+
+def test_sparse_sdf_of_a_box_matches_the_analytic_distance() -> None:
+    box = trimesh.creation.box((1.0, 0.5, 0.3))
+    h = 0.02
+    field = build_sparse_sdf(box.vertices, box.faces, h=h)
+    p = np.random.default_rng(0).uniform(-0.8, 0.8, (20000, 3))
+    q = np.abs(p) - [0.5, 0.25, 0.15]
+    exact = np.linalg.norm(np.maximum(q, 0), axis=1) + np.minimum(q.max(axis=1), 0)
+    val, grad = field.query(p, gradient=True)
+    assert np.all(np.sign(val) == np.sign(exact))  # flood-fill sign far away, pseudo-normals near
+    near = np.abs(exact) < field.band
+    assert np.abs(val - exact)[near].max() < 0.5 * h
+    inside_face = near & (np.sum(q < -3 * h, axis=1) == 2)  # one face nearest, edges far
+    assert np.abs(val - exact)[inside_face].max() < 1e-5  # linear near one face: exact
+    assert np.allclose(np.linalg.norm(grad[inside_face], axis=1), 1.0, atol=1e-3)
+
+
+def test_assembled_pose_distance_matches_coal(bayonet) -> None:
+    a, e = bayonet
+    exact = float(e.distance_exact(a.q_start)[0])
+    assert 0.3e-3 < exact <= CLEARANCE + 1e-9
+    assert float(e.signed_distance(a.q_start)[0]) == pytest.approx(exact, abs=0.3 * H_BAYONET)
+    assert not e.collide_exact(a.q_start)[0]
+
+
+def test_signed_distance_vs_coal_at_near_contact_poses(bayonet) -> None:
+    a, e = bayonet
+    Q = _perturbed(a.q_start, 200, 0.4e-3, 0.01, seed=1)
+    sd = e.signed_distance(Q)
+    hit = e.collide_exact(Q)
+    assert 0 < hit.sum() < len(Q)
+    free = ~hit
+    err = sd[free] - e.distance_exact(Q[free])
+    assert np.abs(err).max() < 0.5 * H_BAYONET
+    assert np.all(sd[hit] < 0.1 * H_BAYONET)  # colliding poses are (at most grazing) negative
+
+
+def test_known_push_gives_the_overlap_depth(bayonet) -> None:
+    a, e = bayonet
+    depth = 0.3e-3
+    # pushing -x: the shaft enters the solid hole wall (the slot is at +x); -z: the head lands on
+    # the plate; +z: the lug hits the plate from below. Each overlaps by ``depth``.
+    for d in ([-(CLEARANCE + depth), 0, 0], [0, 0, -(CLEARANCE + depth)], [0, 0, CLEARANCE + depth]):
+        q = _shifted(a.q_start, d)
+        assert e.collide_exact(q)[0]
+        assert float(e.signed_distance(q)[0]) == pytest.approx(-depth, abs=0.5 * H_BAYONET)
+        assert float(e.penetration_exact(q)[0]) == pytest.approx(depth, abs=0.5 * H_BAYONET)
+    assert float(e.penetration_exact(a.q_start)[0]) == 0.0
+
+
+def test_gradient_matches_finite_differences_and_retracts(bayonet) -> None:
+    a, e = bayonet
+    q = _shifted(a.q_start, [-(CLEARANCE + 0.2e-3), 0, 0])
+    val, grad = e.signed_distance_grad(q)
+    assert val[0] < 0
+    eps = 2e-5
+    for k in range(3):  # translations: all tied minimal samples share this derivative
+        xi = np.zeros(6)
+        xi[k] = eps
+        plus = q @ se3.make(np.eye(3), xi[:3])
+        minus = q @ se3.make(np.eye(3), -xi[:3])
+        fd = (e.signed_distance(plus)[0] - e.signed_distance(minus)[0]) / (2 * eps)
+        assert fd == pytest.approx(grad[0, k], abs=0.1)
+    # body frame: the moving part is twisted by 90 deg, so +x of the plate is -y of the shaft
+    assert grad[0, :3] @ (q[:3, :3].T @ [1.0, 0, 0]) > 0.9
+    # gradient ascent (retract) leaves the penetration
+    for _ in range(20):
+        val, grad = e.signed_distance_grad(q)
+        if val[0] > 0.02e-3:
+            break
+        step = grad[0] / max(np.linalg.norm(grad[0]), 1e-12) * max(-val[0], 0.0) + grad[0] * 1e-5
+        q = q @ se3.make(se3.exp_so3(step[3:] / 1.0), step[:3])
+    assert val[0] > 0
+    assert not e.collide_exact(q)[0]
+
+
+def test_contacts_and_normals_push_apart(bayonet) -> None:
+    a, e = bayonet
+    q = _shifted(a.q_start, [-(CLEARANCE - 0.05e-3), 0, 0])  # 0.05 mm from the -x wall
+    pts, nrm, dist = e.contacts(q, threshold=0.1e-3)
+    assert len(pts) > 10 and np.all(dist <= 0.1e-3)
+    assert np.allclose(np.linalg.norm(nrm, axis=1), 1.0)
+    assert np.median(nrm[:, 0]) > 0.9 and np.all(pts[:, 0] < 0)  # at the -x wall, pushing to +x
+    moved = _shifted(q, 0.02e-3 * np.median(nrm, axis=0))
+    assert e.signed_distance(moved)[0] > e.signed_distance(q)[0] + 0.01e-3
+    none = e.contacts(_shifted(a.q_start, [0, 0, 0.1]), threshold=0.1e-3)[0]
+    assert len(none) == 0
+
+
+def test_exact_checks_on_known_poses(bayonet) -> None:
+    a, e = bayonet
+    far = _shifted(a.q_start, [0, 0, 0.1])
+    overlap = _shifted(a.q_start, [0.004, 0, 0])
+    inside = a.q_start @ se3.make(np.eye(3), [0, 0, 0.002])  # lug lifted into the plate
+    assert list(e.collide_exact(np.stack([a.q_start, far, overlap, inside]))) == [False, False, True, True]
+    d = e.distance_exact(np.stack([far, overlap]))
+    assert d[0] > 0.05 and d[1] == 0.0
+    assert e.signed_distance(far)[0] == pytest.approx(d[0], rel=0.05)
+
+
+def test_cache_is_reused(tmp_path: Path) -> None:
+    box = trimesh.creation.box((0.03, 0.02, 0.01))
+    peg = trimesh.creation.box((0.01, 0.01, 0.02))
+    static = part_from_arrays(box.vertices, box.faces, name="box")
+    moving = part_from_arrays(peg.vertices, peg.faces, name="peg")
+    first = TightFitEngine(static, moving, resolution=5e-4, cache_dir=tmp_path)
+    assert first.loaded_from_cache == {"static": False, "moving": False}
+    assert len(list(tmp_path.glob("sdf-*.npz"))) == 2
+    second = TightFitEngine(static, moving, resolution=5e-4, cache_dir=tmp_path)
+    assert second.loaded_from_cache == {"static": True, "moving": True}
+    assert np.array_equal(first.sdf_static.bricks, second.sdf_static.bricks)
+    other = TightFitEngine(static, moving, resolution=6e-4, cache_dir=tmp_path)  # new key
+    assert other.loaded_from_cache == {"static": False, "moving": False}
+    q = se3.make(np.eye(3), [0.0, 0.0, 0.0151])
+    assert second.signed_distance(q)[0] == pytest.approx(0.0001, abs=1e-5)
+
+
+@pytest.fixture(scope="module")
+def dataset_16505():
+    root = datasets_root()
+    if root is None or not (root / "general" / "16505").is_dir():
+        pytest.skip("dataset ../shared/datasets/tight-assemblies not found")
+    a = load_dataset_assembly(root / "general" / "16505")
+    return a, TightFitEngine(a.static, a.moving, resolution=0.004)
+
+
+def test_dataset_16505_sdf_vs_coal(dataset_16505) -> None:
+    a, e = dataset_16505
+    h = 0.004
+    start = float(e.signed_distance(a.q_start)[0])
+    assert start == pytest.approx(0.003, abs=0.25 * h)  # the README's +0.003
+    Q = _perturbed(a.q_start, 150, 0.005, 0.01, seed=2)
+    sd = e.signed_distance(Q)
+    hit = e.collide_exact(Q)
+    assert 10 < hit.sum() < 140
+    exact = e.distance_exact(Q[~hit])
+    assert np.abs(sd[~hit] - exact).max() < 0.3 * h
+    deep = e.penetration_exact(Q[hit]) > 0.25 * h
+    # the search samples (spacing 2h) can miss a narrow overlap that the dense ones find
+    assert deep.sum() > 20 and np.mean(sd[hit][deep] < 0) > 0.95
+    assert np.all(sd[hit] < 0.1 * h)
+
+
+def test_deeply_interpenetrating_assembled_pose_is_rejected(bayonet) -> None:
+    from twinfit_core.errors import InputError
+    from twinfit_core.freeflying import check_assembled
+
+    a, e = bayonet
+    assert check_assembled(e, a.q_start) == 0.0
+    sunk = a.q_start @ se3.make(np.eye(3), [0.0, 0.0, 0.0025])  # lug 2 mm up into the plate
+    with pytest.raises(InputError, match=r"interpenetrate by 0\.00[12]"):
+        check_assembled(e, sunk)
+    touching = se3.make(np.eye(3), [-(CLEARANCE + 0.05e-3), 0, 0]) @ a.q_start
+    assert 0.0 < check_assembled(e, touching) < 0.2e-3

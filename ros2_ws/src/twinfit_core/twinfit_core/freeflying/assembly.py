@@ -1,0 +1,122 @@
+"""Two-part assemblies: the parts, the static part's pose and the moving part's poses.
+
+All poses are 4x4 mesh poses in one world frame (``p_world = R p_mesh + t``). Planning works in
+RELATIVE poses ``q = inv(static_pose) @ moving_pose`` (the moving part in the static part's mesh
+frame): :attr:`Assembly.q_start` (assembled) and :attr:`Assembly.q_goal` (disassembled).
+
+Dataset folders (``0.obj`` static, ``1.obj`` moving, ``properties.json`` with ``q1``,
+``q2_start``, ``q2_end`` as ``x, y, z, a, b, c``, ``R = Rx(c) Ry(b) Rz(a)``) load with
+:func:`load_dataset_assembly`; :data:`DATASET_SCALES` holds the factors the reference work used
+to turn the (about 2 units wide) meshes into real parts in metres.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from twinfit_core import se3
+from twinfit_core.errors import InputError
+from twinfit_core.freeflying.meshes import Part, load_part
+
+FloatArray = NDArray[np.float64]
+
+DATASET_SCALES: dict[str, float] = {"16505": 0.09, "06397": 0.25, "abc_light": 0.1, "az": 0.07}
+DATASET_ASSEMBLIES: tuple[str, ...] = (
+    "puzzle/az", "puzzle/abc_light", "general/16505", "general/06397", "puzzle/alpha", "general/09301")
+
+
+@dataclass(frozen=True, eq=False)
+class Assembly:
+    """A static and a moving part with the static pose, assembled and disassembled moving poses."""
+
+    name: str
+    static: Part
+    moving: Part
+    static_pose: FloatArray
+    assembled_pose: FloatArray
+    goal_pose: FloatArray
+    scale: float = 1.0
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def q_start(self) -> FloatArray:
+        """Assembled pose of the moving part relative to the static part."""
+        return se3.inverse(self.static_pose) @ self.assembled_pose
+
+    @property
+    def q_goal(self) -> FloatArray:
+        """Disassembled goal pose of the moving part relative to the static part."""
+        return se3.inverse(self.static_pose) @ self.goal_pose
+
+
+def datasets_root() -> Path | None:
+    """``$TWINFIT_DATASETS`` or ``<repo>/../shared/datasets/tight-assemblies`` if it exists."""
+    env = os.environ.get("TWINFIT_DATASETS")
+    candidates = [Path(env)] if env else []
+    here = Path(__file__).resolve()
+    candidates += [p / "shared" / "datasets" / "tight-assemblies" for p in here.parents]
+    for c in candidates:
+        if c.is_dir():
+            return c
+    return None
+
+
+def _pose6(props: dict[str, Any], key: str, where: Path) -> FloatArray:
+    if key not in props:
+        raise InputError(f"{where}: missing '{key}' (x, y, z, a, b, c)")
+    v = np.asarray(props[key], dtype=float) if isinstance(props[key], list) else None
+    if v is None or v.shape != (6,) or not np.all(np.isfinite(v)):
+        raise InputError(f"{where}: '{key}' must be six finite numbers x, y, z, a, b, c")
+    return se3.from_xyz_euler_zyx(v)
+
+
+def load_dataset_assembly(directory: str | Path, scale: float | None = None) -> Assembly:
+    """Load ``0.obj``, ``1.obj`` and ``properties.json`` from ``directory``.
+
+    ``scale`` multiplies meshes and translations (default 1.0: the meshes' own units); use
+    ``DATASET_SCALES[name]`` for the reference work's metres.
+    """
+    d = Path(directory)
+    if not d.is_dir():
+        raise InputError(f"assembly folder {d} does not exist")
+    props_path = d / "properties.json"
+    try:
+        props = json.loads(props_path.read_text())
+    except FileNotFoundError:
+        raise InputError(f"{props_path} not found (needs q1, q2_start, q2_end)") from None
+    except (OSError, json.JSONDecodeError) as exc:
+        raise InputError(f"cannot read {props_path}: {exc}") from None
+    if not isinstance(props, dict):
+        raise InputError(f"{props_path}: expected a JSON object with q1, q2_start, q2_end")
+    s = 1.0 if scale is None else float(scale)
+    if not (np.isfinite(s) and s > 0):
+        raise InputError(f"scale must be a positive number, got {scale}")
+    poses = []
+    for key in ("q1", "q2_start", "q2_end"):
+        T = _pose6(props, key, props_path)
+        T[:3, 3] *= s
+        poses.append(T)
+    static = load_part(d / "0.obj", scale=s, name=f"{d.name}/0")
+    moving = load_part(d / "1.obj", scale=s, name=f"{d.name}/1")
+    return Assembly(name=d.name, static=static, moving=moving, static_pose=poses[0],
+                    assembled_pose=poses[1], goal_pose=poses[2], scale=s,
+                    metadata={"source": str(d)})
+
+
+def check_assembled(engine: Any, q_start: FloatArray, max_depth: float | None = None) -> float:
+    """Penetration depth (>= 0) of the assembled relative pose; raises :class:`InputError` when
+    it exceeds ``max_depth`` (default 1% of ``engine.scale``): deeply interpenetrating parts are
+    not an assembly. Touching (a small overlap, as in some real assemblies) is accepted."""
+    limit = 0.01 * float(engine.scale) if max_depth is None else float(max_depth)
+    depth = float(engine.penetration_exact(np.asarray(q_start, dtype=float)[None])[0])
+    if depth > limit:
+        raise InputError(f"the parts interpenetrate by {depth:.6g} at the assembled pose (more than "
+                         f"{limit:.6g}): not an assembly; check the poses and the scale")
+    return depth
