@@ -23,7 +23,7 @@ INSTALL = REPO / "ros2_ws" / "install"
 DATASETS = Path(os.environ.get("TWINFIT_DATASETS", REPO.parent / "shared" / "datasets" / "tight-assemblies"))
 
 # Isolate this test session before anything imports rclpy.
-os.environ["ROS_DOMAIN_ID"] = str(os.environ.get("TWINFIT_TEST_DOMAIN_ID", 1 + os.getpid() % 100))
+os.environ["ROS_DOMAIN_ID"] = str(os.environ.get("TWINFIT_TEST_DOMAIN_ID", 1 + os.getpid() % 200))
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
 

@@ -1,0 +1,4 @@
+"""Execution of plans: time parameterization (:mod:`.timing`), the controller's interpolation
+(:mod:`.interpolation`), the operation's phases (:mod:`.operation`), pre-flight checks
+(:mod:`.preflight`), monitoring (:mod:`.monitor`) and the relative-pose deviation (:mod:`.deviation`).
+Pure numpy/scipy/ruckig; no rclpy."""

@@ -1,0 +1,557 @@
+"""Time parameterization of dual-arm joint paths: one time base, jerk-limited, checked densely.
+
+Assembly motion (:func:`parameterize_path`), all 12 joints on one time base:
+
+1. The path parameter ``s`` is the constant-speed time: segment ``i`` lasts
+   ``max_j |dq_ij| / v_j`` at full speed, so ``s_end`` is the constant-speed bound and the
+   dimensionless path speed ``r = ds/dt`` is 1 where the path could be followed at the velocity limit.
+2. ``Q(s)`` is a C2 cubic spline of the path points: the interpolating spline, or -- when the points
+   are noisy (dense IK paths) -- the smoothest least-squares spline (every k-th point a knot, ends
+   pinned) that stays within ``max_path_deviation_rad`` of every point.
+3. A speed limit curve ``r_max(s)`` from the velocity limit (``|Q'| r``), the centripetal
+   acceleration (``|Q''| r^2``) and the jerk term ``|Q'''| r^3``; a forward/backward pass
+   (vectorized min-plus scans, TOPP-like) bounds the tangential acceleration ``|Q'| s''`` by what the
+   acceleration limit leaves after the centripetal part.
+4. The speed ``r(t)`` is averaged over a window ``W`` in time (a box filter): this keeps the
+   integral (so the path is completed), the velocity and acceleration bounds, and bounds the jerk
+   term ``|Q'| s'''`` by ``2 max(s'') / W``. Several tangential acceleration scales are tried
+   (a short motion is faster with a gentler ramp and a shorter window) and the fastest verified
+   result is kept.
+5. The output is sampled every ``output_dt`` with position, velocity and acceleration, and
+   **verified on the quintic spline the joint_trajectory_controller builds from those points**
+   (:mod:`twinfit_core.execution.interpolation`), densely at ``check_rate_hz`` and at every knot.
+   Where a limit is exceeded, the speed is capped locally and steps 3-5 repeat; if violations remain,
+   the whole trajectory is slowed down uniformly by the smallest factor that satisfies every limit
+   (time scaling by ``k`` divides velocity by ``k``, acceleration by ``k^2``, jerk by ``k^3``). The
+   result therefore never exceeds a limit on the checked samples.
+
+The constant-speed bound ignores starting and stopping; :func:`rest_to_rest_bound` (the slowest
+joint's time-optimal jerk-limited 1-DOF motion over its net displacement) is a true lower bound for
+any rest-to-rest timing and shows what the acceleration and jerk limits cost on short motions.
+
+Transfers (:func:`point_to_point`) are ruckig profiles with phase synchronization (straight lines
+in joint space); :func:`stop_trajectory` is a ruckig velocity-interface profile to standstill.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.interpolate import BSpline, make_interp_spline, make_lsq_spline
+
+from twinfit_core.errors import InputError, TwinfitError
+from twinfit_core.execution.interpolation import JointSpline, controller_spline, dense_times
+
+UR5E_VELOCITY = np.pi  # rad/s, every joint
+UR5E_ACCELERATION = 5.0  # rad/s^2 (default of the UR driver / issue)
+DEFAULT_JERK = 50.0  # rad/s^3 (no UR datasheet value; configurable)
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Per-joint limits (J,) in rad/s, rad/s^2, rad/s^3."""
+
+    velocity: np.ndarray
+    acceleration: np.ndarray
+    jerk: np.ndarray
+
+    def __post_init__(self) -> None:
+        v, a, j = (np.asarray(x, dtype=np.float64).reshape(-1) for x in (self.velocity, self.acceleration,
+                                                                          self.jerk))
+        n = max(v.size, a.size, j.size)
+        v, a, j = (np.broadcast_to(x, (n,)).copy() if x.size == 1 else x for x in (v, a, j))
+        if not (v.shape == a.shape == j.shape):
+            raise InputError("velocity, acceleration and jerk limits need one value per joint")
+        if not (np.all(v > 0) and np.all(a > 0) and np.all(j > 0) and np.all(np.isfinite(np.r_[v, a, j]))):
+            raise InputError("joint velocity/acceleration/jerk limits must be positive and finite")
+        object.__setattr__(self, "velocity", v)
+        object.__setattr__(self, "acceleration", a)
+        object.__setattr__(self, "jerk", j)
+
+    @property
+    def dofs(self) -> int:
+        return int(self.velocity.shape[0])
+
+    def scaled(self, speed_scale: float) -> Limits:
+        """Limits of the same motion slowed down in time by ``1/speed_scale`` (0 < s <= 1):
+        velocity x s, acceleration x s^2, jerk x s^3."""
+        s = float(speed_scale)
+        if not 0.0 < s <= 1.0:
+            raise InputError(f"speed scale must be in (0, 1], got {speed_scale}")
+        return Limits(self.velocity * s, self.acceleration * s**2, self.jerk * s**3)
+
+    def factors(self, velocity: float = 1.0, acceleration: float = 1.0, jerk: float = 1.0) -> Limits:
+        """Each limit multiplied by its own factor (e.g. a safety margin)."""
+        return Limits(self.velocity * velocity, self.acceleration * acceleration, self.jerk * jerk)
+
+
+def ur5e_limits(arms: int = 2, velocity: float = UR5E_VELOCITY, acceleration: float = UR5E_ACCELERATION,
+                jerk: float = DEFAULT_JERK) -> Limits:
+    """The same limit on every joint of ``arms`` UR5e arms (6 joints each)."""
+    n = 6 * arms
+    return Limits(np.full(n, velocity), np.full(n, acceleration), np.full(n, jerk))
+
+
+@dataclass
+class TimedTrajectory:
+    """Points of a trajectory on one time base: ``time`` (M,) from 0, ``positions``,
+    ``velocities``, ``accelerations`` (M, J). Sent to the controllers as they are."""
+
+    time: np.ndarray
+    positions: np.ndarray
+    velocities: np.ndarray
+    accelerations: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.time = np.asarray(self.time, dtype=np.float64).reshape(-1)
+        for name in ("positions", "velocities", "accelerations"):
+            setattr(self, name, np.atleast_2d(np.asarray(getattr(self, name), dtype=np.float64)))
+        m = self.time.shape[0]
+        if m < 1 or any(getattr(self, n).shape[0] != m for n in ("positions", "velocities", "accelerations")):
+            raise InputError("a timed trajectory needs one time per point (and at least one point)")
+        if m > 1 and np.any(np.diff(self.time) <= 0):
+            raise InputError("trajectory times must increase strictly")
+
+    @property
+    def duration(self) -> float:
+        return float(self.time[-1] - self.time[0])
+
+    @property
+    def dofs(self) -> int:
+        return int(self.positions.shape[1])
+
+    def spline(self) -> JointSpline:
+        """The quintic spline a joint_trajectory_controller builds from these points."""
+        return controller_spline(self.time, self.positions, self.velocities, self.accelerations)
+
+    def sample(self, t: np.ndarray | float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        p, v, a, _ = self.spline().evaluate(t)
+        return p, v, a
+
+    def time_scaled(self, k: float) -> TimedTrajectory:
+        """The same path ``k`` times slower (k >= 1 divides v by k, a by k^2, jerk by k^3)."""
+        return TimedTrajectory(self.time * k, self.positions.copy(), self.velocities / k,
+                               self.accelerations / k**2)
+
+    def columns(self, cols: slice | np.ndarray) -> TimedTrajectory:
+        """The same points for a subset of the joints (e.g. ``slice(0, 6)`` = left arm)."""
+        return TimedTrajectory(self.time.copy(), self.positions[:, cols], self.velocities[:, cols],
+                               self.accelerations[:, cols])
+
+    @staticmethod
+    def hold(q: np.ndarray, duration: float = 0.0) -> TimedTrajectory:
+        """Standing still at ``q`` (one point, or two if ``duration`` > 0)."""
+        q = np.asarray(q, dtype=np.float64).reshape(1, -1)
+        if duration <= 0:
+            return TimedTrajectory(np.zeros(1), q, np.zeros_like(q), np.zeros_like(q))
+        return TimedTrajectory(np.array([0.0, duration]), np.repeat(q, 2, 0), np.zeros((2, q.shape[1])),
+                               np.zeros((2, q.shape[1])))
+
+
+@dataclass(frozen=True)
+class LimitReport:
+    """Largest |value| / limit over all joints and checked samples (<= 1 means within limits)."""
+
+    velocity_ratio: float
+    acceleration_ratio: float
+    jerk_ratio: float
+    worst_time_s: float
+    samples: int
+
+    @property
+    def ok(self) -> bool:
+        return max(self.velocity_ratio, self.acceleration_ratio, self.jerk_ratio) <= 1.0 + 1e-9
+
+
+def check_limits(trajectory: TimedTrajectory, limits: Limits, rate_hz: float = 500.0) -> LimitReport:
+    """Check the controller's spline through ``trajectory`` at ``rate_hz`` and at every knot."""
+    if trajectory.positions.shape[0] < 2:
+        return LimitReport(0.0, 0.0, 0.0, 0.0, 1)
+    spline = trajectory.spline()
+    t = dense_times(spline, rate_hz)
+    _, v, a, j = spline.evaluate(t)
+    rv, ra, rj = (np.abs(x) / lim for x, lim in ((v, limits.velocity), (a, limits.acceleration),
+                                                   (j, limits.jerk)))
+    # the jerk of a quintic segment is a parabola: add its vertex where it lies inside the segment
+    c = spline.coeffs
+    h = np.diff(spline.times)[:, None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tau = np.where(np.abs(c[:, 5]) > 1e-300, -24.0 * c[:, 4] / (120.0 * c[:, 5]), -1.0)
+    inside = (tau > 0) & (tau < h)
+    j_vertex = np.where(inside, np.abs(6 * c[:, 3] + 24 * c[:, 4] * tau + 60 * c[:, 5] * tau**2), 0.0)
+    rj_vertex = float(np.max(j_vertex / limits.jerk)) if j_vertex.size else 0.0
+    worst = np.maximum(np.maximum(rv.max(1), ra.max(1)), rj.max(1))
+    return LimitReport(float(rv.max()), float(ra.max()), max(float(rj.max()), rj_vertex),
+                       float(t[int(np.argmax(worst))]), int(t.shape[0]))
+
+
+def constant_speed_bound(path: np.ndarray, velocity: np.ndarray | float) -> float:
+    """Sum over segments of the largest joint move / its velocity limit (s)."""
+    path = np.asarray(path, dtype=np.float64)
+    if path.shape[0] < 2:
+        return 0.0
+    return float(np.sum(np.max(np.abs(np.diff(path, axis=0)) / np.asarray(velocity), axis=1)))
+
+
+def rest_to_rest_bound(path: np.ndarray, limits: Limits) -> float:
+    """A lower bound on any rest-to-rest timing of ``path``: the slowest joint's time-optimal
+    jerk-limited 1-DOF motion over its net displacement (ruckig), i.e. the constant-speed bound plus
+    what the acceleration and jerk limits cost to start and stop."""
+    from ruckig import InputParameter, Result, Ruckig, Trajectory
+
+    path = np.asarray(path, dtype=np.float64)
+    best = 0.0
+    for j in range(path.shape[1]):
+        d = float(path[-1, j] - path[0, j])
+        if abs(d) < 1e-12:
+            continue
+        inp = InputParameter(1)
+        inp.current_position, inp.target_position = [0.0], [d]
+        inp.max_velocity = [float(limits.velocity[j])]
+        inp.max_acceleration = [float(limits.acceleration[j])]
+        inp.max_jerk = [float(limits.jerk[j])]
+        traj = Trajectory(1)
+        if Ruckig(1).calculate(inp, traj) in (Result.Working, Result.Finished):
+            best = max(best, float(traj.duration))
+    return best
+
+
+@dataclass(frozen=True)
+class TimingConfig:
+    """Knobs of :func:`parameterize_path` (fractions of the limits each term may use)."""
+
+    centripetal_fraction: float = 0.6  # of the acceleration limit for |Q''| r^2 (speed limit curve)
+    tangential_fraction: float = 0.95  # of the acceleration limit for centripetal + tangential together
+    cubic_jerk_fraction: float = 0.5  # of the jerk limit for |Q'''| r^3 (speed limit curve)
+    path_jerk_fraction: float = 0.9  # of the jerk limit for |Q'| s''' (sets the box window)
+    # tangential acceleration scales tried (short motions are faster with a gentler, shorter ramp)
+    acceleration_scales: tuple[float, ...] = (1.0, 0.6, 0.35, 0.2)
+    # box window W = factor x max(s'') / jerk bound: 2 is safe where s'' jumps from -a to +a (speed
+    # dips), 1 would do where it only ramps (start, stop, cruise) but the controller's quintic
+    # overshoots the jerk corners by ~25 % at 10 ms points; both are tried, the checks decide
+    window_factors: tuple[float, ...] = (2.0, 1.3)
+    max_path_deviation_rad: float = 1e-5  # the path spline may smooth the points by this much
+    output_dt: float = 0.01  # s between the points sent to the controller
+    grid_dt: float = 0.002  # s, internal time grid of the speed profile
+    check_rate_hz: float = 500.0
+    max_iterations: int = 4  # local lowering rounds per acceleration scale
+    margin: float = 0.98  # target ratio of the verified limits (the final fallback enforces <= 1)
+
+
+@dataclass
+class PathTiming:
+    """Result of :func:`parameterize_path`: the trajectory, the path parameter of each point
+    (``s`` in constant-speed seconds) and the verification report."""
+
+    trajectory: TimedTrajectory
+    path_parameter: np.ndarray
+    constant_speed_bound_s: float
+    report: LimitReport
+    iterations: int
+    uniformly_slowed: float = 1.0
+    path_deviation_rad: float = 0.0  # largest |Q(s_i) - q_i| of the path spline at the points
+    notes: list[str] = field(default_factory=list)
+
+
+def _dedupe(path: np.ndarray, tol: float = 1e-12) -> np.ndarray:
+    keep = np.ones(path.shape[0], dtype=bool)
+    keep[1:] = np.max(np.abs(np.diff(path, axis=0)), axis=1) > tol
+    return path[keep]
+
+
+def _box(x: np.ndarray, width: int) -> np.ndarray:
+    """Moving average over ``width`` samples (trapezoidal weights: the discrete form of a box of
+    ``width - 1`` grid steps, so a linear ramp becomes an exact parabola), zero-padded; the
+    output is longer by ``width - 1``."""
+    if width <= 2:
+        return x.copy()
+    kernel = np.ones(width)
+    kernel[[0, -1]] = 0.5
+    return np.convolve(x, kernel / kernel.sum(), mode="full")
+
+
+def _path_spline(s: np.ndarray, path: np.ndarray, tolerance: float) -> tuple[BSpline, float]:
+    """C2 cubic spline Q(s) through (or, within ``tolerance`` rad, near) the path points.
+
+    The interpolating spline reproduces every point; noise in dense IK paths makes its third
+    derivative (hence the jerk) large, so least-squares splines with every k-th point as a knot
+    are tried and the smoothest one within the tolerance is kept (ends pinned exactly)."""
+    best = make_interp_spline(s, path, k=3, bc_type="natural")
+    best_err = 0.0
+    n = s.shape[0]
+    if tolerance <= 0 or n < 12:
+        return best, best_err
+    w = np.ones(n)
+    w[[0, -1]] = 1e6
+    for stride in (2, 3, 4, 6, 8, 12, 16):
+        interior = s[stride:n - stride:stride]
+        if interior.shape[0] < 1:
+            break
+        knots = np.concatenate([[s[0]] * 4, interior, [s[-1]] * 4])
+        try:
+            cand = make_lsq_spline(s, path, knots, k=3, w=w)
+        except (ValueError, np.linalg.LinAlgError):
+            break
+        err = float(np.max(np.abs(cand(s) - path)))
+        if err > tolerance or np.max(np.abs(cand(s[[0, -1]]) - path[[0, -1]])) > 1e-9:
+            break
+        best, best_err = cand, err
+    return best, best_err
+
+
+def _forward_backward(cap2: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """u_{k+1} <= u_k + b_k and u_k <= u_{k+1} + b_k under u <= cap2, u_0 = u_end = 0 (vectorized
+    min-plus scans: u_k = min_j (cap2_j + B_k - B_j))."""
+    c = cap2.copy()
+    c[0] = c[-1] = 0.0
+    B = np.concatenate([[0.0], np.cumsum(b)])
+    u = B + np.minimum.accumulate(c - B)
+    ur, br = u[::-1], b[::-1]
+    Br = np.concatenate([[0.0], np.cumsum(br)])
+    return (Br + np.minimum.accumulate(ur - Br))[::-1]
+
+
+def parameterize_path(path: np.ndarray, limits: Limits, config: TimingConfig | None = None) -> PathTiming:
+    """Jerk-limited timing of a joint path (N, J) that starts and ends at rest (see module doc)."""
+    cfg = config or TimingConfig()
+    path = np.asarray(path, dtype=np.float64)
+    if path.ndim != 2 or path.shape[1] != limits.dofs:
+        raise InputError(f"path must be (N, {limits.dofs}) joint positions, got {path.shape}")
+    if not np.all(np.isfinite(path)):
+        raise InputError("path contains NaN or inf")
+    path = _dedupe(path)
+    if path.shape[0] < 2:
+        traj = TimedTrajectory.hold(path[0])
+        return PathTiming(traj, np.zeros(1), 0.0, LimitReport(0, 0, 0, 0, 1), 0)
+    v, a, jm = limits.velocity, limits.acceleration, limits.jerk
+    s_knots = np.concatenate([[0.0], np.cumsum(np.max(np.abs(np.diff(path, axis=0)) / v, axis=1))])
+    S = float(s_knots[-1])
+    Q, path_err = _path_spline(s_knots, path, cfg.max_path_deviation_rad)
+    # fine s grid: the points + 3 more inside each interval
+    sub = 4
+    frac = np.arange(sub) / sub
+    s_grid = np.concatenate([(s_knots[:-1, None] + np.diff(s_knots)[:, None] * frac).ravel(), [S]])
+    tiny = 1e-12
+    d1 = np.abs(Q(s_grid, 1))
+    d2 = np.abs(Q(s_grid, 2))
+    eps = 1e-9 * max(S, 1.0)
+    d3 = np.maximum(np.abs(Q(np.clip(s_grid + eps, 0, S), 3)), np.abs(Q(np.clip(s_grid - eps, 0, S), 3)))
+    with np.errstate(divide="ignore"):
+        r_vel = np.min(v / np.maximum(d1, tiny), axis=1)
+        r_acc = np.sqrt(np.min(cfg.centripetal_fraction * a / np.maximum(d2, tiny), axis=1))
+        r_jerk = np.cbrt(np.min(cfg.cubic_jerk_fraction * jm / np.maximum(d3, tiny), axis=1))
+    r_curve = np.minimum.reduce([r_vel, r_acc, r_jerk])
+    u_curve = np.minimum(r_curve, 1e3) ** 2
+    # tangential acceleration left after the centripetal part (at the curve's speed: conservative)
+    a_t = cfg.tangential_fraction * a
+    a_floor = np.min(0.05 * a / np.maximum(d1, tiny), axis=1)
+    acc_curve = np.maximum(np.min((a_t - d2 * u_curve[:, None]) / np.maximum(d1, tiny), axis=1), a_floor)
+    jerk_s = float(np.min(cfg.path_jerk_fraction * jm / np.maximum(d1, tiny).max(axis=0)))
+    notes: list[str] = []
+    best: tuple[float, TimedTrajectory, np.ndarray, LimitReport, int, float] | None = None
+    total_iterations = 0
+    for scale, window_factor in ((sc, wf) for sc in cfg.acceleration_scales for wf in cfg.window_factors):
+        acc_s = acc_curve * scale
+        window_s = window_factor * float(np.max(acc_s)) / jerk_s
+        cap = r_curve.copy()
+        for _ in range(cfg.max_iterations):
+            total_iterations += 1
+            traj, s_out, t_grid, s_t, speed = _profile(Q, s_grid, cap, acc_s, window_s, cfg)
+            report = check_limits(traj, limits, cfg.check_rate_hz)
+            worst = max(report.velocity_ratio, report.acceleration_ratio**0.5, report.jerk_ratio ** (1 / 3))
+            if worst <= cfg.margin ** (1 / 3):
+                break
+            _lower_cap(cap, traj, limits, cfg, s_grid, t_grid, s_t, speed, window_s)
+        k = 1.0
+        if not report.ok:
+            k = max(report.velocity_ratio, report.acceleration_ratio**0.5, report.jerk_ratio ** (1 / 3)) * 1.001
+        duration = traj.duration * k
+        if best is None or duration < best[0]:
+            best = (duration, traj, s_out, report, total_iterations, k)
+    assert best is not None
+    _, traj, s_out, report, iterations, slowed = best
+    if slowed > 1.0:
+        base = traj
+        for _ in range(6):  # the checked samples move with the scaling: re-check until it holds
+            traj = base.time_scaled(slowed)
+            report = check_limits(traj, limits, cfg.check_rate_hz)
+            if report.ok:
+                break
+            slowed *= max(report.velocity_ratio, report.acceleration_ratio**0.5,
+                          report.jerk_ratio ** (1 / 3)) * 1.001
+        else:
+            raise TwinfitError("time parameterization could not satisfy the joint limits")
+        notes.append(f"uniformly slowed by {slowed:.3f} to meet every limit")
+    return PathTiming(traj, s_out, S, report, iterations, slowed, path_err, notes)
+
+
+def _lower_cap(cap: np.ndarray, traj: TimedTrajectory, limits: Limits, cfg: TimingConfig, s_grid: np.ndarray,
+               t_grid: np.ndarray, s_t: np.ndarray, speed: np.ndarray, window_s: float) -> None:
+    """Cap the speed around every violating sample at the needed fraction of its present speed."""
+    spline = traj.spline()
+    tc = dense_times(spline, cfg.check_rate_hz)
+    _, vv, aa, jj = spline.evaluate(tc)
+    need = np.maximum.reduce([np.max(np.abs(vv) / limits.velocity, 1),
+                              np.sqrt(np.max(np.abs(aa) / limits.acceleration, 1)),
+                              np.cbrt(np.max(np.abs(jj) / limits.jerk, 1))]) / cfg.margin ** (1 / 3)
+    bad = need > 1.0
+    if not np.any(bad):
+        return
+    s_lo = np.interp(tc[bad] - 0.25 * window_s, t_grid, s_t)
+    s_hi = np.interp(tc[bad] + 0.25 * window_s, t_grid, s_t)
+    f_bad = 1.0 / need[bad]
+    r_now = np.interp(s_grid, s_t, speed)
+    lo = np.searchsorted(s_grid, s_lo, "left")
+    hi = np.searchsorted(s_grid, s_hi, "right")
+    factor = np.ones_like(cap)
+    for i0, i1, f in zip(lo, hi, f_bad, strict=True):
+        factor[i0:i1] = np.minimum(factor[i0:i1], f)
+    sel = factor < 1.0
+    cap[sel] = np.minimum(cap[sel], factor[sel] * r_now[sel])
+
+
+def _profile(Q: BSpline, s_grid: np.ndarray, cap: np.ndarray, acc_s: np.ndarray, window_s: float,
+             cfg: TimingConfig) -> tuple[TimedTrajectory, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Steps 3-5 of the module doc: forward/backward pass, time grid, box filter, output points."""
+    ds = np.diff(s_grid)
+    a_seg = np.minimum(acc_s[:-1], acc_s[1:])
+    u = _forward_backward(np.minimum(cap, 1e3) ** 2, 2.0 * a_seg * ds)
+    r = np.sqrt(np.maximum(u, 0.0))
+    dt = 2.0 * ds / np.maximum(r[:-1] + r[1:], 1e-12)
+    t_knots = np.concatenate([[0.0], np.cumsum(dt)])
+    T = float(t_knots[-1])
+    n = max(int(np.ceil(T / cfg.grid_dt)), 2)
+    h = T / n
+    r_t = np.interp(np.linspace(0.0, T, n + 1), t_knots, r)
+    width = max(int(round(window_s / h)) + 1, 1)
+    b = _box(r_t, width)
+    t_grid = np.arange(b.shape[0]) * h
+    # s(t), s'(t), s''(t) from one spline of the speed, so the three are exactly consistent (the
+    # controller's quintic through the output points is sensitive to 1e-7 rad inconsistencies)
+    speed = make_interp_spline(t_grid, b, k=3)
+    position = speed.antiderivative()
+    S = float(s_grid[-1])
+    scale = S / float(position(t_grid[-1]) - position(0.0))
+    b *= scale
+    s_t = (position(t_grid) - position(0.0)) * scale
+    # output points every ~output_dt, uniformly over the whole duration
+    T_out = float(t_grid[-1])
+    n_out = max(int(np.ceil(T_out / cfg.output_dt)), 2)
+    t_out = np.linspace(0.0, T_out, n_out + 1)
+    s_o = np.clip((position(t_out) - position(0.0)) * scale, 0.0, S)
+    s_o[-1] = S
+    r_o = speed(t_out) * scale
+    sdd_o = speed(t_out, 1) * scale
+    r_o[[0, -1]] = 0.0
+    sdd_o[[0, -1]] = 0.0
+    q = Q(s_o)
+    q1 = Q(s_o, 1)
+    q2 = Q(s_o, 2)
+    vel = q1 * r_o[:, None]
+    acc = q2 * (r_o**2)[:, None] + q1 * sdd_o[:, None]
+    traj = TimedTrajectory(t_out, q, vel, acc)
+    return traj, s_o, t_grid, s_t, b
+
+
+def point_to_point(q_start: np.ndarray, q_goal: np.ndarray, limits: Limits, output_dt: float = 0.01,
+                   check_rate_hz: float = 500.0, margin: float = 0.97) -> TimedTrajectory:
+    """Rest-to-rest ruckig profile with phase synchronization (a straight line in joint space),
+    sampled every ``output_dt`` and verified on the controller's spline."""
+    from ruckig import InputParameter, Result, Ruckig, Synchronization, Trajectory
+
+    q0 = np.asarray(q_start, dtype=np.float64).reshape(-1)
+    q1 = np.asarray(q_goal, dtype=np.float64).reshape(-1)
+    if q0.shape != (limits.dofs,) or q1.shape != (limits.dofs,):
+        raise InputError(f"transfer start/goal need {limits.dofs} joint values")
+    if np.max(np.abs(q1 - q0)) < 1e-12:
+        return TimedTrajectory.hold(q0)
+    n = limits.dofs
+    inp = InputParameter(n)
+    inp.current_position = q0.tolist()
+    inp.current_velocity = [0.0] * n
+    inp.current_acceleration = [0.0] * n
+    inp.target_position = q1.tolist()
+    inp.target_velocity = [0.0] * n
+    inp.target_acceleration = [0.0] * n
+    inp.max_velocity = (limits.velocity * margin).tolist()
+    inp.max_acceleration = (limits.acceleration * margin).tolist()
+    inp.max_jerk = (limits.jerk * margin).tolist()
+    inp.synchronization = Synchronization.Phase
+    traj = Trajectory(n)
+    result = Ruckig(n).calculate(inp, traj)
+    if result not in (Result.Working, Result.Finished):
+        raise TwinfitError(f"ruckig could not plan the transfer ({result})")
+    out = _sample_ruckig(traj, output_dt)
+    report = check_limits(out, limits, check_rate_hz)
+    if not report.ok:
+        k = max(report.velocity_ratio, report.acceleration_ratio**0.5, report.jerk_ratio ** (1 / 3)) * 1.001
+        out = out.time_scaled(k)
+    return out
+
+
+def _sample_ruckig(traj, output_dt: float) -> TimedTrajectory:
+    T = float(traj.duration)
+    n = max(int(np.ceil(T / output_dt)), 1)
+    ts = np.linspace(0.0, T, n + 1)
+    pos, vel, acc = zip(*(traj.at_time(float(t)) for t in ts), strict=True)
+    return TimedTrajectory(ts, np.array(pos), np.array(vel), np.array(acc))
+
+
+def stop_trajectory(position: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray, limits: Limits,
+                    output_dt: float = 0.01) -> TimedTrajectory:
+    """Decelerate from (position, velocity, acceleration) to standstill within the limits: a ruckig
+    velocity-interface profile (all joints stop together), time 0 = the given state."""
+    from ruckig import ControlInterface, InputParameter, Result, Ruckig, Synchronization, Trajectory
+
+    p = np.asarray(position, dtype=np.float64).reshape(-1)
+    n = p.shape[0]
+    v = np.asarray(velocity, dtype=np.float64).reshape(-1)
+    a = np.clip(np.asarray(acceleration, dtype=np.float64).reshape(-1), -limits.acceleration,
+                limits.acceleration)
+    if np.max(np.abs(v)) < 1e-9 and np.max(np.abs(a)) < 1e-9:
+        return TimedTrajectory.hold(p)
+    inp = InputParameter(n)
+    inp.control_interface = ControlInterface.Velocity
+    inp.synchronization = Synchronization.Time
+    inp.current_position = p.tolist()
+    inp.current_velocity = v.tolist()
+    inp.current_acceleration = a.tolist()
+    inp.target_velocity = [0.0] * n
+    inp.target_acceleration = [0.0] * n
+    inp.max_velocity = np.maximum(limits.velocity, np.abs(v)).tolist()
+    for margin in (0.9, 0.75, 0.6, 0.45):
+        inp.max_acceleration = (limits.acceleration * margin).tolist()
+        inp.max_jerk = (limits.jerk * margin).tolist()
+        traj = Trajectory(n)
+        result = Ruckig(n).calculate(inp, traj)
+        if result not in (Result.Working, Result.Finished):
+            inp.synchronization = Synchronization.No
+            result = Ruckig(n).calculate(inp, traj)
+            if result not in (Result.Working, Result.Finished):
+                raise TwinfitError(f"ruckig could not plan a stop ({result})")
+        out = _sample_ruckig(traj, output_dt)
+        if check_limits(out, limits).ok:
+            break
+    return out
+
+
+def concatenate(trajectories: list[TimedTrajectory]) -> TimedTrajectory:
+    """Join trajectories end to start (each one's first point = the previous one's last)."""
+    times, pos, vel, acc = [], [], [], []
+    t0 = 0.0
+    for k, tr in enumerate(trajectories):
+        sl = slice(0 if k == 0 else 1, None)
+        if k and tr.positions.shape[0] > 0 and np.max(np.abs(tr.positions[0] - pos[-1][-1])) > 1e-6:
+            raise InputError("trajectories to join must meet: one starts where the previous ends")
+        times.append(tr.time[sl] - tr.time[0] + t0)
+        pos.append(tr.positions[sl])
+        vel.append(tr.velocities[sl])
+        acc.append(tr.accelerations[sl])
+        t0 = times[-1][-1] if times[-1].size else t0
+    return TimedTrajectory(np.concatenate(times), np.concatenate(pos), np.concatenate(vel), np.concatenate(acc))
+
+
+__all__ = ["Limits", "LimitReport", "PathTiming", "TimedTrajectory", "TimingConfig", "check_limits",
+           "concatenate", "constant_speed_bound", "parameterize_path", "point_to_point", "rest_to_rest_bound",
+           "stop_trajectory", "ur5e_limits"]

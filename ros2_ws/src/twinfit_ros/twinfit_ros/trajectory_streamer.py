@@ -1,0 +1,405 @@
+"""The trajectory streamer: executes plans on the two UR5e controllers and the grippers.
+
+Action ``/twinfit/execute_plan`` (twinfit_interfaces/ExecutePlan): the goal names a plan stored by
+the planner (``$TWINFIT_PLAN_DIR/<plan_id>.npz``, default ``~/.cache/twinfit/plans``) or carries it
+inline. The operation (``twinfit_core.execution.operation``) is built from the arms' current state,
+checked before anything is sent (limits on the controllers' splines, joint ranges, continuity,
+start state; every transfer, approach and retreat against ``CellCollisionWorld`` (arms, grippers,
+table; parameter ``check_collisions``) -- the assembly motion itself was checked with the parts by
+the planner) and refused with the reason otherwise.
+
+Each phase goes to both ``/<arm>/scaled_joint_trajectory_controller/joint_trajectory`` topics with
+the same header stamp ``lead_s`` in the future (one time base), split into messages of at most
+``max_points_per_message`` points: a later chunk starts with the points just ahead of the current
+trajectory time, so the controller's spline continues through them. Gripper commands are
+std_msgs/Float64 knuckle positions on ``/<arm>/robotiq_gripper/command`` (or a JointTrajectory of
+``<arm>_robotiq_85_left_knuckle_joint``, parameter ``gripper_command_type``).
+
+While a phase runs, the expected state (trajectory time advancing at the measured speed scaling)
+is compared with ``/joint_states``; a tracking error above ``tracking_error_rad``, joint states
+older than ``stale_s``, unequal speed scaling of the arms, or a cancel request end the motion with
+a ruckig deceleration to standstill within the limits, sent to both arms from the commanded state.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import rclpy
+from builtin_interfaces.msg import Duration, Time
+from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.executors import MultiThreadedExecutor
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+from twinfit_core.errors import TwinfitError
+from twinfit_core.execution.monitor import MonitorConfig, TrajectoryClock, assess, tracking_error
+from twinfit_core.execution.operation import OperationConfig, Phase, build_operation
+from twinfit_core.execution.preflight import joint_range_problem, preflight
+from twinfit_core.execution.timing import Limits, TimedTrajectory, TimingConfig, stop_trajectory
+from twinfit_core.kinematics.ur5e import JOINT_NAMES
+from twinfit_core.plan import AssemblyPlan
+from twinfit_interfaces.action import ExecutePlan
+
+ARMS = ("left", "right")
+
+
+def default_plan_dir() -> Path:
+    env = os.environ.get("TWINFIT_PLAN_DIR")
+    return Path(env).expanduser() if env else Path.home() / ".cache" / "twinfit" / "plans"
+
+
+def _duration(seconds: float) -> Duration:
+    ns = int(round(seconds * 1e9))
+    return Duration(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def _time(seconds: float) -> Time:
+    ns = int(round(seconds * 1e9))
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+class Aborted(Exception):
+    pass
+
+
+class TrajectoryStreamer(Node):
+    def __init__(self) -> None:
+        super().__init__("trajectory_streamer")
+        p = self.declare_parameter
+        self.controller_topic = p("controller_topic", "/{arm}/scaled_joint_trajectory_controller/joint_trajectory").value
+        self.scaling_topic = p("speed_scaling_topic", "/{arm}/speed_scaling_state_broadcaster/speed_scaling").value
+        self.gripper_topic = p("gripper_topic", "/{arm}/robotiq_gripper/command").value
+        self.gripper_type = p("gripper_command_type", "float64").value
+        self.joint_prefix = p("joint_prefix", "{arm}_").value
+        self.limits = Limits(np.full(12, float(p("velocity_limit", float(np.pi)).value)),
+                             np.full(12, float(p("acceleration_limit", 5.0).value)),
+                             np.full(12, float(p("jerk_limit", 50.0).value)))
+        self.default_speed_scale = float(p("speed_scale", 1.0).value)
+        self.monitor = MonitorConfig(tracking_error_rad=float(p("tracking_error_rad", 0.05).value),
+                                     stale_s=float(p("stale_s", 0.2).value),
+                                     scaling_mismatch=float(p("scaling_mismatch", 0.05).value))
+        self.lead_s = float(p("lead_s", 0.1).value)
+        self.state_wait_s = float(p("state_wait_s", 3.0).value)
+        # the stop's first point is this far ahead on the plan: the controller bridges any error of
+        # the streamer's estimate of its trajectory time over this interval
+        self.stop_lead_s = float(p("stop_lead_s", 0.2).value)
+        self.rate_hz = float(p("monitor_rate_hz", 100.0).value)
+        self.max_points = int(p("max_points_per_message", 500).value)
+        self.settle_rad = float(p("settle_tolerance_rad", 0.01).value)
+        self.settle_timeout = float(p("settle_timeout_s", 2.0).value)
+        self.start_tolerance = float(p("start_tolerance_rad", 0.02).value)
+        plan_dir = str(p("plan_dir", "").value)  # "" = $TWINFIT_PLAN_DIR or ~/.cache/twinfit/plans
+        self.plan_dir = Path(plan_dir).expanduser() if plan_dir else default_plan_dir()
+        home = list(p("home", list(OperationConfig().home)).value)
+        self.op_config = OperationConfig(home=tuple(home), pick=p("pick", "handover").value,
+                                         approach_distance_m=float(p("approach_distance_m", 0.05).value),
+                                         retreat_distance_m=float(p("retreat_distance_m", 0.05).value),
+                                         gripper_wait_s=float(p("gripper_wait_s", 1.0).value))
+        self.use_cell = bool(p("use_cell_config", True).value)
+        self.cell_config = str(p("cell_config", "").value)  # "" = the built-in default cell
+        self.check_collisions = bool(p("check_collisions", True).value)
+        self.timing = TimingConfig(output_dt=float(p("output_dt", 0.01).value))
+        self.names = [self.joint_prefix.format(arm=arm) + n for arm in ARMS for n in JOINT_NAMES]
+        self.lock = threading.Lock()
+        self.positions: dict[str, float] = {}
+        self.state_time: dict[str, float] = {}
+        self.scalings = {arm: 1.0 for arm in ARMS}
+        group = ReentrantCallbackGroup()
+        self.traj_pubs = {arm: self.create_publisher(JointTrajectory, self.controller_topic.format(arm=arm), 10)
+                          for arm in ARMS}
+        if self.gripper_type == "joint_trajectory":
+            self.grip_pubs = {arm: self.create_publisher(JointTrajectory, self.gripper_topic.format(arm=arm), 10)
+                              for arm in ARMS}
+        else:
+            self.grip_pubs = {arm: self.create_publisher(Float64, self.gripper_topic.format(arm=arm), 10)
+                              for arm in ARMS}
+        self.create_subscription(JointState, "/joint_states", self._on_state, 100, callback_group=group)
+        for arm in ARMS:
+            self.create_subscription(Float64, self.scaling_topic.format(arm=arm),
+                                     lambda m, a=arm: self._on_scaling(a, m), 10, callback_group=group)
+        self.busy = False
+        self.server = ActionServer(self, ExecutePlan, "/twinfit/execute_plan", self._execute,
+                                   goal_callback=self._on_goal, cancel_callback=lambda _g: CancelResponse.ACCEPT,
+                                   callback_group=group)
+        self.get_logger().info("trajectory streamer ready: /twinfit/execute_plan")
+
+    # ---------------------------------------------------------------- inputs
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _on_state(self, msg: JointState) -> None:
+        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        now = stamp if stamp > 0 else self._now()
+        with self.lock:
+            for name, pos in zip(msg.name, msg.position, strict=False):
+                self.positions[name] = float(pos)
+                self.state_time[name] = now
+
+    def _on_scaling(self, arm: str, msg: Float64) -> None:
+        self.scalings[arm] = float(msg.data)
+
+    def measured(self) -> tuple[np.ndarray | None, float | None]:
+        """The 12 joint positions and the stamp of the oldest of them."""
+        q, times = self.measured_per_arm()
+        return q, (None if times is None else min(times))
+
+    def measured_per_arm(self) -> tuple[np.ndarray | None, tuple[float, float] | None]:
+        with self.lock:
+            if not all(n in self.positions for n in self.names):
+                return None, None
+            return (np.array([self.positions[n] for n in self.names]),
+                    (min(self.state_time[n] for n in self.names[:6]),
+                     min(self.state_time[n] for n in self.names[6:])))
+
+    # ---------------------------------------------------------------- action
+    def _on_goal(self, _goal) -> GoalResponse:
+        with self.lock:
+            if self.busy:
+                return GoalResponse.REJECT  # one operation at a time
+            self.busy = True
+        return GoalResponse.ACCEPT
+
+    def _load_plan(self, goal) -> AssemblyPlan:
+        if goal.plan_id:
+            for ext in (".npz", ".json"):
+                path = self.plan_dir / f"{goal.plan_id}{ext}"
+                if path.is_file():
+                    return AssemblyPlan.load(path)
+            raise TwinfitError(f"plan {goal.plan_id!r} not found in {self.plan_dir}")
+        from twinfit_ros.plan_msgs import plan_from_msg
+
+        return plan_from_msg(goal.plan)
+
+    def _execute(self, handle):
+        try:
+            return self._run(handle)
+        finally:
+            self.busy = False
+
+    def _result(self, handle, success: bool, reason: str, error: float, t: float):
+        res = ExecutePlan.Result(success=success, reason=reason, final_error_rad=float(error), execution_s=float(t))
+        if success:
+            handle.succeed()
+        elif handle.is_cancel_requested:
+            handle.canceled()
+        else:
+            handle.abort()
+        self.get_logger().info(f"execution {'succeeded' if success else 'ended'}: {reason}")
+        return res
+
+    def _run(self, handle):
+        goal = handle.request
+        t0 = time.monotonic()
+        try:
+            plan = self._load_plan(goal)
+            range_problem = joint_range_problem(plan.joint_path)
+            if range_problem:
+                return self._result(handle, False, f"refused: {range_problem}", float("nan"), 0.0)
+            scale = goal.speed_scale if goal.speed_scale > 0 else self.default_speed_scale
+            limits = self.limits.scaled(min(scale, 1.0))
+            q_now, _ = self.measured()
+            deadline = time.monotonic() + self.state_wait_s
+            while q_now is None and time.monotonic() < deadline:
+                time.sleep(0.05)
+                q_now, _ = self.measured()
+            if q_now is None:
+                return self._result(handle, False, "refused: no joint states from the arms", float("nan"), 0.0)
+            cell = None
+            if self.use_cell:
+                from twinfit_core.cell.config import default_cell_config, load_cell_config
+
+                cell = load_cell_config(self.cell_config) if self.cell_config else default_cell_config()
+            collision_free = None
+            if self.check_collisions and cell is not None:
+                from twinfit_core.collision.world import CellCollisionWorld
+
+                collision_free = CellCollisionWorld(cell).check_edges
+            op = build_operation(plan.joint_path, limits, start=q_now, config=self.op_config, timing=self.timing,
+                                 cell=cell, collision_free=collision_free)
+            check = preflight(op, limits, start_state=q_now, start_tolerance_rad=self.start_tolerance)
+        except TwinfitError as exc:
+            return self._result(handle, False, f"refused: {exc}", float("nan"), 0.0)
+        if not check.ok:
+            return self._result(handle, False, f"refused: {check.reason}", float("nan"), 0.0)
+        for note in op.notes:
+            self.get_logger().info(note)
+        total = max(op.duration, 1e-9)
+        done = 0.0
+        try:
+            for phase in op.phases:
+                self._run_phase(handle, phase, limits, done, total)
+                done += phase.duration
+        except Aborted as exc:
+            q, _ = self.measured()
+            err = float("nan") if q is None else float(np.max(np.abs(q - phase.trajectory.positions[-1])))
+            return self._result(handle, False, str(exc), err, time.monotonic() - t0)
+        q, _ = self.measured()
+        err = float(np.max(np.abs(q - op.phases[-1].trajectory.positions[-1]))) if q is not None else float("nan")
+        return self._result(handle, True, "done", err, time.monotonic() - t0)
+
+    # ---------------------------------------------------------------- phases
+    def _feedback(self, handle, phase: str, progress: float, err: float, t: float) -> None:
+        handle.publish_feedback(ExecutePlan.Feedback(progress=float(min(max(progress, 0.0), 1.0)), phase=phase,
+                                                     tracking_error_rad=float(err), time_from_start_s=float(t)))
+
+    def _run_phase(self, handle, phase: Phase, limits: Limits, done: float, total: float) -> None:
+        tr = phase.trajectory
+        if tr.positions.shape[0] >= 2:
+            self._stream(handle, phase, limits, done, total)
+        for cmd in phase.gripper:
+            self._send_gripper(cmd.arm, cmd.position)
+        if phase.wait_s > 0:
+            self._hold(handle, phase, tr.positions[-1], done + tr.duration, total)
+
+    def _hold(self, handle, phase: Phase, q_hold: np.ndarray, done: float, total: float) -> None:
+        end = time.monotonic() + phase.wait_s
+        while time.monotonic() < end:
+            if handle.is_cancel_requested:
+                raise Aborted("canceled")
+            q, t_state = self.measured()
+            verdict = assess(self.monitor, now=self._now(), expected=q_hold, measured=q, last_state_time=t_state)
+            if not verdict.ok:
+                raise Aborted(f"aborted in phase {phase.name}: {verdict.reason}")
+            self._feedback(handle, phase.name, (done + phase.wait_s - (end - time.monotonic())) / total,
+                           verdict.tracking_error_rad, 0.0)
+            time.sleep(1.0 / self.rate_hz)
+
+    def _send(self, tr: TimedTrajectory, stamp: float, first: int, last: int, t_offset: float = 0.0) -> None:
+        for k, arm in enumerate(ARMS):
+            msg = JointTrajectory()
+            msg.header.stamp = _time(stamp)
+            msg.joint_names = self.names[6 * k:6 * k + 6]
+            cols = slice(6 * k, 6 * k + 6)
+            for i in range(first, last):
+                pt = JointTrajectoryPoint()
+                pt.positions = tr.positions[i, cols].tolist()
+                pt.velocities = tr.velocities[i, cols].tolist()
+                pt.accelerations = tr.accelerations[i, cols].tolist()
+                pt.time_from_start = _duration(tr.time[i] + t_offset)
+                msg.points.append(pt)
+            self.traj_pubs[arm].publish(msg)
+
+    def _send_gripper(self, arm: str, position: float) -> None:
+        if self.gripper_type == "joint_trajectory":
+            msg = JointTrajectory()
+            msg.joint_names = [self.joint_prefix.format(arm=arm) + "robotiq_85_left_knuckle_joint"]
+            msg.points = [JointTrajectoryPoint(positions=[float(position)], time_from_start=_duration(0.5))]
+            self.grip_pubs[arm].publish(msg)
+        else:
+            self.grip_pubs[arm].publish(Float64(data=float(position)))
+
+    def _stream(self, handle, phase: Phase, limits: Limits, done: float, total: float) -> None:
+        tr = phase.trajectory
+        q, t_state = self.measured()
+        if q is None:
+            raise Aborted(f"aborted before phase {phase.name}: no joint states")
+        start_err = tracking_error(tr.positions[0], q)
+        if start_err > self.start_tolerance:
+            raise Aborted(f"aborted before phase {phase.name}: start state does not match the plan "
+                          f"({start_err:.4f} rad > {self.start_tolerance} rad)")
+        spline = tr.spline()
+        n = tr.positions.shape[0]
+        stamp = self._now() + self.lead_s
+        sent_to = min(n, self.max_points)
+        self._send(tr, stamp, 0, sent_to)
+        # one trajectory clock per arm: a scaled controller advances its trajectory time at its own
+        # speed scaling (unequal scalings are a reason to stop, see the monitor)
+        clocks = [TrajectoryClock(start=stamp), TrajectoryClock(start=stamp)]
+        settle_end = None
+        period = 1.0 / self.rate_hz
+        history_t = [self._now()]
+        history_tau: list[list[float]] = [[0.0], [0.0]]
+        end_time: float | None = None
+        while True:
+            now = self._now()
+            scal = (self.scalings["left"], self.scalings["right"])
+            taus = [clocks[k].advance(now, scal[k]) for k in range(2)]
+            history_t.append(now)
+            for k in range(2):
+                history_tau[k].append(taus[k])
+            tau = min(taus)
+            q, t_arms = self.measured_per_arm()
+            t_state = None if t_arms is None else min(t_arms)
+            # compare each arm with what was expected when its joint state was measured (its stamp)
+            expected = np.empty(12)
+            for k, t_arm in enumerate(t_arms if t_arms is not None else (now, now)):
+                tau_arm = float(np.interp(t_arm, history_t, history_tau[k]))
+                expected[6 * k:6 * k + 6] = spline.evaluate(min(tau_arm, tr.duration))[0][0, 6 * k:6 * k + 6]
+            if handle.is_cancel_requested:
+                self._stop(spline, taus, limits, scal, now)
+                raise Aborted(f"canceled in phase {phase.name}: controlled stop")
+            verdict = assess(self.monitor, now=now, expected=expected, measured=q, last_state_time=t_state,
+                             speed_scalings=scal)
+            if not verdict.ok:
+                self._stop(spline, taus, limits, scal, now)
+                raise Aborted(f"aborted in phase {phase.name}: {verdict.reason}; controlled stop")
+            self._feedback(handle, phase.name, (done + min(tau, tr.duration)) / total, verdict.tracking_error_rad,
+                           tau)
+            if sent_to < n and tr.time[sent_to - 1] - tau < 1.0:  # next chunk, overlapping the current time
+                first = int(np.searchsorted(tr.time, tau + 2 * self.lead_s))
+                sent_to = min(n, first + self.max_points)
+                self._send(tr, stamp, first, sent_to)
+            if tau >= tr.duration:
+                end_time = end_time or now
+                # settled = every arm measured at rest at the goal after the trajectory's end
+                fresh = t_arms is not None and min(t_arms) >= end_time
+                if fresh and verdict.tracking_error_rad <= self.settle_rad:
+                    return
+                settle_end = settle_end or now + self.settle_timeout
+                if now > settle_end:
+                    raise Aborted(f"phase {phase.name}: the arms did not reach the goal "
+                                  f"({verdict.tracking_error_rad:.4f} rad off)")
+            time.sleep(period)
+
+    def _stop(self, spline, taus: list[float], limits: Limits, scalings: tuple[float, float], now: float) -> None:
+        """Decelerate both arms from their commanded states ``stop_lead_s`` ahead to standstill (one ruckig
+        profile for the 12 joints, all stopping together)."""
+        p = np.empty(12)
+        v = np.empty(12)
+        a = np.empty(12)
+        for k in range(2):
+            s_k = float(np.clip(scalings[k], 0.0, 1.0))
+            t_stop = min(taus[k] + self.stop_lead_s * s_k, spline.times[-1])
+            pk, vk, ak, _ = spline.evaluate(t_stop)
+            cols = slice(6 * k, 6 * k + 6)
+            p[cols], v[cols], a[cols] = pk[0, cols], vk[0, cols], ak[0, cols]
+        # in trajectory time, like every trajectory sent: a scaled controller plays it at its scaling
+        stop = stop_trajectory(p, v, a, limits, output_dt=self.timing.output_dt)
+        # stamped at the decision time: its first point is the commanded state stop_lead_s later
+        self._send(stop, now, 0, stop.positions.shape[0], t_offset=self.stop_lead_s)
+        # a scaled controller plays it slower (its scaling may still be falling): wait until the
+        # joint states show standstill, at least the stop's duration, at most 10 s
+        time.sleep(stop.duration + self.stop_lead_s)
+        deadline = time.monotonic() + 10.0
+        previous, still = None, 0
+        while time.monotonic() < deadline and still < 5:
+            q, _ = self.measured()
+            if q is not None and previous is not None:
+                still = still + 1 if np.max(np.abs(q - previous)) < 2e-5 else 0
+            previous = q
+            time.sleep(0.02)
+
+
+def main(args: list[str] | None = None) -> None:
+    rclpy.init(args=args)
+    node = TrajectoryStreamer()
+    executor = MultiThreadedExecutor(num_threads=4)
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

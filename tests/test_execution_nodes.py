@@ -1,0 +1,302 @@
+"""Execution on real nodes: trajectory_streamer + two fake UR5e drivers + two fake Robotiq grippers,
+each in its own subprocess; the test records /joint_states and the controller topics."""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rclpy")
+
+# collision-free in the default cell (CellCollisionWorld), as are the transfers from/to HOME
+Q_START = [-0.07, -1.48, 1.81, -1.11, -1.79, 0.15, 0.2, -1.78, 1.07, -1.1, -1.77, -0.19]
+HOME = [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0] * 2
+ACC, JERK = 5.0, 50.0
+PARAMS = str(Path(__file__).resolve().parents[1] / "config" / "execution.yaml")
+
+
+def make_plan(plan_dir, *, break_limits: bool = False, start=None) -> str:
+    from twinfit_core.cell.config import default_cell_config
+    from twinfit_core.execution.operation import tool_z_line
+    from twinfit_core.plan import AssemblyPlan
+
+    cell = default_cell_config()
+    path = tool_z_line(np.array(Q_START if start is None else start), cell, 0.05, 1000, ("left", "right"))
+    if break_limits:
+        path[:, 2] = np.linspace(1.5, 3.3, path.shape[0])  # the elbow beyond its +-pi range
+    rel = np.repeat(np.eye(4)[None], path.shape[0], axis=0)
+    plan = AssemblyPlan(plan_id="", assembly="test", algorithm="gpw", objective="minmax", joint_path=path,
+                        relative_path=rel, static_pose=np.eye(4), moving_pose=np.eye(4), left_grasp=np.eye(4),
+                        right_grasp=np.eye(4))
+    plan.save(plan_dir / f"{plan.plan_id}.npz")
+    return plan.plan_id
+
+
+RECORDERS: list[Recorder] = []
+
+
+class Recorder:
+    """Joint states and controller messages seen by the test process."""
+
+    def __init__(self, node) -> None:
+        RECORDERS.append(self)
+        from sensor_msgs.msg import JointState
+        from trajectory_msgs.msg import JointTrajectory
+
+        self.node = node
+        self.states: dict[str, list[tuple[float, list[float]]]] = {"left": [], "right": []}
+        self.controller_msgs = 0
+        self.lock = threading.Lock()
+        node.create_subscription(JointState, "/joint_states", self._on_state, 200)
+        for arm in ("left", "right"):
+            node.create_subscription(JointTrajectory, f"/{arm}/scaled_joint_trajectory_controller/joint_trajectory",
+                                     self._on_traj, 10)
+
+    def _on_state(self, msg) -> None:
+        if not msg.name or not msg.name[0].endswith("shoulder_pan_joint"):
+            return
+        arm = "left" if msg.name[0].startswith("left_") else "right"
+        t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        with self.lock:
+            self.states[arm].append((t, list(msg.position)))
+
+    def _on_traj(self, _msg) -> None:
+        self.controller_msgs += 1
+
+    def arrays(self, arm: str) -> tuple[np.ndarray, np.ndarray]:
+        with self.lock:
+            data = list(self.states[arm])
+        return np.array([d[0] for d in data]), np.array([d[1] for d in data])
+
+
+@pytest.fixture
+def cell_nodes(start_node, ros_node, tmp_path):
+    """Start drivers, grippers and the streamer; returns (start(extra driver params), recorder, plan_dir)."""
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+
+    # the recorder (hundreds of joint states per second) spins on its own node and thread, so the
+    # action client's responses on ros_node are not starved on a loaded machine
+    record_node = Node(f"twinfit_test_recorder_{time.monotonic_ns()}")
+    recorder = Recorder(record_node)
+    executors = [SingleThreadedExecutor(), SingleThreadedExecutor()]
+    executors[0].add_node(ros_node)
+    executors[1].add_node(record_node)
+    stop = threading.Event()
+
+    def spin(executor) -> None:
+        while not stop.is_set():
+            executor.spin_once(timeout_sec=0.05)
+
+    threads = [threading.Thread(target=spin, args=(ex,), daemon=True) for ex in executors]
+    for thread in threads:
+        thread.start()
+
+    def start(left: dict | None = None, right: dict | None = None, streamer: dict | None = None) -> None:
+        for arm, extra, q0 in (("left", left, HOME[:6]), ("right", right, HOME[6:])):
+            args = ["--ros-args", "--params-file", PARAMS, "-p", f"arm:={arm}", "-p", f"initial_positions:={q0}", "-r",
+                    f"__node:=fake_ur_{arm}"]
+            for k, v in (extra or {}).items():
+                args += ["-p", f"{k}:={v}"]
+            start_node("twinfit_ros", "fake_ur_driver", *args)
+            start_node("twinfit_ros", "fake_robotiq", "--ros-args", "--params-file", PARAMS, "-p", f"arm:={arm}", "-r",
+                       f"__node:=fake_robotiq_{arm}")
+        start_node("twinfit_ros", "trajectory_streamer", "--ros-args", "--params-file", PARAMS, "-p", f"home:={HOME}",
+                   "-p", "gripper_wait_s:=0.3", "-p", f"plan_dir:={tmp_path}", "-p", f"acceleration_limit:={ACC}",
+                   "-p", f"jerk_limit:={JERK}", "-p", "stale_s:=1.0",  # generous: 2 shared cores
+                   *[a for k, v in (streamer or {}).items() for a in ("-p", f"{k}:={v}")])
+
+    yield start, recorder, tmp_path
+    stop.set()
+    for thread in threads:
+        thread.join(2)
+    record_node.destroy_node()
+
+
+def send_goal(node, plan_id: str, *, cancel_after: float | None = None, timeout: float = 40.0, inline=None):
+    import rclpy  # noqa: F401
+    from rclpy.action import ActionClient
+    from twinfit_interfaces.action import ExecutePlan
+
+    client = ActionClient(node, ExecutePlan, "/twinfit/execute_plan")
+    assert client.wait_for_server(timeout_sec=20.0), "no /twinfit/execute_plan action server"
+    time.sleep(1.0)  # the server may see this client a little after the client saw it (lost requests)
+    # the arms are up: their joint states reach this process (and so the streamer's subscription)
+    t_up = time.monotonic() + 20
+    while time.monotonic() < t_up and not all(len(RECORDERS[-1].states[a]) >= 5 for a in ("left", "right")):
+        time.sleep(0.05)
+    feedback: list = []
+    goal = ExecutePlan.Goal(plan_id=plan_id, speed_scale=1.0)
+    if inline is not None:  # the plan itself in the goal (twinfit_interfaces/Plan), no id
+        goal = ExecutePlan.Goal(plan_id="", plan=inline, speed_scale=1.0)
+    fut = client.send_goal_async(goal, feedback_callback=lambda f: feedback.append(f.feedback))
+    t_end = time.monotonic() + 30
+    while not fut.done() and time.monotonic() < t_end:
+        time.sleep(0.02)
+    handle = fut.result()
+    assert handle is not None and handle.accepted
+    res_fut = handle.get_result_async()
+    if cancel_after is not None:
+        t_cancel = time.monotonic() + 60
+        while time.monotonic() < t_cancel:
+            if any(f.phase == "assembly" for f in feedback) or any(f.phase == "transfer" and
+                                                                    f.time_from_start_s > cancel_after
+                                                                    for f in feedback):
+                break
+            time.sleep(0.01)
+        handle.cancel_goal_async()
+    t_end = time.monotonic() + timeout
+    while not res_fut.done() and time.monotonic() < t_end:
+        time.sleep(0.05)
+    assert res_fut.done(), "no result from execute_plan"
+    return res_fut.result().result, feedback
+
+
+def motion_start(t: np.ndarray, q: np.ndarray, tol: float = 1e-4) -> float:
+    moved = np.max(np.abs(q - q[0]), axis=1) > tol
+    assert np.any(moved), "the arm never moved"
+    return float(t[int(np.argmax(moved))])
+
+
+def velocity_profile(t: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    v = np.diff(q, axis=0) / np.diff(t)[:, None]
+    return 0.5 * (t[1:] + t[:-1]), v
+
+
+def test_plan_executes_synchronized_and_follows_the_plan(cell_nodes, ros_node):
+    from twinfit_core.cell.config import default_cell_config
+    from twinfit_core.execution.operation import OperationConfig, build_operation
+    from twinfit_core.execution.timing import ur5e_limits
+    from twinfit_core.plan import AssemblyPlan
+
+    start, rec, plan_dir = cell_nodes
+    plan_id = make_plan(plan_dir)
+    # long phases go out in several messages; the right arm's messages arrive 30 ms late, which the
+    # common start stamp lead_s = 0.1 s in the future absorbs
+    start(right={"latency_s": 0.03}, streamer={"max_points_per_message": 30})
+    result, feedback = send_goal(ros_node, plan_id)
+    assert result.success, result.reason
+    assert result.final_error_rad < 0.01
+    phases = [f.phase for f in feedback]
+    for name in ("open", "transfer", "close", "assembly", "release", "retreat", "return"):
+        assert name in phases, (name, sorted(set(phases)))
+    tl, ql = rec.arrays("left")
+    tr, qr = rec.arrays("right")
+    # both arms start together: the transfer is one phase-synchronized 12-joint line, so both
+    # arms reach each fraction of their move at the same instant -- within one control period
+    # (10 ms joint-state publishing, 2 ms integration)
+    home, goal = np.array(HOME), np.array(Q_START)
+    for cols, t, q in ((slice(0, 6), tl, ql), (slice(6, 12), tr, qr)):
+        d = goal[cols] - home[cols]
+        f = (q - home[cols]) @ d / (d @ d)
+        moving = t < motion_start(t, q) + 3.0  # the first transfer only
+        crossings = [float(np.interp(x, np.maximum.accumulate(f[moving]), t[moving])) for x in (0.05, 0.5, 0.95)]
+        if cols.start == 0:
+            left_crossings = crossings
+    assert np.max(np.abs(np.subtract(left_crossings, crossings))) <= 0.012, (left_crossings, crossings)
+    # the recorded states follow the planned operation (nearest planned state, time-free)
+    plan = AssemblyPlan.load(plan_dir / f"{plan_id}.npz")
+    op = build_operation(plan.joint_path, ur5e_limits(acceleration=ACC, jerk=JERK), start=np.array(HOME),
+                         config=OperationConfig(home=tuple(HOME), gripper_wait_s=0.3), cell=default_cell_config())
+    planned = np.concatenate([p.trajectory.sample(np.linspace(0, p.trajectory.duration, 400))[0]
+                              for p in op.phases if p.trajectory.positions.shape[0] > 1])
+    for cols, q in ((slice(0, 6), ql), (slice(6, 12), qr)):
+        d = np.min(np.max(np.abs(q[:, None, :] - planned[None, :, cols]), axis=2), axis=1)
+        assert d.max() < 0.01, d.max()
+    # left and right at the same instants are on the same planned 12-joint state (one time base)
+    t_common = np.linspace(max(tl[0], tr[0]), min(tl[-1], tr[-1]), 400)
+    both = np.hstack([np.array([np.interp(t_common, tl, ql[:, j]) for j in range(6)]).T,
+                      np.array([np.interp(t_common, tr, qr[:, j]) for j in range(6)]).T])
+    d12 = np.min(np.max(np.abs(both[:, None, :] - planned[None]), axis=2), axis=1)
+    assert d12.max() < 0.02, d12.max()
+
+
+def assert_controlled_stop(t: np.ndarray, q: np.ndarray, joints=slice(None)) -> None:
+    tv, v = velocity_profile(t, q[:, joints])
+    assert np.max(np.abs(v[-5:])) < 1e-3, "still moving at the end"
+    ta, a = velocity_profile(tv, v)
+    assert np.max(np.abs(a)) < ACC * 1.3, np.max(np.abs(a))  # finite differences of 100 Hz samples
+    # it was moving and came to rest gradually, not by a jump
+    assert np.max(np.abs(v)) > 0.05
+
+
+def test_stalled_joint_triggers_a_controlled_abort(cell_nodes, ros_node):
+    start, rec, plan_dir = cell_nodes
+    plan_id = make_plan(plan_dir)
+    start(right={"stall_joint": 0, "stall_after_s": 0.25})
+    result, _ = send_goal(ros_node, plan_id)
+    assert not result.success
+    assert "tracking error" in result.reason, result.reason
+    assert "transfer" in result.reason
+    tl, ql = rec.arrays("left")
+    assert_controlled_stop(tl, ql)
+    tr, qr = rec.arrays("right")
+    assert_controlled_stop(tr, qr, slice(1, 6))
+
+
+def test_cancel_stops_within_limits(cell_nodes, ros_node):
+    start, rec, plan_dir = cell_nodes
+    plan_id = make_plan(plan_dir)
+    start()
+    result, _ = send_goal(ros_node, plan_id, cancel_after=0.2)
+    assert not result.success
+    assert "cancel" in result.reason, result.reason
+    for arm in ("left", "right"):
+        t, q = rec.arrays(arm)
+        assert_controlled_stop(t, q)
+
+
+def test_stale_joint_states_abort(cell_nodes, ros_node):
+    start, rec, plan_dir = cell_nodes
+    plan_id = make_plan(plan_dir)
+    start(left={"stop_publishing_after_s": 0.3})
+    result, _ = send_goal(ros_node, plan_id)
+    assert not result.success
+    assert "stale" in result.reason, result.reason
+    t, q = rec.arrays("right")
+    assert_controlled_stop(t, q)
+
+
+def test_plan_breaking_a_limit_is_refused_before_anything_is_sent(cell_nodes, ros_node):
+    start, rec, plan_dir = cell_nodes
+    from twinfit_core.plan import AssemblyPlan
+    from twinfit_ros.plan_msgs import plan_to_msg
+
+    plan_id = make_plan(plan_dir, break_limits=True)
+    inline = plan_to_msg(AssemblyPlan.load(plan_dir / f"{plan_id}.npz"))
+    start()
+    result, _ = send_goal(ros_node, "", inline=inline)
+    assert not result.success
+    assert result.reason.startswith("refused"), result.reason
+    assert "joint position range" in result.reason
+    time.sleep(0.3)
+    assert rec.controller_msgs == 0
+
+
+def test_plan_with_a_colliding_transfer_is_refused(cell_nodes, ros_node):
+    start, rec, plan_dir = cell_nodes
+    # this start of the assembly motion puts the left arm into the table
+    plan_id = make_plan(plan_dir, start=[0.3, -1.2, 1.5, -1.9, -1.57, 0.2, -0.3, -1.3, 1.6, -1.8, -1.57, -0.1])
+    start()
+    result, _ = send_goal(ros_node, plan_id)
+    assert not result.success
+    assert result.reason.startswith("refused") and "collides" in result.reason, result.reason
+    time.sleep(0.3)
+    assert rec.controller_msgs == 0
+
+
+def test_unequal_speed_scaling_aborts_with_a_controlled_stop(cell_nodes, ros_node):
+    start, rec, plan_dir = cell_nodes
+    plan_id = make_plan(plan_dir)
+    # the right controller is slowed down (e.g. by the teach pendant) during the first transfer
+    start(right={"speed_scaling_after": 0.5, "speed_scaling_change_s": 0.3})
+    result, _ = send_goal(ros_node, plan_id)
+    assert not result.success
+    assert "speed scaling differs" in result.reason, result.reason
+    for arm in ("left", "right"):
+        t, q = rec.arrays(arm)
+        assert_controlled_stop(t, q)
