@@ -6,7 +6,6 @@ import sys
 from pathlib import Path
 
 import pytest
-
 from twinfit_core import cli
 from twinfit_core.commands import _output
 
