@@ -49,4 +49,4 @@ RUN printf '%s\n' 'source /opt/ros/jazzy/setup.bash' 'source /opt/robotiq_ws/ins
 COPY docker/entrypoint.sh /entrypoint.sh
 ENV TWINFIT_ROOT=/opt/twinfit
 ENTRYPOINT ["/entrypoint.sh"]
-CMD ["ros2", "launch", "twinfit_bringup", "cell.launch.py"]
+CMD ["ros2", "launch", "twinfit_bringup", "twinfit_cell.launch.py"]

@@ -17,7 +17,7 @@ services:
       - ../bags:/opt/twinfit/bags          # recorded MCAP bags stay on the host
       - ../config:/opt/twinfit/config:ro   # edit cell/planner config without rebuilding
     command: >
-      ros2 launch twinfit_bringup cell.launch.py
+      ros2 launch twinfit_bringup twinfit_cell.launch.py
       left_robot_ip:=${LEFT_ROBOT_IP:?set LEFT_ROBOT_IP}
       right_robot_ip:=${RIGHT_ROBOT_IP:?set RIGHT_ROBOT_IP}
     restart: "no"
