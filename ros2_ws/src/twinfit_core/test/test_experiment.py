@@ -1,0 +1,118 @@
+"""Experiments: records, the report files (JSON/CSV/markdown/plots) and a real tiny run via the CLI."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+
+import numpy as np
+import pytest
+from twinfit_core.experiment import PUBLISHED_SUCCESS_RATE, canonical_name, stats
+from twinfit_core.experiment_report import load_runs, markdown_table, reductions, update_runs
+
+REQUIRED = ("trials", "valid", "success_rate", "seconds", "seconds_per_valid", "makespan_deg", "path_error_m")
+
+
+def _record(assembly: str, algorithm: str, makespans: list[float], errors: list[float], trials: int = 50):
+    return {"assembly": assembly, "algorithm": algorithm, "objective": "minmax", "seed": 0, "workers": 2,
+            "waypoints": 100, "trials": trials, "valid": len(makespans), "success_rate": len(makespans) / trials,
+            "seconds": 10.0, "seconds_per_valid": 10.0 / len(makespans), "trials_per_s": trials / 10.0,
+            "stopped_reason": "target", "makespan_deg": stats(makespans), "path_error_m": stats(errors),
+            "values": {"makespan_deg": makespans, "path_error_m": errors},
+            "published_success_rate": PUBLISHED_SUCCESS_RATE[algorithm].get(assembly)}
+
+
+def test_stats_and_names():
+    s = stats([3.0, 1.0, 2.0, math.nan, None])
+    assert s == {"best": 1.0, "median": 2.0, "mean": 2.0, "n": 3}
+    assert math.isnan(stats([])["best"])
+    assert canonical_name("abc_light") == "abc"
+    assert canonical_name("/x/y/general/16505") == "16505"
+
+
+def test_report_accumulates_runs_and_computes_reductions(tmp_path):
+    update_runs(tmp_path, _record("16505", "single_cpw", [200.0, 100.0], [2e-4, 4e-4]))
+    update_runs(tmp_path, _record("16505", "gpw", [50.0, 150.0], [1e-4, 1e-4]))
+    update_runs(tmp_path, _record("16505", "dual_cpw", [90.0, 90.0, 90.0], [3e-4]))
+    runs = update_runs(tmp_path, _record("16505", "dual_cpw", [120.0, 60.0], [1.5e-4, 1.5e-4]))  # replaces
+    assert [r["algorithm"] for r in runs] == ["single_cpw", "dual_cpw", "gpw"]
+    assert len(load_runs(tmp_path)) == 3
+    red = reductions(runs)["16505"]
+    # single: mean 150, best 100, error mean 3e-4 ; dual: mean 90, best 60, error 1.5e-4 ; gpw: 100, 50, 1e-4
+    assert red["dual_cpw"]["makespan_mean"] == pytest.approx(40.0)
+    assert red["dual_cpw"]["makespan_best"] == pytest.approx(40.0)
+    assert red["dual_cpw"]["path_error_mean"] == pytest.approx(50.0)
+    assert red["gpw"]["makespan_mean"] == pytest.approx(100 / 3)
+    assert red["gpw"]["makespan_best"] == pytest.approx(50.0)
+    summary = json.loads((tmp_path / "results.json").read_text())
+    assert summary["reductions"]["16505"]["gpw"]["makespan_best"] == pytest.approx(50.0)
+    with open(tmp_path / "results.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["algorithm"] for r in rows] == ["single_cpw", "dual_cpw", "gpw"]
+    assert float(rows[1]["makespan_deg_best"]) == 60.0
+    md = (tmp_path / "table.md").read_text()
+    assert "| 16505 | dual CPW-IK | full |" in md and "28.6%" in md  # published dual success on 16505
+    assert "36.7" in md  # the reference code's seconds per valid placement
+    assert "| 16505 | GPW-IK | 33.3% | 50.0% | 66.7% |" in md
+    for png in ("makespan_box.png", "path_error_box.png", "success_rate.png"):
+        assert (tmp_path / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
+
+
+def test_markdown_without_single_arm_has_no_measured_reductions():
+    md = markdown_table([_record("az", "gpw", [10.0], [1e-4])])
+    assert "| az | GPW-IK | full |" in md and "15.6%" in md  # published GPW success on az
+    assert "| az | GPW-IK | " in md.split("## Reductions")[0]
+    assert "| az |" not in md.split("## Reductions")[1]
+
+
+def _tiny_dataset(tmp_path):
+    """Two 4 cm boxes as a dataset folder plus a 12-pose relative path (B2 turned over B1, lowered)."""
+    import trimesh
+    from twinfit_core import se3
+
+    folder = tmp_path / "boxes"
+    folder.mkdir()
+    box = trimesh.creation.box((0.04, 0.04, 0.04))
+    for i in (0, 1):
+        box.export(folder / f"{i}.obj")
+    (folder / "properties.json").write_text(json.dumps(
+        {"q1": [0, 0, 0, 0, 0, 0], "q2_start": [0, 0, 0.05, 0.5, 0, math.pi], "q2_end": [0, 0, 0.12, 0, 0, math.pi]}))
+    goal = se3.make(se3.rot_x(math.pi), [0.0, 0.0, 0.12])
+    assembled = se3.make(se3.rot_x(math.pi) @ se3.rot_z(0.5), [0.0, 0.0, 0.05])
+    path_file = tmp_path / "path.npy"
+    np.save(path_file, se3.interpolate(goal, assembled, np.linspace(0.0, 1.0, 12)))
+    return folder, path_file
+
+
+@pytest.mark.parametrize("algorithm", ["single_cpw", "gpw"])
+def test_cli_experiment_json_on_a_tiny_real_run(tmp_path, capsys, algorithm):
+    from twinfit_core.cli import main
+
+    folder, path_file = _tiny_dataset(tmp_path)
+    out_dir = tmp_path / "report"
+    rc = main(["experiment", "--assembly", str(folder), "--scale", "1", "--path", str(path_file), "--algorithm",
+               algorithm, "--valid", "2", "--time-budget", "40", "--workers", "1", "--seed", "1", "--json",
+               "--quiet", "--out-dir", str(out_dir)])
+    out = json.loads(capsys.readouterr().out)
+    for key in REQUIRED:
+        assert key in out, key
+    for key in ("makespan_deg", "path_error_m"):
+        assert set(out[key]) >= {"best", "median", "mean"}
+    assert out["assembly"] == "boxes" and out["algorithm"] == algorithm and out["waypoints"] == 12
+    assert rc == 0 and out["valid"] == 2 and out["stopped_reason"] == "target"
+    assert out["success_rate"] == pytest.approx(2 / out["trials"])
+    assert out["seconds_per_valid"] == pytest.approx(out["seconds"] / 2)
+    assert 0 < out["makespan_deg"]["best"] <= out["makespan_deg"]["median"] <= max(out["values"]["makespan_deg"])
+    assert out["path_error_m"]["best"] >= 0
+    runs = json.loads((out_dir / "runs.json").read_text())
+    assert [(r["assembly"], r["algorithm"]) for r in runs] == [("boxes", algorithm)]
+    assert (out_dir / "table.md").is_file() and (out_dir / "results.csv").is_file()
+
+
+def test_cli_experiment_bad_input(capsys):
+    from twinfit_core.cli import main
+
+    assert main(["experiment", "--assembly", "no-such-assembly", "--algorithm", "gpw", "--valid", "1"]) == 2
+    assert "unknown assembly" in capsys.readouterr().err

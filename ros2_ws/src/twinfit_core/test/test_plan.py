@@ -1,0 +1,248 @@
+"""AssemblyPlan: validation, deterministic id, atomic save/load round trips, damaged files."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from twinfit_core import se3
+from twinfit_core.errors import InputError
+from twinfit_core.plan import AssemblyPlan, make_plan_id
+
+
+def _plan(n: int = 6, seed: int = 0, **kw) -> AssemblyPlan:
+    rng = np.random.default_rng(seed)
+    rel = np.stack([se3.make(se3.rot_z(0.1 * i), [0.0, 0.0, 0.01 * i]) for i in range(n)])
+    args = dict(plan_id="", assembly="builtin", algorithm="dual_cpw", objective="minmax",
+                joint_path=rng.uniform(-3, 3, (n, 12)), relative_path=rel,
+                static_pose=se3.make(se3.rot_x(0.3), [0.1, 0.2, 0.3]), moving_pose=se3.make(np.eye(3), [0, 0, 0.4]),
+                left_grasp=se3.make(np.eye(3), [0, 0, 0.05]), right_grasp=se3.make(se3.rot_y(0.2), [0, 0.01, 0.05]),
+                metrics={"makespan_deg": 123.4, "makespan_s": 0.7, "path_error_m": 1e-4,
+                         "path_error_bound_m": 2e-4, "trials": 40, "valid": 3, "success_rate": 0.075,
+                         "planning_s": 1.5, "waypoints": n},
+                cell_bounds={"base_distance": 0.9, "parts_diameter": 0.2, "cell_size": 1.4, "cell_size_min": 1.05,
+                             "single_side_deviation": 0.25}, seed=7)
+    args.update(kw)
+    return AssemblyPlan(**args)
+
+
+def _assert_same(a: AssemblyPlan, b: AssemblyPlan) -> None:
+    assert a.plan_id == b.plan_id
+    for name in ("assembly", "algorithm", "objective", "seed", "metrics", "cell_bounds"):
+        assert getattr(a, name) == getattr(b, name), name
+    for name in ("joint_path", "relative_path", "static_pose", "moving_pose", "left_grasp", "right_grasp"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+
+
+def test_plan_id_is_deterministic_and_tracks_the_motion():
+    a, b = _plan(), _plan()
+    assert a.plan_id == b.plan_id and len(a.plan_id) == 16
+    jp = a.joint_path.copy()
+    jp[3, 5] += 1e-9
+    assert _plan(joint_path=jp).plan_id != a.plan_id
+    assert _plan(seed=0, algorithm="gpw").plan_id != a.plan_id
+    assert make_plan_id("builtin", "dual_cpw", "minmax", 7, a.joint_path, a.relative_path, a.static_pose) == a.plan_id
+    assert _plan(plan_id="given").plan_id == "given"
+    assert a.waypoints == 6 and a.left_path.shape == a.right_path.shape == (6, 6)
+
+
+@pytest.mark.parametrize("suffix", [".npz", ".json"])
+def test_save_load_round_trip(tmp_path, suffix):
+    plan = _plan()
+    out = plan.save(tmp_path / "sub" / f"plan{suffix}")
+    assert out.is_file()
+    assert [p.name for p in out.parent.iterdir()] == [out.name]  # no temp files left behind
+    _assert_same(plan, AssemblyPlan.load(out))
+    d = plan.to_dict()
+    json.dumps(d)
+    _assert_same(plan, AssemblyPlan.from_dict(json.loads(json.dumps(d))))
+
+
+def test_nan_metric_survives_json_as_none(tmp_path):
+    plan = _plan(metrics={"path_error_m": math.nan})
+    back = AssemblyPlan.load(plan.save(tmp_path / "p.json"))
+    assert back.metrics["path_error_m"] is None
+
+
+@pytest.mark.parametrize("suffix", [".npz", ".json"])
+def test_truncated_file_is_a_clear_input_error(tmp_path, suffix):
+    f = _plan().save(tmp_path / f"plan{suffix}")
+    data = f.read_bytes()
+    f.write_bytes(data[: len(data) // 2])
+    with pytest.raises(InputError, match="plan"):
+        AssemblyPlan.load(f)
+    f.write_bytes(b"")
+    with pytest.raises(InputError):
+        AssemblyPlan.load(f)
+
+
+def test_foreign_and_missing_files(tmp_path):
+    with pytest.raises(InputError, match="does not exist"):
+        AssemblyPlan.load(tmp_path / "nope.npz")
+    other = tmp_path / "other.npz"
+    np.savez(other, x=np.zeros(3))
+    with pytest.raises(InputError, match="not a twinfit plan"):
+        AssemblyPlan.load(other)
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"format": "twinfit-plan/1", "plan_id": "x"}))
+    with pytest.raises(InputError, match="missing field"):
+        AssemblyPlan.load(bad)
+
+
+def test_shape_validation():
+    with pytest.raises(InputError, match="joint_path"):
+        _plan(joint_path=np.zeros((6, 6)))
+    with pytest.raises(InputError, match="relative_path"):
+        _plan(relative_path=np.tile(np.eye(4), (5, 1, 1)))
+    with pytest.raises(InputError, match="static_pose"):
+        _plan(static_pose=np.eye(3))
+    jp = np.zeros((6, 12))
+    jp[2, 2] = np.nan
+    with pytest.raises(InputError, match="NaN"):
+        _plan(joint_path=jp)
+
+
+# --------------------------------------------------------------------------- a real plan from the pipeline
+
+
+def _box_assembly():
+    import trimesh
+    from twinfit_core.freeflying.assembly import Assembly
+    from twinfit_core.freeflying.meshes import part_from_arrays
+
+    box = trimesh.creation.box((0.04, 0.04, 0.04))
+    static = part_from_arrays(box.vertices, box.faces, name="box0")
+    moving = part_from_arrays(box.vertices, box.faces, name="box1")
+    assembled = se3.make(se3.rot_x(np.pi) @ se3.rot_z(0.5), [0.0, 0.0, 0.05])
+    return Assembly(name="boxes", static=static, moving=moving, static_pose=np.eye(4), assembled_pose=assembled,
+                    goal_pose=se3.make(se3.rot_x(np.pi), [0.0, 0.0, 0.12]))
+
+
+def _box_path(assembly, n: int = 12) -> np.ndarray:
+    q_goal = se3.inverse(assembly.static_pose) @ assembly.goal_pose
+    q_asm = se3.inverse(assembly.static_pose) @ assembly.assembled_pose
+    return se3.interpolate(q_goal, q_asm, np.linspace(0.0, 1.0, n))
+
+
+@pytest.mark.parametrize("algorithm", ["dual_cpw", "gpw"])
+def test_plan_assembly_gives_a_coherent_plan(tmp_path, algorithm):
+    from twinfit_core.cell.config import default_cell_config
+    from twinfit_core.kinematics import fk
+    from twinfit_core.pipeline import default_grasps, plan_assembly
+
+    asm = _box_assembly()
+    path = _box_path(asm)
+    plan, search = plan_assembly(asm, algorithm, valid_target=2, time_budget_s=30.0, seed=2, workers=1,
+                                 relative_path=path)
+    assert plan is not None and search.valid == 2
+    assert plan.algorithm == algorithm and plan.assembly == "boxes" and plan.seed == 2
+    assert plan.objective == ("makespan" if algorithm == "gpw" else "minmax")
+    np.testing.assert_array_equal(plan.relative_path, path)
+    auto = default_grasps(asm.static.vertices, asm.moving.vertices, path)
+    np.testing.assert_allclose(plan.left_grasp, auto[0])
+    np.testing.assert_allclose(plan.right_grasp, auto[1])
+    cell = default_cell_config()
+    tool = cell.tool.tool0_tcp
+    p1 = cell.left.base_pose @ fk(plan.joint_path[:, :6], tool=tool) @ plan.left_grasp
+    p2 = cell.right.base_pose @ fk(plan.joint_path[:, 6:], tool=tool) @ plan.right_grasp
+    np.testing.assert_allclose(p1[0], plan.static_pose, atol=1e-6)
+    np.testing.assert_allclose(p2[0], plan.moving_pose, atol=1e-6)
+    np.testing.assert_allclose(se3.inverse(p1) @ p2, path, atol=1e-6)
+    m = plan.metrics
+    assert m["trials"] == search.trials and m["valid"] == 2 and m["waypoints"] == 12
+    assert m["success_rate"] == pytest.approx(2 / search.trials)
+    assert m["makespan_deg"] > 0 and m["makespan_s"] > 0 and m["planning_s"] > 0
+    # the best of the two by the objective
+    key = "makespan_deg" if plan.objective == "makespan" else "path_error_m"
+    assert m[key] == min(v.result.metrics[key] for v in search.placements)
+    cb = plan.cell_bounds
+    assert cb["base_distance"] == pytest.approx(0.9)
+    assert cb["parts_diameter"] == pytest.approx(2 * 0.04 * math.sqrt(3))
+    assert cb["cell_size"] == pytest.approx(0.45 + cb["parts_diameter"] / 2 + 0.85)
+    back = AssemblyPlan.load(plan.save(tmp_path / "plan.npz"))
+    _assert_same(plan, back)
+    again, _ = plan_assembly(asm, algorithm, valid_target=2, time_budget_s=30.0, seed=2, workers=1,
+                             relative_path=path)
+    assert again is not None and again.plan_id == plan.plan_id
+
+
+def test_plan_assembly_bad_input():
+    from twinfit_core.pipeline import plan_assembly
+
+    asm = _box_assembly()
+    with pytest.raises(InputError, match="algorithm"):
+        plan_assembly(asm, "rrt", relative_path=_box_path(asm))
+    with pytest.raises(InputError, match="objective"):
+        plan_assembly(asm, "gpw", objective="fast", relative_path=_box_path(asm))
+
+
+def _box_dataset(tmp_path):
+    """A dataset-style folder (0.obj, 1.obj, properties.json) of the two boxes, in metres."""
+    import trimesh
+
+    folder = tmp_path / "boxes"
+    folder.mkdir()
+    box = trimesh.creation.box((0.04, 0.04, 0.04))
+    for i in (0, 1):
+        box.export(folder / f"{i}.obj")
+    (folder / "properties.json").write_text(json.dumps(
+        {"q1": [0, 0, 0, 0, 0, 0], "q2_start": [0, 0, 0.05, 0.5, 0, math.pi], "q2_end": [0, 0, 0.12, 0, 0, math.pi]}))
+    return folder
+
+
+def test_cli_plan_writes_a_loadable_plan(tmp_path, capsys):
+    from twinfit_core.cli import main
+
+    folder = _box_dataset(tmp_path)
+    path_file = tmp_path / "path.npy"
+    np.save(path_file, _box_path(_box_assembly()))
+    out = tmp_path / "plan.npz"
+    rc = main(["plan", "--assembly", str(folder), "--scale", "1", "--path", str(path_file), "--algorithm",
+               "dual_cpw", "--valid", "1", "--time-budget", "30", "--workers", "1", "--out", str(out), "--json",
+               "--quiet"])
+    summary = json.loads(capsys.readouterr().out)
+    assert rc == 0 and summary["success"] and summary["valid"] == 1
+    plan = AssemblyPlan.load(out)
+    assert plan.plan_id == summary["plan_id"] and plan.assembly == "boxes" and plan.waypoints == 12
+    assert summary["metrics"]["makespan_deg"] == pytest.approx(plan.metrics["makespan_deg"])
+    rc = main(["plan", "--assembly", str(folder), "--scale", "1", "--path", str(path_file), "--valid", "1",
+               "--time-budget", "30", "--workers", "1", "--quiet"])
+    text = capsys.readouterr().out
+    assert rc == 0 and "makespan" in text and "valid of" in text
+    bad = tmp_path / "bad.npy"
+    np.save(bad, np.zeros((3, 3)))
+    assert main(["plan", "--assembly", str(folder), "--path", str(bad), "--quiet"]) == 2
+    assert "(N+1, 4, 4)" in capsys.readouterr().err
+
+
+def test_default_grasps_hold_each_part_at_its_far_end():
+    from twinfit_core.pipeline import GRASP_DEPTH_M, end_grasp, exit_direction
+
+    rng = np.random.default_rng(4)
+    V = rng.uniform(-0.03, 0.05, (200, 3))
+    for _ in range(5):
+        a = rng.normal(size=3)
+        a /= np.linalg.norm(a)
+        g = end_grasp(V, a)
+        assert se3.is_rigid(g)
+        pts = se3.transform_points(g, V)  # part points in the TCP frame
+        assert pts[:, 2].min() == pytest.approx(-GRASP_DEPTH_M)  # depth_m of the part between the fingers
+        np.testing.assert_allclose(se3.transform_points(g, V.mean(axis=0)[None])[0, :2], 0.0, atol=1e-12)
+        np.testing.assert_allclose(se3.inverse(g)[:3, 2], a, atol=1e-12)  # TCP z = approach (part frame)
+    asm = _box_assembly()
+    path = _box_path(asm)
+    np.testing.assert_allclose(exit_direction(asm.moving.vertices, path), [0.0, 0.0, 1.0], atol=1e-12)
+    from twinfit_core.pipeline import default_grasps, grasps_clearance
+
+    left, right = default_grasps(asm.static.vertices, asm.moving.vertices, path)
+    chosen = grasps_clearance(asm.static.vertices, asm.moving.vertices, path, left, right)
+    # B1 from below, B2 from above (the natural pair) keeps the grippers clear; the choice is no worse
+    natural = (end_grasp(asm.static.vertices, [0, 0, 1.0]),
+               end_grasp(asm.moving.vertices, -(path[-1, :3, :3].T @ [0, 0, 1.0])))
+    assert grasps_clearance(asm.static.vertices, asm.moving.vertices, path, *natural) > 0.01
+    assert chosen >= grasps_clearance(asm.static.vertices, asm.moving.vertices, path, *natural) - 1e-3
+    # a grasp that puts B2's gripper between the parts is caught by the clearance model
+    between = end_grasp(asm.moving.vertices, path[-1, :3, :3].T @ [0, 0, 1.0])
+    assert grasps_clearance(asm.static.vertices, asm.moving.vertices, path, natural[0], between) < 0

@@ -1,0 +1,77 @@
+"""``twinfit plan``: a whole dual-arm plan (free-flying path + path-wise IK + placement search)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+from twinfit_core.commands._output import dumps
+from twinfit_core.errors import InputError
+from twinfit_core.pathwise.placement import ALGORITHM_NAMES, OBJECTIVES
+from twinfit_core.progress import StderrProgress
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--assembly", default="builtin", help="builtin, a dataset name or folder (default builtin)")
+    parser.add_argument("--path", default=None, help="relative path file (default: plan the free-flying path)")
+    parser.add_argument("--scale", type=float, default=None, help="mesh units -> m of a dataset folder")
+    parser.add_argument("--algorithm", choices=ALGORITHM_NAMES, default="dual_cpw")
+    parser.add_argument("--objective", choices=OBJECTIVES, default=None,
+                        help="default: minmax for CPW-IK, makespan for GPW-IK")
+    parser.add_argument("--valid", type=int, default=1, help="valid placements to collect (best one is kept)")
+    parser.add_argument("--time-budget", type=float, default=60.0, help="placement-search budget in s")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--free-flying-budget", type=float, default=120.0,
+                        help="budget (s) of the free-flying planner when --path is not given (default 120)")
+    parser.add_argument("--no-collisions", action="store_true",
+                        help="kinematics only (IK, limits, joint jumps): no collision checks at all")
+    parser.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    parser.add_argument("--out", default=None, help="write the plan here (.npz or .json)")
+    parser.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
+    parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
+
+
+def run(args: argparse.Namespace) -> int:
+    from twinfit_core.experiment import read_relative_path, resolve_assembly
+    from twinfit_core.pipeline import plan_assembly
+
+    if args.valid < 1:
+        raise InputError("--valid must be >= 1")
+    if args.workers is not None and args.workers < 1:
+        raise InputError("--workers must be >= 1")
+    assembly = resolve_assembly(args.assembly, args.scale)
+    path = read_relative_path(args.path) if args.path else None
+    progress = None if args.quiet else StderrProgress(f"plan {args.algorithm}")
+    from twinfit_core.pathwise.problem import PathwiseConfig
+
+    plan, search = plan_assembly(assembly, args.algorithm, objective=args.objective, valid_target=args.valid,
+                                 time_budget_s=args.time_budget, seed=args.seed, workers=args.workers,
+                                 relative_path=path, progress=progress, freeflying_budget_s=args.free_flying_budget,
+                                 pathwise=PathwiseConfig(check_collisions=not args.no_collisions))
+    summary = {"success": plan is not None, **search.summary(), "failures": search.failures}
+    if plan is not None:
+        summary.update(plan_id=plan.plan_id, assembly=plan.assembly, algorithm=plan.algorithm,
+                       objective=plan.objective, metrics=plan.metrics, cell_bounds=plan.cell_bounds)
+        if args.out:
+            summary["file"] = str(plan.save(args.out))
+    if args.json:
+        print(dumps(summary))
+    elif plan is None:
+        print(f"no valid placement: {search.trials} trials in {search.seconds:.1f} s "
+              f"(stopped: {search.stopped_reason}; failures: {search.failures})")
+    else:
+        m = plan.metrics
+        print(f"plan {plan.plan_id}: {plan.assembly} with {plan.algorithm} ({plan.objective})")
+        print(f"  placements: {search.valid} valid of {search.trials} trials "
+              f"({100 * search.success_rate:.1f}%) in {search.seconds:.1f} s, stopped: {search.stopped_reason}")
+        print(f"  makespan: {m['makespan_deg']:.1f} deg = {m['makespan_s']:.2f} s; path error "
+              f"{1e3 * m['path_error_m']:.3f} mm (bound {1e3 * m['path_error_bound_m']:.3f} mm); "
+              f"{plan.waypoints} waypoints")
+        cb = plan.cell_bounds
+        if math.isfinite(cb.get("cell_size", math.nan)):
+            print(f"  cell: B={cb['base_distance']:.3f} m, D={cb['parts_diameter']:.3f} m, "
+                  f"C={cb['cell_size']:.3f} m, C_min={cb['cell_size_min']:.3f} m, "
+                  f"SSD={cb['single_side_deviation']:.3f} m")
+        if args.out:
+            print(f"  written: {summary['file']}")
+    return 0 if plan is not None else 1

@@ -1,0 +1,187 @@
+"""The published placement-search experiments: one assembly x one algorithm per run.
+
+:func:`run_experiment` resolves an assembly (``builtin``, a dataset name such as ``16505`` or a
+dataset folder), gets its relative path (``path_file``, else the free-flying planner through the
+pipeline's cache), runs the placement search until ``valid`` valid placements or the time budget,
+and returns one JSON-ready *record*: ``trials``, ``valid``, ``success_rate``, ``seconds``,
+``seconds_per_valid``, ``trials_per_s`` and for ``makespan_deg``, ``makespan_s``, ``path_error_m``
+and ``path_error_bound_m`` an object ``{best, median, mean, n}`` over the valid placements, plus
+the raw per-placement values (for the box plots) and the published numbers to compare with.
+:mod:`twinfit_core.experiment_report` turns records into JSON/CSV, a markdown table and plots.
+
+Dataset scales (mesh units -> metres) default to the reference work's: 16505 0.09, 06397 0.25,
+abc 0.1, az 0.07 (others 0.1).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from twinfit_core.errors import InputError
+from twinfit_core.progress import ProgressCallback
+
+DATASET_DIRS = {"az": "puzzle/az", "abc": "puzzle/abc_light", "abc_light": "puzzle/abc_light",
+                "alpha": "puzzle/alpha", "16505": "general/16505", "06397": "general/06397",
+                "09301": "general/09301"}
+DATASET_SCALES = {"16505": 0.09, "06397": 0.25, "abc": 0.1, "abc_light": 0.1, "az": 0.07}
+DEFAULT_SCALE = 0.1
+PUBLISHED_ASSEMBLIES = ("az", "abc", "16505", "06397")
+
+PUBLISHED_SUCCESS_RATE = {
+    "single_cpw": {"az": 0.021, "abc": 0.124, "16505": 0.194, "06397": 0.033},
+    "dual_cpw": {"az": 0.225, "abc": 0.253, "16505": 0.286, "06397": 0.235},
+    "gpw": {"az": 0.156, "abc": 0.128, "16505": 0.245, "06397": 0.150},
+}
+"""Success rates of the published two-arm results (valid placements / trials)."""
+PUBLISHED_REDUCTION_PCT = {
+    "makespan_mean": {"dual_cpw": 15.9, "gpw": 50.2},
+    "makespan_best": {"dual_cpw": 14.4, "gpw": 39.5},
+    "path_error_mean": {"dual_cpw": 30.2},
+}
+"""Published reductions (%) against single-arm CPW-IK, averaged over the four assemblies."""
+REFERENCE_CODE = {
+    ("16505", "dual_cpw"): {"success_rate": 0.122, "seconds_per_valid": 36.7, "makespan_best_deg": 92.8,
+                            "makespan_median_deg": 129.3, "waypoints": 1501},
+}
+"""The published reference code run on this machine (it found nothing with the other algorithms)."""
+
+METRICS = ("makespan_deg", "makespan_s", "path_error_m", "path_error_bound_m")
+
+
+def canonical_name(name_or_dir: str) -> str:
+    """``abc_light`` -> ``abc`` (the published name); a folder -> its last component."""
+    name = Path(name_or_dir).name if ("/" in name_or_dir or Path(name_or_dir).is_dir()) else name_or_dir
+    return "abc" if name == "abc_light" else name
+
+
+def resolve_assembly(name_or_dir: str, scale: float | None = None) -> Any:
+    """``builtin``, a dataset name (az, abc, 16505, 06397, alpha, 09301) or a dataset folder."""
+    if name_or_dir == "builtin":
+        from dataclasses import replace
+
+        from twinfit_core.freeflying import builtin_assembly
+
+        if scale is not None:
+            raise InputError("--scale applies to dataset folders only; the built-in assembly is in metres")
+        return replace(builtin_assembly(), name="builtin")
+    folder = Path(name_or_dir).expanduser()
+    if not folder.is_dir():
+        rel = DATASET_DIRS.get(name_or_dir)
+        if rel is None:
+            raise InputError(f"unknown assembly {name_or_dir!r}: give 'builtin', one of "
+                             f"{', '.join(DATASET_DIRS)} or a dataset folder (0.obj, 1.obj, properties.json)")
+        from twinfit_core.registry import default_datasets_root
+
+        root = default_datasets_root()
+        if root is None or not (root / rel).is_dir():
+            raise InputError(f"dataset folder for {name_or_dir!r} not found (set TWINFIT_DATASETS to the "
+                             f"tight-assemblies folder)")
+        folder = root / rel
+    if not (folder / "properties.json").is_file():
+        raise InputError(f"{folder} is not a dataset assembly folder (no properties.json)")
+    key = folder.name
+    s = float(scale) if scale is not None else DATASET_SCALES.get(key, DEFAULT_SCALE)
+    if not (math.isfinite(s) and s > 0):
+        raise InputError(f"--scale must be > 0, got {scale}")
+    from twinfit_core.freeflying.assembly import load_dataset_assembly
+
+    loaded = load_dataset_assembly(folder, s)
+    if getattr(loaded, "name", None) != canonical_name(key):
+        try:
+            loaded.name = canonical_name(key)
+        except (AttributeError, TypeError):  # frozen dataclass
+            from dataclasses import replace
+
+            loaded = replace(loaded, name=canonical_name(key))
+    return loaded
+
+
+def read_relative_path(path_file: str | Path) -> np.ndarray:
+    """A relative path file: ``.npy`` holding an ``(N+1, 4, 4)`` array, else any ``path_io`` format."""
+    p = Path(path_file)
+    if not p.is_file():
+        raise InputError(f"path file {p} does not exist")
+    if p.suffix.lower() == ".npy":
+        try:
+            path = np.load(p, allow_pickle=False)
+        except (OSError, ValueError, EOFError) as exc:
+            raise InputError(f"{p} is not a readable .npy array ({exc})") from None
+    else:
+        from twinfit_core.freeflying import path_io
+
+        data = path_io.read_path(p)
+        path = data[0] if isinstance(data, tuple) else getattr(data, "path", data)
+    path = np.asarray(path, dtype=float)
+    if path.ndim != 3 or path.shape[1:] != (4, 4) or len(path) < 2:
+        raise InputError(f"{p}: a relative path is an (N+1, 4, 4) array of poses with N >= 1, got {path.shape}")
+    return path
+
+
+def stats(values: Sequence[float]) -> dict[str, float]:
+    v = np.asarray([x for x in values if x is not None and math.isfinite(float(x))], dtype=float)
+    if v.size == 0:
+        return {"best": math.nan, "median": math.nan, "mean": math.nan, "n": 0}
+    return {"best": float(v.min()), "median": float(np.median(v)), "mean": float(v.mean()), "n": int(v.size)}
+
+
+def run_experiment(assembly: str | Any, algorithm: str, *, valid: int = 100, time_budget_s: float = 600.0,
+                   seed: int = 0, workers: int | None = None, path_file: str | Path | None = None,
+                   scale: float | None = None, objective: str | None = None,
+                   relative_path: np.ndarray | None = None, max_trials: int | None = None,
+                   progress: ProgressCallback | None = None,
+                   should_stop: Callable[[], bool] | None = None, pathwise: Any = None,
+                   freeflying_budget_s: float = 120.0) -> dict[str, Any]:
+    """One experiment record (see the module doc). ``assembly``: a name/folder or an Assembly."""
+    from twinfit_core import pipeline
+
+    asm = resolve_assembly(assembly, scale) if isinstance(assembly, str) else assembly
+    name = canonical_name(str(getattr(asm, "name", assembly)))
+    t0 = time.monotonic()
+    source = "given"
+    if relative_path is None:
+        if path_file is not None:
+            relative_path, source = read_relative_path(path_file), "file"
+        else:
+            relative_path = pipeline.free_flying_path(asm, seed=seed, time_budget_s=freeflying_budget_s)
+            source = "free_flying"
+    path_s = time.monotonic() - t0
+    plan, search = pipeline.plan_assembly(asm, algorithm, objective=objective, valid_target=valid,
+                                          time_budget_s=time_budget_s, seed=seed, workers=workers,
+                                          relative_path=relative_path, progress=progress,
+                                          should_stop=should_stop, max_trials=max_trials, pathwise=pathwise)
+    record = make_record(name, algorithm, search, waypoints=int(len(relative_path)), seed=seed,
+                         objective=objective or pipeline.default_objective(algorithm), path_source=source,
+                         path_s=path_s, plan_id=plan.plan_id if plan else "")
+    record["collisions"] = bool(getattr(pathwise, "check_collisions", True)) if pathwise is not None else True
+    return record
+
+
+def make_record(assembly: str, algorithm: str, search: Any, *, waypoints: int, seed: int, objective: str,
+                path_source: str = "", path_s: float = 0.0, plan_id: str = "") -> dict[str, Any]:
+    values = {m: [float(v.result.metrics.get(m, math.nan)) for v in search.placements] for m in METRICS}
+    record: dict[str, Any] = {
+        "assembly": assembly, "algorithm": algorithm, "objective": objective, "seed": seed,
+        "workers": search.workers, "waypoints": waypoints, "trials": search.trials, "valid": search.valid,
+        "success_rate": search.success_rate, "seconds": search.seconds,
+        "seconds_per_valid": search.seconds_per_valid if search.valid else None,
+        "trials_per_s": search.trials_per_s, "trial_seconds": search.trial_seconds,
+        "stopped_reason": search.stopped_reason, "failures": dict(search.failures),
+        "path_source": path_source, "path_s": path_s, "best_plan_id": plan_id,
+        "best_trial": search.placements[0].trial if search.placements else None,
+    }
+    for m in METRICS:
+        record[m] = stats(values[m])
+    record["values"] = {m: values[m] for m in ("makespan_deg", "path_error_m")}
+    record["published_success_rate"] = PUBLISHED_SUCCESS_RATE.get(algorithm, {}).get(assembly)
+    ref = REFERENCE_CODE.get((assembly, algorithm))
+    if ref is not None:
+        record["reference_code"] = dict(ref)
+        if search.valid:
+            record["speedup_vs_reference_code"] = ref["seconds_per_valid"] / search.seconds_per_valid
+    return record

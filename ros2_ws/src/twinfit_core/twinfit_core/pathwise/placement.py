@@ -1,0 +1,512 @@
+"""Placement search: where in the cell can the assembly happen?
+
+A *trial* samples the world pose of one part at step 0 inside a :class:`PlacementRegion` and runs
+one path-wise IK algorithm (:func:`twinfit_core.pathwise.solve`) there; the trial is *valid* when
+the algorithm returns a complete joint path. What is sampled:
+
+- dual-arm algorithms (``dual_cpw``, ``gpw``): the pose of the static part B1 (R1 holds it);
+- ``single_cpw``: the pose of the moving part B2 at its start, p2_0, converted to the placement
+  ``static_pose = p2_0 @ inv(q_0)`` (B1 then stays there for the whole path).
+
+The region bounds the sampled part's *centroid* (mean of its mesh vertices in its frame, the frame
+origin without a mesh); its rotation is ``R = R_tilt @ Rz(spin)``: the part's z axis uniform on the
+spherical cap of half-angle ``max_tilt_rad`` around world +z, then a spin about that axis uniform in
+``yaw_range_rad``. ``max_tilt_rad = pi`` with a full spin range is the uniform distribution on SO(3).
+
+Determinism: trial ``i`` draws its sample from ``np.random.default_rng([seed, i])`` and the
+algorithms are deterministic, so a trial's outcome depends only on ``(seed, i)``. Trials run in
+index-ordered chunks (in-process for ``workers=1``, else in a process pool whose workers each
+build their collision world once); the search stops at the first index ``i`` for which trials
+``0..i`` hold ``valid_target`` valid ones and reports exactly those, so ``trials``, ``valid`` and the
+list of valid placements are the same for any number of workers; ``max_trials`` stops after exactly
+trials ``0..max_trials-1`` (also deterministic). A time budget or a cancel (``should_stop``) ends the
+search early with every trial completed so far (then the set depends on timing). Valid placements are returned best first by the objective: ``makespan`` ->
+``makespan_deg``, ``minmax`` -> ``path_error_m`` (ties: the other metric, then the trial index).
+
+A trial that has started is not interrupted: the budget and a cancel take effect between trials, so
+either may be exceeded by at most one trial's duration (workers finish their current trial in the
+background and exit).
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing
+import os
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from twinfit_core import se3
+from twinfit_core.errors import InputError, TwinfitError
+from twinfit_core.pathwise.problem import PathwiseConfig, PathwiseProblem, PathwiseResult, Placement
+from twinfit_core.progress import ProgressCallback
+
+ALGORITHM_NAMES = ("single_cpw", "dual_cpw", "gpw")
+OBJECTIVES = ("minmax", "makespan")
+STOP_REASONS = ("target", "budget", "cancelled", "max_trials")
+
+TrialFunction = Callable[[str, PathwiseProblem, Placement, PathwiseConfig, Any], PathwiseResult]
+"""``trial(algorithm, problem, placement, config, world) -> PathwiseResult`` (default: ``solve``)."""
+WorldFactory = Callable[[PathwiseProblem], Any]
+"""Builds the per-process collision world of a problem (default: ``make_world``)."""
+
+PROGRESS_PERIOD_S = 0.2
+"""Progress is reported at most every this many seconds (and at the end): ~5 Hz while working."""
+CHUNK_TARGET_S = 0.25
+"""A chunk of trials sent to a worker aims at this duration (1 trial at first, then measured)."""
+MAX_CHUNK = 64
+
+
+@dataclass(frozen=True)
+class PlacementRegion:
+    """Where the sampled part's centroid may be (a world-axis box) and how it may be turned."""
+
+    center: tuple[float, float, float]
+    half_extent: tuple[float, float, float]
+    max_tilt_rad: float = math.pi
+    yaw_range_rad: tuple[float, float] = (-math.pi, math.pi)
+
+    def __post_init__(self) -> None:
+        c = np.asarray(self.center, dtype=float)
+        h = np.asarray(self.half_extent, dtype=float)
+        if c.shape != (3,) or h.shape != (3,) or not (np.all(np.isfinite(c)) and np.all(np.isfinite(h))):
+            raise InputError("placement region: center and half_extent must be 3 finite numbers each")
+        if np.any(h < 0):
+            raise InputError("placement region: half_extent must be >= 0")
+        if not 0.0 <= float(self.max_tilt_rad) <= math.pi:
+            raise InputError("placement region: max_tilt_rad must be in [0, pi]")
+        lo, hi = (float(v) for v in self.yaw_range_rad)
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
+            raise InputError("placement region: yaw_range_rad must be (low, high) with low <= high")
+        object.__setattr__(self, "center", tuple(float(v) for v in c))
+        object.__setattr__(self, "half_extent", tuple(float(v) for v in h))
+        object.__setattr__(self, "yaw_range_rad", (lo, hi))
+
+    def sample_pose(self, rng: np.random.Generator, centroid_local: np.ndarray | None = None) -> np.ndarray:
+        """A (4, 4) world pose whose ``centroid_local`` point (part frame) lies in the box."""
+        c = np.asarray(self.center)
+        h = np.asarray(self.half_extent)
+        position = c + rng.uniform(-1.0, 1.0, 3) * h
+        cos_tilt = 1.0 - rng.uniform() * (1.0 - math.cos(self.max_tilt_rad))
+        tilt = math.acos(min(1.0, max(-1.0, cos_tilt)))
+        azimuth = rng.uniform(-math.pi, math.pi)
+        spin = rng.uniform(*self.yaw_range_rad)
+        axis = np.array([-math.sin(azimuth), math.cos(azimuth), 0.0])  # tilts z toward azimuth
+        R = se3.exp_so3(axis * tilt) @ se3.rot_z(spin)
+        local = np.zeros(3) if centroid_local is None else np.asarray(centroid_local, dtype=float)
+        return se3.make(R, position - R @ local)
+
+
+@dataclass(frozen=True)
+class SearchConfig:
+    """What to search: the algorithm and its settings, when to stop, how many processes."""
+
+    algorithm: str
+    pathwise: PathwiseConfig
+    valid_target: int = 1
+    time_budget_s: float = 60.0
+    seed: int = 0
+    workers: int = 1
+    max_trials: int | None = None
+    region: PlacementRegion | None = None
+    objective: str | None = None
+    """Ranking of valid placements; None = ``pathwise.objective`` (or ``minmax``)."""
+
+    def __post_init__(self) -> None:
+        if self.algorithm not in ALGORITHM_NAMES:
+            raise InputError(f"unknown algorithm {self.algorithm!r}; expected one of {', '.join(ALGORITHM_NAMES)}")
+        if int(self.valid_target) < 1:
+            raise InputError("valid_target (number of valid placements) must be >= 1")
+        if not (math.isfinite(self.time_budget_s) and self.time_budget_s > 0):
+            raise InputError("time budget must be a positive number of seconds")
+        if int(self.workers) < 1:
+            raise InputError("workers must be >= 1")
+        if self.max_trials is not None and int(self.max_trials) < 1:
+            raise InputError("max_trials must be >= 1 (or None)")
+        if int(self.seed) < 0:
+            raise InputError("seed must be >= 0")
+        if self.ranking not in OBJECTIVES:
+            raise InputError(f"unknown objective {self.ranking!r}; expected one of {', '.join(OBJECTIVES)}")
+
+    @property
+    def ranking(self) -> str:
+        if self.objective:
+            return self.objective
+        return str(getattr(self.pathwise, "objective", None) or "minmax")
+
+
+@dataclass
+class ValidPlacement:
+    """One valid trial: its index, where it was, and the algorithm's result."""
+
+    trial: int
+    placement: Placement
+    result: PathwiseResult
+    seconds: float = 0.0
+
+    @property
+    def metrics(self) -> dict[str, float]:
+        return dict(self.result.metrics)
+
+
+@dataclass
+class SearchResult:
+    trials: int
+    valid: int
+    success_rate: float
+    seconds: float
+    placements: list[ValidPlacement] = field(default_factory=list)
+    stopped_reason: str = "target"
+    trial_seconds: float = 0.0
+    """Sum of the trials' own durations (CPU-ish work; ``seconds`` is wall time incl. pool start)."""
+    failures: dict[str, int] = field(default_factory=dict)
+    """How many trials failed, per kind of reason (:func:`failure_kind`)."""
+    workers: int = 1
+
+    @property
+    def best(self) -> ValidPlacement | None:
+        return self.placements[0] if self.placements else None
+
+    @property
+    def seconds_per_valid(self) -> float:
+        return self.seconds / self.valid if self.valid else math.inf
+
+    @property
+    def trials_per_s(self) -> float:
+        return self.trials / self.seconds if self.seconds > 0 else math.nan
+
+    def summary(self) -> dict[str, Any]:
+        best = self.best.metrics if self.best else {}
+        return {"trials": self.trials, "valid": self.valid, "success_rate": self.success_rate,
+                "seconds": self.seconds, "seconds_per_valid": self.seconds_per_valid,
+                "trials_per_s": self.trials_per_s, "stopped_reason": self.stopped_reason,
+                "best_makespan_deg": best.get("makespan_deg", math.nan),
+                "best_path_error_m": best.get("path_error_m", math.nan)}
+
+
+# ------------------------------------------------------------------------------------------- trials
+
+
+@dataclass
+class TrialOutcome:
+    index: int
+    placement: Placement
+    result: PathwiseResult
+    seconds: float
+
+
+def _default_trial(algorithm: str, problem: PathwiseProblem, placement: Placement, config: PathwiseConfig,
+                   world: Any) -> PathwiseResult:
+    from twinfit_core.pathwise import solve
+
+    return solve(algorithm, problem, placement, config, world=world)
+
+
+def _default_world(problem: PathwiseProblem) -> Any:
+    from twinfit_core.pathwise import make_world
+
+    return make_world(problem)
+
+
+def part_centroid(part: Any) -> np.ndarray | None:
+    """Mean vertex of a ``(V, F)`` part (its frame), or None without a mesh."""
+    if part is None:
+        return None
+    vertices = np.asarray(part[0], dtype=float)
+    return vertices.mean(axis=0) if vertices.size else None
+
+
+def sample_placement(problem: PathwiseProblem, algorithm: str, region: PlacementRegion, seed: int,
+                     index: int) -> Placement:
+    """Trial ``index``'s placement (see the module doc); depends only on ``(seed, index)``."""
+    rng = np.random.default_rng([int(seed), int(index)])
+    if algorithm == "single_cpw":
+        p2_0 = region.sample_pose(rng, part_centroid(problem.moving_part))
+        return Placement(static_pose=p2_0 @ se3.inverse(np.asarray(problem.relative_path)[0]))
+    return Placement(static_pose=region.sample_pose(rng, part_centroid(problem.static_part)))
+
+
+class _TrialRunner:
+    """Runs trials of one problem; one per process (the pool initializer builds it)."""
+
+    def __init__(self, problem: PathwiseProblem, algorithm: str, pathwise: PathwiseConfig,
+                 region: PlacementRegion, seed: int, trial_fn: TrialFunction | None,
+                 world_factory: WorldFactory | None) -> None:
+        self.problem = problem
+        self.algorithm = algorithm
+        self.pathwise = pathwise
+        self.region = region
+        self.seed = seed
+        self.trial_fn = trial_fn or _default_trial
+        if world_factory is None and not getattr(pathwise, "check_collisions", True):
+            self.world = None  # kinematics only: no collision world to build
+        else:
+            self.world = (world_factory or _default_world)(problem)
+
+    def run(self, index: int) -> TrialOutcome:
+        placement = sample_placement(self.problem, self.algorithm, self.region, self.seed, index)
+        t0 = time.perf_counter()
+        try:
+            result = self.trial_fn(self.algorithm, self.problem, placement, self.pathwise, self.world)
+        except TwinfitError as exc:  # an infeasible request for this placement, not a bug
+            result = PathwiseResult(success=False, reason=f"error: {exc}", failed_layer=-1, joint_path=None,
+                                    static_poses=None, moving_poses=None, metrics={})
+        return TrialOutcome(index, placement, result, time.perf_counter() - t0)
+
+    def run_chunk(self, indices: Sequence[int], deadline_unix: float) -> list[TrialOutcome]:
+        out = []
+        for i in indices:
+            if out and time.time() >= deadline_unix:
+                break
+            out.append(self.run(i))
+        return out
+
+
+_WORKER_RUNNER: _TrialRunner | None = None
+"""The per-process trial runner of a pool worker (set by the pool initializer only)."""
+
+
+def _init_worker(*args: Any) -> None:
+    global _WORKER_RUNNER
+    _WORKER_RUNNER = _TrialRunner(*args)
+
+
+def _worker_chunk(indices: Sequence[int], deadline_unix: float) -> list[TrialOutcome]:
+    assert _WORKER_RUNNER is not None, "pool worker not initialized"
+    return _WORKER_RUNNER.run_chunk(indices, deadline_unix)
+
+
+def _pool_context() -> multiprocessing.context.BaseContext:
+    methods = multiprocessing.get_all_start_methods()
+    return multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
+
+
+# ------------------------------------------------------------------------------------------- search
+
+
+def default_workers() -> int:
+    """All cores this process may use."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def default_region(problem: PathwiseProblem) -> PlacementRegion:
+    """The region between the two arms derived from the cell (see :func:`region_from_cell`)."""
+    return region_from_cell(problem.cell)
+
+
+def region_from_cell(cell: Any, reach_m: float = 0.85, height_m: float = 0.35) -> PlacementRegion:
+    """A box centred between the two arm bases, at a comfortable height for both, any rotation.
+
+    Centre: the midpoint of the two base origins raised by ``height_m`` (about the UR5e's
+    best-dexterity height above its base), at least 0.15 m above the table top (world z = 0).
+    Half extents (world axes): along the base line a quarter of the reach left beyond the midpoint,
+    ``(reach_m - B/2) / 4`` (at least 0.05 m); across it and vertically 0.15 m. Rotations: uniform.
+    For the default cell (B = 0.9 m): centre (0, 0, 0.35), half extents (0.1, 0.15, 0.15).
+    """
+    left = np.asarray(cell.left.base_pose, dtype=float)[:3, 3]
+    right = np.asarray(cell.right.base_pose, dtype=float)[:3, 3]
+    half_b = 0.5 * float(np.linalg.norm(right - left))
+    center = 0.5 * (left + right) + np.array([0.0, 0.0, height_m])
+    center[2] = max(center[2], 0.15)
+    half = np.full(3, 0.15)
+    if half_b > 0:  # the box is world-axis aligned: the base line's dominant axis gets the along-extent
+        half[int(np.argmax(np.abs(right - left)))] = max(0.05, 0.25 * (reach_m - half_b))
+    return PlacementRegion(center=(float(center[0]), float(center[1]), float(center[2])),
+                           half_extent=(float(half[0]), float(half[1]), float(half[2])))
+
+
+class PlacementSearch:
+    """Sample placements until ``valid_target`` valid ones, the budget, ``max_trials`` or a cancel."""
+
+    def __init__(self, problem: PathwiseProblem, config: SearchConfig, *, trial_fn: TrialFunction | None = None,
+                 world_factory: WorldFactory | None = None) -> None:
+        self.problem = problem
+        self.config = config
+        self.region = config.region if config.region is not None else default_region(problem)
+        self.trial_fn = trial_fn
+        self.world_factory = world_factory
+
+    def _runner_args(self) -> tuple[Any, ...]:
+        c = self.config
+        return (self.problem, c.algorithm, c.pathwise, self.region, int(c.seed), self.trial_fn,
+                self.world_factory)
+
+    def run(self, progress: ProgressCallback | None = None,
+            should_stop: Callable[[], bool] | None = None) -> SearchResult:
+        t0 = time.monotonic()
+        state = _SearchState(self.config, t0, progress, should_stop)
+        if self.config.workers == 1:
+            self._run_inline(state)
+        else:
+            self._run_pool(state)
+        return state.finish()
+
+    def _run_inline(self, state: _SearchState) -> None:
+        runner = _TrialRunner(*self._runner_args())
+        index = 0
+        while not state.check_stop():
+            state.add([runner.run(index)])
+            index += 1
+            state.report()
+
+    def _run_pool(self, state: _SearchState) -> None:
+        c = self.config
+        executor = ProcessPoolExecutor(max_workers=c.workers, mp_context=_pool_context(),
+                                       initializer=_init_worker, initargs=self._runner_args())
+        pending: dict[Future[list[TrialOutcome]], range] = {}
+        next_index = 0
+        try:
+            while not state.check_stop():
+                while len(pending) < 2 * c.workers and (c.max_trials is None or next_index < c.max_trials):
+                    n = state.chunk_size()
+                    if c.max_trials is not None:
+                        n = min(n, c.max_trials - next_index)
+                    chunk = range(next_index, next_index + n)
+                    pending[executor.submit(_worker_chunk, list(chunk), state.deadline_unix)] = chunk
+                    next_index += n
+                done, _ = wait(list(pending), timeout=PROGRESS_PERIOD_S, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    chunk = pending.pop(fut)
+                    try:
+                        outcomes = fut.result()  # a worker's bug surfaces here
+                    except BrokenProcessPool as exc:
+                        raise TwinfitError(f"a placement-search worker process failed ({exc}); run with "
+                                           f"workers=1 to see the error") from None
+                    state.add(outcomes)
+                    if len(outcomes) < len(chunk):  # cut by the deadline: never fill the gap
+                        state.truncated = True
+                state.report()
+        finally:
+            executor.shutdown(wait=False, cancel_futures=True)
+
+
+class _SearchState:
+    """Completed trials by index and the stop rules (shared by the in-process and pool loops)."""
+
+    def __init__(self, config: SearchConfig, t0: float, progress: ProgressCallback | None,
+                 should_stop: Callable[[], bool] | None) -> None:
+        self.config = config
+        self.t0 = t0
+        self.deadline_unix = time.time() + config.time_budget_s
+        self.progress = progress
+        self.should_stop = should_stop
+        self.outcomes: dict[int, TrialOutcome] = {}
+        self.prefix = 0           # trials 0..prefix-1 are all complete
+        self.prefix_valid: list[int] = []
+        self.valid_count = 0
+        self.best_makespan = math.nan
+        self.best_error = math.nan
+        self.stopped_reason = ""
+        self.truncated = False
+        self._last_report = -math.inf
+        self._trial_time = 0.0
+
+    def add(self, outcomes: Sequence[TrialOutcome]) -> None:
+        for o in outcomes:
+            self.outcomes[o.index] = o
+            self._trial_time += o.seconds
+            if o.result.success:
+                self.valid_count += 1
+                m = o.result.metrics
+                self.best_makespan = _nanmin(self.best_makespan, m.get("makespan_deg", math.nan))
+                self.best_error = _nanmin(self.best_error, m.get("path_error_m", math.nan))
+        while self.prefix in self.outcomes:
+            if self.outcomes[self.prefix].result.success:
+                self.prefix_valid.append(self.prefix)
+            self.prefix += 1
+
+    def chunk_size(self) -> int:
+        if not self.outcomes:
+            return 1
+        mean = self._trial_time / len(self.outcomes)
+        return int(min(MAX_CHUNK, max(1, CHUNK_TARGET_S / max(mean, 1e-6))))
+
+    def elapsed(self) -> float:
+        return time.monotonic() - self.t0
+
+    def check_stop(self) -> bool:
+        c = self.config
+        if len(self.prefix_valid) >= c.valid_target:
+            self.stopped_reason = "target"
+        elif c.max_trials is not None and self.prefix >= c.max_trials:
+            self.stopped_reason = "max_trials"
+        elif self.should_stop is not None and self.should_stop():
+            self.stopped_reason = "cancelled"
+        elif self.elapsed() >= c.time_budget_s or self.truncated:
+            self.stopped_reason = "budget"
+        return bool(self.stopped_reason)
+
+    def report(self, force: bool = False) -> None:
+        if self.progress is None:
+            return
+        now = time.monotonic()
+        if not force and now - self._last_report < PROGRESS_PERIOD_S:
+            return
+        self._last_report = now
+        self.progress({"trials": len(self.outcomes), "valid": self.valid_count,
+                       "best_makespan_deg": self.best_makespan, "best_path_error_m": self.best_error,
+                       "elapsed_s": now - self.t0})
+
+    def finish(self) -> SearchResult:
+        c = self.config
+        if self.stopped_reason == "target":
+            last = self.prefix_valid[c.valid_target - 1]
+            used = [self.outcomes[i] for i in range(last + 1)]
+        elif self.stopped_reason == "max_trials":
+            used = [self.outcomes[i] for i in range(c.max_trials or 0)]
+        else:  # budget / cancel: everything completed (may have gaps)
+            used = [self.outcomes[i] for i in sorted(self.outcomes)]
+        valid = [ValidPlacement(o.index, o.placement, o.result, o.seconds) for o in used if o.result.success]
+        valid.sort(key=lambda v: _rank_key(v, c.ranking))
+        failures: dict[str, int] = {}
+        for o in used:
+            if not o.result.success:
+                key = failure_kind(o.result.reason)
+                failures[key] = failures.get(key, 0) + 1
+        seconds = self.elapsed()
+        result = SearchResult(trials=len(used), valid=len(valid),
+                              success_rate=len(valid) / len(used) if used else 0.0, seconds=seconds,
+                              placements=valid, stopped_reason=self.stopped_reason,
+                              trial_seconds=sum(o.seconds for o in used), failures=failures,
+                              workers=c.workers)
+        if self.progress is not None:
+            self.report(force=True)
+        return result
+
+
+FAILURE_KINDS = (("unreachable", "unreachable"), ("jump", "joint_jump"), ("collision", "collision"),
+                 ("limit", "joint_limit"), ("error", "error"))
+
+
+def failure_kind(reason: str | None) -> str:
+    """``unreachable``, ``joint_jump``, ``collision``, ``joint_limit``, ``error`` or ``other``."""
+    text = str(reason or "").lower()
+    for word, kind in FAILURE_KINDS:
+        if word in text:
+            return kind
+    return "other"
+
+
+def _nanmin(a: float, b: Any) -> float:
+    b = float(b) if b is not None else math.nan
+    if math.isnan(a):
+        return b
+    return a if math.isnan(b) else min(a, b)
+
+
+def _rank_key(v: ValidPlacement, objective: str) -> tuple[float, float, int]:
+    m = v.result.metrics
+    mk = float(m.get("makespan_deg", math.inf) or math.inf)
+    err = float(m.get("path_error_m", math.inf) or math.inf)
+    mk = math.inf if math.isnan(mk) else mk
+    err = math.inf if math.isnan(err) else err
+    return (mk, err, v.trial) if objective == "makespan" else (err, mk, v.trial)

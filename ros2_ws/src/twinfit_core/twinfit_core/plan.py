@@ -1,0 +1,200 @@
+"""The dual-arm assembly plan: what the ROS nodes, execution and bags consume.
+
+An :class:`AssemblyPlan` is the result of :func:`twinfit_core.pipeline.plan_assembly`: the joint
+path of both arms (one row per pose of the relative path, ``[left 6 | right 6]`` in rad), the
+relative path itself, where the parts are at the start (the placement), the grasps, the metrics
+of the placement search and the robotic-cell bounds of the assembly.
+
+``plan_id`` is deterministic: the first 16 hex digits of a SHA-256 over the assembly name, the
+algorithm, the objective, the seed and the bytes of the joint path, the relative path and the
+static part's pose (see :func:`make_plan_id`). The same request on the same code gives the same
+id; any change of the motion gives another one.
+
+Files: ``.json`` (human-readable, lists of numbers) or ``.npz`` (anything else; numpy arrays and
+one JSON string of the scalar fields, read with ``allow_pickle=False``). Both are written to a
+temporary file in the target directory and renamed, so a reader never sees a half-written plan.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from twinfit_core.errors import InputError
+
+FORMAT = "twinfit-plan/1"
+ARRAY_FIELDS = ("joint_path", "relative_path", "static_pose", "moving_pose", "left_grasp", "right_grasp")
+SCALAR_FIELDS = ("plan_id", "assembly", "algorithm", "objective", "seed")
+METRIC_KEYS = ("makespan_deg", "makespan_s", "path_error_m", "path_error_bound_m", "trials", "valid",
+               "success_rate", "planning_s", "waypoints")
+CELL_BOUND_KEYS = ("base_distance", "parts_diameter", "cell_size", "cell_size_min", "single_side_deviation")
+
+
+def make_plan_id(assembly: str, algorithm: str, objective: str, seed: int, joint_path: np.ndarray,
+                 relative_path: np.ndarray, static_pose: np.ndarray) -> str:
+    """16 hex digits of SHA-256 over the request and the motion (see the module doc)."""
+    h = hashlib.sha256()
+    h.update(f"{assembly}\0{algorithm}\0{objective}\0{int(seed)}\0".encode())
+    for arr in (joint_path, relative_path, static_pose):
+        h.update(np.ascontiguousarray(arr, dtype=np.float64).tobytes())
+    return h.hexdigest()[:16]
+
+
+@dataclass
+class AssemblyPlan:
+    """A complete plan. Poses are 4x4 (m); ``left_grasp`` = B1 in the left TCP frame,
+    ``right_grasp`` = B2 in the right TCP frame; ``static_pose``/``moving_pose`` = world poses of
+    B1/B2 at step 0. An empty ``plan_id`` is filled by :func:`make_plan_id`."""
+
+    plan_id: str
+    assembly: str
+    algorithm: str
+    objective: str
+    joint_path: np.ndarray
+    relative_path: np.ndarray
+    static_pose: np.ndarray
+    moving_pose: np.ndarray
+    left_grasp: np.ndarray
+    right_grasp: np.ndarray
+    metrics: dict[str, float] = field(default_factory=dict)
+    cell_bounds: dict[str, float] = field(default_factory=dict)
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ARRAY_FIELDS:
+            setattr(self, name, np.array(getattr(self, name), dtype=np.float64))
+        jp, rp = self.joint_path, self.relative_path
+        if jp.ndim != 2 or jp.shape[1] != 12 or jp.shape[0] < 1:
+            raise InputError(f"plan joint_path must be (N+1, 12), got {jp.shape}")
+        if rp.shape != (jp.shape[0], 4, 4):
+            raise InputError(f"plan relative_path must be ({jp.shape[0]}, 4, 4) like the joint path, "
+                             f"got {rp.shape}")
+        for name in ("static_pose", "moving_pose", "left_grasp", "right_grasp"):
+            if getattr(self, name).shape != (4, 4):
+                raise InputError(f"plan {name} must be a 4x4 pose, got {getattr(self, name).shape}")
+        if not (np.all(np.isfinite(jp)) and np.all(np.isfinite(rp))):
+            raise InputError("plan joint_path/relative_path contain NaN or inf")
+        self.seed = int(self.seed)
+        self.metrics = {str(k): _scalar(v) for k, v in dict(self.metrics).items()}
+        self.cell_bounds = {str(k): _scalar(v) for k, v in dict(self.cell_bounds).items()}
+        if not self.plan_id:
+            self.plan_id = make_plan_id(self.assembly, self.algorithm, self.objective, self.seed,
+                                        jp, rp, self.static_pose)
+
+    @property
+    def waypoints(self) -> int:
+        return int(self.joint_path.shape[0])
+
+    @property
+    def left_path(self) -> np.ndarray:
+        return self.joint_path[:, :6]
+
+    @property
+    def right_path(self) -> np.ndarray:
+        return self.joint_path[:, 6:]
+
+    # --- dict / file forms -------------------------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready: arrays as nested lists, metrics and bounds as plain numbers."""
+        d: dict[str, Any] = {"format": FORMAT}
+        for name in SCALAR_FIELDS:
+            d[name] = getattr(self, name)
+        for name in ARRAY_FIELDS:
+            d[name] = getattr(self, name).tolist()
+        d["metrics"] = dict(self.metrics)
+        d["cell_bounds"] = dict(self.cell_bounds)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> AssemblyPlan:
+        if not isinstance(d, dict):
+            raise InputError("a plan must be a JSON object / mapping")
+        fmt = d.get("format", FORMAT)
+        if fmt != FORMAT:
+            raise InputError(f"unknown plan format {fmt!r} (expected {FORMAT!r})")
+        missing = [k for k in (*SCALAR_FIELDS, *ARRAY_FIELDS) if k not in d]
+        if missing:
+            raise InputError(f"plan is missing field(s): {', '.join(missing)}")
+        try:
+            arrays = {k: np.asarray(d[k], dtype=np.float64) for k in ARRAY_FIELDS}
+        except (TypeError, ValueError) as exc:
+            raise InputError(f"plan arrays are not numeric: {exc}") from None
+        return cls(plan_id=str(d["plan_id"]), assembly=str(d["assembly"]), algorithm=str(d["algorithm"]),
+                   objective=str(d["objective"]), seed=int(d["seed"]),
+                   metrics=dict(d.get("metrics") or {}), cell_bounds=dict(d.get("cell_bounds") or {}),
+                   **arrays)
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write atomically (temp file + rename): ``.json`` as JSON, otherwise ``.npz``."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                if path.suffix.lower() == ".json":
+                    fh.write(json.dumps(_jsonable(self.to_dict()), indent=1).encode())
+                else:
+                    meta = {k: getattr(self, k) for k in SCALAR_FIELDS}
+                    meta.update(format=FORMAT, metrics=self.metrics, cell_bounds=self.cell_bounds)
+                    np.savez_compressed(fh, meta=np.array(json.dumps(_jsonable(meta))),
+                                        **{k: getattr(self, k) for k in ARRAY_FIELDS})
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.replace(tmp_name, path)
+        except BaseException:
+            Path(tmp_name).unlink(missing_ok=True)
+            raise
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> AssemblyPlan:
+        """Read a plan written by :meth:`save`; any damaged or foreign file raises InputError."""
+        path = Path(path)
+        if not path.is_file():
+            raise InputError(f"plan file {path} does not exist")
+        try:
+            if path.suffix.lower() == ".json":
+                return cls.from_dict(json.loads(path.read_text()))
+            with np.load(path, allow_pickle=False) as z:
+                if "meta" not in z.files:
+                    raise InputError(f"{path} is not a twinfit plan (no 'meta' entry)")
+                d = json.loads(str(z["meta"][()]))
+                for k in ARRAY_FIELDS:
+                    if k not in z.files:
+                        raise InputError(f"{path} is not a complete twinfit plan (no '{k}')")
+                    d[k] = z[k]
+            return cls.from_dict(d)
+        except InputError as exc:
+            raise InputError(f"{path}: {exc}") from None
+        except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError, UnicodeDecodeError) as exc:
+            raise InputError(f"{path} is not a readable twinfit plan (truncated or damaged file: "
+                             f"{type(exc).__name__}: {exc})") from None
+
+
+def _scalar(v: Any) -> Any:
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
+
+
+def _jsonable(v: Any) -> Any:
+    """NaN/inf -> None, numpy -> Python (JSON has no NaN)."""
+    if isinstance(v, dict):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return _jsonable(v.tolist())
+    if isinstance(v, np.generic):
+        return _jsonable(v.item())
+    if isinstance(v, float) and not np.isfinite(v):
+        return None
+    return v
