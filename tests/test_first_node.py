@@ -5,7 +5,6 @@ from __future__ import annotations
 import signal
 
 from conftest import call_service
-
 from twinfit_core import __version__
 
 

@@ -13,14 +13,13 @@ import csv
 import io
 import json
 import math
-import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from twinfit_core.commands._output import to_jsonable
 from twinfit_core.experiment import PUBLISHED_REDUCTION_PCT, PUBLISHED_SUCCESS_RATE, REFERENCE_CODE
+from twinfit_core.fileio import atomic_write_bytes as _atomic_write
+from twinfit_core.fileio import to_jsonable
 
 ALGORITHM_ORDER = ("single_cpw", "dual_cpw", "gpw")
 LABELS = {"single_cpw": "single-arm CPW-IK", "dual_cpw": "dual CPW-IK", "gpw": "GPW-IK"}
@@ -28,18 +27,6 @@ CSV_COLUMNS = ("assembly", "algorithm", "collisions", "objective", "waypoints", 
                "published_success_rate", "seconds", "seconds_per_valid", "trials_per_s",
                "makespan_deg_best", "makespan_deg_median", "makespan_deg_mean", "path_error_m_best",
                "path_error_m_median", "path_error_m_mean", "stopped_reason")
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def load_runs(out_dir: str | Path) -> list[dict[str, Any]]:

@@ -18,9 +18,9 @@ temporary file in the target directory and renamed, so a reader never sees a hal
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import os
-import tempfile
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from twinfit_core.errors import InputError
+from twinfit_core.fileio import atomic_write_bytes, to_jsonable
 
 FORMAT = "twinfit-plan/1"
 ARRAY_FIELDS = ("joint_path", "relative_path", "static_pose", "moving_pose", "left_grasp", "right_grasp")
@@ -135,23 +136,16 @@ class AssemblyPlan:
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write atomically (temp file + rename): ``.json`` as JSON, otherwise ``.npz``."""
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                if path.suffix.lower() == ".json":
-                    fh.write(json.dumps(_jsonable(self.to_dict()), indent=1).encode())
-                else:
-                    meta = {k: getattr(self, k) for k in SCALAR_FIELDS}
-                    meta.update(format=FORMAT, metrics=self.metrics, cell_bounds=self.cell_bounds)
-                    np.savez_compressed(fh, meta=np.array(json.dumps(_jsonable(meta))),
-                                        **{k: getattr(self, k) for k in ARRAY_FIELDS})
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp_name, path)
-        except BaseException:
-            Path(tmp_name).unlink(missing_ok=True)
-            raise
+        if path.suffix.lower() == ".json":
+            data = json.dumps(to_jsonable(self.to_dict()), indent=1).encode()
+        else:
+            meta = {k: getattr(self, k) for k in SCALAR_FIELDS}
+            meta.update(format=FORMAT, metrics=self.metrics, cell_bounds=self.cell_bounds)
+            buf = io.BytesIO()
+            np.savez_compressed(buf, meta=np.array(json.dumps(to_jsonable(meta))),
+                                **{k: getattr(self, k) for k in ARRAY_FIELDS})
+            data = buf.getvalue()
+        atomic_write_bytes(path, data)
         return path
 
     @classmethod
@@ -185,16 +179,3 @@ def _scalar(v: Any) -> Any:
     return v
 
 
-def _jsonable(v: Any) -> Any:
-    """NaN/inf -> None, numpy -> Python (JSON has no NaN)."""
-    if isinstance(v, dict):
-        return {str(k): _jsonable(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_jsonable(x) for x in v]
-    if isinstance(v, np.ndarray):
-        return _jsonable(v.tolist())
-    if isinstance(v, np.generic):
-        return _jsonable(v.item())
-    if isinstance(v, float) and not np.isfinite(v):
-        return None
-    return v

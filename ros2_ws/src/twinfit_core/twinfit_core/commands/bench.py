@@ -17,8 +17,9 @@ import sys
 import time
 from pathlib import Path
 
-from twinfit_core.commands._output import dumps, format_table, to_jsonable
+from twinfit_core.commands._output import dumps, format_table
 from twinfit_core.errors import InputError
+from twinfit_core.fileio import atomic_write_text, to_jsonable
 
 BENCHMARKS = ("kinematics", "freeflying", "pathwise", "execution")
 
@@ -60,9 +61,7 @@ def run(args: argparse.Namespace) -> int:
         results[name] = result
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        tmp = out / f".{name}.json.tmp"
-        tmp.write_text(json.dumps(to_jsonable(result), indent=2))
-        tmp.replace(out / f"{name}.json")  # atomic: never a half-written result
+        atomic_write_text(out / f"{name}.json", json.dumps(to_jsonable(result), indent=2))
         if not args.json:
             print(f"\n== bench {name} ({result['wall_s']:.1f} s) -> {out / (name + '.json')}")
             if result.get("rows"):

@@ -24,8 +24,6 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -35,6 +33,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from twinfit_core import se3
 from twinfit_core.errors import InputError
+from twinfit_core.fileio import atomic_write_bytes as _atomic_write
+from twinfit_core.fileio import to_jsonable as _jsonable
 
 FloatArray = NDArray[np.float64]
 
@@ -42,32 +42,6 @@ QUAT_HEADER = ("x", "y", "z", "qx", "qy", "qz", "qw")
 EULER_HEADER = ("x", "y", "z", "a", "b", "c")
 SUFFIXES = (".csv", ".npz", ".json")
 _QUAT_TOL = 1e-3
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, float) and not np.isfinite(value):
-        return None
-    return value
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _suffix(path: Path) -> str:
