@@ -1,12 +1,13 @@
 """The built-in default assembly: a bayonet (keyed shaft through a keyhole plate), made by code.
 
-Static part ("keyhole plate"): a 40 x 40 x 8 mm plate, z in [0, 8 mm], with a round hole of
-radius 6 mm on the z axis and a key slot 3 mm wide running out to 8 mm along +x, through the
-whole thickness.
+Static part ("keyhole plate"): a 75 x 40 x 8 mm plate, x in [-55, 20] mm, y in [-20, 20] mm,
+z in [0, 8 mm], with a round hole of radius 6 mm on the z axis and a key slot 3 mm wide running
+out to 8 mm along +x, through the whole thickness. The 55 mm on the -x side of the hole are the
+handle the left gripper holds, far from the shaft and the right gripper.
 
 Moving part ("bayonet shaft"): a shaft of radius 6 - c on the z axis with a lug (key) 3 - 2c
-wide out to radius 8 - c at its lower end, z in [-c - 4 mm, -c], and a gripping head of radius
-9 mm and height 12 mm above the plate, starting at z = 8 mm + c. ``c = CLEARANCE = 0.35 mm``.
+wide out to radius 8 - c at its lower end, z in [-c - 4 mm, -c], and a handle ("head") of radius
+9 mm and height 48 mm above the plate, starting at z = 8 mm + c. ``c = CLEARANCE = 0.35 mm``.
 Its mesh frame is the plate's when assembled up to a twist: assembled, the shaft is turned by
 90 degrees about z (``q_start = Rz(pi/2)``) so the lug sits under the plate and cannot be pulled
 out; to disassemble, turn it back to 0 (lug under the slot), then lift it straight out. The
@@ -15,9 +16,23 @@ lug and plate bottom, between head and plate top, and around the lug in the slot
 
 Grasps for the 2F-85 (:func:`builtin_grasps`): TCP frame = z the approach direction (from the
 gripper towards the part), y the direction the fingers close along, x = y cross z; each grasp
-is the pose of the PART's mesh frame in the TCP frame (``T_tcp_part``) plus the opening width.
-The left gripper holds the plate at its -x edge across its 8 mm thickness; the right gripper
-holds the head of the shaft from above across its 18 mm diameter.
+is the pose of the PART's mesh frame in the TCP frame (``T_tcp_part``) plus the width across
+the grasp. With the cell's 2F-85 model (:mod:`twinfit_core.cell.geometry`: finger pads are
+capsules of radius 11 mm reaching 5 mm beyond the TCP, i.e. 16 mm with the radius, palm 45 mm
+behind the TCP) the grasps keep every gripper capsule at least the cell's 0.01 m safety margin
+plus 5 mm away from the other part and from the other gripper along the whole disassembly:
+
+- left (B1, the plate): approach along the plate's +x from the handle end, fingers closing
+  across the plate's 40 mm width (y), TCP at x = -30 mm in the plate's mid-plane (z = 4 mm):
+  the pads hold x in [-55, -25] mm (30 mm deep) and end (with their radius) at x = -14 mm; the
+  palm is 20 mm beyond the plate's end;
+- right (B2, the shaft): approach from above (the shaft's -z), fingers closing across the head's
+  18 mm diameter along the shaft's x, TCP 15 mm below the head's top (z = 41.35 mm): the pads
+  end 17.35 mm above the plate's top at the assembled pose and only rise from there.
+
+Closest approaches along the disassembly (coal, grippers at the planner's openings of 44 and
+22 mm, see ``test_builtin_assembly.py``): right pad - left pad 15.7 mm, right pads - plate
+17.35 mm, left pads - shaft 21.7 mm.
 
 All lengths in metres. Meshes are lofts of star-shaped profiles (rings of points at the same
 angles), so they are watertight without a boolean engine.
@@ -39,13 +54,21 @@ FloatArray = NDArray[np.float64]
 
 CLEARANCE = 0.35e-3
 PLATE_HALF_WIDTH = 20e-3
+PLATE_FRONT = 20e-3
+"""Plate extent on the +x (key slot) side of the hole's axis."""
+PLATE_HANDLE = 55e-3
+"""Plate extent on the -x side of the hole's axis: the handle the left gripper holds."""
 PLATE_THICKNESS = 8e-3
 HOLE_RADIUS = 6e-3
 SLOT_HALF_WIDTH = 1.5e-3
 SLOT_RADIUS = 8e-3
 LUG_HEIGHT = 4e-3
 HEAD_RADIUS = 9e-3
-HEAD_HEIGHT = 12e-3
+HEAD_HEIGHT = 48e-3
+LEFT_TCP_X = -30e-3
+"""Left grasp: the TCP's x in the plate frame (on the handle, in the plate's mid-plane)."""
+RIGHT_TCP_BELOW_TOP = 15e-3
+"""Right grasp: the TCP this far below the head's top (on the shaft's axis)."""
 TWIST = np.pi / 2
 LIFT = 35e-3
 SEGMENTS = 96
@@ -76,11 +99,19 @@ def circle_radius(radius: float) -> RadiusFn:
     return r
 
 
-def square_radius(half: float) -> RadiusFn:
-    def r(theta: FloatArray) -> FloatArray:
-        return half / np.maximum(np.abs(np.cos(theta)), np.abs(np.sin(theta)))
+def rectangle_radius(x_min: float, x_max: float, half_y: float) -> RadiusFn:
+    """Radius of the rectangle ``[x_min, x_max] x [-half_y, half_y]`` (containing the origin)."""
+    if not x_min < 0.0 < x_max or half_y <= 0.0:
+        raise ValueError("the rectangle must contain the origin")
 
-    r.corners = (np.pi / 4, 3 * np.pi / 4)  # type: ignore[attr-defined]
+    def r(theta: FloatArray) -> FloatArray:
+        c, s = np.cos(theta), np.sin(theta)
+        with np.errstate(divide="ignore"):
+            rx = np.where(c > 0, x_max / c, np.where(c < 0, x_min / c, np.inf))
+            ry = np.where(s != 0, half_y / np.abs(s), np.inf)
+        return np.minimum(rx, ry)
+
+    r.corners = (float(np.arctan2(half_y, x_max)), float(np.arctan2(half_y, x_min)))  # type: ignore[attr-defined]
     return r
 
 
@@ -175,7 +206,7 @@ def tube(outer: RadiusFn, inner: RadiusFn, z0: float, z1: float, theta: FloatArr
 
 def keyhole_plate(clearance: float = CLEARANCE) -> Part:
     del clearance  # the plate is the reference; the shaft is shrunk by the clearance
-    outer = square_radius(PLATE_HALF_WIDTH)
+    outer = rectangle_radius(-PLATE_HANDLE, PLATE_FRONT, PLATE_HALF_WIDTH)
     inner = keyed_radius(HOLE_RADIUS, SLOT_HALF_WIDTH, SLOT_RADIUS)
     V, F = tube(outer, inner, 0.0, PLATE_THICKNESS, _angles(outer, inner))
     return part_from_arrays(V, F, name="keyhole_plate")
@@ -204,15 +235,23 @@ class Grasp:
     arm: str
 
 
+def head_top(clearance: float = CLEARANCE) -> float:
+    """z (m) of the top of the shaft's head in its mesh frame."""
+    return PLATE_THICKNESS + clearance + HEAD_HEIGHT
+
+
 def builtin_grasps() -> dict[str, Grasp]:
-    """``{"static": left-arm grasp of the plate, "moving": right-arm grasp of the shaft}``."""
+    """``{"static": left-arm grasp of the plate, "moving": right-arm grasp of the shaft}``.
+
+    See the module docstring: the plate from its handle end across its width, the shaft's head
+    from above across its diameter."""
     # TCP axes expressed in the part frame (columns x, y, z of the TCP)
-    tcp_plate = se3.make(np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]),
-                         [-PLATE_HALF_WIDTH + 6e-3, 0.0, 0.5 * PLATE_THICKNESS])
+    tcp_plate = se3.make(np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]]),
+                         [LEFT_TCP_X, 0.0, 0.5 * PLATE_THICKNESS])
     tcp_shaft = se3.make(np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]]),
-                         [0.0, 0.0, PLATE_THICKNESS + CLEARANCE + 0.5 * HEAD_HEIGHT])
+                         [0.0, 0.0, head_top() - RIGHT_TCP_BELOW_TOP])
     return {
-        "static": Grasp(se3.inverse(tcp_plate), width=PLATE_THICKNESS, arm="left"),
+        "static": Grasp(se3.inverse(tcp_plate), width=2 * PLATE_HALF_WIDTH, arm="left"),
         "moving": Grasp(se3.inverse(tcp_shaft), width=2 * HEAD_RADIUS, arm="right"),
     }
 

@@ -1,0 +1,209 @@
+"""Tests of the free-flying planner: its local math (k-means, twist projection) and whole runs
+on the built-in assembly with the real tight-fit engine (small budgets)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from twinfit_core import se3
+from twinfit_core.freeflying.kmeans import cluster_by_silhouette, kmeans, silhouette
+from twinfit_core.freeflying.sliding import (
+    TwistFrame,
+    apply_twist,
+    contact_screws,
+    project_twist,
+    separating_twist,
+    twist_between,
+)
+
+
+# --------------------------------------------------------------------------- k-means / silhouette
+def _blobs(rng: np.random.Generator, centers: np.ndarray, n: int, sigma: float) -> np.ndarray:
+    return np.concatenate([c + sigma * rng.normal(size=(n, centers.shape[1])) for c in centers])
+
+
+@pytest.mark.parametrize("k_true", [2, 3, 4])
+def test_silhouette_picks_the_number_of_synthetic_clusters(k_true: int) -> None:
+    rng = np.random.default_rng(k_true)
+    centers = np.eye(6)[:k_true] * 3.0
+    x = _blobs(rng, centers, 40, 0.15)
+    result = cluster_by_silhouette(x, np.random.default_rng(0), k_max=6)
+    assert result.k == k_true
+    # every blob maps to one label
+    labels = result.labels.reshape(k_true, 40)
+    assert all(np.unique(row).size == 1 for row in labels)
+    assert np.unique(labels[:, 0]).size == k_true
+    assert result.silhouette > 0.8
+
+
+def test_single_tight_cluster_is_one_cluster_and_silhouette_of_random_split_is_low() -> None:
+    rng = np.random.default_rng(1)
+    x = np.array([0.0, 0.0, 1.0]) + 0.01 * rng.normal(size=(50, 3))
+    assert cluster_by_silhouette(x, rng).k == 1
+    wide = rng.uniform(size=(60, 2))
+    labels, _ = kmeans(wide, 2, np.random.default_rng(0))
+    assert silhouette(wide, labels) < 0.6
+    two = np.concatenate([np.zeros((10, 2)), np.ones((10, 2)) * 5])
+    assert silhouette(two, np.repeat([0, 1], 10)) == pytest.approx(1.0)
+
+
+# --------------------------------------------------------------------------- twists
+def test_apply_twist_and_twist_between_are_inverse_and_pivot_about_the_center() -> None:
+    frame = TwistFrame(center=np.array([0.1, -0.2, 0.3]), rho=0.5)
+    q0 = se3.make(se3.euler_zyx(0.3, -0.2, 1.0), [0.4, 0.5, -0.6])
+    xi = np.array([0.01, -0.02, 0.03, 0.2, -0.1, 0.05])
+    q1 = apply_twist(q0, xi, frame)
+    np.testing.assert_allclose(twist_between(q0, q1, frame), xi, atol=1e-12)
+    # the pivot moves by v exactly
+    np.testing.assert_allclose(frame.world_center(q1) - frame.world_center(q0), xi[:3], atol=1e-12)
+
+
+def test_projection_off_a_floor_contact_slides_along_the_floor() -> None:
+    """A box on a floor (contact normal +z at two points): a step down and sideways keeps
+    only its sideways part; a step up is unchanged (contacts are one-sided)."""
+    frame = TwistFrame(center=np.zeros(3), rho=1.0)
+    q = np.eye(4)
+    points = np.array([[0.5, 0.0, -0.5], [-0.5, 0.0, -0.5]])
+    normals = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]])
+    rows = contact_screws(points, normals, q, frame)
+    step = np.array([0.3, 0.0, -0.4, 0.0, 0.0, 0.0])
+    out = project_twist(step, rows)
+    np.testing.assert_allclose(out, [0.3, 0.0, 0.0, 0.0, 0.0, 0.0], atol=1e-12)
+    assert np.all(rows @ out >= -1e-12)
+    up = np.array([0.0, 0.1, 0.2, 0.0, 0.0, 0.0])
+    np.testing.assert_allclose(project_twist(up, rows), up)
+    # a rotation about y that would sink the +x corner is removed, the -x corner may lift
+    tilt = np.array([0.0, 0.0, 0.0, 0.0, -0.2, 0.0])  # w_y < 0 lowers x>0 points
+    out = project_twist(tilt, rows)
+    assert np.all(rows @ out >= -1e-12)
+    assert np.linalg.norm(out) < np.linalg.norm(tilt)
+
+
+def test_projection_in_a_slot_keeps_only_the_slot_direction() -> None:
+    """Peg between two walls (normals +x and -x) and a floor (+z): the only free translations
+    are along y and up; pushing diagonally into a wall and the floor leaves the y part."""
+    frame = TwistFrame(center=np.zeros(3), rho=1.0)
+    points = np.array([[-0.1, 0.0, 0.0], [0.1, 0.0, 0.0], [0.0, 0.0, -0.2]])
+    normals = np.array([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    rows = contact_screws(points, normals, np.eye(4), frame)
+    step = np.array([0.5, 0.7, -0.3, 0.0, 0.0, 0.0])
+    out = project_twist(step, rows)
+    np.testing.assert_allclose(out, [0.0, 0.7, 0.0, 0.0, 0.0, 0.0], atol=1e-12)
+    # six independent contacts block every twist
+    full = np.concatenate([np.eye(6), -np.eye(6)])
+    np.testing.assert_allclose(project_twist(step[[0, 1, 2, 0, 1, 2]], full), 0.0, atol=1e-12)
+
+
+def test_separating_twist_is_least_norm_and_satisfies_the_constraints() -> None:
+    rows = np.array([[0.0, 0.0, 1.0, 0, 0, 0], [1.0, 0.0, 0.0, 0, 0, 0]])
+    xi = separating_twist(rows, np.array([0.01, 0.02]))
+    np.testing.assert_allclose(xi, [0.02, 0, 0.01, 0, 0, 0], atol=1e-9)
+    # a slot: push 0.01 off one wall while the opposite wall is 0.02 away -> move exactly 0.01
+    xi = separating_twist(np.array([[1.0, 0, 0, 0, 0, 0], [-1.0, 0, 0, 0, 0, 0]]), np.array([0.01, -0.02]))
+    np.testing.assert_allclose(xi, [0.01, 0, 0, 0, 0, 0], atol=1e-9)
+
+
+# --------------------------------------------------------------------------- whole runs (built-in)
+@pytest.fixture(scope="module")
+def builtin():
+    from twinfit_core.freeflying.builtin_assembly import builtin_assembly
+    from twinfit_core.freeflying.engine import TightFitEngine
+
+    assembly = builtin_assembly()
+    return assembly, TightFitEngine(assembly.static, assembly.moving)
+
+
+def test_planner_solves_the_builtin_bayonet_with_an_exactly_checked_path(builtin) -> None:
+    from twinfit_core.freeflying.planner import PlannerConfig, plan_free_flying
+
+    assembly, engine = builtin
+    seen: list[dict] = []
+    config = PlannerConfig(seed=2, time_budget_s=90.0)
+    result = plan_free_flying(engine, assembly.q_start, assembly.q_goal, config, progress=seen.append)
+    assert result.success, result.message
+    path = result.path
+    np.testing.assert_allclose(path[0], assembly.q_start, atol=1e-12)
+    np.testing.assert_allclose(path[-1], assembly.q_goal, atol=1e-12)
+    np.testing.assert_allclose(result.assembly_path()[0], assembly.q_goal, atol=1e-12)
+    # the bayonet must turn back by about 90 degrees on the way out
+    assert result.stats["path_length_rotation"] > np.radians(80)
+    # every pose exactly checked: no deeper than the assembled pose's own + the tolerance
+    pen = engine.penetration_exact(path)
+    L = engine.scale
+    assert float(np.max(pen)) <= float(pen[0]) + 0.00025 * L + 1e-12
+    assert result.stats["max_penetration"] <= result.stats["allowed_penetration"]
+    # step bounds (defaults: 0.005 L translation, that over rho in rotation)
+    dt, dr = se3.distance(path[:-1], path[1:])
+    assert float(dt.max()) <= 0.005 * L * (1 + 1e-9)
+    assert float(dr.max()) <= 0.005 * L / result.stats["rho"] * (1 + 1e-9)
+    assert seen and {"iterations", "tree_size", "best_distance_to_goal", "elapsed_s"} <= set(seen[-1])
+
+
+def test_same_seed_same_tree_and_different_seed_differs(builtin) -> None:
+    from twinfit_core.freeflying.planner import PlannerConfig, plan_free_flying
+
+    assembly, engine = builtin
+
+    def run(seed: int):
+        cfg = PlannerConfig(seed=seed, time_budget_s=120.0, max_iterations=4, postprocess=False)
+        return plan_free_flying(engine, assembly.q_start, assembly.q_goal, cfg)
+
+    a, b, c = run(5), run(5), run(6)
+    assert a.tree_size == b.tree_size and a.tree_size > 1
+    np.testing.assert_array_equal(a.path, b.path)
+    assert a.best_distance_to_goal == b.best_distance_to_goal
+    assert c.tree_size != a.tree_size or not np.array_equal(c.path, a.path)
+
+
+def test_time_budget_gives_a_clean_not_found_with_the_partial_best(builtin) -> None:
+    from twinfit_core.freeflying.planner import PlannerConfig, plan_free_flying
+    from twinfit_core.freeflying.sliding import pose_distance
+
+    assembly, engine = builtin
+    cfg = PlannerConfig(seed=0, time_budget_s=1.0)
+    result = plan_free_flying(engine, assembly.q_start, assembly.q_goal, cfg)
+    assert not result.success
+    assert "no path found" in result.message and "1 s" in result.message
+    assert result.planning_s < 1.0 + 3.0  # one slide step may run past the budget
+    np.testing.assert_allclose(result.path[0], assembly.q_start)
+    # the partial path ends at the node closest to the goal
+    from twinfit_core.freeflying.planner import moving_twist_frame
+
+    frame = moving_twist_frame(engine)
+    end = float(pose_distance(result.path[-1], assembly.q_goal, frame))
+    assert end == pytest.approx(result.best_distance_to_goal)
+    assert end <= float(pose_distance(assembly.q_start, assembly.q_goal, frame))
+    assert np.all(engine.signed_distance(result.path) >= -result.stats["penetration_tolerance"] - 1e-12)
+
+
+def test_goal_inside_the_static_part_fails_at_once_and_cancel_stops(builtin) -> None:
+    from twinfit_core.freeflying.planner import PlannerConfig, plan_free_flying
+
+    assembly, engine = builtin
+    inside = assembly.q_start.copy()
+    inside[0, 3] += 0.012  # the shaft moved sideways into the plate
+    result = plan_free_flying(engine, assembly.q_start, inside, PlannerConfig(time_budget_s=30.0))
+    assert not result.success and "goal pose penetrates" in result.message
+    assert result.planning_s < 5.0
+    calls = iter(range(100))
+    result = plan_free_flying(engine, assembly.q_start, assembly.q_goal, PlannerConfig(time_budget_s=60.0),
+                              should_stop=lambda: next(calls) >= 2)
+    assert not result.success and "cancelled" in result.message
+    assert result.iterations == 2
+
+
+# --------------------------------------------------------------------------- command line
+def test_plan_free_bad_input_is_a_one_line_error(tmp_path, capsys) -> None:
+    from twinfit_core.cli import main
+
+    assert main(["plan-free", str(tmp_path / "nowhere")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "does not exist" in err
+    (tmp_path / "0.obj").write_text("v 0 0 0\n")
+    assert main(["plan-free", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "1.obj" in err and "properties.json" in err
+    assert main(["plan-free", "--static", "a.obj", "--moving", "b.obj"]) == 2
+    assert "--assembled-pose" in capsys.readouterr().err
+    assert main(["plan-free", "builtin", "--time-budget", "0"]) == 2
+    assert main(["plan-free", "builtin", "--out", str(tmp_path / "p.txt")]) == 2

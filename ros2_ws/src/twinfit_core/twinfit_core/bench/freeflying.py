@@ -1,0 +1,132 @@
+"""``twinfit bench freeflying``: the tight free-flying planner on the dataset and built-in assemblies.
+
+One row per assembly and seed: ``found`` (the search reached the goal), ``success`` (and the
+post-processed path passed the exact check), time to the first path (``planning_s``; engine build
+and post-processing not included), total seconds, iterations, tree size, poses, path length
+(translation in the assembly's units, rotation in rad), start penetration, max penetration
+before and after post-processing, min clearance after it (all exactly checked, input units),
+exact-check time and the process's peak RSS so far (``ru_maxrss``: monotonic over the run, so
+a row shows the largest footprint up to and including it). ``goal_met`` is the issue's target:
+solved within 60 s with ``max_penetration <= start_penetration + 0.0005 * (scale / 2)`` (0.0005
+in dataset units, meshes about 2 wide).
+
+Assemblies: ``puzzle/az``, ``puzzle/abc_light``, ``general/16505``, ``general/06397``,
+``puzzle/alpha``, ``general/09301`` from ``$TWINFIT_DATASETS`` or
+``../shared/datasets/tight-assemblies`` (skipped with a note when absent) and ``builtin``;
+``args.assemblies`` (a list, when the caller provides it) or ``$TWINFIT_BENCH_ASSEMBLIES``
+(comma-separated) selects some. ``--seeds N`` (default 5); ``--quick``: the built-in and
+``general/06397``, 1 seed, 20 s budget. ``$TWINFIT_BENCH_BUDGET`` overrides the 60 s budget.
+"""
+
+from __future__ import annotations
+
+import os
+import resource
+import sys
+import time
+from typing import Any
+
+import numpy as np
+
+DATASET = ("puzzle/az", "puzzle/abc_light", "general/16505", "general/06397", "puzzle/alpha", "general/09301")
+COLUMNS = ["assembly", "seed", "found", "success", "goal_met", "planning_s", "seconds", "iterations", "tree_size", "poses",
+           "path_length_translation", "path_length_rotation", "start_penetration", "max_penetration_before",
+           "max_penetration", "min_clearance", "exact_check_s", "peak_rss_mb", "message"]
+
+
+def _peak_rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
+
+
+def _selection(args: Any) -> list[str]:
+    chosen = getattr(args, "assemblies", None)
+    if not chosen and os.environ.get("TWINFIT_BENCH_ASSEMBLIES"):
+        chosen = [s.strip() for s in os.environ["TWINFIT_BENCH_ASSEMBLIES"].split(",") if s.strip()]
+    if chosen:
+        return list(chosen)
+    if getattr(args, "quick", False):
+        return ["builtin", "general/06397"]
+    return ["builtin", *DATASET]
+
+
+def _load(name: str) -> Any:
+    from twinfit_core.freeflying.assembly import datasets_root, load_dataset_assembly
+
+    if name == "builtin":
+        from twinfit_core.freeflying.builtin_assembly import builtin_assembly
+
+        return builtin_assembly()
+    root = datasets_root()
+    if root is None or not (root / name).is_dir():
+        return None
+    return load_dataset_assembly(root / name)
+
+
+def run(args: Any) -> dict[str, Any]:
+    from twinfit_core.freeflying.engine import TightFitEngine
+    from twinfit_core.freeflying.planner import PlannerConfig, plan_free_flying
+
+    quick = bool(getattr(args, "quick", False))
+    seeds = int(args.seeds) if getattr(args, "seeds", None) else (1 if quick else 5)
+    budget = float(os.environ.get("TWINFIT_BENCH_BUDGET", 20.0 if quick else 60.0))
+    rows: list[dict[str, Any]] = []
+    notes: list[str] = []
+    for name in _selection(args):
+        assembly = _load(name)
+        if assembly is None:
+            notes.append(f"{name}: dataset not found, skipped")
+            continue
+        t0 = time.perf_counter()
+        engine = TightFitEngine(assembly.static, assembly.moving)
+        build_s = time.perf_counter() - t0
+        # dataset meshes are about 2 wide: the issue's 0.0005 is 0.00025 of the size
+        exact_tol = 0.00025 * engine.scale
+        for seed in range(seeds):
+            print(f"[bench freeflying] {name} seed {seed} (budget {budget:g} s)", file=sys.stderr, flush=True)
+            t1 = time.perf_counter()
+            result = plan_free_flying(engine, assembly.q_start, assembly.q_goal,
+                                      PlannerConfig(seed=seed, time_budget_s=budget, exact_tolerance=exact_tol))
+            st = result.stats
+            row = {
+                "assembly": name, "seed": seed, "found": bool(st.get("found", False)),
+                "success": bool(result.success),
+                "planning_s": result.planning_s, "seconds": time.perf_counter() - t1,
+                "iterations": result.iterations, "tree_size": result.tree_size,
+                "poses": int(st["poses"]) if "poses" in st else 0,
+                "path_length_translation": st.get("path_length_translation"),
+                "path_length_rotation": st.get("path_length_rotation"),
+                "start_penetration": st.get("start_penetration"),
+                "max_penetration_before": st.get("max_penetration_before"),
+                "max_penetration": st.get("max_penetration"),
+                "min_clearance": st.get("min_clearance"),
+                "exact_check_s": st.get("exact_check_s"),
+                "engine_build_s": build_s,
+                "best_distance_to_goal": result.best_distance_to_goal,
+                "peak_rss_mb": _peak_rss_mb(),
+                "message": result.message,
+            }
+            row["goal_met"] = bool(result.success and result.planning_s <= 60.0
+                                   and st.get("max_penetration", np.inf)
+                                   <= st.get("start_penetration", 0.0) + exact_tol + 1e-12)
+            rows.append(row)
+    by_assembly: dict[str, list[dict[str, Any]]] = {}
+    for r in rows:
+        by_assembly.setdefault(r["assembly"], []).append(r)
+    solved = [r for r in rows if r["success"]]
+    summary: dict[str, Any] = {
+        "runs": len(rows),
+        "found_rate": sum(r["found"] for r in rows) / len(rows) if rows else 0.0,
+        "success_rate": len(solved) / len(rows) if rows else 0.0,
+        "goal_met_rate": sum(r["goal_met"] for r in rows) / len(rows) if rows else 0.0,
+        "assemblies_solved": sum(any(r["success"] for r in rs) for rs in by_assembly.values()),
+        "assemblies": len(by_assembly),
+        "median_planning_s_solved": float(np.median([r["planning_s"] for r in solved])) if solved else None,
+        "peak_rss_mb": _peak_rss_mb(),
+        "budget_s": budget,
+        "seeds": seeds,
+    }
+    for name, rs in by_assembly.items():
+        summary[f"success_rate[{name}]"] = sum(r["success"] for r in rs) / len(rs)
+    if notes:
+        summary["notes"] = "; ".join(notes)
+    return {"summary": summary, "rows": rows, "columns": COLUMNS}

@@ -1,0 +1,199 @@
+"""``twinfit plan-free DIR``: tight free-flying path of a two-part assembly.
+
+DIR holds ``0.obj`` (static part), ``1.obj`` (moving part) and ``properties.json`` as in the
+tight-assemblies dataset; the word ``builtin`` selects the project's built-in assembly. Other
+inputs: ``--static FILE --moving FILE --assembled-pose X Y Z A B C --goal-pose X Y Z A B C``
+(``--static-pose`` defaults to identity; poses in the dataset form ``R = Rx(c) Ry(b) Rz(a)``).
+``--scale`` multiplies the meshes and pose translations (e.g. dataset units -> metres); every
+length printed is in the scaled units (the built-in assembly is in metres and takes no scale).
+
+The path runs from the assembled pose to the goal (disassembly; the assembly motion is its
+reverse) and is post-processed and checked exactly (coal) before it is reported.
+Progress goes to stderr. ``--out PATH`` writes the path (``.csv``, ``.npz`` or ``.json``, see
+``twinfit_core.freeflying.path_io``) atomically, only when a path was found, unless
+``--keep-partial`` asks for the partial best path too (then written with ``success: false``
+metadata where the format has metadata). Exit 0 when found, 1 when not found within the
+budget (a one-line reason on stderr), 2 on bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from twinfit_core import se3
+from twinfit_core.commands._output import dumps
+from twinfit_core.errors import InputError
+from twinfit_core.progress import StderrProgress
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("dir", nargs="?", default=None,
+                        help="assembly folder (0.obj, 1.obj, properties.json) or 'builtin'")
+    parser.add_argument("--static", default=None, help="mesh of the static part (instead of DIR)")
+    parser.add_argument("--moving", default=None, help="mesh of the moving part (instead of DIR)")
+    parser.add_argument("--static-pose", nargs=6, type=float, default=None, metavar="V",
+                        help="static part pose x y z a b c (default: identity)")
+    parser.add_argument("--assembled-pose", nargs=6, type=float, default=None, metavar="V",
+                        help="moving part's assembled pose x y z a b c")
+    parser.add_argument("--goal-pose", nargs=6, type=float, default=None, metavar="V",
+                        help="moving part's disassembled goal pose x y z a b c")
+    parser.add_argument("--scale", type=float, default=None,
+                        help="unit factor for meshes and poses (default 1; builtin: its own units)")
+    parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    parser.add_argument("--time-budget", type=float, default=60.0, help="planning budget in s (default 60)")
+    parser.add_argument("--step", type=float, default=None,
+                        help="slide step eta (default 0.005 x the engine's scale)")
+    parser.add_argument("--out", default=None, help="write the path here (.csv, .npz or .json)")
+    parser.add_argument("--keep-partial", action="store_true",
+                        help="with --out, also write the partial best path when none is found")
+    parser.add_argument("--json", action="store_true", help="print the result as JSON on stdout")
+    parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+
+
+def load_problem(args: argparse.Namespace) -> Any:
+    """The :class:`~twinfit_core.freeflying.assembly.Assembly` the arguments describe."""
+    from twinfit_core.freeflying import assembly as asm
+
+    scale = args.scale
+    if scale is not None and not (np.isfinite(scale) and scale > 0):
+        raise InputError(f"--scale must be a positive number, got {scale}")
+    if args.static or args.moving:
+        if args.dir is not None:
+            raise InputError("give either DIR or --static/--moving, not both")
+        if not (args.static and args.moving):
+            raise InputError("--static and --moving go together")
+        if args.assembled_pose is None or args.goal_pose is None:
+            raise InputError("--static/--moving need --assembled-pose and --goal-pose (x y z a b c)")
+        from twinfit_core.freeflying.meshes import load_part
+
+        s = 1.0 if scale is None else float(scale)
+        poses = []
+        for name, value in (("static", args.static_pose or [0.0] * 6), ("assembled", args.assembled_pose),
+                            ("goal", args.goal_pose)):
+            v = np.asarray(value, dtype=float)
+            if not np.all(np.isfinite(v)):
+                raise InputError(f"--{name}-pose must be six finite numbers")
+            v[:3] *= s
+            poses.append(se3.from_xyz_euler_zyx(v))
+        return asm.Assembly(name=Path(args.moving).stem, static=load_part(args.static, s),
+                            moving=load_part(args.moving, s), static_pose=poses[0],
+                            assembled_pose=poses[1], goal_pose=poses[2], scale=s)
+    if args.dir is None:
+        raise InputError("give an assembly folder (0.obj, 1.obj, properties.json), 'builtin', "
+                         "or --static/--moving with poses")
+    if args.dir == "builtin":
+        if scale is not None:
+            raise InputError("the built-in assembly is made in metres; --scale does not apply to it")
+        from twinfit_core.freeflying.builtin_assembly import builtin_assembly
+
+        return builtin_assembly()
+    folder = Path(args.dir)
+    if not folder.is_dir():
+        raise InputError(f"assembly folder {folder} does not exist (or say 'builtin')")
+    missing = [n for n in ("0.obj", "1.obj", "properties.json") if not (folder / n).is_file()]
+    if missing:
+        raise InputError(f"assembly folder {folder} lacks {', '.join(missing)}")
+    return asm.load_dataset_assembly(folder) if scale is None else asm.load_dataset_assembly(folder, scale=scale)
+
+
+def relative_problem(assembly: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Assembled and goal poses of the moving part relative to the static part."""
+    return assembly.q_start, assembly.q_goal
+
+
+def summary(result: Any, assembly: Any, seconds: float) -> dict[str, Any]:
+    st = result.stats
+    return {
+        "assembly": getattr(assembly, "name", ""),
+        "success": bool(result.success),
+        "message": result.message,
+        "seconds": seconds,
+        "planning_s": result.planning_s,
+        "iterations": result.iterations,
+        "tree_size": result.tree_size,
+        "poses": int(result.path.shape[0]),
+        "start_penetration": st.get("start_penetration"),
+        "max_penetration_before": st.get("max_penetration_before"),
+        "max_penetration": st.get("max_penetration"),
+        "allowed_penetration": st.get("allowed_penetration"),
+        "min_clearance": st.get("min_clearance"),
+        "path_length_translation": st.get("path_length_translation"),
+        "path_length_rotation": st.get("path_length_rotation"),
+        "max_step_translation": st.get("max_step_translation"),
+        "max_step_rotation": st.get("max_step_rotation"),
+        "exact_check_s": st.get("exact_check_s"),
+        "best_distance_to_goal": result.best_distance_to_goal,
+        "engine_build_s": st.get("engine_build_s"),
+    }
+
+
+def run(args: argparse.Namespace) -> int:
+    from twinfit_core.freeflying.engine import TightFitEngine
+    from twinfit_core.freeflying.planner import PlannerConfig, plan_free_flying
+
+    if not (args.time_budget > 0):
+        raise InputError(f"--time-budget must be positive, got {args.time_budget}")
+    if args.step is not None and not (args.step > 0):
+        raise InputError(f"--step must be positive, got {args.step}")
+    if args.out is not None:
+        suffix = Path(args.out).suffix.lower()
+        if suffix not in (".csv", ".npz", ".json"):
+            raise InputError(f"--out must end in .csv, .npz or .json, got {args.out}")
+        if not Path(args.out).parent.exists() and str(Path(args.out).parent) not in ("", "."):
+            raise InputError(f"folder of --out {args.out} does not exist")
+    t0 = time.perf_counter()
+    assembly = load_problem(args)
+    engine = TightFitEngine(assembly.static, assembly.moving)
+    build_s = time.perf_counter() - t0
+    q_start, q_goal = relative_problem(assembly)
+    progress = None if args.quiet else StderrProgress("plan-free")
+    if progress is not None:
+        print(f"[plan-free] {getattr(assembly, 'name', '')}: engine ready in {build_s:.2f} s, "
+              f"scale {float(engine.scale):.4g}", file=sys.stderr, flush=True)
+    config = PlannerConfig(seed=args.seed, time_budget_s=args.time_budget, step=args.step)
+    result = plan_free_flying(engine, q_start, q_goal, config, progress=progress)
+    result.stats["engine_build_s"] = build_s
+    seconds = time.perf_counter() - t0
+    out = summary(result, assembly, seconds)
+    if args.out is not None and (result.success or args.keep_partial):
+        from twinfit_core.freeflying.path_io import write_path
+
+        write_path(args.out, result.path, metadata={k: v for k, v in out.items() if k != "message"})
+        out["out"] = str(args.out)
+    if args.json:
+        print(dumps(out))
+    else:
+        _print_summary(out)
+    if not result.success:
+        print(f"twinfit plan-free: {result.message}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def _print_summary(out: dict[str, Any]) -> None:
+    def f(key: str, fmt: str = ".4g") -> str:
+        v = out.get(key)
+        return "n/a" if v is None else format(v, fmt)
+
+    state = "path found" if out["success"] else "NOT FOUND"
+    print(f"{out['assembly']}: {state} - {out['message']}")
+    print(f"  planning {f('planning_s', '.2f')} s ({out['iterations']} iterations, tree {out['tree_size']}), "
+          f"total {f('seconds', '.2f')} s")
+    if out["success"]:
+        rot = out.get("path_length_rotation")
+        rot_deg = "n/a" if rot is None else f"{np.degrees(rot):.1f} deg"
+        print(f"  {out['poses']} poses, length {f('path_length_translation')} (translation), {rot_deg}")
+        print(f"  penetration: start {f('start_penetration')}, before post-processing "
+              f"{f('max_penetration_before')}, final max {f('max_penetration')} "
+              f"(allowed {f('allowed_penetration')}); min clearance {f('min_clearance')}")
+        print(f"  exact checks {f('exact_check_s', '.2f')} s")
+    else:
+        print(f"  best distance to goal {f('best_distance_to_goal')}")
+    if out.get("out"):
+        print(f"  written to {out['out']}")

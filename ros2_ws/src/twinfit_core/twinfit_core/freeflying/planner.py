@@ -1,0 +1,678 @@
+"""Tight free-flying planner: a TR-RRT-style sliding RRT on the tight-fit engine.
+
+Assembly by disassembly: a single RRT grows from the assembled relative pose ``q_start``
+(moving part in the static part's frame) towards the disassembled ``q_goal``; the path
+found runs ``q_start -> q_goal`` and :meth:`FreeFlyingResult.assembly_path` reverses it.
+
+The TR-RRT anchor and what differs (all lengths default to fractions of ``engine.scale`` L):
+
+- Targets: uniform SE(3) samples (centre of the moving part in the box around start and goal
+  grown by ``sample_margin``, uniform rotation), nearest node in the weighted metric
+  ``|delta centre| + rho * angle``; ``random_direction_rate`` of the extensions go in a random
+  direction (here from a uniformly chosen node: the nearest-neighbour rule keeps picking the
+  outermost, often wedged node). Added: a goal bias (``goal_bias``; from one of the
+  ``frontier_size`` nodes nearest to the goal, either the whole twist or two phases: turn to the
+  goal orientation, then translate, the way bayonets and keys come apart), frontier
+  re-orientations (``frontier_rate``) and decoupled extensions (``1 - coupled_rate`` of them move
+  only the translation or only the rotation towards the target).
+- Sliding: at most ``max_slide_steps`` steps, ``max_slide_steps * eta`` long in all. In contact
+  (signed distance <= ``contact_factor * eta``) a step is ``eta`` long and projected off the
+  contact constraints (Gram–Schmidt, :func:`~twinfit_core.freeflying.sliding.project_twist`);
+  out of contact it is as long as the signed distance certifies (up to 0.05 L). After a step
+  the pose is *retracted* to ``contact_factor * eta / 2``. ``contact_model`` chooses the
+  constraints: "sampled" (``engine.contacts`` clustered by k-means with k by silhouette, every
+  step: the anchor), "gradient" (default: the deepest sample's gradient of each step,
+  remembered over the extension: one engine call a step) or "hybrid" (gradient steps seeded by
+  the sampled contacts at the start of each extension). Poses deeper than
+  ``penetration_tolerance`` (default 0.001 L, the anchor's -0.002 at size 2) end a slide.
+- Goal connection: after every extension the straight ``se3.interpolate`` segment to the goal,
+  certified by conservative advancement on the signed distance (few queries in free space).
+- The search runs on a copy of the engine with ``search_samples`` surface samples per part
+  (cheaper queries); post-processing (:mod:`twinfit_core.freeflying.postprocess`) and its exact
+  checks use the engine given.
+
+Deterministic for a given seed (one ``numpy`` generator drives every random choice; only the
+time budget or ``should_stop`` can cut a run short).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from twinfit_core import se3
+from twinfit_core.errors import InputError
+from twinfit_core.freeflying.sliding import (
+    TwistFrame,
+    apply_twist,
+    cluster_constraints,
+    contact_screws,
+    pose_distance,
+    project_twist,
+    separating_twist,
+    twist_between,
+)
+from twinfit_core.progress import ProgressCallback
+
+FloatArray = NDArray[np.float64]
+
+CONTACT_MODELS = ("gradient", "hybrid", "sampled")
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Planner settings; ``None`` lengths are derived from ``engine.scale`` (``L``)."""
+
+    seed: int = 0
+    time_budget_s: float = 60.0
+    max_iterations: int | None = None
+    step: float | None = None  # eta, scaled-twist length of one slide step (default 0.005 L)
+    max_slide_steps: int = 50
+    contact_factor: float = 0.25  # contacts: signed distance <= contact_factor * eta
+    goal_bias: float = 0.1
+    random_direction_rate: float = 0.1
+    frontier_rate: float = 0.1  # rotations of nodes nearest to the goal (see plan_free_flying)
+    frontier_size: int = 20
+    coupled_rate: float = 0.5  # extensions moving rotation and translation together; the rest
+    # move only the translation or only the rotation towards the target (half each)
+    penetration_tolerance: float | None = None  # accepted depth during search (default 0.001 L)
+    rotation_length: float | None = None  # rho, length per radian (default: radius of the moving part)
+    sample_margin: float | None = None  # growth of the sampling box (default 0.5 L)
+    retract_iterations: int = 6
+    # "sampled": engine.contacts() + k-means at every step (the TR-RRT anchor); "gradient": the
+    # deepest sample's gradient per step, remembered over the extension (one engine call a step);
+    # "hybrid": gradient steps seeded by the sampled contacts at the start of each extension
+    contact_model: str = "gradient"
+    max_cluster_k: int = 6
+    progress_hz: float = 2.0
+    search_samples: int | None = 2048  # surface samples per part of the search engine (None: as given)
+    # post-processing
+    postprocess: bool = True
+    max_step_translation: float | None = None  # final path step bound (default 0.005 L)
+    max_step_rotation: float | None = None  # rad (default: max_step_translation / rho)
+    exact_tolerance: float | None = None  # exact depth allowed beyond the start's (default 0.00025 L)
+    shortcut_attempts: int = 40
+    smooth_iterations: int = 2
+
+
+@dataclass
+class FreeFlyingResult:
+    """Outcome of :func:`plan_free_flying`; ``path`` runs from the assembled pose to the goal."""
+
+    success: bool
+    message: str
+    path: FloatArray  # (N, 4, 4) relative poses; the partial best when not found
+    iterations: int
+    tree_size: int
+    planning_s: float
+    best_distance_to_goal: float
+    stats: dict[str, Any] = field(default_factory=dict)
+    raw_path: FloatArray | None = None  # planner path before post-processing
+
+    def assembly_path(self) -> FloatArray:
+        """The assembly direction: goal (disassembled) -> assembled pose."""
+        return self.path[::-1].copy()
+
+
+def moving_twist_frame(engine: Any, rotation_length: float | None = None) -> TwistFrame:
+    """Pivot (centroid of the moving part's vertices) and rho (its radius) from the engine."""
+    vertices = None
+    for name in ("moving", "moving_part"):
+        part = getattr(engine, name, None)
+        if part is not None and getattr(part, "vertices", None) is not None:
+            vertices = np.asarray(part.vertices, dtype=float)
+            break
+    if vertices is None:
+        assembly = getattr(engine, "assembly", None)
+        if assembly is not None and getattr(assembly, "moving", None) is not None:
+            vertices = np.asarray(assembly.moving.vertices, dtype=float)
+    if vertices is not None and vertices.size:
+        lo, hi = vertices.min(axis=0), vertices.max(axis=0)
+        center = 0.5 * (lo + hi)
+        radius = float(np.max(np.linalg.norm(vertices - center, axis=1)))
+    else:
+        center, radius = np.zeros(3), 0.5 * float(engine.scale)
+    rho = float(rotation_length) if rotation_length is not None else max(radius, 1e-9)
+    return TwistFrame(center=center, rho=rho)
+
+
+@dataclass
+class _Tree:
+    poses: FloatArray
+    centers: FloatArray
+    quats: FloatArray
+    parents: NDArray[np.int64]
+    sd: FloatArray
+    size: int = 0
+
+    @classmethod
+    def empty(cls, capacity: int = 4096) -> _Tree:
+        return cls(np.zeros((capacity, 4, 4)), np.zeros((capacity, 3)), np.zeros((capacity, 4)),
+                   np.full(capacity, -1, dtype=np.int64), np.zeros(capacity))
+
+    def add(self, pose: FloatArray, parent: int, frame: TwistFrame, sd: float) -> int:
+        if self.size == self.poses.shape[0]:
+            grow = self.size
+            self.poses = np.concatenate([self.poses, np.zeros((grow, 4, 4))])
+            self.centers = np.concatenate([self.centers, np.zeros((grow, 3))])
+            self.quats = np.concatenate([self.quats, np.zeros((grow, 4))])
+            self.parents = np.concatenate([self.parents, np.full(grow, -1, dtype=np.int64)])
+            self.sd = np.concatenate([self.sd, np.zeros(grow)])
+        i = self.size
+        self.poses[i] = pose
+        self.centers[i] = frame.world_center(pose)
+        self.quats[i] = se3.matrix_to_quat(pose[:3, :3])
+        self.parents[i] = parent
+        self.sd[i] = sd
+        self.size += 1
+        return i
+
+    def distances(self, pose: FloatArray, frame: TwistFrame) -> FloatArray:
+        n = self.size
+        dc = np.linalg.norm(self.centers[:n] - frame.world_center(pose), axis=1)
+        dots = np.abs(self.quats[:n] @ se3.matrix_to_quat(pose[:3, :3]))
+        return dc + frame.rho * 2.0 * np.arccos(np.clip(dots, 0.0, 1.0))
+
+    def path_to(self, i: int) -> FloatArray:
+        chain = []
+        while i >= 0:
+            chain.append(i)
+            i = int(self.parents[i])
+        return self.poses[chain[::-1]].copy()
+
+
+def segment_poses(q0: ArrayLike, q1: ArrayLike, max_translation: float, max_rotation: float,
+                  include_start: bool = True) -> FloatArray:
+    """``se3.interpolate`` poses from ``q0`` to ``q1`` no further apart than the two bounds."""
+    dt, dr = se3.distance(q0, q1)
+    n = max(1, int(math.ceil(max(float(dt) / max_translation, float(dr) / max_rotation) - 1e-9)))
+    s = np.linspace(0.0, 1.0, n + 1)
+    if not include_start:
+        s = s[1:]
+    return se3.interpolate(np.broadcast_to(q0, (s.size, 4, 4)), np.broadcast_to(q1, (s.size, 4, 4)), s)
+
+
+class SlidingContext:
+    """The engine calls of one search (contacts, retract, slide), with shared settings."""
+
+    def __init__(self, engine: Any, frame: TwistFrame, eta: float, contact_factor: float,
+                 tolerance: float, rng: np.random.Generator, retract_iterations: int = 6,
+                 max_cluster_k: int = 6, contact_model: str = "gradient") -> None:
+        if contact_model not in CONTACT_MODELS:
+            raise InputError(f"contact_model must be one of {', '.join(CONTACT_MODELS)}, got {contact_model!r}")
+        self.engine = engine
+        self.frame = frame
+        self.eta = eta
+        self.threshold = contact_factor * eta
+        self.target = 0.5 * self.threshold
+        self.tolerance = tolerance
+        self.rng = rng
+        self.retract_iterations = retract_iterations
+        self.max_cluster_k = max_cluster_k
+        self.engine_calls = 0
+        self.contact_model = contact_model
+        self.memory_size = 8
+        self.memory = []
+        self.lipschitz = 1.25
+        scale = float(engine.scale)
+        self.distance_cap = 0.05 * scale
+        self.max_free_step = 0.05 * scale
+        moving = getattr(engine, "moving", None)
+        verts = getattr(moving, "vertices", None)
+        self.origin_radius = (float(np.max(np.linalg.norm(np.asarray(verts, dtype=float), axis=1)))
+                              if verts is not None else frame.rho + float(np.linalg.norm(frame.center)))
+
+    def signed_distance(self, q: ArrayLike) -> FloatArray:
+        self.engine_calls += 1
+        return np.asarray(self.engine.signed_distance(np.asarray(q, dtype=float).reshape(-1, 4, 4)),
+                          dtype=float)
+
+    def constraints(self, q: FloatArray, threshold: float | None = None) -> tuple[FloatArray, FloatArray]:
+        """Clustered contact rows (scaled twists) and their least distances near ``q``."""
+        self.engine_calls += 1
+        pts, nrm, dist = self.engine.contacts(q, self.threshold if threshold is None else threshold)
+        pts = np.asarray(pts, dtype=float).reshape(-1, 3)
+        if pts.shape[0] == 0:
+            return np.zeros((0, 6)), np.zeros(0)
+        rows = contact_screws(pts, nrm, q, self.frame)
+        return cluster_constraints(rows, np.asarray(dist, dtype=float), self.rng, self.max_cluster_k)
+
+    def retract(self, q: FloatArray, sd: float | None = None, target: float | None = None,
+                max_move: float | None = None) -> tuple[FloatArray, float]:
+        """Pushes ``q`` out until its signed distance reaches ``target``; returns the best pose found."""
+        target = self.target if target is None else target
+        threshold = max(self.threshold, 2.0 * target)
+        max_move = self.eta if max_move is None else max_move
+        if sd is None:
+            sd = float(self.signed_distance(q)[0])
+        best_q, best_sd = q, sd
+        for _ in range(self.retract_iterations):
+            if best_sd >= target:
+                break
+            rows, dist = self.constraints(best_q, threshold)
+            if rows.shape[0] == 0:
+                break
+            # Penetrating clusters must reach the target; the others may come at most halfway
+            # closer (requiring every near contact to reach the target is infeasible in a fit
+            # tighter than twice the target).
+            need = np.where(dist < 0.0, target - dist, -0.5 * dist)
+            xs = separating_twist(rows, need)
+            n = float(np.linalg.norm(xs))
+            if n > max_move:
+                xs *= max_move / n
+            cands = [xs, 0.5 * xs, 0.25 * xs]
+            # the deepest sample's Newton step competes with the cluster twist
+            sd_g, row = self.sd_grad(best_q)
+            g2 = float(row @ row)
+            if g2 > 1e-18:
+                xg = row * ((target - sd_g) / g2)
+                ng = float(np.linalg.norm(xg))
+                if ng > max_move:
+                    xg *= max_move / ng
+                cands += [xg, 0.5 * xg]
+            cands = [c for c in cands if float(np.linalg.norm(c)) > 1e-15]
+            if not cands:
+                break
+            poses = apply_twist(np.broadcast_to(best_q, (len(cands), 4, 4)),
+                                self.frame.unscale(np.array(cands)), self.frame)
+            vals = self.signed_distance(poses)
+            i = int(np.argmax(vals))
+            if vals[i] <= best_sd:
+                break
+            best_q, best_sd = poses[i], float(vals[i])
+        return best_q, best_sd
+
+    # ------------------------------------------------------------ gradient contact model
+    def sd_grad(self, q: FloatArray) -> tuple[float, FloatArray]:
+        """Signed distance and its gradient as a constraint row on SCALED planner twists.
+
+        The engine's gradient is for a body twist ``(v_b, w_b)`` about the moving mesh origin
+        (``q @ exp(xi_b)``); with ``R`` the pose's rotation and ``c`` the pivot,
+        ``g_v = R g_bv`` and ``g_w = R g_bw - (R c) x g_v`` (the same first-order change of
+        distance for the planner twist ``(v, w)``), then ``w`` is scaled by ``1 / rho``.
+        """
+        self.engine_calls += 1
+        sd, g = self.engine.signed_distance_grad(np.asarray(q, dtype=float).reshape(1, 4, 4))
+        R = q[:3, :3]
+        gv = R @ g[0, :3]
+        gw = R @ g[0, 3:] - np.cross(R @ self.frame.center, gv)
+        return float(sd[0]), np.concatenate([gv, gw / self.frame.rho])
+
+    def begin_extension(self, q: FloatArray, sd: float) -> None:
+        """Resets the remembered contacts; seeds them from the sampled contacts when in contact."""
+        self.memory: list[FloatArray] = []
+        if self.contact_model == "hybrid" and sd <= self.threshold:
+            rows, _ = self.constraints(q)
+            self.memory.extend(rows)
+
+    def _remember(self, row: FloatArray) -> None:
+        if float(np.linalg.norm(row)) > 1e-9:
+            self.memory.append(row)
+            if len(self.memory) > self.memory_size:
+                self.memory.pop(0)
+
+    def retract_grad(self, q: FloatArray, sd: float, row: FloatArray) -> tuple[FloatArray, float]:
+        """Gradient retract: least-norm twist raising the current contact to ``target`` without
+        sinking into the remembered ones; a few Newton-like iterations."""
+        best_q, best_sd, best_row = q, sd, row
+        for _ in range(self.retract_iterations):
+            if best_sd >= self.target:
+                break
+            rows = np.array([best_row] + self.memory)
+            need = np.zeros(rows.shape[0])
+            need[0] = self.target - best_sd
+            xs = separating_twist(rows, need, iterations=30)
+            n = float(np.linalg.norm(xs))
+            if n < 1e-15:
+                break
+            if n > self.eta:
+                xs *= self.eta / n
+            cand = apply_twist(best_q, self.frame.unscale(xs), self.frame)
+            cand_sd, cand_row = self.sd_grad(cand)
+            self._remember(best_row)
+            if cand_sd <= best_sd:
+                break
+            best_q, best_sd, best_row = cand, cand_sd, cand_row
+        return best_q, best_sd
+
+    def free_length(self, sd: float) -> float:
+        """Scaled-twist length that certainly stays out of contact from a pose at distance ``sd``.
+
+        A scaled twist of norm ``s`` moves no point of the moving part by more than
+        ``sqrt(2) s`` (``|v| + rho |w|`` with ``rho`` its radius about the pivot); the field is
+        assumed ``lipschitz``-Lipschitz and trusted only up to ``distance_cap``.
+        """
+        usable = min(sd, self.distance_cap) - self.target
+        return max(0.0, usable / (math.sqrt(2.0) * self.lipschitz))
+
+    def slide_step(self, q: FloatArray, sd: float, direction: FloatArray,
+                   remaining: float) -> tuple[FloatArray, float] | None:
+        """One step along the unit scaled twist ``direction`` (at most ``remaining`` long).
+
+        Out of contact the step is as long as :meth:`free_length` allows (at least ``eta``,
+        at most ``max_free_step``); within ``threshold`` of contact it is ``eta`` long and
+        projected off the clustered contacts. Every step ends with a retract. Returns the new
+        pose and its signed distance, or None when blocked (no progress or too deep).
+        """
+        length = min(remaining, max(self.eta, min(self.free_length(sd), self.max_free_step)))
+        step = direction * length
+        if self.contact_model != "sampled":
+            return self._slide_step_gradient(q, sd, step, length)
+        if sd <= self.threshold:
+            rows, _ = self.constraints(q)
+            if rows.shape[0]:
+                step = project_twist(step, rows)
+        if float(np.linalg.norm(step)) < 0.1 * min(self.eta, length):
+            return None
+        cand = apply_twist(q, self.frame.unscale(step), self.frame)
+        cand_sd = float(self.signed_distance(cand)[0])
+        if cand_sd < self.target:
+            cand, cand_sd = self.retract(cand, cand_sd)
+        if cand_sd < -self.tolerance:
+            return None
+        if float(pose_distance(q, cand, self.frame)) < 0.05 * min(self.eta, length):
+            return None  # the retract undid the step: stuck
+        return cand, cand_sd
+
+    def _slide_step_gradient(self, q: FloatArray, sd: float, step: FloatArray,
+                             length: float) -> tuple[FloatArray, float] | None:
+        if sd <= self.threshold and self.memory:
+            step = project_twist(step, np.array(self.memory))
+        if float(np.linalg.norm(step)) < 0.1 * min(self.eta, length):
+            return None
+        cand = apply_twist(q, self.frame.unscale(step), self.frame)
+        cand_sd, row = self.sd_grad(cand)
+        if cand_sd < self.target:
+            cand, cand_sd = self.retract_grad(cand, cand_sd, row)
+        elif cand_sd <= self.threshold:
+            self._remember(row)
+        if cand_sd < -self.tolerance:
+            return None
+        if float(pose_distance(q, cand, self.frame)) < 0.05 * min(self.eta, length):
+            return None
+        return cand, cand_sd
+
+    def certify_segment(self, q0: FloatArray, q1: FloatArray, floor: float, max_t: float, max_r: float,
+                        sd0: float | None = None, sd1: float | None = None,
+                        ) -> tuple[bool, FloatArray, FloatArray]:
+        """Checks the straight ``se3.interpolate`` segment ``q0 -> q1`` against ``floor``.
+
+        Conservative advancement: between two evaluated parameters the signed distance cannot
+        drop faster than the largest point speed (``|dt| + angle * r_origin``) times the
+        field's Lipschitz bound, so an interval is certified when its end values leave room
+        for it; other intervals are halved (one batched engine call per level) until they are
+        no longer than the resolution (``max_t``, ``max_r``), where both ends above ``floor``
+        suffice. Returns ``(ok, s, sd)``: the evaluated parameters (sorted) and values.
+        """
+        dt, dr = (float(v) for v in se3.distance(q0, q1))
+        rate = (dt + dr * self.origin_radius) * self.lipschitz
+        resolution = 1.0 / max(1.0, dt / max_t, dr / max_r)
+        s_known = [0.0, 1.0]
+        vals = list(self.signed_distance(np.stack([q0, q1]))) if sd0 is None or sd1 is None else [sd0, sd1]
+        s_arr, v_arr = np.array(s_known), np.array(vals, dtype=float)
+        if np.min(v_arr) < floor:
+            return False, s_arr, v_arr
+        while True:
+            capped = np.minimum(v_arr, self.distance_cap) - floor
+            width = np.diff(s_arr)
+            need = (capped[:-1] + capped[1:] < rate * width) & (width > resolution * (1 + 1e-9))
+            if not np.any(need):
+                return True, s_arr, v_arr
+            mids = 0.5 * (s_arr[:-1][need] + s_arr[1:][need])
+            poses = se3.interpolate(np.broadcast_to(q0, (mids.size, 4, 4)),
+                                    np.broadcast_to(q1, (mids.size, 4, 4)), mids)
+            new = self.signed_distance(poses)
+            s_arr = np.concatenate([s_arr, mids])
+            v_arr = np.concatenate([v_arr, new])
+            order = np.argsort(s_arr, kind="stable")
+            s_arr, v_arr = s_arr[order], v_arr[order]
+            if float(np.min(new)) < floor:
+                return False, s_arr, v_arr
+
+    def segment_valid(self, q0: FloatArray, q1: FloatArray, max_t: float, max_r: float, floor: float,
+                      sd0: float | None = None, sd1: float | None = None) -> tuple[bool, FloatArray, float]:
+        """:meth:`certify_segment` returning ``(ok, evaluated poses, least value)``."""
+        if sd0 is None or sd1 is None:
+            sd0, sd1 = (float(v) for v in self.signed_distance(np.stack([q0, q1])))
+        ok, s_arr, v_arr = self.certify_segment(q0, q1, floor, max_t, max_r, sd0=sd0, sd1=sd1)
+        poses = se3.interpolate(np.broadcast_to(q0, (s_arr.size, 4, 4)), np.broadcast_to(q1, (s_arr.size, 4, 4)),
+                                s_arr)
+        return ok, poses, float(np.min(v_arr))
+
+
+def _pick_near_goal(tree: _Tree, q_goal: FloatArray, frame: TwistFrame, k: int, rng: np.random.Generator,
+                    translation_only: bool) -> int:
+    """A random one of the ``k`` nodes nearest to the goal (full metric or centre distance)."""
+    if translation_only:
+        d = np.linalg.norm(tree.centers[: tree.size] - frame.world_center(q_goal), axis=1)
+    else:
+        d = tree.distances(q_goal, frame)
+    k = min(k, tree.size)
+    candidates = np.arange(tree.size) if k == tree.size else np.argpartition(d, k - 1)[:k]
+    candidates = candidates[np.argsort(d[candidates], kind="stable")]
+    # favour the nearest: geometric over the sorted candidates
+    i = min(int(rng.geometric(0.3)) - 1, k - 1)
+    return int(candidates[i])
+
+
+def _random_rotation(rng: np.random.Generator) -> FloatArray:
+    q = rng.normal(size=4)
+    return se3.quat_to_matrix(q / np.linalg.norm(q))
+
+
+def search_engine(engine: Any, samples: int | None) -> Any:
+    """A copy of a :class:`TightFitEngine` with fewer surface samples for the search.
+
+    The search's signed distances are approximate anyway (post-processing and the exact
+    checks use the full engine); fewer samples make each query several times cheaper. The
+    fields come from the same disk cache (same resolution). Other engines are used as given.
+    """
+    if samples is None:
+        return engine
+    from twinfit_core.freeflying.engine import TightFitEngine
+
+    if not isinstance(engine, TightFitEngine):
+        return engine
+    if min(len(engine.samples_static), len(engine.samples_moving)) <= samples:
+        return engine
+    resolution = getattr(engine, "resolution", {})
+    h = max(resolution.values()) if resolution and len(set(resolution.values())) == 1 else None
+    coarse = TightFitEngine(engine.static, engine.moving, resolution=h, cache_dir=engine.cache_dir,
+                            surface_samples=samples)
+    return coarse
+
+
+def _check_pose(name: str, q: ArrayLike) -> FloatArray:
+    q = np.asarray(q, dtype=float)
+    if q.shape != (4, 4) or not bool(se3.is_rigid(q, tol=1e-6)):
+        raise InputError(f"{name} must be a 4x4 rigid transform")
+    return q
+
+
+def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config: PlannerConfig | None = None,
+                     progress: ProgressCallback | None = None,
+                     should_stop: Callable[[], bool] | None = None) -> FreeFlyingResult:
+    """Plans a relative path from the assembled pose ``q_start`` to the disassembled ``q_goal``.
+
+    ``engine`` is a :class:`~twinfit_core.freeflying.engine.TightFitEngine` (or anything with
+    ``scale``, ``signed_distance``, ``contacts`` and, for post-processing, the exact checks).
+    Returns a :class:`FreeFlyingResult`; when no path is found within the time budget (or
+    ``should_stop()`` turns true) ``success`` is False and ``path`` leads to the node closest
+    to the goal.
+    """
+    config = config or PlannerConfig()
+    q_start = _check_pose("q_start", q_start)
+    q_goal = _check_pose("q_goal", q_goal)
+    t0 = time.perf_counter()
+    L = float(engine.scale)
+    frame = moving_twist_frame(engine, config.rotation_length)
+    exact_engine = engine
+    engine = search_engine(engine, config.search_samples)
+    eta = float(config.step) if config.step is not None else 0.005 * L
+    tol = float(config.penetration_tolerance) if config.penetration_tolerance is not None else 0.001 * L
+    margin = float(config.sample_margin) if config.sample_margin is not None else 0.5 * L
+    rng = np.random.default_rng(config.seed)
+    ctx = SlidingContext(engine, frame, eta, config.contact_factor, tol, rng, config.retract_iterations,
+                         config.max_cluster_k, config.contact_model)
+    max_t_check, max_r_check = eta, eta / frame.rho
+
+    sd_start, sd_goal = (float(v) for v in ctx.signed_distance(np.stack([q_start, q_goal])))
+    # An assembly that already touches may start slightly deeper than the tolerance.
+    ctx.tolerance = max(tol, -sd_start + 0.5 * tol)
+    stats: dict[str, Any] = {"step": eta, "penetration_tolerance": ctx.tolerance, "rho": frame.rho,
+                             "start_signed_distance": sd_start, "goal_signed_distance": sd_goal}
+
+    tree = _Tree.empty()
+    tree.add(q_start, -1, frame, sd_start)
+    best_i, best_d = 0, float(pose_distance(q_start, q_goal, frame))
+
+    def finish(success: bool, message: str, path: FloatArray, iterations: int) -> FreeFlyingResult:
+        stats["engine_calls"] = ctx.engine_calls
+        stats["found"] = success  # the search found a path (before the exact check of post-processing)
+        result = FreeFlyingResult(success, message, path, iterations, tree.size,
+                                  time.perf_counter() - t0, best_d if not success else 0.0, stats,
+                                  raw_path=path.copy())
+        if success and config.postprocess:
+            from twinfit_core.freeflying.postprocess import PostprocessConfig, postprocess_path
+
+            max_t = config.max_step_translation if config.max_step_translation is not None else 0.005 * L
+            max_r = config.max_step_rotation if config.max_step_rotation is not None else max_t / frame.rho
+            exact_tol = config.exact_tolerance if config.exact_tolerance is not None else 0.00025 * L
+            post_cfg = PostprocessConfig(max_step_translation=max_t, max_step_rotation=max_r,
+                                         exact_tolerance=exact_tol, clearance_floor=ctx.threshold,
+                                         shortcut_attempts=config.shortcut_attempts,
+                                         smooth_iterations=config.smooth_iterations, seed=config.seed)
+            post_ctx = ctx
+            if exact_engine is not engine:  # post-processing works on the full-resolution engine
+                post_ctx = SlidingContext(exact_engine, frame, eta, config.contact_factor, ctx.tolerance, rng,
+                                          config.retract_iterations, config.max_cluster_k, "sampled")
+            post = postprocess_path(exact_engine, path, post_cfg, frame=frame, context=post_ctx)
+            result.path = post.path
+            stats.update(post.stats)
+            if not post.ok:
+                result.success = False
+                result.message = post.message
+        return result
+
+    if sd_goal < -tol:
+        return finish(False, f"the goal pose penetrates the static part by {-sd_goal:.3g} "
+                             f"(tolerance {tol:.3g}): no path can end there", tree.path_to(0), 0)
+
+    # Direct try first: many disassemblies are a straight pull.
+    ok, seg, _ = ctx.segment_valid(q_start, q_goal, max_t_check, max_r_check, -ctx.tolerance, sd0=sd_start,
+                                   sd1=sd_goal)
+    if ok:
+        return finish(True, "straight segment from the assembled pose to the goal", seg, 0)
+
+    c_start, c_goal = frame.world_center(q_start), frame.world_center(q_goal)
+    lo = np.minimum(c_start, c_goal) - margin
+    hi = np.maximum(c_start, c_goal) + margin
+    period = 1.0 / config.progress_hz if config.progress_hz > 0 else math.inf
+    last_report = -math.inf
+    iterations = 0
+
+    def report(force: bool = False) -> None:
+        nonlocal last_report
+        now = time.perf_counter()
+        if progress is not None and (force or now - last_report >= period):
+            last_report = now
+            progress({"iterations": iterations, "tree_size": tree.size,
+                      "best_distance_to_goal": best_d, "elapsed_s": now - t0})
+
+    def extend(near: int, target: FloatArray | None, keep: slice,
+               direction: FloatArray | None) -> tuple[int, FloatArray, float]:
+        """Slides from node ``near`` towards ``target`` (components ``keep`` of the twist) or
+        along ``direction``; adds every step as a node; returns the last node."""
+        nonlocal best_i, best_d
+        q = tree.poses[near]
+        sd_q = float(tree.sd[near])
+        parent = near
+        ctx.begin_extension(q, sd_q)
+        budget_left = config.max_slide_steps * eta  # length of one extension
+        for _ in range(config.max_slide_steps):
+            if direction is not None:
+                unit, remaining = direction, budget_left
+            else:
+                xs = np.zeros(6)
+                xs[keep] = frame.scale(twist_between(q, target, frame))[keep]
+                n = float(np.linalg.norm(xs))
+                if n < 0.5 * eta:
+                    break
+                unit, remaining = xs / n, min(n, budget_left)
+            moved = ctx.slide_step(q, sd_q, unit, remaining)
+            if moved is None:
+                break
+            budget_left -= float(pose_distance(q, moved[0], frame))
+            q, sd_q = moved
+            parent = tree.add(q, parent, frame, sd_q)
+            d = float(pose_distance(q, q_goal, frame))
+            if d < best_d:
+                best_i, best_d = parent, d
+            if budget_left <= 0.5 * eta or time.perf_counter() - t0 >= config.time_budget_s:
+                break
+        return parent, q, sd_q
+
+    full, translation, rotation = slice(0, 6), slice(0, 3), slice(3, 6)
+    stop_reason = "time budget"
+    while True:
+        elapsed = time.perf_counter() - t0
+        if elapsed >= config.time_budget_s:
+            break
+        if should_stop is not None and should_stop():
+            stop_reason = "cancelled"
+            break
+        if config.max_iterations is not None and iterations >= config.max_iterations:
+            stop_reason = "iteration limit"
+            break
+        iterations += 1
+        r = rng.random()
+        # Decoupled variants: narrow passages often need a rotation held while translating.
+        v = rng.random()
+        keep = full if v < config.coupled_rate else (translation if v < 0.5 * (1.0 + config.coupled_rate)
+                                                     else rotation)
+        if r < config.goal_bias:
+            # Goal: slide towards it with the whole twist, or in two phases (first turn to the
+            # goal's orientation, then translate), the way bayonets and keys come apart.
+            near = _pick_near_goal(tree, q_goal, frame, config.frontier_size, rng, translation_only=False)
+            if keep == full:
+                last, q, sd_q = extend(near, q_goal, full, None)
+            else:
+                last, q, sd_q = extend(near, q_goal, rotation, None)
+                last, q, sd_q = extend(last, q_goal, translation, None)
+        elif r < config.goal_bias + config.frontier_rate:
+            # Frontier: re-orient one of the nodes nearest the goal (in translation) towards a
+            # random rotation, so that held alignments can later be pulled through a passage.
+            near = _pick_near_goal(tree, q_goal, frame, config.frontier_size, rng, translation_only=True)
+            target = se3.make(_random_rotation(rng), np.zeros(3))
+            target[:3, 3] = frame.world_center(tree.poses[near]) - target[:3, :3] @ frame.center
+            last, q, sd_q = extend(near, target, rotation, None)
+        elif r < config.goal_bias + config.frontier_rate + config.random_direction_rate:
+            # random direction from a uniformly chosen node: nearest-neighbour (Voronoi) bias
+            # keeps extending the outermost, often wedged, node of a tight passage
+            near = int(rng.integers(tree.size))
+            direction = rng.normal(size=6)
+            last, q, sd_q = extend(near, None, full, direction / np.linalg.norm(direction))
+        else:
+            target = se3.make(_random_rotation(rng), np.zeros(3))
+            target[:3, 3] = rng.uniform(lo, hi) - target[:3, :3] @ frame.center
+            near = int(np.argmin(tree.distances(target, frame)))
+            last, q, sd_q = extend(near, target, keep, None)
+        if last != near:
+            ok, seg, _ = ctx.segment_valid(q, q_goal, max_t_check, max_r_check, -ctx.tolerance, sd0=sd_q,
+                                           sd1=sd_goal)
+            if ok:
+                path = np.concatenate([tree.path_to(last), seg[1:]])
+                best_d = 0.0
+                report(force=True)
+                return finish(True, f"path found after {iterations} iterations", path, iterations)
+        report()
+    report(force=True)
+    budget = f"{config.time_budget_s:g} s" if stop_reason == "time budget" else stop_reason
+    return finish(False, f"no path found ({budget}, {iterations} iterations, {tree.size} nodes); "
+                         f"partial path ends {best_d:.3g} from the goal", tree.path_to(best_i), iterations)

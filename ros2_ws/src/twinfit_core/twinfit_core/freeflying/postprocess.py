@@ -1,0 +1,270 @@
+"""Post-processing of a planner path: shortcut, re-interpolate, smooth, retract, check exactly.
+
+The search tolerates a small penetration; this stage makes the output satisfy the contract
+of a free-flying path, with the exact (coal) checks as the final word:
+
+1. *shortcut*: random pairs of waypoints are joined by their straight ``se3.interpolate``
+   segment when it is certified (conservative advancement on the signed distance) to stay no
+   closer than the least clearance of the waypoints it replaces (or ``clearance_floor``, i.e.
+   out of contact);
+2. *smooth*: Laplacian passes on the waypoints, each moving halfway to the midpoint of its
+   neighbours where that keeps its clearance and that of its new segments' midpoints;
+3. *re-interpolate*: consecutive poses differ by at most ``max_step_translation`` (frame
+   origins) and ``max_step_rotation`` (rad), as measured by ``se3.distance``;
+4. *retract + exact check*: every pose whose exact penetration exceeds the start pose's own
+   plus ``exact_tolerance`` is pushed out (contact retract on the field with a growing target
+   for ``field_rounds`` rounds, then :func:`exact_push`, random twists judged by the exact
+   check, for poses the field does not see as penetrating), the path is re-interpolated, and
+   moved and new poses are checked again, for up to ``retract_rounds`` rounds.
+
+The first and last poses never move. ``PostprocessResult.ok`` is True only when the final
+exact check passes.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from twinfit_core import se3
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class PostprocessConfig:
+    max_step_translation: float
+    max_step_rotation: float
+    exact_tolerance: float  # exact depth allowed beyond the start pose's own
+    clearance_floor: float  # a change is always accepted while the path stays this far out
+    shortcut_attempts: int = 60
+    smooth_iterations: int = 4
+    retract_rounds: int = 8
+    field_rounds: int = 3  # the first rounds retract with the field; later ones with exact_push
+    seed: int = 0
+
+
+@dataclass
+class PostprocessResult:
+    path: FloatArray
+    ok: bool
+    message: str
+    stats: dict[str, Any] = field(default_factory=dict)
+
+
+def step_sizes(path: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """Translation (frame origins) and rotation angle between consecutive poses."""
+    path = np.asarray(path, dtype=float)
+    if path.shape[0] < 2:
+        return np.zeros(0), np.zeros(0)
+    return se3.distance(path[:-1], path[1:])
+
+
+def path_lengths(path: ArrayLike) -> tuple[float, float]:
+    dt, dr = step_sizes(path)
+    return float(dt.sum()), float(dr.sum())
+
+
+def reinterpolate(path: ArrayLike, max_translation: float, max_rotation: float) -> FloatArray:
+    """Inserts ``se3.interpolate`` poses so that every step is within both bounds."""
+    path = np.asarray(path, dtype=float)
+    if path.shape[0] < 2:
+        return path.copy()
+    dt, dr = step_sizes(path)
+    counts = np.maximum(1, np.ceil(np.maximum(dt / max_translation, dr / max_rotation) - 1e-9)).astype(int)
+    seg = np.repeat(np.arange(path.shape[0] - 1), counts)
+    offsets = np.concatenate([np.arange(c) for c in counts]) / np.repeat(counts, counts)
+    out = se3.interpolate(path[seg], path[seg + 1], offsets)
+    starts = offsets == 0.0
+    out[starts] = path[seg[starts]]  # waypoints stay bit-exact
+    return np.concatenate([out, path[-1:]])
+
+
+def shortcut(path: FloatArray, sd: FloatArray, certify: Any, attempts: int, floor: float,
+             rng: np.random.Generator) -> tuple[FloatArray, FloatArray]:
+    """Random shortcuts between waypoints that never lower clearance below ``min(replaced, floor)``.
+
+    ``certify(q0, q1, floor, sd0, sd1) -> bool`` must guarantee the straight segment stays at or
+    above ``floor`` (:meth:`SlidingContext.certify_segment`); ``sd`` are the waypoints' signed
+    distances. Returns the remaining waypoints and their signed distances.
+    """
+    path, sd = np.asarray(path, dtype=float), np.asarray(sd, dtype=float)
+    for _ in range(attempts):
+        n = path.shape[0]
+        if n < 3:
+            break
+        i, j = sorted(int(v) for v in rng.choice(n, size=2, replace=False))
+        if j - i < 2:
+            continue
+        old_min = float(np.min(sd[i:j + 1]))
+        if not certify(path[i], path[j], min(old_min, floor), float(sd[i]), float(sd[j])):
+            continue
+        path = np.concatenate([path[: i + 1], path[j:]])
+        sd = np.concatenate([sd[: i + 1], sd[j:]])
+    return path, sd
+
+
+def smooth(path: FloatArray, sd: FloatArray, signed_distance: Any, iterations: int,
+           floor: float) -> tuple[FloatArray, FloatArray]:
+    """Laplacian smoothing of interior waypoints: each moves halfway to its neighbours' midpoint
+    where neither it nor the midpoints of its two new segments lose clearance (below
+    ``min(old, floor)``). Alternate halves move, so neighbours stay fixed within a pass."""
+    path, sd = np.array(path, dtype=float), np.array(sd, dtype=float)
+    for it in range(iterations):
+        if path.shape[0] < 3:
+            break
+        idx = np.arange(1 + it % 2, path.shape[0] - 1, 2)
+        if idx.size == 0:
+            continue
+        half = np.full(idx.size, 0.5)
+        mid = se3.interpolate(path[idx - 1], path[idx + 1], half)
+        cand = se3.interpolate(path[idx], mid, half)
+        probes = np.concatenate([cand, se3.interpolate(path[idx - 1], cand, half),
+                                 se3.interpolate(cand, path[idx + 1], half)])
+        vals = np.asarray(signed_distance(probes), dtype=float).reshape(3, idx.size)
+        keep = np.all(vals >= np.minimum(sd[idx], floor)[None, :], axis=0)
+        path[idx[keep]] = cand[keep]
+        sd[idx[keep]] = vals[0, keep]
+    return path, sd
+
+
+def exact_push(engine: Any, q: FloatArray, pen: float, allowed: float, frame: Any, rng: np.random.Generator,
+               candidates: int = 16, iterations: int = 3) -> tuple[FloatArray, float]:
+    """Moves ``q`` by the best of ``candidates`` random scaled twists (lengths 1-3x the depth),
+    judged by ``engine.penetration_exact``; a few greedy iterations. Returns the pose and depth."""
+    from twinfit_core.freeflying.sliding import apply_twist
+
+    best_q, best_p = q, pen
+    for _ in range(iterations):
+        if best_p <= allowed:
+            break
+        dirs = rng.normal(size=(candidates, 6))
+        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+        lengths = max(best_p, 1e-12) * rng.uniform(1.0, 3.0, size=(candidates, 1))
+        cands = apply_twist(np.broadcast_to(best_q, (candidates, 4, 4)), frame.unscale(dirs * lengths), frame)
+        p = np.asarray(engine.penetration_exact(cands), dtype=float)
+        i = int(np.argmin(p))
+        if p[i] >= best_p:
+            continue
+        best_q, best_p = cands[i], float(p[i])
+    return best_q, best_p
+
+
+def exact_clearance(engine: Any, path: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Exact penetration depth (>= 0) and exact distance of every pose."""
+    path = np.asarray(path, dtype=float)
+    pen = np.asarray(engine.penetration_exact(path), dtype=float)
+    dist = np.asarray(engine.distance_exact(path), dtype=float)
+    return pen, dist
+
+
+def postprocess_path(engine: Any, path: ArrayLike, config: PostprocessConfig, frame: Any = None,
+                     context: Any = None) -> PostprocessResult:
+    """Runs the four stages (module doc) on a raw path ``q_0 .. q_N`` and checks it exactly."""
+    from twinfit_core.freeflying.planner import SlidingContext, moving_twist_frame
+
+    t0 = time.perf_counter()
+    path = np.asarray(path, dtype=float)
+    rng = np.random.default_rng(config.seed + 7919)
+    if context is None:
+        frame = frame if frame is not None else moving_twist_frame(engine)
+        L = float(engine.scale)
+        context = SlidingContext(engine, frame, 0.005 * L, 0.25, 0.001 * L, rng)
+    ctx = context
+    max_t, max_r = config.max_step_translation, config.max_step_rotation
+    exact_s = 0.0
+
+    known: dict[bytes, float] = {}
+
+    def exact_pen(poses: FloatArray) -> FloatArray:
+        """Exact penetration of every pose; poses already checked (bit-identical) are not redone."""
+        nonlocal exact_s
+        keys = [p.tobytes() for p in poses]
+        todo = [i for i, k in enumerate(keys) if k not in known]
+        if todo:
+            t = time.perf_counter()
+            vals = np.asarray(engine.penetration_exact(poses[todo]), dtype=float)
+            exact_s += time.perf_counter() - t
+            known.update(zip((keys[i] for i in todo), vals.tolist(), strict=True))
+        return np.array([known[k] for k in keys])
+
+    raw_pen = exact_pen(reinterpolate(path, max_t, max_r))  # the raw path at the output's resolution
+    start_pen = float(raw_pen[0])
+    allowed = start_pen + config.exact_tolerance
+
+    waypoints = path
+    sd = ctx.signed_distance(waypoints)
+
+    def certify(q0: FloatArray, q1: FloatArray, floor: float, sd0: float, sd1: float) -> bool:
+        return ctx.certify_segment(q0, q1, floor, max_t, max_r, sd0=sd0, sd1=sd1)[0]
+
+    waypoints, sd = shortcut(waypoints, sd, certify, config.shortcut_attempts, config.clearance_floor, rng)
+    waypoints, sd = smooth(waypoints, sd, ctx.signed_distance, config.smooth_iterations, config.clearance_floor)
+    dense = reinterpolate(waypoints, max_t, max_r)
+
+    pen = exact_pen(dense)
+    retracted = 0
+    rounds = 0
+    for rounds in range(1, config.retract_rounds + 1):
+        bad = np.flatnonzero(pen > allowed)
+        bad = bad[(bad > 0) & (bad < dense.shape[0] - 1)]
+        if bad.size == 0:
+            break
+        if rounds <= config.field_rounds:
+            base = ctx.target * (2.0 ** (rounds - 1))
+            sd_bad = ctx.signed_distance(dense[bad])
+            for k, sd_k in zip(bad, sd_bad, strict=True):
+                # The field may miss what the exact check finds (thin features between samples):
+                # then push out by the exact depth beyond the field's own value.
+                target = max(base, float(sd_k) + float(pen[k]) + ctx.target)
+                q, _ = ctx.retract(dense[k], sd=float(sd_k), target=target, max_move=ctx.eta)
+                dense[k] = q
+                retracted += 1
+        else:
+            # Poses the field cannot see out of: random twists scaled to the depth, judged by
+            # the exact check itself.
+            for k in bad:
+                t = time.perf_counter()
+                dense[k], _ = exact_push(engine, dense[k], float(pen[k]), allowed, ctx.frame, rng)
+                exact_s += time.perf_counter() - t
+                retracted += 1
+        dense = reinterpolate(dense, max_t, max_r)
+        pen = exact_pen(dense)  # moved and newly inserted poses: everything is checked again
+    t = time.perf_counter()
+    dist = np.asarray(engine.distance_exact(dense), dtype=float)
+    exact_s += time.perf_counter() - t
+    interior = pen[1:]
+    worst = float(np.max(interior)) if interior.size else 0.0
+    n_bad = int(np.sum(interior > allowed))
+    dt, dr = step_sizes(dense)
+    length_t, length_r = float(dt.sum()), float(dr.sum())
+    signed = np.where(pen > 0, -pen, dist)
+    stats = {
+        "poses": int(dense.shape[0]),
+        "start_penetration": start_pen,
+        "max_penetration_before": float(np.max(raw_pen)),
+        "max_penetration": max(worst, start_pen),
+        "allowed_penetration": allowed,
+        "min_clearance": float(np.min(signed)),
+        "path_length_translation": length_t,
+        "path_length_rotation": length_r,
+        "max_step_translation": float(dt.max()) if dt.size else 0.0,
+        "max_step_rotation": float(dr.max()) if dr.size else 0.0,
+        "retracted_poses": retracted,
+        "retract_rounds": rounds,
+        "exact_check_s": exact_s,
+        "postprocess_s": time.perf_counter() - t0,
+    }
+    ok = n_bad == 0 and bool(np.all(dt <= max_t * (1 + 1e-9))) and bool(np.all(dr <= max_r * (1 + 1e-9)))
+    message = "path checked exactly" if ok else (
+        f"{n_bad} poses of the post-processed path penetrate deeper than allowed "
+        f"(worst {worst:.3g} > {allowed:.3g})")
+    return PostprocessResult(dense, ok, message, stats)
+
+
+__all__ = ["PostprocessConfig", "PostprocessResult", "exact_clearance", "path_lengths", "postprocess_path",
+           "reinterpolate", "shortcut", "smooth", "step_sizes"]
