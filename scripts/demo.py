@@ -5,7 +5,10 @@
    recorder) as child processes, the recorder writing ``bags/demo-<UTC time>/rosbag``;
 2. plans the built-in assembly with single-arm CPW-IK, dual CPW-IK and GPW-IK through
    ``/twinfit/plan_assembly``;
-3. executes the GPW-IK plan through the ``/twinfit/execute_plan`` action on the stubs;
+3. executes the GPW-IK plan through the ``/twinfit/execute_plan`` action on the stubs; the streamer
+   moves the arms from home to the plan's start in a straight joint-space line and refuses a plan
+   whose transfer (or retreat) would collide, so then the demo plans again with the next seed (at
+   most ``--replan`` times; the table names the seed of the executed plan);
 4. stops the suite (the recorder closes the bag), checks the bag, prints a table and writes
    ``report.json`` and ``report.md`` next to the bag.
 
@@ -38,6 +41,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--budget", type=float, default=20.0, help="placement-search budget per algorithm (s)")
     p.add_argument("--valid", type=int, default=3, help="valid placements per algorithm")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--replan", type=int, default=5,
+                   help="plan the executed algorithm again with the next seed when its transfer collides")
     p.add_argument("--speed-scale", type=float, default=1.0)
     p.add_argument("--suite", default="", help="suite file (default twinfit_bringup/config/suite_stubs.yaml)")
     p.add_argument("--algorithms", default="single_cpw,dual_cpw,gpw",
@@ -105,10 +110,10 @@ def run(args: argparse.Namespace, out: Path) -> dict[str, Any]:
     try:
         rows = report["rows"]
         wait_for_suite(node, suite)
-        for algorithm in selected_algorithms(args.algorithms):
+        algorithms = selected_algorithms(args.algorithms)
+        for algorithm in algorithms[:-1]:
             rows.append(plan(node, suite, args, algorithm, dict(ALGORITHMS)[algorithm]))
-        last = rows[-1]
-        last.update(execute(node, suite, last["plan_id"], args.speed_scale))
+        rows.append(plan_and_execute(node, suite, args, algorithms[-1]))
         report["total_s"] = time.monotonic() - t0
     finally:
         node.destroy_node()
@@ -170,7 +175,25 @@ def _spin_until(node: Any, future: Any, suite: Any, stage: str, timeout: float) 
     return future.result()
 
 
-def plan(node: Any, suite: Any, args: argparse.Namespace, algorithm: str, label: str) -> dict[str, Any]:
+def plan_and_execute(node: Any, suite: Any, args: argparse.Namespace, algorithm: str) -> dict[str, Any]:
+    """Plan ``algorithm`` and execute its plan; re-plan with the next seed while the streamer refuses
+    the plan because its transfer/retreat motion (straight in joint space, from home) collides."""
+    label = dict(ALGORITHMS)[algorithm]
+    for attempt in range(max(args.replan, 0) + 1):
+        seed = args.seed + attempt
+        row = plan(node, suite, args, algorithm, label if attempt == 0 else f"{label} (seed {seed})", seed)
+        try:
+            row.update(execute(node, suite, row["plan_id"], args.speed_scale))
+            return row
+        except StageError as exc:
+            if attempt >= args.replan or "refused:" not in str(exc) or "motion collides" not in str(exc):
+                raise
+            print(f"demo: {exc}; planning again with seed {seed + 1}", flush=True)
+    raise AssertionError("unreachable")
+
+
+def plan(node: Any, suite: Any, args: argparse.Namespace, algorithm: str, label: str,
+         seed: int | None = None) -> dict[str, Any]:
     from twinfit_interfaces.srv import PlanAssembly
 
     stage = f"plan {label}"
@@ -180,7 +203,7 @@ def plan(node: Any, suite: Any, args: argparse.Namespace, algorithm: str, label:
     req.algorithm = algorithm
     req.time_budget_s = float(args.budget)
     req.valid_placements = int(args.valid)
-    req.seed = int(args.seed)
+    req.seed = int(args.seed if seed is None else seed)
     client = node.create_client(PlanAssembly, "/twinfit/plan_assembly")
     t0 = time.monotonic()
     resp = _spin_until(node, client.call_async(req), suite, stage, timeout=args.budget + 300.0)
@@ -189,7 +212,8 @@ def plan(node: Any, suite: Any, args: argparse.Namespace, algorithm: str, label:
     if not resp.success:
         raise StageError(f"{stage}: {resp.message}")
     m = resp.plan.metrics
-    return {"algorithm": algorithm, "label": label, "plan_id": resp.plan.plan_id, "trials": int(m.trials),
+    return {"algorithm": algorithm, "label": label, "seed": int(req.seed), "plan_id": resp.plan.plan_id,
+            "trials": int(m.trials),
             "valid": int(m.valid), "makespan_deg": float(m.makespan_deg), "path_error_m": float(m.path_error_m),
             "planning_s": float(m.planning_s), "call_s": wall, "execution_s": math.nan}
 

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Regenerate ``bags/reference/``: the small reference bag of the regression test.
 
-Runs the demo (``scripts/demo.py``) with GPW-IK only on the built-in assembly (seed 0, at most
+Runs the demo (``scripts/demo.py``, collision checks on) with GPW-IK only on the built-in assembly (seed 0, at most
 ``--valid`` valid placements, so the search stops at its target and is deterministic), executes
 the plan on the driver stubs and records it; parts are drawn with few triangles to keep the bag
 small. The result replaces ``bags/reference/`` only when the run succeeded:
@@ -21,10 +21,10 @@ sys.path.insert(0, str(REPO / "scripts"))
 
 import demo  # noqa: E402
 
-# Until the built-in assembly has collision-free placements in the cell model (see the report of
-# issue 7), the reference run plans (and checks its transfers) without collision checks. Any
-# arguments given replace these.
-WORKAROUND = ["--no-collisions"]
+# Extra demo.py options of the reference run (e.g. "--no-collisions" to plan and check transfers
+# without the collision world). Arguments given replace these; empty arguments are dropped, so
+# `make_reference_bag.py ""` runs with none.
+DEFAULT_OPTIONS: list[str] = []
 
 
 def main() -> int:
@@ -33,7 +33,8 @@ def main() -> int:
     if work.exists():
         shutil.rmtree(work)
     code = demo.main(["--out", str(work), "--algorithms", "gpw", "--valid", "1", "--budget", "60",
-                      "--seed", "0", "--marker-triangles", "300", *(sys.argv[1:] or WORKAROUND)])
+                      "--seed", "0", "--marker-triangles", "300",
+                      *[a for a in (sys.argv[1:] or DEFAULT_OPTIONS) if a]])
     if code != 0:
         print(f"make_reference_bag: the run failed; {target} is unchanged (see {work})", file=sys.stderr)
         return code

@@ -3,11 +3,11 @@
 One planner node serves the whole module (the built-in assembly's relative path comes from the
 registry's checked path file); plans go to a temporary plan directory.
 
-CHECK_COLLISIONS: the node is what is tested here (services, validation, action, topics), so the
-path-wise IK runs without the collision world when it is false: at the time of writing the built-in
-assembly has no collision-free placement in the cell model (the right fingers, 11 mm capsules reaching
-16 mm beyond the TCP, cannot hold the 12 mm bayonet head 0.35 mm above the plate without touching it
-within the 1 cm margin). Set it to true once that is fixed.
+CHECK_COLLISIONS: the path-wise IK runs with the cell's collision world (arms, grippers, table,
+both parts held), as in production. The built-in bayonet's grasps keep each gripper at least the
+1 cm margin plus 5 mm from the other part and the other gripper (test_builtin_assembly.py), so
+about half of the placements of the default region are valid. Set it to false only to test the
+node without the collision world.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from conftest import REPO, NodeProcess, call_service
 from twinfit_core.plan import AssemblyPlan
 
 PLAN_TIMEOUT = 240.0
-CHECK_COLLISIONS = False
+CHECK_COLLISIONS = True
 
 
 @pytest.fixture(scope="module")
@@ -189,9 +189,10 @@ def test_search_placement_feedback_cancel_best_and_responsiveness(planner, ros_n
     rclpy.spin_until_future_complete(ros_node, second, timeout_sec=20)
     assert second.result() is not None and not second.result().accepted
 
-    # wait until at least one valid placement has been found (feedback says so), or 90 s
+    # wait until at least one valid placement has been found (feedback says so) and the feedback
+    # has come a few times (to measure its rate; the first valid one may come at once), or 90 s
     deadline = time.monotonic() + 90
-    while time.monotonic() < deadline and not (feedback and feedback[-1][1].valid >= 1):
+    while time.monotonic() < deadline and not (len(feedback) >= 5 and feedback[-1][1].valid >= 1):
         rclpy.spin_once(ros_node, timeout_sec=0.1)
     assert feedback, "no feedback at all"
     # the node answers get_info and a parameter request while the search runs
@@ -222,7 +223,8 @@ def test_search_placement_feedback_cancel_best_and_responsiveness(planner, ros_n
     # feedback rate >= 2 Hz while the search ran
     times = [t for t, _ in feedback]
     gaps = [b - a for a, b in zip(times, times[1:], strict=False)]
-    assert len(times) >= 3 and max(gaps) < 0.75, f"feedback gaps {max(gaps):.2f} s"
+    assert len(times) >= 3, f"only {len(times)} feedback messages"
+    assert max(gaps) < 0.75, f"feedback gaps {max(gaps):.2f} s"
     # the node accepts a new goal afterwards
     goal.valid_placements, goal.time_budget_s = 1, 30.0
     again = client.send_goal_async(goal)
