@@ -15,6 +15,7 @@ help:
 	@echo "make up     - run the whole suite with driver stubs in the foreground (Ctrl-C stops it)"
 	@echo "make shell  - a shell with the nodes, interfaces and the twinfit CLI"
 	@echo "make lint   - ruff"
+	@echo "make reference-bag - regenerate bags/reference for the replay regression test"
 	@echo "make clean  - remove build outputs (keeps .venv); make distclean also removes .venv"
 
 setup:
@@ -47,3 +48,7 @@ clean:
 
 distclean: clean
 	rm -rf $(ROOT)/.venv
+
+.PHONY: reference-bag
+reference-bag: setup  ## regenerate bags/reference (after an intended change of planning or execution)
+	@$(IN_ENV) cd $(ROOT) && python scripts/make_reference_bag.py

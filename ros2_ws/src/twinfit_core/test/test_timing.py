@@ -11,6 +11,7 @@ from twinfit_core.execution.interpolation import controller_spline
 from twinfit_core.execution.operation import tool_z_line
 from twinfit_core.execution.timing import (
     TimedTrajectory,
+    TimingConfig,
     check_limits,
     constant_speed_bound,
     parameterize_path,
@@ -179,3 +180,29 @@ def test_noisy_dense_path_is_smoothed_within_tolerance_not_crawled():
     q = sp.evaluate(np.arange(0.0, sp.duration, 0.002))[0]
     nearest = np.min(np.max(np.abs(q[:, None, :] - noisy[None, ::3, :]), axis=2), axis=1)
     assert nearest.max() < 0.01  # between the (every 3rd) points, never off the path
+
+
+def test_sharp_corner_is_followed_not_overshot(cell):
+    """A lift-then-twist path (a corner in joint space, as in the built-in bayonet) with coarse
+    points: an interpolating cubic would overshoot the corner between the points; the timed motion
+    must stay on the joint-linear path the planner checked."""
+    limits = ur5e_limits()
+    lift = tool_z_line(Q0, cell, 0.035, 1000, ("right",))  # 35 mm along the right tool z
+    twist = np.repeat(lift[-1:], 31, axis=0)
+    twist[:, 11] += np.linspace(0.0, np.pi / 2, 31)  # then 90 deg of the right wrist 3
+    path = np.vstack([lift, twist[1:]])
+    config = TimingConfig()
+    timing = parameterize_path(path, limits, config)
+    sp = timing.trajectory.spline()
+    q = sp.evaluate(np.arange(0.0, sp.duration, 0.001))[0]
+    # distance of every sample to the polyline, per joint vector (max-norm)
+    a, b = path[:-1], path[1:]
+    ab = b - a
+    t = np.clip(np.einsum("mij,ij->mi", q[:, None, :] - a[None], ab) / np.einsum("ij,ij->i", ab, ab), 0, 1)
+    dist = np.min(np.max(np.abs(a[None] + t[..., None] * ab[None] - q[:, None, :]), axis=2), axis=1)
+    assert dist.max() <= 2 * config.max_interpolation_deviation_rad, dist.max()
+    assert timing.path_deviation_rad <= config.max_interpolation_deviation_rad
+    assert check_limits(timing.trajectory, limits).ok
+    # the refinement is what does it: without it the same path overshoots by far more
+    loose = parameterize_path(path, limits, TimingConfig(max_interpolation_deviation_rad=1e9))
+    assert loose.path_deviation_rad > 10 * config.max_interpolation_deviation_rad

@@ -232,6 +232,12 @@ class TimingConfig:
     # overshoots the jerk corners by ~25 % at 10 ms points; both are tried, the checks decide
     window_factors: tuple[float, ...] = (2.0, 1.3)
     max_path_deviation_rad: float = 1e-5  # the path spline may smooth the points by this much
+    # Between the points the spline must also stay this close to the planned joint-linear path
+    # (the motion the planner checked): an interpolating cubic overshoots at the path's corners
+    # (e.g. lift -> twist), which moved the parts ~1 mm off their relative path on the built-in
+    # plan. Segments that deviate more are subdivided (points inserted on the segment).
+    max_interpolation_deviation_rad: float = 2e-5
+    max_refinements: int = 8
     output_dt: float = 0.01  # s between the points sent to the controller
     grid_dt: float = 0.002  # s, internal time grid of the speed profile
     check_rate_hz: float = 500.0
@@ -269,6 +275,28 @@ def _box(x: np.ndarray, width: int) -> np.ndarray:
     kernel = np.ones(width)
     kernel[[0, -1]] = 0.5
     return np.convolve(x, kernel / kernel.sum(), mode="full")
+
+
+def _refined_spline(path: np.ndarray, velocity: np.ndarray, cfg: TimingConfig
+                    ) -> tuple[np.ndarray, np.ndarray, BSpline, float]:
+    """The path spline, with segments subdivided until it stays within
+    ``cfg.max_interpolation_deviation_rad`` of the joint-linear path everywhere (not only at the
+    points). Returns (refined path, its s knots, spline, largest deviation in rad)."""
+    frac = np.linspace(0.0, 1.0, 10)[1:-1]
+    for _ in range(cfg.max_refinements + 1):
+        s_knots = np.concatenate([[0.0], np.cumsum(np.max(np.abs(np.diff(path, axis=0)) / velocity, axis=1))])
+        Q, point_err = _path_spline(s_knots, path, cfg.max_path_deviation_rad)
+        ds = np.diff(s_knots)
+        s_in = s_knots[:-1, None] + ds[:, None] * frac  # (M-1, 8) inside every segment
+        linear = path[:-1, None, :] + frac[None, :, None] * np.diff(path, axis=0)[:, None, :]
+        dev = np.max(np.abs(Q(s_in.ravel()).reshape(linear.shape) - linear), axis=(1, 2))
+        worst = float(max(point_err, dev.max(initial=0.0)))
+        bad = np.flatnonzero(dev > cfg.max_interpolation_deviation_rad)
+        if bad.size == 0:
+            break
+        mid = 0.5 * (path[bad] + path[bad + 1])
+        path = np.insert(path, bad + 1, mid, axis=0)
+    return path, s_knots, Q, worst
 
 
 def _path_spline(s: np.ndarray, path: np.ndarray, tolerance: float) -> tuple[BSpline, float]:
@@ -325,9 +353,8 @@ def parameterize_path(path: np.ndarray, limits: Limits, config: TimingConfig | N
         traj = TimedTrajectory.hold(path[0])
         return PathTiming(traj, np.zeros(1), 0.0, LimitReport(0, 0, 0, 0, 1), 0)
     v, a, jm = limits.velocity, limits.acceleration, limits.jerk
-    s_knots = np.concatenate([[0.0], np.cumsum(np.max(np.abs(np.diff(path, axis=0)) / v, axis=1))])
+    path, s_knots, Q, path_err = _refined_spline(path, v, cfg)
     S = float(s_knots[-1])
-    Q, path_err = _path_spline(s_knots, path, cfg.max_path_deviation_rad)
     # fine s grid: the points + 3 more inside each interval
     sub = 4
     frac = np.arange(sub) / sub
