@@ -37,7 +37,9 @@ trajectory_streamer:
     state_wait_s: 3.0                 # wait this long for joint states before refusing a goal
     # --- the operation: home -> open -> transfer [-> approach] -> close -> assembly -> release
     # (R2 opens) -> retreat (R2 back along its tool z) -> return (home)
-    home: [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0, 0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0]
+    # home: both arms folded back and up on their own side, tool down (>= 0.43 m between the arms,
+    # >= 0.10 m above the table); = OperationConfig().home (twinfit_core/execution/operation.py)
+    home: [0.0, -2.3, 2.3, -1.5708, -1.5708, 0.0, 0.0, -2.3, 2.3, -1.5708, -1.5708, 0.0]
     pick: "handover"                  # "handover": parts handed over at the start of the assembly
                                       # motion; "approach": both TCPs come in along tool z, open
     approach_distance_m: 0.05
@@ -55,12 +57,12 @@ trajectory_streamer:
 fake_ur_left:
   ros__parameters:
     arm: "left"
-    initial_positions: [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0]
+    initial_positions: [0.0, -2.3, 2.3, -1.5708, -1.5708, 0.0]   # = home
     publish_rate_hz: 100.0
 fake_ur_right:
   ros__parameters:
     arm: "right"
-    initial_positions: [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0]
+    initial_positions: [0.0, -2.3, 2.3, -1.5708, -1.5708, 0.0]   # = home
     publish_rate_hz: 100.0
 fake_robotiq_left:
   ros__parameters:

@@ -6,9 +6,11 @@
 2. plans the built-in assembly with single-arm CPW-IK, dual CPW-IK and GPW-IK through
    ``/twinfit/plan_assembly``;
 3. executes the GPW-IK plan through the ``/twinfit/execute_plan`` action on the stubs; the streamer
-   moves the arms from home to the plan's start in a straight joint-space line and refuses a plan
-   whose transfer (or retreat) would collide, so then the demo plans again with the next seed (at
-   most ``--replan`` times; the table names the seed of the executed plan);
+   moves the arms from home to the plan's start on a collision-free joint-space route (the straight
+   line, or one arm at a time, via a ready pose, or a searched route) and refuses a plan for which
+   none is free (or whose retreat collides): the demo then fails with the streamer's reason, or, with
+   ``--replan N``, plans again with the next seed at most N times (the table names the seed of the
+   executed plan);
 4. stops the suite (the recorder closes the bag), checks the bag, prints a table and writes
    ``report.json`` and ``report.md`` next to the bag.
 
@@ -41,8 +43,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--budget", type=float, default=20.0, help="placement-search budget per algorithm (s)")
     p.add_argument("--valid", type=int, default=3, help="valid placements per algorithm")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--replan", type=int, default=5,
-                   help="plan the executed algorithm again with the next seed when its transfer collides")
+    p.add_argument("--replan", type=int, default=0,
+                   help="plan the executed algorithm again with the next seed (at most N times) when the "
+                        "streamer refuses its plan because a motion collides (default 0: the first plan)")
     p.add_argument("--speed-scale", type=float, default=1.0)
     p.add_argument("--suite", default="", help="suite file (default twinfit_bringup/config/suite_stubs.yaml)")
     p.add_argument("--algorithms", default="single_cpw,dual_cpw,gpw",
@@ -176,8 +179,8 @@ def _spin_until(node: Any, future: Any, suite: Any, stage: str, timeout: float) 
 
 
 def plan_and_execute(node: Any, suite: Any, args: argparse.Namespace, algorithm: str) -> dict[str, Any]:
-    """Plan ``algorithm`` and execute its plan; re-plan with the next seed while the streamer refuses
-    the plan because its transfer/retreat motion (straight in joint space, from home) collides."""
+    """Plan ``algorithm`` and execute its plan; with ``--replan N``, re-plan with the next seed (at
+    most N times) while the streamer refuses the plan because a transfer/retreat motion collides."""
     label = dict(ALGORITHMS)[algorithm]
     for attempt in range(max(args.replan, 0) + 1):
         seed = args.seed + attempt
@@ -187,6 +190,9 @@ def plan_and_execute(node: Any, suite: Any, args: argparse.Namespace, algorithm:
             return row
         except StageError as exc:
             if attempt >= args.replan or "refused:" not in str(exc) or "motion collides" not in str(exc):
+                if "refused:" in str(exc) and "motion collides" in str(exc):
+                    raise StageError(f"{exc} (seed {seed}; try --replan N to plan again with the next seeds)"
+                                     ) from None
                 raise
             print(f"demo: {exc}; planning again with seed {seed + 1}", flush=True)
     raise AssertionError("unreachable")

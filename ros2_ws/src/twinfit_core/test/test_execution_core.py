@@ -7,7 +7,14 @@ import pytest
 from twinfit_core.cell.config import default_cell_config
 from twinfit_core.errors import TwinfitError
 from twinfit_core.execution.monitor import MonitorConfig, TrajectoryClock, assess
-from twinfit_core.execution.operation import OperationConfig, build_operation, tool_z_line
+from twinfit_core.execution.operation import (
+    OperationConfig,
+    build_operation,
+    representation_near,
+    route_candidates,
+    tool_z_line,
+    transfer_route,
+)
 from twinfit_core.execution.preflight import preflight
 from twinfit_core.execution.timing import check_limits, ur5e_limits
 
@@ -119,3 +126,79 @@ def test_transfers_are_checked_against_the_cell_collision_world(cell):
     with pytest.raises(TwinfitError, match="collides"):
         build_operation(tool_z_line(Q0, cell, 0.05, 1000, ("left", "right")), ur5e_limits(), cell=cell,
                         collision_free=world.check_edges)
+
+
+# Plan starts of the built-in assembly (GPW-IK / single-arm CPW-IK placements, grippers open) whose
+# straight joint line from the default home collides; the route that frees each one differs
+RIGHT_FIRST_GOAL = [-0.7, -0.37, -1.09, 0.42, -1.29, 0.61, -1.88, -0.62, -2.33, -3.14, -0.52, 2.39]
+VIA_READY_GOAL = [-0.45, -0.68, 1.69, -3.24, 1.63, 2.6, -3.05, -1.23, -1.83, -3.66, -2.15, 0.32]
+SEARCHED_GOAL = [-0.57, -0.47, 1.1, -3.68, 1.06, 1.79, -2.67, -1.46, -1.67, -4.46, -1.5, 1.54]
+
+
+@pytest.fixture(scope="module")
+def world(cell):
+    from twinfit_core.collision.world import CellCollisionWorld
+
+    return CellCollisionWorld(cell)
+
+
+@pytest.mark.parametrize("goal, kind", [(RIGHT_FIRST_GOAL, "right first"), (VIA_READY_GOAL, "via ready"),
+                                        (SEARCHED_GOAL, "searched")])
+def test_a_transfer_whose_direct_line_collides_takes_a_free_route(world, goal, kind):
+    home, goal = np.array(OperationConfig().home), np.array(goal)
+    assert not world.check(goal[None]).colliding[0]
+    assert not world.check_edges(home[None], goal[None])[0]  # the straight joint line collides
+    limits = ur5e_limits()
+    tr, route = transfer_route("transfer", home, goal, limits, world.check_edges, home=home)
+    assert route.startswith(kind), route
+    np.testing.assert_allclose(tr.positions[[0, -1]], [home, goal], atol=1e-9)
+    np.testing.assert_allclose(tr.velocities[[0, -1]], 0.0, atol=1e-9)
+    assert np.all(np.diff(tr.time) > 0)
+    assert np.max(np.abs(np.diff(tr.positions, axis=0))) <= np.pi * np.max(np.diff(tr.time)) * 1.001  # continuous
+    assert check_limits(tr, limits).ok
+    assert world.check_edges(tr.positions[:-1], tr.positions[1:]).all()  # the whole sampled route is free
+    # the return from there takes a free route as well (the route search starts from the other end)
+    back, _ = transfer_route("return", goal, home, limits, world.check_edges, home=home)
+    assert world.check_edges(back.positions[:-1], back.positions[1:]).all()
+
+
+def test_routes_are_tried_in_order_and_one_arm_moves_at_a_time_when_both_together_collide():
+    def one_arm_at_a_time(qa, qb):
+        moving = np.abs(np.asarray(qb) - np.asarray(qa)) > 1e-12
+        return ~(moving[:, :6].any(axis=1) & moving[:, 6:].any(axis=1))
+
+    names = [n for n, _ in route_candidates(np.array(HOME), Q0, np.array(OperationConfig().home))]
+    assert names[:3] == ["direct", "left first", "right first"] and len(names) == len(set(names))
+    tr, route = transfer_route("transfer", np.array(HOME), Q0, ur5e_limits(), one_arm_at_a_time)
+    assert route == "left first"
+    left_done = np.max(np.abs(tr.positions[:, :6] - Q0[:6]), axis=1) < 1e-9
+    right_moved = np.max(np.abs(tr.positions[:, 6:] - np.array(HOME)[6:]), axis=1) > 1e-9
+    assert np.all(left_done[right_moved])  # the right arm only moves once the left one has arrived
+
+
+def test_a_transfer_without_a_free_route_is_refused():
+    # a wall at the left shoulder pan = 0.2 rad that no edge may cross: home (0.45) and Q0 (0.3) ...
+    def wall(qa, qb):
+        lo, hi = np.minimum(qa[:, 0], qb[:, 0]), np.maximum(qa[:, 0], qb[:, 0])
+        return ~((lo <= 0.2) & (hi >= 0.2))
+
+    goal = Q0.copy()
+    goal[0] = -0.3  # ... the goal is behind it
+    with pytest.raises(TwinfitError, match="transfer motion collides: none of .* routes"):
+        transfer_route("transfer", np.array(HOME), goal, ur5e_limits(), wall, search_iterations=60)
+    with pytest.raises(TwinfitError, match="return motion collides: its start configuration"):
+        transfer_route("return", goal, np.array(HOME), ur5e_limits(), lambda qa, qb: qa[:, 0] > 0.0)
+
+
+def test_assembly_path_is_shifted_by_whole_turns_into_homes_representation(cell):
+    path = np.tile(Q0, (5, 1))
+    path[:, 7] = np.linspace(3.1, 3.0, 5)  # right shoulder lift: the upper arm backwards (= -3.18 rad)
+    path[:, 11] = np.linspace(1.0, -6.0, 5)  # right wrist 3: a turn more would leave its +-2 pi range
+    lower, upper = np.tile(cell.limits.lower, 2), np.tile(cell.limits.upper, 2)
+    shifted, shifts = representation_near(path, np.array(OperationConfig().home), (lower, upper))
+    np.testing.assert_allclose(shifts[7], -2 * np.pi)
+    assert np.count_nonzero(shifts) == 1 and shifts[11] == 0.0
+    np.testing.assert_allclose(shifted[:, 7], path[:, 7] - 2 * np.pi)
+    op = build_operation(path, ur5e_limits(), config=OperationConfig(home=HOME), cell=cell)
+    np.testing.assert_allclose(op.phase("assembly").trajectory.positions[0], shifted[0], atol=1e-9)
+    assert any("whole turns" in n for n in op.notes)
