@@ -14,7 +14,7 @@ pytest.importorskip("rclpy")
 
 # collision-free in the default cell (CellCollisionWorld), as are the transfers from/to HOME
 Q_START = [-0.07, -1.48, 1.81, -1.11, -1.79, 0.15, 0.2, -1.78, 1.07, -1.1, -1.77, -0.19]
-HOME = [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0] * 2
+HOME = [0.0, -2.3, 2.3, -1.5708, -1.5708, 0.0] * 2  # = config/execution.yaml home
 ACC, JERK = 5.0, 50.0
 PARAMS = str(Path(__file__).resolve().parents[1] / "config" / "execution.yaml")
 
@@ -133,11 +133,20 @@ def send_goal(node, plan_id: str, *, cancel_after: float | None = None, timeout:
     goal = ExecutePlan.Goal(plan_id=plan_id, speed_scale=1.0)
     if inline is not None:  # the plan itself in the goal (twinfit_interfaces/Plan), no id
         goal = ExecutePlan.Goal(plan_id="", plan=inline, speed_scale=1.0)
-    fut = client.send_goal_async(goal, feedback_callback=lambda f: feedback.append(f.feedback))
-    t_end = time.monotonic() + 30
-    while not fut.done() and time.monotonic() < t_end:
-        time.sleep(0.02)
-    handle = fut.result()
+    for _attempt in range(3):
+        # DDS may drop a goal request sent before the server matched this client (seen on a loaded
+        # machine): no response at all, not a rejection. Send again with a fresh client then.
+        fut = client.send_goal_async(goal, feedback_callback=lambda f: feedback.append(f.feedback))
+        t_end = time.monotonic() + 15
+        while not fut.done() and time.monotonic() < t_end:
+            time.sleep(0.02)
+        if fut.done():
+            break
+        client.destroy()
+        client = ActionClient(node, ExecutePlan, "/twinfit/execute_plan")
+        assert client.wait_for_server(timeout_sec=20.0), "no /twinfit/execute_plan action server"
+        time.sleep(1.0)
+    handle = fut.result() if fut.done() else None
     assert handle is not None and handle.accepted
     res_fut = handle.get_result_async()
     if cancel_after is not None:
@@ -215,6 +224,19 @@ def test_plan_executes_synchronized_and_follows_the_plan(cell_nodes, ros_node):
     assert d12.max() < 0.02, d12.max()
 
 
+def settled_arrays(rec: Recorder, arm: str, timeout: float = 10.0) -> tuple[np.ndarray, np.ndarray]:
+    """The arm's recorded states once the stop has ended: the result of the action may arrive
+    before the last states of the deceleration reach this process (loaded machine)."""
+    t_end = time.monotonic() + timeout
+    while True:
+        t, q = rec.arrays(arm)
+        if q.shape[0] > 8 and np.max(np.abs(np.diff(q[-6:], axis=0))) < 1e-6:
+            return t, q
+        if time.monotonic() > t_end:
+            return t, q  # the assertions below then say what is wrong
+        time.sleep(0.1)
+
+
 def assert_controlled_stop(t: np.ndarray, q: np.ndarray, joints=slice(None)) -> None:
     tv, v = velocity_profile(t, q[:, joints])
     assert np.max(np.abs(v[-5:])) < 1e-3, "still moving at the end"
@@ -232,9 +254,9 @@ def test_stalled_joint_triggers_a_controlled_abort(cell_nodes, ros_node):
     assert not result.success
     assert "tracking error" in result.reason, result.reason
     assert "transfer" in result.reason
-    tl, ql = rec.arrays("left")
+    tl, ql = settled_arrays(rec, "left")
     assert_controlled_stop(tl, ql)
-    tr, qr = rec.arrays("right")
+    tr, qr = settled_arrays(rec, "right")
     assert_controlled_stop(tr, qr, slice(1, 6))
 
 
@@ -246,7 +268,7 @@ def test_cancel_stops_within_limits(cell_nodes, ros_node):
     assert not result.success
     assert "cancel" in result.reason, result.reason
     for arm in ("left", "right"):
-        t, q = rec.arrays(arm)
+        t, q = settled_arrays(rec, arm)
         assert_controlled_stop(t, q)
 
 
@@ -257,7 +279,7 @@ def test_stale_joint_states_abort(cell_nodes, ros_node):
     result, _ = send_goal(ros_node, plan_id)
     assert not result.success
     assert "stale" in result.reason, result.reason
-    t, q = rec.arrays("right")
+    t, q = settled_arrays(rec, "right")
     assert_controlled_stop(t, q)
 
 
@@ -298,5 +320,5 @@ def test_unequal_speed_scaling_aborts_with_a_controlled_stop(cell_nodes, ros_nod
     assert not result.success
     assert "speed scaling differs" in result.reason, result.reason
     for arm in ("left", "right"):
-        t, q = rec.arrays(arm)
+        t, q = settled_arrays(rec, arm)
         assert_controlled_stop(t, q)

@@ -24,6 +24,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from trajectory_msgs.msg import JointTrajectory
 from twinfit_core.execution.interpolation import JointSpline, controller_spline
+from twinfit_core.execution.operation import DEFAULT_HOME
 from twinfit_core.kinematics.ur5e import JOINT_NAMES
 
 INTEGRATION_HZ = 500.0
@@ -38,8 +39,7 @@ class FakeURDriver(Node):
                                        f"/{arm}/scaled_joint_trajectory_controller/joint_trajectory").value
         scaling_topic = self.declare_parameter(
             "speed_scaling_topic", f"/{arm}/speed_scaling_state_broadcaster/speed_scaling").value
-        initial = list(self.declare_parameter("initial_positions", [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0])
-                       .value)
+        initial = list(self.declare_parameter("initial_positions", [float(x) for x in DEFAULT_HOME[:6]]).value)
         self.publish_hz = float(self.declare_parameter("publish_rate_hz", 100.0).value)
         self.latency = float(self.declare_parameter("latency_s", 0.0).value)
         self.drop_every = int(self.declare_parameter("drop_every", 0).value)
