@@ -315,7 +315,9 @@ def test_unequal_speed_scaling_aborts_with_a_controlled_stop(cell_nodes, ros_nod
     start, rec, plan_dir = cell_nodes
     plan_id = make_plan(plan_dir)
     # the right controller is slowed down (e.g. by the teach pendant) during the first transfer
-    start(right={"speed_scaling_after": 0.5, "speed_scaling_change_s": 0.3})
+    # (to 0.8 over the stub's 0.3 s ramp: a steeper slider move adds s'·v to the stop's deceleration,
+    # which no streamer can prevent on a real UR either)
+    start(right={"speed_scaling_after": 0.8, "speed_scaling_change_s": 0.3})
     result, _ = send_goal(ros_node, plan_id)
     assert not result.success
     assert "speed scaling differs" in result.reason, result.reason
