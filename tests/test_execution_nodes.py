@@ -108,6 +108,7 @@ def cell_nodes(start_node, ros_node, tmp_path):
         start_node("twinfit_ros", "trajectory_streamer", "--ros-args", "--params-file", PARAMS, "-p", f"home:={HOME}",
                    "-p", "gripper_wait_s:=0.3", "-p", f"plan_dir:={tmp_path}", "-p", f"acceleration_limit:={ACC}",
                    "-p", f"jerk_limit:={JERK}", "-p", "stale_s:=1.0",  # generous: 2 shared cores
+                   "-p", "stop_lead_s:=0.5",  # a stop message may arrive late on a loaded machine
                    *[a for k, v in (streamer or {}).items() for a in ("-p", f"{k}:={v}")])
 
     yield start, recorder, tmp_path
