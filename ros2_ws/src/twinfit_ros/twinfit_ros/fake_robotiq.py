@@ -10,11 +10,12 @@ GripperCommand: ``command.position`` = knuckle angle, ``max_effort``), see confi
 
 from __future__ import annotations
 
-import rclpy
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from trajectory_msgs.msg import JointTrajectory
+
+from twinfit_ros.spin import spin_node
 
 KNUCKLE = "robotiq_85_left_knuckle_joint"
 CLOSED = 0.7929
@@ -62,15 +63,7 @@ class FakeRobotiq(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    rclpy.init(args=args)
-    node = FakeRobotiq()
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    spin_node(FakeRobotiq, args)
 
 
 if __name__ == "__main__":

@@ -18,7 +18,6 @@ first trajectory starts), ``lag_tau_s`` (first-order tracking lag), ``speed_scal
 from __future__ import annotations
 
 import numpy as np
-import rclpy
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
@@ -26,6 +25,8 @@ from trajectory_msgs.msg import JointTrajectory
 from twinfit_core.execution.interpolation import JointSpline, controller_spline
 from twinfit_core.execution.operation import DEFAULT_HOME
 from twinfit_core.kinematics.ur5e import JOINT_NAMES
+
+from twinfit_ros.spin import spin_node
 
 INTEGRATION_HZ = 500.0
 
@@ -183,15 +184,7 @@ class FakeURDriver(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    rclpy.init(args=args)
-    node = FakeURDriver()
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    spin_node(FakeURDriver, args)
 
 
 if __name__ == "__main__":

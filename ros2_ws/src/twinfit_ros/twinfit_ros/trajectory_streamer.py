@@ -29,11 +29,9 @@ import time
 from pathlib import Path
 
 import numpy as np
-import rclpy
 from builtin_interfaces.msg import Duration, Time
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
-from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
@@ -46,6 +44,8 @@ from twinfit_core.execution.timing import Limits, TimedTrajectory, TimingConfig,
 from twinfit_core.kinematics.ur5e import JOINT_NAMES
 from twinfit_core.plan import AssemblyPlan
 from twinfit_interfaces.action import ExecutePlan
+
+from twinfit_ros.spin import spin_node
 
 ARMS = ("left", "right")
 
@@ -388,17 +388,7 @@ class TrajectoryStreamer(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    rclpy.init(args=args)
-    node = TrajectoryStreamer()
-    executor = MultiThreadedExecutor(num_threads=4)
-    executor.add_node(node)
-    try:
-        executor.spin()
-    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    spin_node(TrajectoryStreamer, args, threads=4)
 
 
 if __name__ == "__main__":
