@@ -174,8 +174,8 @@ def find_mcap(path: str | os.PathLike[str]) -> Path:
     return files[0]
 
 
-def read_raw(path: str | os.PathLike[str], topics: Iterable[str] | None = None) -> Iterator[BagMessage]:
-    """The bag's messages in time order, serialized, read with rosbags' AnyReader."""
+def _read(path: str | os.PathLike[str], topics: Iterable[str] | None) -> Iterator[tuple[Any, Any, int, bytes]]:
+    """``(reader, connection, t_ns, data)`` in time order, with rosbags' AnyReader."""
     from rosbags.highlevel import AnyReader
 
     p = Path(path)
@@ -185,21 +185,19 @@ def read_raw(path: str | os.PathLike[str], topics: Iterable[str] | None = None) 
     with AnyReader([p], default_typestore=make_typestore()) as reader:
         conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
         for conn, t_ns, data in reader.messages(connections=conns):
-            yield BagMessage(conn.topic, conn.msgtype, int(t_ns), bytes(data))
+            yield reader, conn, int(t_ns), data
+
+
+def read_raw(path: str | os.PathLike[str], topics: Iterable[str] | None = None) -> Iterator[BagMessage]:
+    """The bag's messages in time order, serialized, read with rosbags' AnyReader."""
+    for _reader, conn, t_ns, data in _read(path, topics):
+        yield BagMessage(conn.topic, conn.msgtype, t_ns, bytes(data))
 
 
 def read_messages(path: str | os.PathLike[str], topics: Iterable[str] | None = None) -> Iterator[tuple[str, int, Any]]:
     """``(topic, t_ns, message)`` deserialized with rosbags (types from the bag's own schemas)."""
-    from rosbags.highlevel import AnyReader
-
-    p = Path(path)
-    if not p.exists():
-        raise InputError(f"bag {p} does not exist")
-    wanted = set(topics) if topics is not None else None
-    with AnyReader([p], default_typestore=make_typestore()) as reader:
-        conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
-        for conn, t_ns, data in reader.messages(connections=conns):
-            yield conn.topic, int(t_ns), reader.deserialize(data, conn.msgtype)
+    for reader, conn, t_ns, data in _read(path, topics):
+        yield conn.topic, t_ns, reader.deserialize(data, conn.msgtype)
 
 
 def read_with_mcap(path: str | os.PathLike[str]) -> Iterator[tuple[str, str, int, Any]]:

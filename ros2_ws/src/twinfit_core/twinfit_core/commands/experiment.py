@@ -12,7 +12,7 @@ import argparse
 import sys
 
 from twinfit_core.commands._output import dumps, format_table
-from twinfit_core.errors import InputError
+from twinfit_core.commands._search_args import add_search_arguments, check_search_arguments
 from twinfit_core.pathwise.placement import ALGORITHM_NAMES, OBJECTIVES
 from twinfit_core.progress import StderrProgress
 
@@ -28,12 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--valid", type=int, required=True, help="stop after this many valid placements")
     parser.add_argument("--time-budget", type=float, default=600.0, help="search budget in s (default 600)")
     parser.add_argument("--max-trials", type=int, default=None, help="stop after this many trials")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--free-flying-budget", type=float, default=120.0,
-                        help="budget (s) of the free-flying planner when --path is not given (default 120)")
-    parser.add_argument("--no-collisions", action="store_true",
-                        help="kinematics only (IK, limits, joint jumps): no collision checks at all")
-    parser.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    add_search_arguments(parser)
     parser.add_argument("--out-dir", default="bench/results/experiment", help="tables and plots go here")
     parser.add_argument("--no-report", action="store_true", help="do not write into --out-dir")
     parser.add_argument("--json", action="store_true", help="print the record as JSON on stdout")
@@ -43,10 +38,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from twinfit_core.experiment import run_experiment
 
-    if args.valid < 1:
-        raise InputError("--valid must be >= 1")
-    if args.workers is not None and args.workers < 1:
-        raise InputError("--workers must be >= 1")
+    check_search_arguments(args)
     progress = None if args.quiet else StderrProgress(f"experiment {args.assembly}/{args.algorithm}")
     from twinfit_core.pathwise.problem import PathwiseConfig
 

@@ -6,7 +6,7 @@ import argparse
 import math
 
 from twinfit_core.commands._output import dumps
-from twinfit_core.errors import InputError
+from twinfit_core.commands._search_args import add_search_arguments, check_search_arguments
 from twinfit_core.pathwise.placement import ALGORITHM_NAMES, OBJECTIVES
 from twinfit_core.progress import StderrProgress
 
@@ -20,12 +20,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="default: minmax for CPW-IK, makespan for GPW-IK")
     parser.add_argument("--valid", type=int, default=1, help="valid placements to collect (best one is kept)")
     parser.add_argument("--time-budget", type=float, default=60.0, help="placement-search budget in s")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--free-flying-budget", type=float, default=120.0,
-                        help="budget (s) of the free-flying planner when --path is not given (default 120)")
-    parser.add_argument("--no-collisions", action="store_true",
-                        help="kinematics only (IK, limits, joint jumps): no collision checks at all")
-    parser.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    add_search_arguments(parser)
     parser.add_argument("--out", default=None, help="write the plan here (.npz or .json)")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
@@ -35,10 +30,7 @@ def run(args: argparse.Namespace) -> int:
     from twinfit_core.experiment import read_relative_path, resolve_assembly
     from twinfit_core.pipeline import plan_assembly
 
-    if args.valid < 1:
-        raise InputError("--valid must be >= 1")
-    if args.workers is not None and args.workers < 1:
-        raise InputError("--workers must be >= 1")
+    check_search_arguments(args)
     assembly = resolve_assembly(args.assembly, args.scale)
     path = read_relative_path(args.path) if args.path else None
     progress = None if args.quiet else StderrProgress(f"plan {args.algorithm}")
