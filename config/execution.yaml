@@ -30,7 +30,10 @@ trajectory_streamer:
     tracking_error_rad: 0.05          # largest joint error before a controlled stop
     stale_s: 0.2                      # joint states older than this: controlled stop
     scaling_mismatch: 0.05            # |scaling_left - scaling_right| above this: controlled stop
-    stop_lead_s: 0.2                  # the stop starts from the planned state this far ahead
+    # controlled stops stay on the planned path (the phase slowed down to rest, both arms on one
+    # time base); the stop message repeats the plan up to this far (wall time) ahead of the decision
+    # and only then decelerates, so it may arrive this late and still continue the motion seamlessly
+    stop_lead_s: 0.2
     start_tolerance_rad: 0.02         # measured vs planned start of every phase
     settle_tolerance_rad: 0.01
     settle_timeout_s: 2.0

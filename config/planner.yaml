@@ -13,6 +13,22 @@ twinfit_planner:
     plan_dir: ""
     # Placement-search worker processes (1 = in the planner's worker thread).
     workers: 1
+    # Placement region (documentation; not a node parameter -- twinfit_core.pathwise.placement):
+    #   default (region_from_cell): the sampled part's centroid in a world box centred between the
+    #   two bases 0.35 m up, half extents 0.1 m along the base line and 0.15 m across/up, rotations
+    #   uniform on SO(3). The published reference code samples a 1 x 1 x 0.7 m box (0.2-0.9 m above
+    #   the moving arm's base) with three uniform Euler angles; mapped onto this cell
+    #   (PlacementRegion((0, 0, 0.55), (0.5, 0.5, 0.35), rotations="euler")) it gives 9.0% success
+    #   for dual CPW-IK on 16505 (7.3% with uniform rotations) against 13-15% for the default.
+    #   Orientation matters most (dual CPW-IK on 16505: 0% success with B1's z axis -- 55 deg from
+    #   B2's approach -- pointing away from the moving arm, 23-28% pointing at it; position within
+    #   these boxes matters less): toward_moving_arm_region(problem, algorithm,
+    #   90 deg) keeps the box and turns the parts so that B2 arrives from the moving arm's half-space.
+    #   Success (same seed, 150-200 trials): 16505 single 16.0 -> 27.3%, dual 13.0 -> 29.5%,
+    #   GPW 18.7 -> 35.3% (published 19.4 / 28.6 / 24.5%); builtin single 60.7 -> 73.3%,
+    #   dual 47.3 -> 65.3%, GPW 50.0 -> 65.3%. Cap 60 / 75 / 120 deg: 23.5 / 30.0 / 18.5% (16505 dual).
+    #   It stays opt-in (PlacementSearch(region=...), pipeline.plan_assembly(region=...)) because
+    #   switching the default changes every seeded plan (bags/reference would have to be re-recorded).
     # Largest accepted time_budget_s of a request (s).
     max_time_budget_s: 600.0
     # Budget of the free-flying planner when a relative path is not cached yet (s).

@@ -108,7 +108,9 @@ def cell_nodes(start_node, ros_node, tmp_path):
         start_node("twinfit_ros", "trajectory_streamer", "--ros-args", "--params-file", PARAMS, "-p", f"home:={HOME}",
                    "-p", "gripper_wait_s:=0.3", "-p", f"plan_dir:={tmp_path}", "-p", f"acceleration_limit:={ACC}",
                    "-p", f"jerk_limit:={JERK}", "-p", "stale_s:=1.0",  # generous: 2 shared cores
-                   "-p", "stop_lead_s:=0.5",  # a stop message may arrive late on a loaded machine
+                   # the stop is the running plan up to stop_lead_s ahead, so a stop message arriving
+                   # that late still continues the motion (the default 0.2 s; 0.3 s for 2 loaded cores)
+                   "-p", "stop_lead_s:=0.3",
                    *[a for k, v in (streamer or {}).items() for a in ("-p", f"{k}:={v}")])
 
     yield start, recorder, tmp_path
@@ -238,6 +240,28 @@ def settled_arrays(rec: Recorder, arm: str, timeout: float = 10.0) -> tuple[np.n
         time.sleep(0.1)
 
 
+#: the result reason of a stop that stayed on the planned motion (along it, or its own end)
+ON_PLAN_STOP = "controlled stop a"
+
+
+def assert_on_planned_motion(rec: Recorder, plan_dir, plan_id: str, tol: float = 0.01) -> None:
+    """Every recorded state of both arms is near a state of the planned operation (time-free)."""
+    from twinfit_core.cell.config import default_cell_config
+    from twinfit_core.execution.operation import OperationConfig, build_operation
+    from twinfit_core.execution.timing import ur5e_limits
+    from twinfit_core.plan import AssemblyPlan
+
+    plan = AssemblyPlan.load(plan_dir / f"{plan_id}.npz")
+    op = build_operation(plan.joint_path, ur5e_limits(acceleration=ACC, jerk=JERK), start=np.array(HOME),
+                         config=OperationConfig(home=tuple(HOME), gripper_wait_s=0.3), cell=default_cell_config())
+    planned = np.concatenate([p.trajectory.sample(np.linspace(0, p.trajectory.duration, 400))[0]
+                              for p in op.phases if p.trajectory.positions.shape[0] > 1])
+    for cols, arm in ((slice(0, 6), "left"), (slice(6, 12), "right")):
+        _, q = rec.arrays(arm)
+        d = np.min(np.max(np.abs(q[:, None, :] - planned[None, :, cols]), axis=2), axis=1)
+        assert d.max() < tol, (arm, d.max())
+
+
 def assert_controlled_stop(t: np.ndarray, q: np.ndarray, joints=slice(None)) -> None:
     tv, v = velocity_profile(t, q[:, joints])
     assert np.max(np.abs(v[-5:])) < 1e-3, "still moving at the end"
@@ -255,6 +279,7 @@ def test_stalled_joint_triggers_a_controlled_abort(cell_nodes, ros_node):
     assert not result.success
     assert "tracking error" in result.reason, result.reason
     assert "transfer" in result.reason
+    assert ON_PLAN_STOP in result.reason, result.reason
     tl, ql = settled_arrays(rec, "left")
     assert_controlled_stop(tl, ql)
     tr, qr = settled_arrays(rec, "right")
@@ -268,9 +293,12 @@ def test_cancel_stops_within_limits(cell_nodes, ros_node):
     result, _ = send_goal(ros_node, plan_id, cancel_after=0.2)
     assert not result.success
     assert "cancel" in result.reason, result.reason
+    assert ON_PLAN_STOP in result.reason, result.reason
     for arm in ("left", "right"):
         t, q = settled_arrays(rec, arm)
         assert_controlled_stop(t, q)
+    # the stop did not leave the planned (collision-checked) motion
+    assert_on_planned_motion(rec, plan_dir, plan_id)
 
 
 def test_stale_joint_states_abort(cell_nodes, ros_node):
@@ -325,3 +353,76 @@ def test_unequal_speed_scaling_aborts_with_a_controlled_stop(cell_nodes, ros_nod
     for arm in ("left", "right"):
         t, q = settled_arrays(rec, arm)
         assert_controlled_stop(t, q)
+
+
+def test_dropped_trajectory_message_is_noticed_and_aborts(cell_nodes, ros_node):
+    start, rec, plan_dir = cell_nodes
+    plan_id = make_plan(plan_dir)
+    start(right={"drop_every": 1})  # the right controller never gets a trajectory
+    result, _ = send_goal(ros_node, plan_id)
+    assert not result.success
+    assert "tracking error" in result.reason and "transfer" in result.reason, result.reason
+    tr, qr = settled_arrays(rec, "right")
+    assert np.max(np.abs(qr - np.array(HOME[6:]))) < 1e-9  # it never moved
+    tl, ql = settled_arrays(rec, "left")
+    assert_controlled_stop(tl, ql)  # the other arm was stopped, not left running
+
+
+def test_tracking_lag_beyond_the_threshold_aborts_with_a_controlled_stop(cell_nodes, ros_node):
+    start, rec, plan_dir = cell_nodes
+    plan_id = make_plan(plan_dir)
+    start(left={"lag_tau_s": 0.2}, right={"lag_tau_s": 0.2})  # error ~ speed x 0.2 s >> 0.05 rad
+    result, _ = send_goal(ros_node, plan_id)
+    assert not result.success
+    assert "tracking error" in result.reason and "transfer" in result.reason, result.reason
+    assert ON_PLAN_STOP in result.reason, result.reason
+    for arm in ("left", "right"):
+        t, q = settled_arrays(rec, arm)
+        assert_controlled_stop(t, q)
+
+
+def test_tracking_lag_below_the_threshold_succeeds(cell_nodes, ros_node):
+    start, rec, plan_dir = cell_nodes
+    plan_id = make_plan(plan_dir)
+    start(left={"lag_tau_s": 0.01}, right={"lag_tau_s": 0.01})  # error ~ speed x 0.01 s < 0.05 rad
+    result, feedback = send_goal(ros_node, plan_id)
+    assert result.success, result.reason
+    assert result.final_error_rad < 0.01
+    lagging = max(f.tracking_error_rad for f in feedback)
+    assert 1e-3 < lagging < 0.05, lagging  # the lag was there, and the monitor saw it
+
+
+def test_a_stop_delivered_late_still_stops_on_the_planned_motion(cell_nodes, ros_node):
+    """Every message reaches both controllers 0.15 s late (inside stop_lead_s = 0.3 s, with room for
+    a loaded machine): the stop repeats the running plan up to its deceleration, so the arms never
+    leave the planned motion."""
+    start, rec, plan_dir = cell_nodes
+    plan_id = make_plan(plan_dir)
+    start(left={"latency_s": 0.15}, right={"latency_s": 0.15}, streamer={"lead_s": 0.4})
+    result, _ = send_goal(ros_node, plan_id, cancel_after=0.3)
+    assert not result.success
+    assert "cancel" in result.reason and ON_PLAN_STOP in result.reason, result.reason
+    for arm in ("left", "right"):
+        t, q = settled_arrays(rec, arm)
+        assert_controlled_stop(t, q)
+    assert_on_planned_motion(rec, plan_dir, plan_id)
+
+
+def test_the_plan_message_carries_the_plans_gripper_events():
+    from twinfit_core.plan import AssemblyPlan, GripperEvent
+    from twinfit_ros.plan_msgs import plan_from_msg, plan_to_msg
+
+    path = np.linspace(np.array(Q_START), np.array(Q_START) + 0.1, 9)
+    rel = np.repeat(np.eye(4)[None], 9, axis=0)
+    events = [GripperEvent("left", 0.6, 0), GripperEvent("right", 0.5, 0), GripperEvent("right", 0.01, 8)]
+    plan = AssemblyPlan(plan_id="", assembly="test", algorithm="gpw", objective="minmax", joint_path=path,
+                        relative_path=rel, static_pose=np.eye(4), moving_pose=np.eye(4), left_grasp=np.eye(4),
+                        right_grasp=np.eye(4), gripper_events=events)
+    msg = plan_to_msg(plan)
+    times = [e.time_from_start.sec + 1e-9 * e.time_from_start.nanosec for e in msg.gripper_events]
+    end = msg.left_trajectory.points[-1].time_from_start
+    assert times[:2] == [0.0, 0.0] and times[2] == pytest.approx(end.sec + 1e-9 * end.nanosec)
+    assert plan_from_msg(msg).gripper_events == events
+    msg.gripper_events = []  # a message without events: the default ones
+    assert plan_from_msg(msg).gripper_events == AssemblyPlan.from_dict(
+        {k: v for k, v in plan.to_dict().items() if k != "gripper_events"}).gripper_events

@@ -3,23 +3,23 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 16461699195
+    nanoseconds: 26772642221
   files:
   - duration:
-      nanoseconds: 16461699195
-    message_count: 4601
+      nanoseconds: 26772642221
+    message_count: 7360
     path: rosbag.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797143007178529182
-  message_count: 4601
+      nanoseconds_since_epoch: 1797149358294044296
+  message_count: 7360
   relative_file_paths:
   - rosbag.mcap
   ros_distro: rosbags
   starting_time:
-    nanoseconds_since_epoch: 1797143007178529182
+    nanoseconds_since_epoch: 1797149358294044296
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 2
+  - message_count: 1
     topic_metadata:
       name: /twinfit/plan
       offered_qos_profiles:
@@ -42,7 +42,7 @@ rosbag2_bagfile_information:
       type: twinfit_interfaces/msg/Plan
       type_description_hash: 
         RIHS01_b614058cbba3a9ad4236e5f4c803c6c0a4d314fa961b5c73f5a6b06bbd7bc834
-  - message_count: 2
+  - message_count: 1
     topic_metadata:
       name: /twinfit/plan_request
       offered_qos_profiles:
@@ -65,7 +65,7 @@ rosbag2_bagfile_information:
       type: std_msgs/msg/String
       type_description_hash: 
         RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18
-  - message_count: 2
+  - message_count: 1
     topic_metadata:
       name: /twinfit/markers
       offered_qos_profiles:
@@ -88,7 +88,7 @@ rosbag2_bagfile_information:
       type: visualization_msgs/msg/MarkerArray
       type_description_hash: 
         RIHS01_86cb8800b6fb05b5eff1abd7a56f62a5641d3ae9a1c29e78e67e704f1d067dcf
-  - message_count: 8
+  - message_count: 4
     topic_metadata:
       name: /twinfit/frames
       offered_qos_profiles:
@@ -111,7 +111,7 @@ rosbag2_bagfile_information:
       type: geometry_msgs/msg/TransformStamped
       type_description_hash: 
         RIHS01_0a241f87d04668d94099cbb5ba11691d5ad32c2f29682e4eb5653424bd275206
-  - message_count: 2
+  - message_count: 1
     topic_metadata:
       name: /twinfit/relative_path
       offered_qos_profiles:
@@ -134,7 +134,7 @@ rosbag2_bagfile_information:
       type: geometry_msgs/msg/PoseArray
       type_description_hash: 
         RIHS01_af0cc36d190e104d546d168d6b39df04fa4b4ccecf59cb4c9ed328d3d5004aa0
-  - message_count: 4572
+  - message_count: 7339
     topic_metadata:
       name: /joint_states
       offered_qos_profiles:

@@ -5,6 +5,7 @@ numpy/coal world must agree with."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import coal
 import numpy as np
@@ -23,6 +24,7 @@ from twinfit_core.kinematics.ur5e import JOINT_NAMES, fk, fk_frames, ik
 
 UP = np.array([0.0, -math.pi / 2, 0.0, -math.pi / 2, 0.0, 0.0])  # arm straight up
 MARGIN = 0.01
+ROOT = Path(__file__).resolve().parents[4]  # the repository (config/paths/builtin.csv)
 LOWEST_BELOW_TCP = FINGER_TIP_BEYOND_TCP + FINGER_RADIUS  # finger pads end 16 mm beyond the TCP
 
 
@@ -384,3 +386,88 @@ def test_fk_of_the_tcp_used_by_parts_matches_kinematics(cfg):
     frames = world._frames(q)
     for a, arm in enumerate(ARMS):
         np.testing.assert_allclose(frames[:, a, 6], cfg.arm(arm).base_pose @ fk(q[:, 6 * a:6 * a + 6]), atol=1e-12)
+
+
+def test_edges_with_known_free_endpoints_give_the_same_answer(cfg):
+    """``endpoints_free=True`` skips only the ends: same verdict for free-ended edges, colliding
+    middles still caught."""
+    q = np.array([0.0, -0.9, 0.9, -1.57, -1.57, 0.0])
+    F = cfg.right.base_pose @ fk_frames(q)[3]
+    mid_forearm = F[:3, :3] @ np.array([0.2, 0, 0.007]) + F[:3, 3]
+    post = BoxObstacle("post", (0.004, 0.004, 0.6), (float(mid_forearm[0]), float(mid_forearm[1]), 0.3))
+    world = CellCollisionWorld(type(cfg)(left=cfg.left, right=cfg.right, obstacles=(post,)))
+    rng = np.random.default_rng(3)
+    qa = np.tile(_both(UP, q), (200, 1))
+    qb = qa.copy()
+    qa[:, 6] = rng.uniform(-0.8, 0.8, 200)
+    qb[:, 6] = rng.uniform(-0.8, 0.8, 200)
+    qb[:, 7:12] += rng.normal(0, 0.05, (200, 5))
+    ends_free = ~world.check(qa).colliding & ~world.check(qb).colliding
+    assert ends_free.sum() > 100
+    qa, qb = qa[ends_free], qb[ends_free]
+    full = world.check_edges(qa, qb)
+    assert 0 < (~full).sum() < len(full)  # some middles collide, some edges are free
+    assert np.array_equal(world.check_edges(qa, qb, endpoints_free=True), full)
+
+
+def test_cached_mesh_verdicts_never_change_an_answer():
+    """The capsule-vs-mesh verdicts reused between nearby poses give exactly the direct answers
+    (collision flags and distances), on an assembly path and on configurations scattered around it,
+    colliding ones included, and they are really reused."""
+    from twinfit_core.experiment import read_relative_path, resolve_assembly
+    from twinfit_core.pathwise import PathwiseConfig, make_world, solve
+    from twinfit_core.pathwise.placement import default_region, sample_placement
+    from twinfit_core.pipeline import build_problem
+
+    problem = build_problem(resolve_assembly("builtin"), read_relative_path(ROOT / "config/paths/builtin.csv"),
+                            default_cell_config())
+    cached, direct = make_world(problem), make_world(problem)
+    direct._verdicts = None
+    paths = []
+    for i in range(40):
+        pl = sample_placement(problem, "dual_cpw", default_region(problem), 0, i)
+        r = solve("dual_cpw", problem, pl, PathwiseConfig(path_error_points=0), direct)
+        if r.success:
+            paths.append(r.joint_path)
+        if len(paths) == 3:
+            break
+    assert len(paths) == 3
+    rng = np.random.default_rng(0)
+    q = np.concatenate(paths)
+    scattered = q + rng.normal(0, 0.05, q.shape)  # grippers near (and into) the other part
+    nearby = scattered + rng.normal(0, 2e-5, q.shape)  # within the slack of the first visit
+    colliding = 0
+    for batch in (q, 0.5 * (q[:-1] + q[1:]), scattered, scattered, nearby, q + rng.normal(0, 0.1, q.shape)):
+        a, b = cached.check(batch), direct.check(batch)
+        assert np.array_equal(a.colliding, b.colliding)
+        assert np.array_equal(a.min_distance, b.min_distance)
+        colliding += int(a.colliding.sum())
+    assert colliding > 100
+    assert cached._verdicts.reused > cached._verdicts.entries > 0
+    # the cache is void once the geometry changes
+    cached.set_gripper_opening("right", 0.0)
+    assert cached._verdicts.entries == 0
+
+
+def test_mesh_verdicts_are_reused_only_within_their_slack():
+    """A reference verdict applies to a pose only while no capsule point can have moved by the slack."""
+    from twinfit_core.collision.world import _MeshVerdicts
+
+    v = _MeshVerdicts(slack=0.002)
+    ref = se3.make(se3.rot_z(0.3), [0.0101, 0.0203, 0.0305])
+    key, verdict = v.lookup(("B1", 3), ref, 0.05)
+    assert verdict is None
+    v.add(key, ref, _MeshVerdicts.FREE)
+    assert v.lookup(("B1", 3), ref, 0.05)[1] == _MeshVerdicts.FREE
+    assert v.lookup(("B2", 3), ref, 0.05)[1] is None  # another part or capsule: its own references
+    moved = ref.copy()
+    moved[:3, 3] += [0.0003, -0.0002, 0.0004]  # 0.54 mm
+    assert v.lookup(("B1", 3), moved, 0.05)[1] == _MeshVerdicts.FREE
+    far = ref.copy()
+    far[:3, 3] += [0.0, 0.0, 0.0025]
+    assert v.lookup(("B1", 3), far, 0.05)[1] is None
+    # a rotation about the capsule centre moves its far points by 2 sin(angle / 2) rho: 0.5 / 2.5 mm
+    assert v.lookup(("B1", 3), ref @ se3.make(se3.rot_x(0.01), [0, 0, 0]), 0.05)[1] == _MeshVerdicts.FREE
+    assert v.lookup(("B1", 3), ref @ se3.make(se3.rot_x(0.05), [0, 0, 0]), 0.05)[1] is None
+    v.clear()
+    assert v.entries == 0 and v.lookup(("B1", 3), ref, 0.05)[1] is None

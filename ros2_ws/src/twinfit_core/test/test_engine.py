@@ -83,6 +83,88 @@ def test_known_push_gives_the_overlap_depth(bayonet) -> None:
     assert float(e.penetration_exact(a.q_start)[0]) == 0.0
 
 
+def test_exact_sample_distance_matches_coal_and_the_known_depths(bayonet) -> None:
+    a, e = bayonet
+    # free near-contact poses: the least exact point-mesh distance over the dense samples is
+    # coal's mesh distance up to the sample spacing (never below it)
+    rng = np.random.default_rng(3)
+    xi = rng.normal(size=(40, 6)) * np.r_[[1e-4] * 3, [2e-3] * 3]
+    Q = a.q_start @ se3.make(se3.exp_so3(xi[:, 3:]), xi[:, :3])
+    free = Q[~e.collide_exact(Q)]
+    assert len(free) > 20
+    exact, coal_d = e.sample_distance_exact(free), e.distance_exact(free)
+    assert np.all(exact >= coal_d - 1e-9) and np.all(exact - coal_d < 2e-6)
+    assert np.all(np.abs(e.signed_distance_dense(free) - coal_d) < 0.5 * H_BAYONET)
+    # known overlaps: the exact depth is the push
+    depth = 0.3e-3
+    for d in ([-(CLEARANCE + depth), 0, 0], [0, 0, -(CLEARANCE + depth)], [0, 0, CLEARANCE + depth]):
+        q = _shifted(a.q_start, d)
+        assert float(e.sample_depth_exact(q)[0]) == pytest.approx(depth, abs=2e-6)
+        assert float(e.signed_distance_dense(q)[0]) == pytest.approx(-float(e.penetration_exact(q)[0]), abs=1e-12)
+    assert float(e.sample_depth_exact(a.q_start)[0]) == 0.0
+    # the engine measuring depth by points: penetration_exact is the exact sample depth
+    pushes = [_shifted(a.q_start, [-(CLEARANCE + dd), 0, 0]) for dd in (0.1e-3, 0.2e-3, 0.3e-3)]
+    Q = np.stack([a.q_start, *pushes, _shifted(a.q_start, [0, 0, 0.05])])
+    by_field = e.penetration_exact(Q)
+    e.exact_depth = "points"
+    try:
+        by_points = e.penetration_exact(Q)
+    finally:
+        e.exact_depth = "field"
+    assert by_points[0] == 0.0 and by_points[-1] == 0.0
+    np.testing.assert_allclose(by_points[1:4], e.sample_depth_exact(Q[1:4]), atol=0.0)
+    np.testing.assert_allclose(by_points[1:4], [0.1e-3, 0.2e-3, 0.3e-3], atol=2e-6)
+    assert np.all(np.abs(by_field[1:4] - by_points[1:4]) < 0.5 * H_BAYONET)
+    with pytest.raises(ValueError, match="exact_depth"):
+        TightFitEngine(a.static, a.moving, resolution=H_BAYONET, exact_depth="coal")
+
+
+def test_least_signed_is_the_all_triangles_minimum_even_with_sparse_candidates() -> None:
+    from twinfit_core.freeflying.sdf import MeshDistance
+
+    plate = builtin_assembly().static
+    # sparse candidate samples (5 mm on a part with 3 mm features): the candidate search may
+    # miss the nearest triangle, the certified minimum may not
+    md = MeshDistance.build(plate.vertices, plate.faces, spacing=5e-3)
+    rng = np.random.default_rng(7)
+    V = plate.vertices[rng.choice(len(plate.vertices), 300)]
+    pts = V + rng.normal(scale=0.6e-3, size=V.shape)
+    brute = md.signed_all_faces(pts)
+    inside = brute < 0
+    assert 20 < inside.sum() < 280
+    approx = md.signed(pts)
+    wrong = np.flatnonzero(np.abs(approx - brute) > 1e-9)
+    assert len(wrong) > 0  # the candidate search does miss triangles here
+    for chosen in (np.arange(len(pts)), np.flatnonzero(inside)[:40], wrong):
+        assert md.least_signed(pts[chosen]) == pytest.approx(float(brute[chosen].min()), abs=1e-15)
+    assert np.all(approx[inside] <= brute[inside] + 1e-15)  # never shallower inside
+    # the fine default (half the field spacing) agrees with every triangle point by point
+    fine = MeshDistance.build(plate.vertices, plate.faces, spacing=0.5 * H_BAYONET)
+    np.testing.assert_allclose(fine.signed(pts), brute, atol=1e-12)
+
+
+def test_dense_contacts_exact_values_and_batched_queries(bayonet) -> None:
+    a, e = bayonet
+    q = _shifted(a.q_start, [-(CLEARANCE + 0.1e-3), 0, 0])
+    pts, nrm, dist = e.dense_contacts(q, 0.1e-3)
+    pts_x, nrm_x, dist_x = e.dense_contacts(q, 0.1e-3, exact=True)
+    assert len(pts) > 10 and len(pts_x) > 10
+    assert np.all(dist <= 0.1e-3) and np.all(dist_x <= 0.1e-3)
+    assert np.allclose(np.linalg.norm(nrm_x, axis=1), 1.0)
+    assert float(dist_x.min()) == pytest.approx(float(e.sample_distance_exact(q)[0]), abs=1e-12)
+    assert np.median(nrm_x[:, 0]) > 0.8  # the -x wall (round: the normals fan out) pushes to +x
+    # many poses per call give the same values as one pose per call
+    Q = _perturbed(a.q_start, 12, 2e-4, 3e-3, seed=5)
+    batched = e.signed_distance_dense(Q)
+    single = np.array([e.signed_distance_dense(qi)[0] for qi in Q])
+    np.testing.assert_allclose(batched, single, atol=1e-12)
+    sd, g = e.signed_distance_grad(Q)
+    for i in (0, 7):
+        sd_i, g_i = e.signed_distance_grad(Q[i])
+        assert sd_i[0] == pytest.approx(sd[i], abs=1e-12)
+        np.testing.assert_allclose(g_i[0], g[i], atol=1e-9)
+
+
 def test_gradient_matches_finite_differences_and_retracts(bayonet) -> None:
     a, e = bayonet
     q = _shifted(a.q_start, [-(CLEARANCE + 0.2e-3), 0, 0])

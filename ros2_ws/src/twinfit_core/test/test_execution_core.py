@@ -57,6 +57,27 @@ def test_operation_phases_in_order_with_gripper_events(cell, path):
     assert preflight(op, limits, start_state=np.array(HOME)).ok
 
 
+def test_the_operation_executes_the_plans_gripper_events(cell, path):
+    from twinfit_core.errors import InputError
+    from twinfit_core.plan import GripperEvent
+
+    limits = ur5e_limits()
+    last = path.shape[0] - 1
+    events = [GripperEvent("left", 0.61, 0), GripperEvent("right", 0.55, 0), GripperEvent("right", 0.02, last),
+              GripperEvent("left", 0.3, last)]
+    op = build_operation(path, limits, start=np.array(HOME), config=OperationConfig(home=HOME), cell=cell,
+                         gripper_events=events)
+    assert [(c.arm, c.position) for c in op.phase("close").gripper] == [("left", 0.61), ("right", 0.55)]
+    assert [(c.arm, c.position) for c in op.phase("release").gripper] == [("right", 0.02), ("left", 0.3)]
+    # opening both at home (to receive the parts) is the operation's own step
+    assert {(c.arm, c.position) for c in op.phase("open").gripper} == {("left", 0.0), ("right", 0.0)}
+    with pytest.raises(InputError, match="inside the assembly motion"):
+        build_operation(path, limits, config=OperationConfig(home=HOME), cell=cell,
+                        gripper_events=events + [GripperEvent("left", 0.0, last // 2)])
+    with pytest.raises(InputError, match="open the right gripper"):
+        build_operation(path, limits, config=OperationConfig(home=HOME), cell=cell, gripper_events=events[:2])
+
+
 def test_approach_pick_step(cell, path):
     op = build_operation(path, ur5e_limits(), start=np.array(HOME),
                          config=OperationConfig(home=HOME, pick="approach", approach_distance_m=0.03), cell=cell)

@@ -116,3 +116,18 @@ def test_cli_experiment_bad_input(capsys):
 
     assert main(["experiment", "--assembly", "no-such-assembly", "--algorithm", "gpw", "--valid", "1"]) == 2
     assert "unknown assembly" in capsys.readouterr().err
+
+
+def test_cli_experiment_in_the_toward_moving_arm_region(tmp_path, capsys):
+    from twinfit_core.cli import main
+
+    folder, path_file = _tiny_dataset(tmp_path)
+    args = ["experiment", "--assembly", str(folder), "--scale", "1", "--path", str(path_file), "--algorithm",
+            "dual_cpw", "--valid", "1", "--time-budget", "40", "--workers", "1", "--seed", "1", "--json",
+            "--quiet", "--no-report"]
+    assert main(args + ["--region", "toward_moving_arm"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["region"] == "toward_moving_arm" and out["valid"] == 1
+    with pytest.raises(SystemExit) as exc:  # an argparse error: one line, exit code 2
+        main(args + ["--region", "sideways"])
+    assert exc.value.code == 2 and "sideways" in capsys.readouterr().err

@@ -100,3 +100,29 @@ def test_surface_points_lie_on_the_mesh_and_are_deterministic() -> None:
     assert np.array_equal(a, metrics.surface_points(V, F, 200, seed=3))
     on_plane = (np.abs(a[:, 2]) < 1e-12) | (np.abs(a[:, 1]) < 1e-12)
     assert on_plane.all() and (a.sum(axis=1) <= 1 + 1e-12).all() and (a >= -1e-12).all()
+
+
+def test_the_memoized_desired_polyline_belongs_to_its_problem() -> None:
+    """The desired polyline is computed once per problem: repeated calls agree exactly with a fresh
+    problem, and a problem with another relative path (``dataclasses.replace``) gets its own."""
+    import dataclasses
+
+    jp = np.tile(np.concatenate([Q_LEFT, Q_RIGHT]), (6, 1))
+    jp[:, 11] += np.linspace(0.0, 0.5, 6)
+    jp[:, 1] += np.linspace(0.0, 0.1, 6)
+    prob = problem_from_joints(jp)
+    first = metrics.path_error_m(prob, jp)
+    assert any(k[0] == "desired_polyline" for k in prob.memo)
+    detour = jp.copy()
+    detour[2, 7] += 0.05
+    assert metrics.path_error_m(prob, detour) == metrics.path_error_m(problem_from_joints(jp), detour)
+    assert metrics.path_error_m(prob, jp) == first
+    # another path in a copy of the problem: its error is measured against its own path
+    other = dataclasses.replace(prob, relative_path=problem_from_joints(detour).relative_path)
+    assert not other.memo
+    fresh = metrics.path_error_m(problem_from_joints(detour), detour)
+    assert metrics.path_error_m(other, detour) == fresh < 0.001
+    assert metrics.path_error_m(prob, detour) > 0.01
+    pts = metrics.moving_part_points(prob)
+    pts[:] = 0.0  # a caller changing its copy does not change the memo
+    assert np.abs(metrics.moving_part_points(prob)).max() > 0

@@ -196,3 +196,37 @@ def test_bad_algorithm_is_an_input_error(pull_out: PathwiseProblem) -> None:
         solve("nope", pull_out, PLACEMENT, PathwiseConfig(check_collisions=False))
     with pytest.raises(InputError):
         PathwiseConfig(joint_norm="l2")
+
+
+@pytest.mark.parametrize("algorithm", ALGORITHMS)
+def test_an_unreachable_start_is_named_per_arm(algorithm: str, pull_out: PathwiseProblem, world) -> None:  # noqa: ANN001
+    # the parts 3 m from the cell: nothing is reachable, the left arm (R1) is named first
+    far = Placement(se3.make(np.eye(3), [3.0, 0.2, 0.3]))
+    r = solve(algorithm, pull_out, far, PathwiseConfig(), world)
+    assert not r.success and r.failed_layer == 0
+    assert r.reason in ("left arm unreachable at layer 0",
+                        "static arm cannot reach the placement (unreachable at layer 0)")
+    # only B2's start out of reach (the path starts 2.5 m beyond B1): the right arm is named
+    away = problem(pull_out_path() @ se3.make(np.eye(3), [2.5, 0.0, 0.0]))
+    r = solve(algorithm, away, PLACEMENT, PathwiseConfig(), world)
+    assert not r.success and r.failed_layer == 0
+    assert r.reason in ("right arm unreachable at layer 0", "unreachable at layer 0")
+
+
+def test_make_world_closes_the_grippers_to_the_parts() -> None:
+    from twinfit_core.errors import InputError
+    from twinfit_core.pipeline import fitted_world, grip_opening
+
+    # parts held between the finger pads (TCP z = 0): the fitted opening is the part's width + 2 x 2 mm
+    held = PathwiseProblem(pull_out_path(), CELL, se3.make(se3.rot_y(-np.pi / 2), [0.0, 0.0, 0.0]),
+                           se3.make(se3.rot_y(np.pi / 2), [0.0, 0.0, 0.0]), BOX, BOX)
+    fitted, opened, pipeline_world = make_world(held), make_world(held, "open"), fitted_world(held)
+    for arm, grasp in (("left", held.left_grasp), ("right", held.right_grasp)):
+        assert fitted._openings[arm] == pytest.approx(0.024)
+        assert fitted._openings[arm] == grip_opening(BOX[0], grasp, CELL.gripper.stroke)
+        assert fitted._openings[arm] == pipeline_world._openings[arm]
+        assert opened._openings[arm] == CELL.gripper.default_opening
+    q = np.random.default_rng(0).uniform(-np.pi, np.pi, (200, 12))
+    assert np.array_equal(fitted.check(q).min_distance, pipeline_world.check(q).min_distance)
+    with pytest.raises(InputError):
+        make_world(held, "closed")

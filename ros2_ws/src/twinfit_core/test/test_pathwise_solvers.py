@@ -235,3 +235,23 @@ def test_useful_nodes_are_exactly_the_nodes_on_complete_paths(seed: int) -> None
         if all(np.isfinite(cost[i, nodes[i], nodes[i + 1]]) for i in range(layers - 1)):
             on_path[np.arange(layers), list(nodes)] = True
     assert np.array_equal(useful_nodes(valid, cost), on_path)
+
+
+def test_lazy_search_stops_at_a_first_layer_that_collides_everywhere() -> None:
+    """Cheapest first: when every node of layer 0 collides, no other state is checked."""
+    layers, S = 6, 3
+    values = np.zeros((layers, S, 12))
+    values[:, :, 0] = 0.1
+    values[0, :, 0] = 0.5  # layer 0 in the colliding band
+    cost = np.full((layers - 1, S, S), 0.1)
+    collisions = CollisionEvaluator(RuleWorld((0.4, 0.6)))
+    out = solve_lazy("minmax", np.ones((layers, S), dtype=bool), LayerEdges.from_arrays(cost),
+                     lambda layers_, nodes: values[layers_, nodes], lambda q: (q, None), collisions)
+    assert out.joint_path is None and out.failed_layer == 0 and out.reason == "collision"
+    assert collisions.states_checked == S and collisions.edges_checked == 0
+    # the same graph with a free layer 0 is solved (and more is checked)
+    values[0, :, 0] = 0.1
+    collisions = CollisionEvaluator(RuleWorld((0.4, 0.6)))
+    out = solve_lazy("minmax", np.ones((layers, S), dtype=bool), LayerEdges.from_arrays(cost),
+                     lambda layers_, nodes: values[layers_, nodes], lambda q: (q, None), collisions)
+    assert out.joint_path is not None and collisions.states_checked > S

@@ -243,3 +243,46 @@ def test_cancel_in_pool_and_a_failing_worker(tiny_problem):
                              world_factory=broken_world)
     with pytest.raises(TwinfitError, match="worker"):
         search.run()
+
+
+def test_a_cap_about_another_axis_turns_the_chosen_part_axis():
+    axis, world = np.array([1.0, 2.0, -0.5]), np.array([1.0, 0.0, 0.0])
+    region = PlacementRegion(center=(0.0, 0.0, 0.4), half_extent=(0.1, 0.1, 0.1), max_tilt_rad=0.5,
+                             part_axis=tuple(axis), world_axis=tuple(world))
+    unit = axis / np.linalg.norm(axis)
+    angles = []
+    for i in range(300):
+        T = region.sample_pose(np.random.default_rng([2, i]))
+        assert se3.is_rigid(T)
+        angles.append(math.acos(np.clip((T[:3, :3] @ unit) @ world, -1.0, 1.0)))
+    assert max(angles) <= 0.5 + 1e-9 and max(angles) > 0.4
+    # the default axes give exactly the original sampler (same numbers for the same draw)
+    plain = PlacementRegion(center=(0.0, 0.0, 0.4), half_extent=(0.1, 0.1, 0.1), max_tilt_rad=0.5)
+    same = PlacementRegion(center=(0.0, 0.0, 0.4), half_extent=(0.1, 0.1, 0.1), max_tilt_rad=0.5,
+                           part_axis=(0.0, 0.0, 2.0), world_axis=(0.0, 0.0, 1.0))
+    np.testing.assert_array_equal(plain.sample_pose(np.random.default_rng(4)), same.sample_pose(np.random.default_rng(4)))
+    euler = PlacementRegion(center=(0.0, 0.0, 0.4), half_extent=(0.1, 0.1, 0.1), rotations="euler")
+    T = euler.sample_pose(np.random.default_rng(5))
+    assert se3.is_rigid(T)
+    np.testing.assert_array_equal(T, euler.sample_pose(np.random.default_rng(5)))
+    from twinfit_core.errors import InputError
+
+    for bad in (dict(part_axis=(0.0, 0.0, 0.0)), dict(world_axis=(1.0, float("nan"), 0.0)), dict(rotations="quat")):
+        with pytest.raises(InputError):
+            PlacementRegion(center=(0.0, 0.0, 0.4), half_extent=(0.1, 0.1, 0.1), **bad)
+
+
+@pytest.mark.parametrize("algorithm", ["dual_cpw", "single_cpw"])
+def test_the_toward_moving_arm_region_points_b2s_approach_at_the_right_arm(tiny_problem, algorithm):
+    from twinfit_core.pathwise.placement import default_region, toward_moving_arm_region
+
+    region = toward_moving_arm_region(tiny_problem, algorithm, math.radians(40.0))
+    assert region.center == default_region(tiny_problem).center
+    path = tiny_problem.relative_path
+    d = path[0, :3, 3] - path[-1, :3, 3]  # B2 arrives from -z of B1 (the path runs towards z = 0)
+    d /= np.linalg.norm(d)
+    right = tiny_problem.cell.right.base_pose[:3, 3] - tiny_problem.cell.left.base_pose[:3, 3]
+    right /= np.linalg.norm(right)
+    for i in range(100):
+        p1 = sample_placement(tiny_problem, algorithm, region, 0, i).static_pose  # B1's world pose
+        assert math.acos(np.clip((p1[:3, :3] @ d) @ right, -1.0, 1.0)) <= math.radians(40.0) + 1e-9

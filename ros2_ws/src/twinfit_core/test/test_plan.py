@@ -30,7 +30,7 @@ def _plan(n: int = 6, seed: int = 0, **kw) -> AssemblyPlan:
 
 def _assert_same(a: AssemblyPlan, b: AssemblyPlan) -> None:
     assert a.plan_id == b.plan_id
-    for name in ("assembly", "algorithm", "objective", "seed", "metrics", "cell_bounds"):
+    for name in ("assembly", "algorithm", "objective", "seed", "metrics", "cell_bounds", "gripper_events"):
         assert getattr(a, name) == getattr(b, name), name
     for name in ("joint_path", "relative_path", "static_pose", "moving_pose", "left_grasp", "right_grasp"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
@@ -246,3 +246,67 @@ def test_default_grasps_hold_each_part_at_its_far_end():
     # a grasp that puts B2's gripper between the parts is caught by the clearance model
     between = end_grasp(asm.moving.vertices, path[-1, :3, :3].T @ [0, 0, 1.0])
     assert grasps_clearance(asm.static.vertices, asm.moving.vertices, path, natural[0], between) < 0
+
+
+def test_gripper_events_default_round_trip_and_bad_input(tmp_path):
+    from twinfit_core.plan import KNUCKLE_CLOSED_RAD, GripperEvent
+
+    plan = _plan(n=6)
+    assert plan.gripper_events == [GripperEvent("left", KNUCKLE_CLOSED_RAD, 0),
+                                   GripperEvent("right", KNUCKLE_CLOSED_RAD, 0), GripperEvent("right", 0.0, 5)]
+    own = _plan(n=6, gripper_events=[{"arm": "right", "position": 0.1, "step": 5},
+                                     {"arm": "left", "position": 0.5, "step": 0}])
+    assert [e.step for e in own.gripper_events] == [0, 5]  # sorted by step
+    for suffix in (".json", ".npz"):
+        back = AssemblyPlan.load(own.save(tmp_path / f"own{suffix}"))
+        assert back.gripper_events == own.gripper_events
+    # a plan file written before the field existed reads back with the default events
+    d = plan.to_dict()
+    del d["gripper_events"]
+    assert AssemblyPlan.from_dict(d).gripper_events == plan.gripper_events
+    for bad, match in (([{"arm": "middle", "position": 0.0, "step": 0}], "left' or 'right"),
+                       ([{"arm": "left", "position": 2.0, "step": 0}], "knuckle angle"),
+                       ([{"arm": "left", "position": 0.0, "step": 6}], "outside the joint path"),
+                       ([{"arm": "left"}], "arm, position, step")):
+        with pytest.raises(InputError, match=match):
+            _plan(n=6, gripper_events=bad)
+
+
+def test_the_planner_returns_the_best_placement_the_streamer_will_execute():
+    from twinfit_core.cell.config import default_cell_config
+    from twinfit_core.pipeline import execution_problem, plan_assembly
+
+    asm = _box_assembly()
+    cell = default_cell_config()
+    plan, search = plan_assembly(asm, "gpw", valid_target=3, time_budget_s=30.0, seed=2, workers=1,
+                                 relative_path=_box_path(asm), cell=cell)
+    assert plan is not None
+    # the streamer's own check, placement by placement (best first): the plan is the first that passes
+    problems = [execution_problem(vp.result.joint_path, cell) for vp in search.placements]
+    first = next(i for i, p in enumerate(problems) if not p)
+    assert plan.metrics["trial"] == search.placements[first].trial
+    assert plan.metrics["skipped_not_executable"] == first
+    assert execution_problem(plan.joint_path, cell) == ""
+
+
+def test_no_plan_when_no_valid_placement_is_executable():
+    """A home inside the table: no operation can start, so every valid placement is skipped."""
+    from twinfit_core.cell.config import default_cell_config
+    from twinfit_core.execution.operation import OperationConfig
+    from twinfit_core.pipeline import execution_problem, plan_assembly
+
+    asm = _box_assembly()
+    cell = default_cell_config()
+    in_table = OperationConfig(home=(0.3, -1.2, 1.5, -1.9, -1.57, 0.2, -0.3, -1.3, 1.6, -1.8, -1.57, -0.1))
+    plan, search = plan_assembly(asm, "gpw", valid_target=2, time_budget_s=30.0, seed=2, workers=1,
+                                 relative_path=_box_path(asm), cell=cell, operation=in_table)
+    # none of 2, then (searching on) 4, then 8 valid placements is executable
+    assert plan is None and search.valid == 8
+    assert search.failures["not executable"] == 8
+    assert "none of the 8 valid placements is executable" in search.stopped_reason
+    assert "collides" in search.stopped_reason
+    assert "collides" in execution_problem(search.placements[0].result.joint_path, cell, operation=in_table)
+    # without the check (or without collision checks) the search's best placement is the plan
+    plan, _ = plan_assembly(asm, "gpw", valid_target=2, time_budget_s=30.0, seed=2, workers=1,
+                            relative_path=_box_path(asm), cell=cell, operation=in_table, check_execution=False)
+    assert plan is not None and "skipped_not_executable" not in plan.metrics

@@ -8,11 +8,14 @@ import pytest
 from twinfit_core import se3
 from twinfit_core.freeflying.postprocess import (
     PostprocessConfig,
+    maximize_clearance,
+    path_tangent,
     postprocess_path,
     reinterpolate,
     shortcut,
     step_sizes,
 )
+from twinfit_core.freeflying.sliding import twist_between
 
 
 @pytest.fixture(scope="module")
@@ -117,3 +120,110 @@ def test_postprocess_makes_a_slightly_penetrating_path_exactly_valid(builtin) ->
     dt, dr = step_sizes(result.path)
     assert dt.max() <= cfg.max_step_translation * (1 + 1e-9) and dr.max() <= 0.02 * (1 + 1e-9)
     assert result.stats["poses"] == len(result.path)
+
+
+def _pushed_into_the_wall(assembly, depth: float) -> np.ndarray:
+    """The shaft moved by ``clearance + depth`` towards -x of the plate: into the hole wall."""
+    from twinfit_core.freeflying.builtin_assembly import CLEARANCE
+
+    return se3.make(np.eye(3), [-(CLEARANCE + depth), 0.0, 0.0]) @ assembly.q_start
+
+
+def test_maximize_clearance_frees_a_pose_and_holds_the_fixed_direction(builtin) -> None:
+    assembly, engine, ctx = builtin
+    q = _pushed_into_the_wall(assembly, 0.2e-3)
+    assert float(engine.penetration_exact(q)[0]) > 0.15e-3
+    along_axis = np.array([0.0, 0.0, 1.0, 0.0, 0.0, 0.0])  # hold the shaft's place along the hole
+    opt = maximize_clearance(engine, q, ctx.frame, fixed=along_axis[None], target=0.1e-3)
+    assert opt.signed_distance >= 0.1e-3
+    assert float(engine.penetration_exact(opt.pose)[0]) == 0.0 and not engine.collide_exact(opt.pose)[0]
+    assert float(engine.signed_distance_dense(opt.pose)[0]) == pytest.approx(opt.signed_distance, abs=1e-12)
+    moved = ctx.frame.scale(twist_between(q, opt.pose, ctx.frame))
+    assert abs(float(moved @ along_axis)) < 0.05 * float(np.linalg.norm(moved))
+    assert float(np.linalg.norm(moved[:3])) < 4 * (0.2e-3 + 0.1e-3)  # a local move, not a detour
+    assert moved[0] > 0.2e-3  # back out of the -x wall
+    # only sideways (y) left free: the round hole's wall only gets deeper that way, so the
+    # pose is already the optimum and stays as deep (never worse)
+    start = float(engine.signed_distance_dense(q)[0])
+    held = maximize_clearance(engine, q, ctx.frame, fixed=np.eye(6)[[0, 2, 3, 4, 5]], iterations=15)
+    assert start - 1e-12 <= held.signed_distance < start + 0.02e-3 < 0.0
+    # exact point-mesh values: frees it as well, judged without the fields' error
+    exact = maximize_clearance(engine, q, ctx.frame, fixed=along_axis[None], target=0.1e-3, exact=True)
+    assert float(engine.sample_distance_exact(exact.pose)[0]) == pytest.approx(exact.signed_distance, abs=1e-12)
+    assert exact.signed_distance >= 0.1e-3 and not engine.collide_exact(exact.pose)[0]
+
+
+def test_path_tangent_is_the_unit_scaled_twist_between_the_neighbours(builtin) -> None:
+    _, _, ctx = builtin
+    path = np.stack([se3.make(np.eye(3), [0.0, 0.0, 0.001 * k]) for k in range(4)])
+    tan = path_tangent(path, 1, ctx.frame)
+    np.testing.assert_allclose(tan, [0, 0, 1, 0, 0, 0], atol=1e-12)
+    np.testing.assert_allclose(path_tangent(path, 3, ctx.frame), tan, atol=1e-12)  # one-sided at the end
+
+
+def test_postprocess_optimizer_rounds_alone_make_the_path_valid(builtin) -> None:
+    assembly, engine, ctx = builtin
+    waypoints = _known_disassembly(assembly)
+    waypoints[1] = _lifted(waypoints[1], 0.45e-3)  # 0.1 mm into the plate bottom
+    L = engine.scale
+    cfg = PostprocessConfig(max_step_translation=0.005 * L, max_step_rotation=0.02, exact_tolerance=0.00025 * L,
+                            clearance_floor=ctx.threshold, shortcut_attempts=0, smooth_iterations=0,
+                            field_rounds=0)
+    result = postprocess_path(engine, waypoints, cfg, context=ctx)
+    assert result.stats["max_penetration_before"] > 0.05e-3
+    assert result.ok, result.message
+    assert result.stats["optimized_poses"] > 0
+    assert float(engine.penetration_exact(result.path).max()) <= result.stats["allowed_penetration"]
+    np.testing.assert_allclose(result.path[0], assembly.q_start)
+    np.testing.assert_allclose(result.path[-1], assembly.q_goal)
+
+
+# 16505: the moving part is a sleeve (round hole of radius ~0.06 along its mesh z axis through
+# HOLE_CENTRE, 0.24 long) on the static part, a round rod (radius ~0.048) bent near both ends: any
+# disassembly slides the sleeve over one of the two bends. BEND_POSE: a pose of a planner path
+# (seed 0) in the bend at the +z end, where the sleeve binds at three points.
+HOLE_CENTRE = np.array([-0.051, 0.0037, 0.0])
+BEND_POSE = se3.make(se3.exp_so3(np.array([0.2975253064441442, 0.2728872791437771, 1.5874845007834542])),
+                     [-0.0146297122765173, 0.050406670873171966, 0.6752208644115032])
+
+
+@pytest.fixture(scope="module")
+def dataset_16505():
+    from twinfit_core.freeflying import TightFitEngine, datasets_root, load_dataset_assembly
+    from twinfit_core.freeflying.planner import moving_twist_frame
+
+    root = datasets_root()
+    if root is None or not (root / "general" / "16505").is_dir():
+        pytest.skip("dataset ../shared/datasets/tight-assemblies not found")
+    a = load_dataset_assembly(root / "general" / "16505")
+    engine = TightFitEngine(a.static, a.moving)
+    return a, engine, moving_twist_frame(engine)
+
+
+def _progress_row(q: np.ndarray, frame) -> np.ndarray:
+    """Scaled-twist row of the hole centre's velocity along the hole axis: held at 0, the
+    sleeve keeps its place along the rod and may turn, tilt and shift across it."""
+    R = q[:3, :3]
+    centre = R @ HOLE_CENTRE + q[:3, 3]
+    axis = R[:, 2]
+    return np.concatenate([axis, np.cross(centre - frame.world_center(q), axis) / frame.rho])
+
+
+def test_16505_bend_cannot_be_passed_within_the_goal_tolerance(dataset_16505) -> None:
+    """The goal (exact depth <= start + 0.0005, 16505 starts free) is out of reach at the bend:
+    with its place along the rod held, the best pose over the other 5 DOF is a local optimum
+    deeper than 0.0005, by the field and by exact point-mesh distances, and coal confirms the
+    overlap; let slide along the rod, the same optimizer frees the sleeve at once."""
+    a, engine, frame = dataset_16505
+    assert float(engine.sdf_moving.query(HOLE_CENTRE[None])[0][0]) > 0.05  # the centre is inside the hole
+    allowed = 0.00025 * engine.scale  # the goal: 0.0005 in dataset units
+    assert float(engine.penetration_exact(a.q_start)[0]) == 0.0
+    start = float(engine.signed_distance_dense(BEND_POSE)[0])
+    assert start < -allowed
+    held = maximize_clearance(engine, BEND_POSE, frame, fixed=_progress_row(BEND_POSE, frame)[None], iterations=60)
+    assert held.converged
+    assert start < held.signed_distance < -allowed  # better than the planner's pose, still too deep
+    assert float(engine.sample_depth_exact(held.pose)[0]) > allowed
+    assert engine.collide_exact(held.pose)[0]
+    free = maximize_clearance(engine, BEND_POSE, frame, target=allowed, iterations=60)
+    assert free.signed_distance >= allowed and not engine.collide_exact(free.pose)[0]

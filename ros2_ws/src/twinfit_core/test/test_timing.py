@@ -14,6 +14,7 @@ from twinfit_core.execution.timing import (
     TimingConfig,
     check_limits,
     constant_speed_bound,
+    corner_angles,
     parameterize_path,
     point_to_point,
     rest_to_rest_bound,
@@ -203,6 +204,32 @@ def test_sharp_corner_is_followed_not_overshot(cell):
     assert dist.max() <= 2 * config.max_interpolation_deviation_rad, dist.max()
     assert timing.path_deviation_rad <= config.max_interpolation_deviation_rad
     assert check_limits(timing.trajectory, limits).ok
-    # the refinement is what does it: without it the same path overshoots by far more
-    loose = parameterize_path(path, limits, TimingConfig(max_interpolation_deviation_rad=1e9))
+    # the refinement is what does it for an unsplit path: without it (and without corner stops,
+    # which would split this path at its corner) the same path overshoots by far more
+    loose = parameterize_path(path, limits, TimingConfig(max_interpolation_deviation_rad=1e9, corner_stop_deg=()))
     assert loose.path_deviation_rad > 10 * config.max_interpolation_deviation_rad
+
+
+def test_sharp_corners_are_stopped_at_when_that_is_faster(cell):
+    """The lift -> twist corner: timed as two rest-to-rest pieces joined at the corner point, which
+    beats slowing a whole filter window around the corner; the arms are at rest at the corner."""
+    limits = ur5e_limits()
+    lift = tool_z_line(Q0, cell, 0.035, 1000, ("right",))
+    twist = np.repeat(lift[-1:], 31, axis=0)
+    twist[:, 11] += np.linspace(0.0, np.pi / 2, 31)
+    path = np.vstack([lift, twist[1:]])
+    angles = np.degrees(corner_angles(path, limits.velocity))
+    corner = int(np.argmax(angles)) + 1
+    assert corner == lift.shape[0] - 1 and angles.max() > 80  # the only sharp corner
+    split = parameterize_path(path, limits)
+    whole = parameterize_path(path, limits, TimingConfig(corner_stop_deg=()))
+    assert any("corner" in n for n in split.notes), split.notes
+    assert split.trajectory.duration < whole.trajectory.duration
+    assert check_limits(split.trajectory, limits).ok
+    tr = split.trajectory
+    at_corner = np.flatnonzero(np.max(np.abs(tr.positions - path[corner]), axis=1) < 1e-12)
+    assert at_corner.size >= 1
+    assert np.max(np.abs(tr.velocities[at_corner])) < 1e-9 and np.max(np.abs(tr.accelerations[at_corner])) < 1e-9
+    np.testing.assert_allclose(tr.positions[[0, -1]], path[[0, -1]], atol=1e-12)
+    assert split.constant_speed_bound_s == pytest.approx(whole.constant_speed_bound_s, rel=1e-9)
+    assert split.path_parameter[-1] == pytest.approx(split.constant_speed_bound_s, rel=1e-9)

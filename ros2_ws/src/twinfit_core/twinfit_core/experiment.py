@@ -52,6 +52,9 @@ REFERENCE_CODE = {
 """The published reference code run on this machine (it found nothing with the other algorithms)."""
 
 METRICS = ("makespan_deg", "makespan_s", "path_error_m", "path_error_bound_m")
+REGIONS = ("default", "toward_moving_arm")
+"""Placement regions of :func:`run_experiment`: the cell's default box with uniform rotations, or
+the same box with B2 arriving from the moving arm's half-space (``toward_moving_arm_region``)."""
 
 
 def canonical_name(name_or_dir: str) -> str:
@@ -136,9 +139,13 @@ def run_experiment(assembly: str | Any, algorithm: str, *, valid: int = 100, tim
                    relative_path: np.ndarray | None = None, max_trials: int | None = None,
                    progress: ProgressCallback | None = None,
                    should_stop: Callable[[], bool] | None = None, pathwise: Any = None,
-                   freeflying_budget_s: float = 120.0) -> dict[str, Any]:
-    """One experiment record (see the module doc). ``assembly``: a name/folder or an Assembly."""
+                   freeflying_budget_s: float = 120.0, region: str = "default") -> dict[str, Any]:
+    """One experiment record (see the module doc). ``assembly``: a name/folder or an Assembly;
+    ``region``: one of :data:`REGIONS`."""
     from twinfit_core import pipeline
+
+    if region not in REGIONS:
+        raise InputError(f"region must be one of {', '.join(REGIONS)}, got {region!r}")
 
     asm = resolve_assembly(assembly, scale) if isinstance(assembly, str) else assembly
     name = canonical_name(str(getattr(asm, "name", assembly)))
@@ -151,14 +158,23 @@ def run_experiment(assembly: str | Any, algorithm: str, *, valid: int = 100, tim
             relative_path = pipeline.free_flying_path(asm, seed=seed, time_budget_s=freeflying_budget_s)
             source = "free_flying"
     path_s = time.monotonic() - t0
+    placement_region = None
+    if region == "toward_moving_arm":
+        from twinfit_core.cell.config import default_cell_config
+        from twinfit_core.pathwise.placement import toward_moving_arm_region
+
+        problem = pipeline.build_problem(asm, relative_path, default_cell_config())
+        placement_region = toward_moving_arm_region(problem, algorithm, math.radians(90.0))
     plan, search = pipeline.plan_assembly(asm, algorithm, objective=objective, valid_target=valid,
                                           time_budget_s=time_budget_s, seed=seed, workers=workers,
                                           relative_path=relative_path, progress=progress,
-                                          should_stop=should_stop, max_trials=max_trials, pathwise=pathwise)
+                                          should_stop=should_stop, max_trials=max_trials, pathwise=pathwise,
+                                          region=placement_region)
     record = make_record(name, algorithm, search, waypoints=int(len(relative_path)), seed=seed,
                          objective=objective or pipeline.default_objective(algorithm), path_source=source,
                          path_s=path_s, plan_id=plan.plan_id if plan else "")
     record["collisions"] = bool(getattr(pathwise, "check_collisions", True)) if pathwise is not None else True
+    record["region"] = region
     return record
 
 

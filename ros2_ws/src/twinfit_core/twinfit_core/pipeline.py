@@ -8,8 +8,17 @@
    ``~/.cache/twinfit/freeflying``; key = hash of the meshes, poses and planner seed/budget);
 2. the placement search (:class:`~twinfit_core.pathwise.placement.PlacementSearch`) with the chosen
    algorithm until ``valid_target`` valid placements or ``time_budget_s`` (search only);
-3. the best valid placement (by the objective) as an :class:`AssemblyPlan` with the search's
-   metrics and the cell bounds of the assembly.
+3. the best valid placement (by the objective) that the trajectory streamer will execute
+   (:func:`execution_problem`: the operation from home -- transfers with the grippers open, the
+   release, the retreat -- built and collision-checked exactly as the streamer does) as an
+   :class:`AssemblyPlan` with the search's metrics and the cell bounds of the assembly. The
+   path-wise search checks the assembly motion with the grippers fitted to the parts; the operation
+   arrives at its start with the grippers open, where open fingers may hit the other arm: such
+   placements are skipped (``metrics["skipped_not_executable"]``, ``search.failures["not
+   executable"]``) so that the planner never returns a plan the streamer refuses; when none of the
+   ``valid_target`` placements is executable, the search goes on for twice as many (the same trials
+   first, so the result stays deterministic; at most ``MAX_SEARCH_EXTENSIONS`` times). The search's
+   own statistics (valid, success rate) stay those of path-wise IK.
 
 Grasps (``left_grasp`` = B1 in the left TCP frame, ``right_grasp`` = B2 in the right TCP frame):
 given by the caller, else the assembly's own (``metadata["grasps"]`` as the built-in bayonet has,
@@ -57,6 +66,8 @@ GRASP_DEPTH_M = 0.02
 """Default grasps: how far (m) a part may reach behind the TCP, towards the gripper."""
 FREEFLYING_BUDGET_S = 120.0
 """Default time budget of the free-flying planner (not part of the search budget)."""
+MAX_SEARCH_EXTENSIONS = 2
+"""When none of the valid placements is executable, search on for twice as many (at most this often)."""
 
 _PATH_CACHE: dict[str, np.ndarray] = {}
 
@@ -375,9 +386,13 @@ def plan_assembly(assembly: Any, algorithm: str, *, objective: str | None = None
                   should_stop: Callable[[], bool] | None = None, pathwise: PathwiseConfig | None = None,
                   region: PlacementRegion | None = None, left_grasp: np.ndarray | None = None,
                   right_grasp: np.ndarray | None = None, max_trials: int | None = None,
-                  freeflying_budget_s: float = FREEFLYING_BUDGET_S
-                  ) -> tuple[AssemblyPlan | None, SearchResult]:
-    """Plan ``assembly`` with ``algorithm``; the plan of the best valid placement (None if none)."""
+                  freeflying_budget_s: float = FREEFLYING_BUDGET_S, check_execution: bool | None = None,
+                  operation: Any = None) -> tuple[AssemblyPlan | None, SearchResult]:
+    """Plan ``assembly`` with ``algorithm``; the plan of the best valid placement (None if none).
+
+    ``check_execution`` (default: when the search checks collisions): skip valid placements the
+    trajectory streamer would refuse (:func:`execution_problem` with ``operation``, an
+    ``OperationConfig``; default home and pick step)."""
     t0 = time.monotonic()
     if algorithm not in ALGORITHM_NAMES:
         raise InputError(f"unknown algorithm {algorithm!r}; expected one of {', '.join(ALGORITHM_NAMES)}")
@@ -401,12 +416,68 @@ def plan_assembly(assembly: Any, algorithm: str, *, objective: str | None = None
                           time_budget_s=float(time_budget_s), seed=int(seed),
                           workers=int(workers or default_workers()), max_trials=max_trials, region=region,
                           objective=objective)
-    search = PlacementSearch(problem, config, world_factory=fitted_world if pathwise.check_collisions else None
-                             ).run(progress=progress, should_stop=should_stop)
+    world_factory = fitted_world if pathwise.check_collisions else None
+    search = PlacementSearch(problem, config, world_factory=world_factory).run(progress=progress,
+                                                                              should_stop=should_stop)
+    check = check_execution if check_execution is not None else pathwise.check_collisions
+    checked: dict[int, str] = {}  # trial -> why the streamer would refuse it ('' = executable)
+    chosen = 0
+    for extension in range(MAX_SEARCH_EXTENSIONS + 1):
+        if not search.placements or not check:
+            break
+        chosen = -1
+        for i, vp in enumerate(search.placements):
+            if vp.trial not in checked:
+                checked[vp.trial] = execution_problem(vp.result.joint_path, cell, operation=operation)
+            if not checked[vp.trial]:
+                chosen = i
+                break
+        stopped_early = search.stopped_reason != "target" or (should_stop is not None and should_stop())
+        if chosen >= 0 or stopped_early or extension == MAX_SEARCH_EXTENSIONS:
+            break
+        # none of the valid placements is executable: search on (the same trials first, deterministic)
+        config = replace(config, valid_target=2 * config.valid_target)
+        if progress is not None:
+            progress({"stage": "execution_check", "extending_to": config.valid_target,
+                      "reason": next(iter(checked.values()))})
+        search = PlacementSearch(problem, config, world_factory=world_factory).run(progress=progress,
+                                                                                  should_stop=should_stop)
     if not search.placements:
         return None, search
-    plan = plan_from_search(assembly, problem, config, search, planning_s=time.monotonic() - t0)
+    refused = [why for why in checked.values() if why]
+    if refused:
+        search.failures["not executable"] = search.failures.get("not executable", 0) + len(refused)
+    if chosen < 0:
+        search.stopped_reason = (f"{search.stopped_reason}; none of the {len(search.placements)} valid placements "
+                                 f"is executable (first: {refused[0]})")
+        return None, search
+    plan = plan_from_search(assembly, problem, config, search, planning_s=time.monotonic() - t0, index=chosen)
+    if check:
+        plan.metrics["skipped_not_executable"] = float(chosen)
     return plan, search
+
+
+def execution_problem(joint_path: np.ndarray, cell: Any, limits: Any = None, operation: Any = None) -> str:
+    """Why the trajectory streamer would refuse to execute ``joint_path`` (N, 12) from home ('' if
+    it would not): the operation (:func:`twinfit_core.execution.operation.build_operation`, config
+    ``operation``) with every transfer, approach and retreat checked against the cell's collision
+    world with the grippers as the operation has them and no parts -- the streamer's own check.
+    ``limits``: default the cell's joint limits."""
+    from twinfit_core.collision.world import CellCollisionWorld
+    from twinfit_core.errors import TwinfitError
+    from twinfit_core.execution.operation import build_operation
+    from twinfit_core.execution.timing import ur5e_limits
+
+    if limits is None:
+        lim = cell.limits
+        limits = ur5e_limits(velocity=float(lim.velocity[0]), acceleration=float(lim.acceleration[0]),
+                             jerk=float(lim.jerk[0]))
+    try:
+        build_operation(np.asarray(joint_path, dtype=float), limits, config=operation, cell=cell,
+                        collision_free=CellCollisionWorld(cell).check_edges)
+    except TwinfitError as exc:  # InputError included
+        return str(exc)
+    return ""
 
 
 _GRASP_CACHE: dict[str, tuple[np.ndarray, np.ndarray]] = {}
@@ -460,8 +531,9 @@ def assembly_cell_bounds(assembly: Any, cell: Any) -> dict[str, float]:
 
 
 def plan_from_search(assembly: Any, problem: PathwiseProblem, config: SearchConfig, search: SearchResult,
-                     planning_s: float) -> AssemblyPlan:
-    best = search.placements[0]
+                     planning_s: float, index: int = 0) -> AssemblyPlan:
+    """The plan of ``search.placements[index]`` (0 = the best by the objective)."""
+    best = search.placements[index]
     res = best.result
     q0 = problem.relative_path[0]
     static_pose = res.static_poses[0] if res.static_poses is not None else best.placement.static_pose

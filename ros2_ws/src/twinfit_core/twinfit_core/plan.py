@@ -10,6 +10,13 @@ algorithm, the objective, the seed and the bytes of the joint path, the relative
 static part's pose (see :func:`make_plan_id`). The same request on the same code gives the same
 id; any change of the motion gives another one.
 
+``gripper_events`` say what the grippers do during the assembly motion, by waypoint index
+(``step``): by default both close on their parts at step 0 and R2 (right) opens at the last step
+(:func:`default_gripper_events`). The operation (``twinfit_core.execution.operation``) executes
+exactly these -- events at step 0 before the motion, at the last step after it -- and only adds
+opening both grippers at home before the transfer (to receive the parts). Plans written before
+the field existed read back with the default events.
+
 Files: ``.json`` (human-readable, lists of numbers) or ``.npz`` (anything else; numpy arrays and
 one JSON string of the scalar fields, read with ``allow_pickle=False``). Both are written to a
 temporary file in the target directory and renamed, so a reader never sees a half-written plan.
@@ -20,6 +27,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import math
 import os
 import zipfile
 from dataclasses import dataclass, field
@@ -34,6 +42,8 @@ from twinfit_core.fileio import atomic_write_bytes, to_jsonable
 FORMAT = "twinfit-plan/1"
 ARRAY_FIELDS = ("joint_path", "relative_path", "static_pose", "moving_pose", "left_grasp", "right_grasp")
 SCALAR_FIELDS = ("plan_id", "assembly", "algorithm", "objective", "seed")
+KNUCKLE_OPEN_RAD = 0.0
+KNUCKLE_CLOSED_RAD = 0.7929  # robotiq_85_left_knuckle_joint closed (on a part it stops earlier)
 METRIC_KEYS = ("makespan_deg", "makespan_s", "path_error_m", "path_error_bound_m", "trials", "valid",
                "success_rate", "planning_s", "waypoints")
 CELL_BOUND_KEYS = ("base_distance", "parts_diameter", "cell_size", "cell_size_min", "single_side_deviation")
@@ -47,6 +57,49 @@ def make_plan_id(assembly: str, algorithm: str, objective: str, seed: int, joint
     for arr in (joint_path, relative_path, static_pose):
         h.update(np.ascontiguousarray(arr, dtype=np.float64).tobytes())
     return h.hexdigest()[:16]
+
+
+@dataclass(frozen=True)
+class GripperEvent:
+    """A gripper command during the assembly motion: ``arm`` ("left"/"right") moves its knuckle to
+    ``position`` (rad, 0 open .. ~0.79 closed) at waypoint ``step`` (0 .. N) of the joint path."""
+
+    arm: str
+    position: float
+    step: int
+
+    def __post_init__(self) -> None:
+        if self.arm not in ("left", "right"):
+            raise InputError(f"gripper event arm must be 'left' or 'right', got {self.arm!r}")
+        pos = float(self.position)
+        if not (math.isfinite(pos) and -1e-9 <= pos <= 0.81):
+            raise InputError(f"gripper event position must be a knuckle angle in [0, 0.81] rad, got {self.position}")
+        object.__setattr__(self, "position", pos)
+        object.__setattr__(self, "step", int(self.step))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"arm": self.arm, "position": self.position, "step": self.step}
+
+
+def default_gripper_events(waypoints: int) -> list[GripperEvent]:
+    """Both grippers close on their parts at step 0; R2 (right, the moving part) opens at the end."""
+    last = max(int(waypoints) - 1, 0)
+    return [GripperEvent("left", KNUCKLE_CLOSED_RAD, 0), GripperEvent("right", KNUCKLE_CLOSED_RAD, 0),
+            GripperEvent("right", KNUCKLE_OPEN_RAD, last)]
+
+
+def _gripper_events(raw: Any, waypoints: int) -> list[GripperEvent]:
+    if raw is None:
+        return default_gripper_events(waypoints)
+    try:
+        events = [e if isinstance(e, GripperEvent) else GripperEvent(str(e["arm"]), float(e["position"]),
+                                                                      int(e["step"])) for e in raw]
+    except (TypeError, KeyError, ValueError) as exc:
+        raise InputError(f"plan gripper_events must be a list of {{arm, position, step}}: {exc}") from None
+    for e in events:
+        if not 0 <= e.step < waypoints:
+            raise InputError(f"gripper event step {e.step} is outside the joint path (0..{waypoints - 1})")
+    return sorted(events, key=lambda e: e.step)
 
 
 @dataclass
@@ -68,6 +121,7 @@ class AssemblyPlan:
     metrics: dict[str, float] = field(default_factory=dict)
     cell_bounds: dict[str, float] = field(default_factory=dict)
     seed: int = 0
+    gripper_events: list[GripperEvent] | None = None  # None = default_gripper_events(waypoints)
 
     def __post_init__(self) -> None:
         for name in ARRAY_FIELDS:
@@ -84,6 +138,7 @@ class AssemblyPlan:
         if not (np.all(np.isfinite(jp)) and np.all(np.isfinite(rp))):
             raise InputError("plan joint_path/relative_path contain NaN or inf")
         self.seed = int(self.seed)
+        self.gripper_events = _gripper_events(self.gripper_events, jp.shape[0])
         self.metrics = {str(k): _scalar(v) for k, v in dict(self.metrics).items()}
         self.cell_bounds = {str(k): _scalar(v) for k, v in dict(self.cell_bounds).items()}
         if not self.plan_id:
@@ -112,6 +167,7 @@ class AssemblyPlan:
             d[name] = getattr(self, name).tolist()
         d["metrics"] = dict(self.metrics)
         d["cell_bounds"] = dict(self.cell_bounds)
+        d["gripper_events"] = [e.to_dict() for e in self.gripper_events or []]
         return d
 
     @classmethod
@@ -131,7 +187,7 @@ class AssemblyPlan:
         return cls(plan_id=str(d["plan_id"]), assembly=str(d["assembly"]), algorithm=str(d["algorithm"]),
                    objective=str(d["objective"]), seed=int(d["seed"]),
                    metrics=dict(d.get("metrics") or {}), cell_bounds=dict(d.get("cell_bounds") or {}),
-                   **arrays)
+                   gripper_events=d.get("gripper_events"), **arrays)
 
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write atomically (temp file + rename): ``.json`` as JSON, otherwise ``.npz``."""
@@ -140,7 +196,8 @@ class AssemblyPlan:
             data = json.dumps(to_jsonable(self.to_dict()), indent=1).encode()
         else:
             meta = {k: getattr(self, k) for k in SCALAR_FIELDS}
-            meta.update(format=FORMAT, metrics=self.metrics, cell_bounds=self.cell_bounds)
+            meta.update(format=FORMAT, metrics=self.metrics, cell_bounds=self.cell_bounds,
+                        gripper_events=[e.to_dict() for e in self.gripper_events or []])
             buf = io.BytesIO()
             np.savez_compressed(buf, meta=np.array(json.dumps(to_jsonable(meta))),
                                 **{k: getattr(self, k) for k in ARRAY_FIELDS})

@@ -3,8 +3,10 @@
 - :func:`plan_to_msg` / :func:`plan_from_msg`: :class:`twinfit_core.plan.AssemblyPlan` <-> ``Plan``.
   The trajectories carry the joint path with the UR driver's prefixed joint names and the
   ``time_from_start`` of constant-speed motion at the velocity limit (each segment takes its largest
-  joint rotation of either arm divided by ``velocity_limit``). Gripper events: both grippers closed
-  at t = 0, the right (moving part) released at the end.
+  joint rotation of either arm divided by ``velocity_limit``). Gripper events: the plan's own
+  (``AssemblyPlan.gripper_events``, by waypoint; by default both closed at t = 0 and the right one
+  released at the end), at the ``time_from_start`` of their waypoint; read back to the nearest
+  waypoint (a message without events gets the default ones).
 - :func:`pose_to_msg` / :func:`pose_from_msg`: 4x4 <-> ``geometry_msgs/Pose``.
 - :func:`metrics_to_msg`: the metrics/cell-bounds dicts of a plan -> ``PlanMetrics``.
 """
@@ -117,12 +119,9 @@ def plan_to_msg(plan: AssemblyPlan, velocity_limit: float = math.pi, frame_id: s
     rel.header.frame_id = "twinfit_static_part"
     rel.poses = [pose_to_msg(T) for T in plan.relative_path]
     msg.relative_path = rel
-    end = float(times[-1])
-    msg.gripper_events = [
-        GripperEvent(arm="left", position=KNUCKLE_CLOSED_RAD, time_from_start=duration(0.0)),
-        GripperEvent(arm="right", position=KNUCKLE_CLOSED_RAD, time_from_start=duration(0.0)),
-        GripperEvent(arm="right", position=0.0, time_from_start=duration(end)),
-    ]
+    msg.gripper_events = [GripperEvent(arm=e.arm, position=float(e.position),
+                                       time_from_start=duration(float(times[e.step])))
+                          for e in plan.gripper_events or []]
     msg.metrics = metrics_to_msg(plan.metrics, plan.cell_bounds)
     for traj in (msg.left_trajectory, msg.right_trajectory):
         traj.header.frame_id = frame_id
@@ -142,6 +141,11 @@ def plan_from_msg(msg: Plan, seed: int = 0) -> AssemblyPlan:
     rel = np.array([pose_from_msg(p, "plan.relative_path") for p in msg.relative_path.poses])
     if rel.shape != (len(left), 4, 4):
         raise InputError(f"plan {msg.plan_id!r}: relative_path must have one pose per trajectory point")
+    t_points = np.array([p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec
+                         for p in msg.left_trajectory.points], dtype=float)
+    events = [{"arm": e.arm, "position": e.position,
+               "step": int(np.argmin(np.abs(t_points - (e.time_from_start.sec + 1e-9 * e.time_from_start.nanosec))))}
+              for e in msg.gripper_events] if len(msg.gripper_events) and len(t_points) else None
     m = msg.metrics
     metrics = {k: getattr(m, k) for k in ("makespan_deg", "makespan_s", "path_error_m", "path_error_bound_m",
                                            "trials", "valid", "success_rate", "planning_s", "waypoints")}
@@ -161,4 +165,5 @@ def plan_from_msg(msg: Plan, seed: int = 0) -> AssemblyPlan:
         metrics=metrics,
         cell_bounds=bounds,
         seed=seed,
+        gripper_events=events,
     )

@@ -12,13 +12,21 @@ Each phase goes to both ``/<arm>/scaled_joint_trajectory_controller/joint_trajec
 the same header stamp ``lead_s`` in the future (one time base), split into messages of at most
 ``max_points_per_message`` points: a later chunk starts with the points just ahead of the current
 trajectory time, so the controller's spline continues through them. Gripper commands are
-std_msgs/Float64 knuckle positions on ``/<arm>/robotiq_gripper/command`` (or a JointTrajectory of
+the plan's own gripper events (``AssemblyPlan.gripper_events``: at the start and the end of the
+assembly motion; the operation adds opening both at home), std_msgs/Float64 knuckle positions on
+``/<arm>/robotiq_gripper/command`` (or a JointTrajectory of
 ``<arm>_robotiq_85_left_knuckle_joint``, parameter ``gripper_command_type``).
 
 While a phase runs, the expected state (trajectory time advancing at the measured speed scaling)
 is compared with ``/joint_states``; a tracking error above ``tracking_error_rad``, joint states
 older than ``stale_s``, unequal speed scaling of the arms, or a cancel request end the motion with
-a ruckig deceleration to standstill within the limits, sent to both arms from the commanded state.
+a controlled stop (``twinfit_core.execution.stop.stop_along_path``): the running phase slowed down
+to rest along its own (collision-checked) path, both arms on one time base, within the limits. It
+is sent to both arms in the running trajectory's time base (the phase's header stamp, trajectory
+times) and starts with the plan's own points from the current trajectory time to the start of the
+deceleration ``stop_lead_s`` ahead, so a stop message delivered late (up to ``stop_lead_s``) continues
+the motion seamlessly. Only where the path cannot hold a stop within the limits is it a straight
+deceleration, collision-checked (the result's reason says so, and whether it collides).
 """
 
 from __future__ import annotations
@@ -40,7 +48,8 @@ from twinfit_core.errors import TwinfitError
 from twinfit_core.execution.monitor import MonitorConfig, TrajectoryClock, assess, tracking_error
 from twinfit_core.execution.operation import OperationConfig, Phase, build_operation
 from twinfit_core.execution.preflight import joint_range_problem, preflight
-from twinfit_core.execution.timing import Limits, TimedTrajectory, TimingConfig, stop_trajectory
+from twinfit_core.execution.stop import StopPlan, stop_along_path
+from twinfit_core.execution.timing import Limits, TimedTrajectory, TimingConfig
 from twinfit_core.kinematics.ur5e import JOINT_NAMES
 from twinfit_core.plan import AssemblyPlan
 from twinfit_interfaces.action import ExecutePlan
@@ -87,8 +96,8 @@ class TrajectoryStreamer(Node):
                                      scaling_mismatch=float(p("scaling_mismatch", 0.05).value))
         self.lead_s = float(p("lead_s", 0.1).value)
         self.state_wait_s = float(p("state_wait_s", 3.0).value)
-        # the stop's first point is this far ahead on the plan: the controller bridges any error of
-        # the streamer's estimate of its trajectory time over this interval
+        # the stop's deceleration starts this far (wall time) after the decision; up to then it is the
+        # plan itself, so a stop message delivered this late still continues the motion seamlessly
         self.stop_lead_s = float(p("stop_lead_s", 0.2).value)
         self.rate_hz = float(p("monitor_rate_hz", 100.0).value)
         self.max_points = int(p("max_points_per_message", 500).value)
@@ -125,6 +134,7 @@ class TrajectoryStreamer(Node):
             self.create_subscription(Float64, self.scaling_topic.format(arm=arm),
                                      lambda m, a=arm: self._on_scaling(a, m), 10, callback_group=group)
         self.busy = False
+        self.collision_free = None
         self.server = ActionServer(self, ExecutePlan, "/twinfit/execute_plan", self._execute,
                                    goal_callback=self._on_goal, cancel_callback=lambda _g: CancelResponse.ACCEPT,
                                    callback_group=group)
@@ -221,8 +231,9 @@ class TrajectoryStreamer(Node):
                 from twinfit_core.collision.world import CellCollisionWorld
 
                 collision_free = CellCollisionWorld(cell).check_edges
+            self.collision_free = collision_free  # also checks a straight stop (off the plan)
             op = build_operation(plan.joint_path, limits, start=q_now, config=self.op_config, timing=self.timing,
-                                 cell=cell, collision_free=collision_free)
+                                 cell=cell, collision_free=collision_free, gripper_events=plan.gripper_events)
             check = preflight(op, limits, start_state=q_now, start_tolerance_rad=self.start_tolerance)
         except TwinfitError as exc:
             return self._result(handle, False, f"refused: {exc}", float("nan"), 0.0)
@@ -333,13 +344,13 @@ class TrajectoryStreamer(Node):
                 tau_arm = float(np.interp(t_arm, history_t, history_tau[k]))
                 expected[6 * k:6 * k + 6] = spline.evaluate(min(tau_arm, tr.duration))[0][0, 6 * k:6 * k + 6]
             if handle.is_cancel_requested:
-                self._stop(spline, taus, limits, scal, now)
-                raise Aborted(f"canceled in phase {phase.name}: controlled stop")
+                stop = self._stop(tr, stamp, taus, limits, scal)
+                raise Aborted(f"canceled in phase {phase.name}: {describe_stop(stop)}")
             verdict = assess(self.monitor, now=now, expected=expected, measured=q, last_state_time=t_state,
                              speed_scalings=scal)
             if not verdict.ok:
-                self._stop(spline, taus, limits, scal, now)
-                raise Aborted(f"aborted in phase {phase.name}: {verdict.reason}; controlled stop")
+                stop = self._stop(tr, stamp, taus, limits, scal)
+                raise Aborted(f"aborted in phase {phase.name}: {verdict.reason}; {describe_stop(stop)}")
             self._feedback(handle, phase.name, (done + min(tau, tr.duration)) / total, verdict.tracking_error_rad,
                            tau)
             if sent_to < n and tr.time[sent_to - 1] - tau < 1.0:  # next chunk, overlapping the current time
@@ -358,25 +369,26 @@ class TrajectoryStreamer(Node):
                                   f"({verdict.tracking_error_rad:.4f} rad off)")
             time.sleep(period)
 
-    def _stop(self, spline, taus: list[float], limits: Limits, scalings: tuple[float, float], now: float) -> None:
-        """Decelerate both arms from their commanded states ``stop_lead_s`` ahead to standstill (one ruckig
-        profile for the 12 joints, all stopping together)."""
-        p = np.empty(12)
-        v = np.empty(12)
-        a = np.empty(12)
-        for k in range(2):
-            s_k = float(np.clip(scalings[k], 0.0, 1.0))
-            t_stop = min(taus[k] + self.stop_lead_s * s_k, spline.times[-1])
-            pk, vk, ak, _ = spline.evaluate(t_stop)
-            cols = slice(6 * k, 6 * k + 6)
-            p[cols], v[cols], a[cols] = pk[0, cols], vk[0, cols], ak[0, cols]
-        # in trajectory time, like every trajectory sent: a scaled controller plays it at its scaling
-        stop = stop_trajectory(p, v, a, limits, output_dt=self.timing.output_dt)
-        # stamped at the decision time: its first point is the commanded state stop_lead_s later
-        self._send(stop, now, 0, stop.positions.shape[0], t_offset=self.stop_lead_s)
-        # a scaled controller plays it slower (its scaling may still be falling): wait until the
-        # joint states show standstill, at least the stop's duration, at most 10 s
-        time.sleep(stop.duration + self.stop_lead_s)
+    def _stop(self, tr: TimedTrajectory, stamp: float, taus: list[float], limits: Limits,
+              scalings: tuple[float, float]) -> StopPlan:
+        """Stop both arms along the running phase trajectory ``tr`` (one time base, within the limits)
+        and wait until they are at rest. The deceleration starts ``stop_lead_s`` (wall time, at the
+        arms' speed scaling) after the later arm's trajectory time; the message carries the plan's
+        points from the earlier arm's trajectory time on, in the phase's own time base (``stamp``)."""
+        s_max = float(np.clip(max(scalings), 0.0, 1.0))
+        t_now = float(min(taus))
+        lead = float(max(taus)) - t_now + self.stop_lead_s * s_max
+        stop = stop_along_path(tr, t_now, limits, lead_s=lead, output_dt=self.timing.output_dt,
+                               collision_free=self.collision_free)
+        if stop.trajectory.positions.shape[0] >= 2:
+            self._send(stop.trajectory, stamp, 0, stop.trajectory.positions.shape[0])
+        for note in stop.notes:
+            self.get_logger().info(f"stop: {note}")
+        # a scaled controller plays it at its scaling (which may still be falling): wait at least the
+        # stop's trajectory time at the slower arm's scaling (at most 10 s), then until the joint
+        # states show standstill (at most 10 s more)
+        s_min = float(np.clip(min(scalings), 0.1, 1.0))
+        time.sleep(min(max(stop.t_rest - t_now, 0.0) / s_min, 10.0))
         deadline = time.monotonic() + 10.0
         previous, still = None, 0
         while time.monotonic() < deadline and still < 5:
@@ -385,6 +397,19 @@ class TrajectoryStreamer(Node):
                 still = still + 1 if np.max(np.abs(q - previous)) < 2e-5 else 0
             previous = q
             time.sleep(0.02)
+        return stop
+
+
+def describe_stop(stop: StopPlan) -> str:
+    """How the arms were stopped, for the action's result."""
+    if stop.kind == "path":
+        return "controlled stop along the planned path"
+    if stop.kind == "plan rest":
+        return "controlled stop at the planned motion's next standstill (sooner than slowing down along it)"
+    if stop.kind == "rest":
+        return "controlled stop (already at rest)"
+    checked = {None: "not collision-checked", True: "collision-free", False: "COLLIDES"}[stop.collision_free]
+    return f"controlled straight stop off the planned path ({checked}, {stop.path_deviation_rad:.3f} rad off)"
 
 
 def main(args: list[str] | None = None) -> None:

@@ -9,6 +9,13 @@ both arms on the sampled trajectory), and what stopping at every path point woul
 (``stop_and_go_s``). ``--quick`` or a failing planner fall back to a synthetic dual-arm path (both
 TCPs 0.1 m along their tool z by IK, 201 points) and say so in ``source``; a row for a long
 synthetic path (10 rad, 2,000 points) shows the ratio where start/stop costs little.
+
+Stops (``stop_*`` in the summary): at ``STOP_INSTANTS`` decision instants spread over the assembly
+motion, the controlled stop of :func:`twinfit_core.execution.stop.stop_along_path` (lead 0.2 s)
+against the straight ruckig deceleration from the same state (the stop before the path stop):
+how far each leaves the planned motion (largest joint distance to the densely sampled plan,
+``*_off_plan_rad``) and the parts' relative pose (``*_relative_deviation_m``, FK), the longest
+stop, and how many stops of each kind.
 """
 
 from __future__ import annotations
@@ -21,7 +28,16 @@ import numpy as np
 from twinfit_core.cell.config import default_cell_config
 from twinfit_core.execution.deviation import relative_deviation
 from twinfit_core.execution.operation import tool_z_line
-from twinfit_core.execution.timing import check_limits, parameterize_path, rest_to_rest_bound, ur5e_limits
+from twinfit_core.execution.stop import stop_along_path
+from twinfit_core.execution.timing import (
+    check_limits,
+    parameterize_path,
+    rest_to_rest_bound,
+    stop_trajectory,
+    ur5e_limits,
+)
+
+STOP_INSTANTS = 16
 
 
 def stop_and_go_bound(path: np.ndarray, limits) -> float:
@@ -43,6 +59,43 @@ def stop_and_go_bound(path: np.ndarray, limits) -> float:
 
 
 SYNTHETIC_START = np.array([0.3, -1.2, 1.5, -1.9, -1.57, 0.2, -0.3, -1.3, 1.6, -1.8, -1.57, -0.1])
+
+
+def _off_plan(q: np.ndarray, reference: np.ndarray, chunk: int = 16) -> float:
+    """Largest distance (max joint, rad) of states ``q`` from the nearest ``reference`` state."""
+    return max(float(np.max(np.min(np.max(np.abs(c[:, None, :] - reference[None]), axis=2), axis=1)))
+               for c in np.array_split(q, max(1, q.shape[0] // chunk)))
+
+
+def stop_figures(timing, limits, path: np.ndarray, cell, g_left, g_right, instants: int = STOP_INSTANTS,
+                 lead_s: float = 0.2) -> dict[str, Any]:
+    """Path stops vs straight ruckig stops at ``instants`` decision times (see the module doc)."""
+    tr = timing.trajectory
+    plan = tr.spline()
+    reference = plan.evaluate(np.linspace(0.0, tr.duration, 8000))[0]
+    step = float(np.max(np.abs(np.diff(reference, axis=0))))
+    new_off, old_off, new_rel, old_rel, longest, cpu = [], [], [], [], 0.0, 0.0
+    kinds: dict[str, int] = {}
+    for t_now in np.linspace(0.0, tr.duration, instants + 2)[1:-1]:
+        c0 = time.process_time()
+        stop = stop_along_path(tr, float(t_now), limits, lead_s=lead_s)
+        cpu += time.process_time() - c0
+        kinds[stop.kind] = kinds.get(stop.kind, 0) + 1
+        longest = max(longest, stop.duration_after_now)
+        q_new = stop.trajectory.spline().evaluate(np.arange(stop.t_start, stop.t_rest, 0.002))[0]
+        p, v, a, _ = plan.evaluate(stop.t_start)  # the straight stop from the same state
+        straight = stop_trajectory(p[0], v[0], a[0], limits)
+        q_old = straight.spline().evaluate(np.arange(0.0, straight.duration, 0.002))[0]
+        for q, off, rel in ((q_new, new_off, new_rel), (q_old, old_off, old_rel)):
+            if q.shape[0] == 0:
+                continue
+            off.append(_off_plan(q, reference))
+            rel.append(relative_deviation(q, path, cell, g_left, g_right).max_translation_m)
+    return {"stop_instants": instants, "stop_kinds": kinds, "stop_plan_sample_step_rad": step,
+            "stop_off_plan_rad": max(new_off, default=0.0), "straight_stop_off_plan_rad": max(old_off, default=0.0),
+            "stop_relative_deviation_m": max(new_rel, default=0.0),
+            "straight_stop_relative_deviation_m": max(old_rel, default=0.0),
+            "stop_longest_s": longest, "stop_cpu_ms_mean": 1e3 * cpu / instants}
 
 
 def _builtin_plan(quick: bool):
@@ -109,6 +162,7 @@ def run(args: Any) -> dict[str, Any]:
         rows.append(row)
         if not summary:
             summary = dict(row)
+            summary.update(stop_figures(timing, lim_s, case_path, cell, g_left, g_right))
     summary["source"] = source
     summary["plan_tolerance_m"] = tolerance
     summary["long_path_ratio"] = rows[-1]["ratio"]

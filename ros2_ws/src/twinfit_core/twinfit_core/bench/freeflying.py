@@ -1,20 +1,29 @@
 """``twinfit bench freeflying``: the tight free-flying planner on the dataset and built-in assemblies.
 
 One row per assembly and seed: ``found`` (the search reached the goal), ``success`` (and the
-post-processed path passed the exact check), time to the first path (``planning_s``; engine build
-and post-processing not included), total seconds, iterations, tree size, poses, path length
-(translation in the assembly's units, rotation in rad), start penetration, max penetration
-before and after post-processing, min clearance after it (all exactly checked, input units),
-exact-check time and the process's peak RSS so far (``ru_maxrss``: monotonic over the run, so
-a row shows the largest footprint up to and including it). ``goal_met`` is the issue's target:
-solved within 60 s with ``max_penetration <= start_penetration + 0.0005 * (scale / 2)`` (0.0005
-in dataset units, meshes about 2 wide).
+post-processed path passed the exact check), ``seconds``: time to the first path (= ``planning_s``;
+engine build and post-processing not included), ``total_s`` (search + post-processing),
+iterations, tree size, poses, path length (translation in the assembly's units, rotation in
+rad), start penetration, max penetration before and after post-processing, min clearance after
+it (all exactly checked, input units), ``max_penetration_points``: the deepest of the final
+path's ``DEEPEST`` deepest poses re-measured with exact point-mesh distances at the dense
+samples (:meth:`TightFitEngine.sample_depth_exact`, free of the fields' interpolation error),
+``local_optimum_depth``: the deepest pose that post-processing's 6-DOF clearance optimizer left
+at a local optimum still too deep, exact-check time and the process's peak RSS so far
+(``ru_maxrss``: monotonic over the run, so a row shows the largest footprint up to and
+including it). ``goal_met`` is the issue's target: solved within 60 s with
+``max_penetration <= start_penetration + 0.0005 * (scale / 2)`` (0.0005 in dataset units,
+meshes about 2 wide); ``goal_met_points`` also requires ``max_penetration_points`` within it
+(the start penetration is the fields' value). The summary also gives, per assembly, engine queries per CPU second with
+one pose per call and with 48 poses in one call (``sd_*``, ``sd_grad_*`` on the search engine's
+2,048 samples per part, ``penetration_exact_*`` on the full engine).
 
 Assemblies: ``puzzle/az``, ``puzzle/abc_light``, ``general/16505``, ``general/06397``,
 ``puzzle/alpha``, ``general/09301`` from ``$TWINFIT_DATASETS`` or
 ``../shared/datasets/tight-assemblies`` (skipped with a note when absent) and ``builtin``;
-``args.assemblies`` (a list, when the caller provides it) or ``$TWINFIT_BENCH_ASSEMBLIES``
-(comma-separated) selects some. ``--seeds N`` (default 5); ``--quick``: the built-in and
+``args.assemblies`` (a list, when the caller provides it; ``16505`` stands for
+``general/16505``) or ``$TWINFIT_BENCH_ASSEMBLIES`` (comma-separated) selects some.
+``--seeds N`` (default 5, also for ``make bench``); ``--quick``: the built-in and
 ``general/06397``, 1 seed, 20 s budget. ``$TWINFIT_BENCH_BUDGET`` overrides the 60 s budget.
 """
 
@@ -29,9 +38,12 @@ from typing import Any
 import numpy as np
 
 DATASET = ("puzzle/az", "puzzle/abc_light", "general/16505", "general/06397", "puzzle/alpha", "general/09301")
-COLUMNS = ["assembly", "seed", "found", "success", "goal_met", "planning_s", "seconds", "iterations", "tree_size", "poses",
+COLUMNS = ["assembly", "seed", "found", "success", "goal_met", "goal_met_points", "seconds", "total_s", "iterations",
+           "tree_size", "poses",
            "path_length_translation", "path_length_rotation", "start_penetration", "max_penetration_before",
-           "max_penetration", "min_clearance", "exact_check_s", "peak_rss_mb", "message"]
+           "max_penetration", "max_penetration_points", "min_clearance", "local_optimum_depth", "exact_check_s",
+           "peak_rss_mb", "message"]
+DEEPEST = 40  # poses re-measured by exact point-mesh distances (max_penetration_points)
 
 
 def _peak_rss_mb() -> float:
@@ -57,9 +69,39 @@ def _load(name: str) -> Any:
 
         return builtin_assembly()
     root = datasets_root()
-    if root is None or not (root / name).is_dir():
+    if root is None:
         return None
+    if not (root / name).is_dir():  # a short name: "16505" for "general/16505"
+        matches = [d for d in DATASET if d.split("/")[-1] == name]
+        if not matches or not (root / matches[0]).is_dir():
+            return None
+        name = matches[0]
     return load_dataset_assembly(root / name)
+
+
+def _engine_rates(engine: Any, q_start: Any, count: int = 48) -> dict[str, float]:
+    """Signed-distance queries per CPU second near the assembled pose (search engine's samples):
+    one pose per call vs all ``count`` poses in one call, and the exact checks per pose."""
+    from twinfit_core import se3
+    from twinfit_core.freeflying.planner import search_engine
+
+    rng = np.random.default_rng(0)
+    xi = rng.normal(size=(count, 6)) * np.r_[[0.001 * engine.scale] * 3, [0.003] * 3]
+    Q = np.asarray(q_start) @ se3.make(se3.exp_so3(xi[:, 3:]), xi[:, :3])
+    search = search_engine(engine, 2048)
+    out: dict[str, float] = {}
+    for key, call in (("sd", search.signed_distance), ("sd_grad", search.signed_distance_grad),
+                      ("penetration_exact", engine.penetration_exact)):
+        c = time.process_time()
+        for q in Q:
+            call(q[None])
+        single = time.process_time() - c
+        c = time.process_time()
+        call(Q)
+        batched = time.process_time() - c
+        out[f"{key}_single_per_cpu_s"] = count / max(single, 1e-9)
+        out[f"{key}_batched_per_cpu_s"] = count / max(batched, 1e-9)
+    return out
 
 
 def run(args: Any) -> dict[str, Any]:
@@ -71,6 +113,7 @@ def run(args: Any) -> dict[str, Any]:
     budget = float(os.environ.get("TWINFIT_BENCH_BUDGET", 20.0 if quick else 60.0))
     rows: list[dict[str, Any]] = []
     notes: list[str] = []
+    rates: dict[str, dict[str, float]] = {}
     for name in _selection(args):
         assembly = _load(name)
         if assembly is None:
@@ -79,6 +122,7 @@ def run(args: Any) -> dict[str, Any]:
         t0 = time.perf_counter()
         engine = TightFitEngine(assembly.static, assembly.moving)
         build_s = time.perf_counter() - t0
+        rates[name] = _engine_rates(engine, assembly.q_start)
         # dataset meshes are about 2 wide: the issue's 0.0005 is 0.00025 of the size
         exact_tol = 0.00025 * engine.scale
         for seed in range(seeds):
@@ -86,11 +130,18 @@ def run(args: Any) -> dict[str, Any]:
             t1 = time.perf_counter()
             result = plan_free_flying(engine, assembly.q_start, assembly.q_goal,
                                       PlannerConfig(seed=seed, time_budget_s=budget, exact_tolerance=exact_tol))
+            total_s = time.perf_counter() - t1
             st = result.stats
+            points_depth = None
+            if st.get("found") and len(result.path):
+                pen = engine.penetration_exact(result.path)
+                deepest = np.argsort(pen)[::-1][:DEEPEST]
+                deepest = deepest[pen[deepest] > 0]
+                points_depth = float(np.max(engine.sample_depth_exact(result.path[deepest]), initial=0.0))
             row = {
                 "assembly": name, "seed": seed, "found": bool(st.get("found", False)),
                 "success": bool(result.success),
-                "planning_s": result.planning_s, "seconds": time.perf_counter() - t1,
+                "seconds": result.planning_s, "planning_s": result.planning_s, "total_s": total_s,
                 "iterations": result.iterations, "tree_size": result.tree_size,
                 "poses": int(st["poses"]) if "poses" in st else 0,
                 "path_length_translation": st.get("path_length_translation"),
@@ -98,7 +149,9 @@ def run(args: Any) -> dict[str, Any]:
                 "start_penetration": st.get("start_penetration"),
                 "max_penetration_before": st.get("max_penetration_before"),
                 "max_penetration": st.get("max_penetration"),
+                "max_penetration_points": points_depth,
                 "min_clearance": st.get("min_clearance"),
+                "local_optimum_depth": st.get("worst_local_optimum_depth"),
                 "exact_check_s": st.get("exact_check_s"),
                 "engine_build_s": build_s,
                 "best_distance_to_goal": result.best_distance_to_goal,
@@ -108,6 +161,9 @@ def run(args: Any) -> dict[str, Any]:
             row["goal_met"] = bool(result.success and result.planning_s <= 60.0
                                    and st.get("max_penetration", np.inf)
                                    <= st.get("start_penetration", 0.0) + exact_tol + 1e-12)
+            # the same goal judged by the exact point-mesh depths of the deepest poses
+            row["goal_met_points"] = bool(row["goal_met"] and points_depth is not None
+                                          and points_depth <= st.get("start_penetration", 0.0) + exact_tol + 1e-12)
             rows.append(row)
     by_assembly: dict[str, list[dict[str, Any]]] = {}
     for r in rows:
@@ -118,15 +174,18 @@ def run(args: Any) -> dict[str, Any]:
         "found_rate": sum(r["found"] for r in rows) / len(rows) if rows else 0.0,
         "success_rate": len(solved) / len(rows) if rows else 0.0,
         "goal_met_rate": sum(r["goal_met"] for r in rows) / len(rows) if rows else 0.0,
+        "goal_met_points_rate": sum(r["goal_met_points"] for r in rows) / len(rows) if rows else 0.0,
         "assemblies_solved": sum(any(r["success"] for r in rs) for rs in by_assembly.values()),
         "assemblies": len(by_assembly),
-        "median_planning_s_solved": float(np.median([r["planning_s"] for r in solved])) if solved else None,
+        "median_seconds_solved": float(np.median([r["seconds"] for r in solved])) if solved else None,
         "peak_rss_mb": _peak_rss_mb(),
         "budget_s": budget,
         "seeds": seeds,
     }
     for name, rs in by_assembly.items():
         summary[f"success_rate[{name}]"] = sum(r["success"] for r in rs) / len(rs)
+        for key, value in rates.get(name, {}).items():
+            summary[f"{key}[{name}]"] = value
     if notes:
         summary["notes"] = "; ".join(notes)
     return {"summary": summary, "rows": rows, "columns": COLUMNS}

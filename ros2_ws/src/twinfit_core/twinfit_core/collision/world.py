@@ -37,7 +37,11 @@ sphere, then the exact distance to the part's oriented bounding box, then coal G
 part's convex hull; for the capsules of the *other* arm's gripper (where a hull, which bulges by up to
 ~5 % of a part's size, is too coarse) a hull hit is re-checked against the real mesh (coal BVH,
 ``collide`` with the margin as security margin, or the exact mesh distance when a horizon above the
-margin asks for it). Hull distances are lower bounds of mesh distances, so no stage misses a
+margin asks for it). Those mesh checks depend only on the capsule's pose in the part's frame, which
+a path-wise search revisits at every placement: verdicts certified with a slack
+(:class:`_MeshVerdicts`, ``NEAR_CACHE_SLACK_M``) answer them for poses within the slack of an earlier
+one -- the same answer as the direct check, proven by the motion bound, not approximated.
+Hull distances are lower bounds of mesh distances, so no stage misses a
 collision; the only approximation is conservative (hull vs far links).
 
 The mesh check is surface-based (a capsule entirely inside a part's solid does not touch its
@@ -56,7 +60,9 @@ moves (sum of the DH offsets beyond it plus the farthest shape point, held part 
 edge, ``n = ceil(L / (2 * tolerance))`` so that every intermediate configuration is within
 ``tolerance`` of relative motion of a sample. A free edge therefore has clearance
 ``>= margin - tolerance`` everywhere; with the default ``tolerance = margin`` no swept collision is
-missed at all, and in general none deeper than ``tolerance - margin``.
+missed at all, and in general none deeper than ``tolerance - margin``. A caller that has already
+found both ends of every edge free passes ``endpoints_free=True`` and only the interior samples
+are checked.
 """
 
 from __future__ import annotations
@@ -84,6 +90,63 @@ FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
 _CHUNK = 2048
+
+NEAR_CACHE_SLACK_M = 0.002
+"""Slack of the certified capsule-vs-mesh verdicts that :class:`_MeshVerdicts` reuses (m)."""
+NEAR_CACHE_MAX_ENTRIES = 200_000
+"""At most this many reference poses are kept per world (then misses are no longer stored)."""
+
+
+class _MeshVerdicts:
+    """Capsule-vs-part-mesh verdicts certified with a slack at reference poses, reused nearby.
+
+    The mesh check of a gripper capsule against a part (``collide`` with the margin as security
+    margin) depends only on the capsule's pose ``Y`` in the part's frame. At a reference pose the
+    capsule is checked with the security margins ``margin + slack`` (no hit: *free*, its mesh distance
+    is at least ``margin + slack``) and ``margin - slack`` (hit: *hit*, the distance is below
+    ``margin - slack``); otherwise the reference is *band* (no verdict). A capsule point moves by at
+    most ``b = |t - t_ref| + ||R - R_ref||_2 rho`` between two poses (``rho``: its farthest point from
+    the capsule's centre; ``||R - R_ref||_2 = sqrt(3 - trace(R_ref^T R))``), and a distance changes
+    by at most the largest point move, so for ``b < slack`` a free (hit) reference proves the query
+    free (hit) at the margin: exactly what the direct check answers. Band references and poses with
+    no reference within the slack are checked directly. In a path-wise search every placement visits
+    the same relative poses of the grippers and the parts, so most checks become look-ups.
+    References are found through a grid of cell ``slack`` on the translation.
+    """
+
+    FREE, HIT, BAND = 0, 1, 2
+
+    def __init__(self, slack: float, max_entries: int = NEAR_CACHE_MAX_ENTRIES) -> None:
+        self.slack = float(slack)
+        self.max_entries = int(max_entries)
+        self._cells: dict[tuple[object, ...], list[tuple[FloatArray, int]]] = {}
+        self.entries = 0
+        self.reused = 0
+        self.checked = 0
+
+    def clear(self) -> None:
+        self._cells.clear()
+        self.entries = 0
+
+    def lookup(self, owner: tuple[str, int], Y: FloatArray, rho: float) -> tuple[tuple[object, ...], int | None]:
+        """``(cell key, verdict or None)`` for the capsule pose ``Y (4, 4)`` in the part frame."""
+        t = Y[:3, 3]
+        key = (owner, math.floor(t[0] / self.slack), math.floor(t[1] / self.slack), math.floor(t[2] / self.slack))
+        for ref, verdict in self._cells.get(key, ()):
+            tr = float(np.dot(ref[:9], Y[:3, :3].ravel()))
+            b = float(np.linalg.norm(t - ref[9:])) + math.sqrt(max(3.0 - tr, 0.0)) * rho + 1e-9
+            if b < self.slack:
+                if verdict != self.BAND:
+                    self.reused += 1
+                return key, verdict
+        return key, None
+
+    def add(self, key: tuple[object, ...], Y: FloatArray, verdict: int) -> None:
+        if self.entries >= self.max_entries:
+            return
+        ref = np.concatenate([Y[:3, :3].ravel(), Y[:3, 3]])
+        self._cells.setdefault(key, []).append((ref, verdict))
+        self.entries += 1
 
 
 @dataclass(frozen=True)
@@ -185,6 +248,7 @@ class CellCollisionWorld:
         self._openings = {arm: config.gripper.default_opening for arm in ARMS}
         self._parts: dict[str, _Part] = {}
         self._boxes: list[_Box] = []
+        self._verdicts = _MeshVerdicts(min(NEAR_CACHE_SLACK_M, m)) if m > 0 else None
         t = config.table
         self._add_box("table", se3.make(np.eye(3), [0.0, 0.0, -t.height / 2]), (t.size_x, t.size_y, t.height))
         for ob in config.obstacles:
@@ -236,6 +300,9 @@ class CellCollisionWorld:
                                                                                        strict=True)]
         self._box_inv = np.array([b.inv for b in self._boxes])[self._cb_b]  # (P, 4, 4)
         self._box_half = np.array([b.half for b in self._boxes])[self._cb_b]
+        self._half_extent_cap = self._half_len + self._r  # farthest capsule point from its centre
+        if getattr(self, "_verdicts", None) is not None:
+            self._verdicts.clear()  # capsules changed: cached mesh verdicts are void
         for name in list(self._parts):  # capsules changed: re-derive the part pairs
             self._index_part(self._parts[name])
 
@@ -266,6 +333,8 @@ class CellCollisionWorld:
         allowed = frozenset(n for n, c, a in zip(self.capsule_names, self.capsules, self._arm_of, strict=True)
                             if ARMS[a] == arm and c.kind.startswith("finger"))
         self._parts[name] = self._make_part(name, arm, grasp, models, allowed)
+        if self._verdicts is not None:
+            self._verdicts.clear()
         return name
 
     def set_fixed_part(self, name: str, vertices: ArrayLike, faces: ArrayLike, world_pose: ArrayLike,
@@ -277,10 +346,14 @@ class CellCollisionWorld:
         models = _mesh_models(vertices, faces)
         self._parts.pop(name, None)
         self._parts[name] = self._make_part(name, None, pose, models, frozenset(allowed))
+        if self._verdicts is not None:
+            self._verdicts.clear()
         return name
 
     def remove_part(self, name: str) -> None:
         self._parts.pop(name, None)
+        if self._verdicts is not None:
+            self._verdicts.clear()
 
     @property
     def part_names(self) -> tuple[str, ...]:
@@ -418,11 +491,14 @@ class CellCollisionWorld:
         rel = 2.0 * move.max(axis=1)
         return np.maximum(np.ceil(rel / (2.0 * tol)).astype(np.int64), 1)
 
-    def check_edges(self, qa: ArrayLike, qb: ArrayLike, tolerance: float | None = None) -> BoolArray:
+    def check_edges(self, qa: ArrayLike, qb: ArrayLike, tolerance: float | None = None,
+                    endpoints_free: bool = False) -> BoolArray:
         """``(N,)`` True where the straight joint-space edge ``qa[i] -> qb[i]`` is collision-free.
 
         Samples are checked coarse to fine (endpoints, then halving strides) and an edge stops at its
-        first colliding sample. See the module docstring for the guarantee.
+        first colliding sample. See the module docstring for the guarantee. With ``endpoints_free``
+        the caller has already found every ``qa[i]`` and ``qb[i]`` free (with :meth:`check`), so only
+        the interior samples are checked (the same answer, without re-checking the ends).
         """
         qa, qb = self._edge_inputs(qa, qb)
         nseg = self.edge_segments(qa, qb, tolerance)
@@ -431,7 +507,7 @@ class CellCollisionWorld:
             return free
         # round 0: both endpoints; then strides top, top/2, ..., 1 (odd multiples only after the first)
         stride = 1 << int(np.ceil(np.log2(max(int(nseg.max()), 1))))
-        rounds: list[int | None] = [None]
+        rounds: list[int | None] = [] if endpoints_free else [None]
         while stride >= 1:
             rounds.append(stride)
             stride //= 2
@@ -474,6 +550,22 @@ class CellCollisionWorld:
         if not math.isfinite(tol) or tol <= 0:
             raise InputError(f"edge tolerance must be a finite number > 0 m, got {tolerance!r}")
         return tol
+
+    def _mesh_verdict(self, k: int, cap_tf: coal.Transform3s, part: _Part, part_tf: coal.Transform3s,
+                      slack: float) -> int:
+        """Verdict of capsule ``k`` against ``part``'s mesh with the slack (see :class:`_MeshVerdicts`)."""
+        self._verdicts.checked += 1
+        req, res = coal.CollisionRequest(), coal.CollisionResult()
+        req.security_margin = self.margin + slack
+        if not coal.collide(self._coal_caps[k], cap_tf, part.mesh, part_tf, req, res):
+            return _MeshVerdicts.FREE
+        if self.margin - slack <= 0:
+            return _MeshVerdicts.BAND
+        req, res = coal.CollisionRequest(), coal.CollisionResult()
+        req.security_margin = self.margin - slack
+        if coal.collide(self._coal_caps[k], cap_tf, part.mesh, part_tf, req, res):
+            return _MeshVerdicts.HIT
+        return _MeshVerdicts.BAND
 
     # ------------------------------------------------------------------ the stages
     def _frames(self, q: FloatArray) -> FloatArray:
@@ -596,6 +688,9 @@ class CellCollisionWorld:
             lb2 = segment_box_distance(a0, a1, part.obb_half) - self._r[k_idx]
             keep = lb2 <= horizon
             T_cap = Fk[n_idx[keep], k_idx[keep]] @ self._T_frame_cap[k_idx[keep]]
+            verdicts = self._verdicts if horizon <= self.margin else None
+            if verdicts is not None:  # capsule poses in the part frame, for the mesh verdicts
+                Y_cap = se3.inverse(Tp[ii[keep]]) @ T_cap
             for t, (i, n, k, cj) in enumerate(zip(ii[keep], n_idx[keep], k_idx[keep], cc[keep], strict=True)):
                 if early_exit and dmin[n] <= self.margin:
                     continue
@@ -610,8 +705,18 @@ class CellCollisionWorld:
                         dres.clear()
                         d = coal.distance(self._coal_caps[k], cap_tf, part.mesh, part_tf, dreq, dres)
                     else:
-                        cres.clear()
-                        hit = coal.collide(self._coal_caps[k], cap_tf, part.mesh, part_tf, creq, cres)
+                        verdict = None
+                        if verdicts is not None:
+                            key, verdict = verdicts.lookup((part.name, int(k)), Y_cap[t], self._half_extent_cap[k])
+                            if verdict is None and verdicts.entries < verdicts.max_entries:
+                                # a new reference pose: certify it with the slack
+                                verdict = self._mesh_verdict(k, cap_tf, part, part_tf, verdicts.slack)
+                                verdicts.add(key, Y_cap[t], verdict)
+                        if verdict is None or verdict == _MeshVerdicts.BAND:
+                            cres.clear()
+                            hit = coal.collide(self._coal_caps[k], cap_tf, part.mesh, part_tf, creq, cres)
+                        else:
+                            hit = verdict == _MeshVerdicts.HIT
                         d = min(d, self.margin) if hit else max(d, np.nextafter(self.margin, np.inf))
                 if d < dmin[n]:
                     dmin[n] = d

@@ -28,6 +28,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--valid", type=int, required=True, help="stop after this many valid placements")
     parser.add_argument("--time-budget", type=float, default=600.0, help="search budget in s (default 600)")
     parser.add_argument("--max-trials", type=int, default=None, help="stop after this many trials")
+    parser.add_argument("--region", choices=("default", "toward_moving_arm"), default="default",
+                        help="placement region: the default box with uniform rotations, or the same box "
+                             "with B2 arriving from the moving arm's half-space")
     add_search_arguments(parser)
     parser.add_argument("--out-dir", default="bench/results/experiment", help="tables and plots go here")
     parser.add_argument("--no-report", action="store_true", help="do not write into --out-dir")
@@ -46,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
                             seed=args.seed, workers=args.workers, path_file=args.path, scale=args.scale,
                             objective=args.objective, max_trials=args.max_trials, progress=progress,
                             pathwise=PathwiseConfig(check_collisions=not args.no_collisions),
-                            freeflying_budget_s=args.free_flying_budget)
+                            freeflying_budget_s=args.free_flying_budget, region=args.region)
     files = {}
     if not args.no_report:
         from twinfit_core.experiment_report import update_runs, write_report

@@ -2,7 +2,9 @@
 
 home -> grippers open -> transfer to the start of the assembly motion (optionally a straight
 approach of both TCPs along their tool z: the "pick step") -> grippers close -> assembly motion ->
-R2 (right) opens -> R2 retreats along its tool z -> both arms home.
+R2 (right) opens -> R2 retreats along its tool z -> both arms home. The close and release commands
+are the plan's own gripper events (``AssemblyPlan.gripper_events``, :func:`gripper_phases`); only
+opening both grippers at home is the operation's.
 
 Transfers (``home``, ``transfer``, ``return``) are routes of ruckig point-to-point segments
 (straight lines in joint space, rest to rest). With a collision checker, :func:`transfer_route` tries
@@ -19,7 +21,7 @@ phases follow each other, the next starting where the previous one ends.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -34,6 +36,7 @@ from twinfit_core.execution.timing import (
     parameterize_path,
     point_to_point,
 )
+from twinfit_core.plan import GripperEvent
 
 PHASES = ("home", "open", "transfer", "approach", "close", "assembly", "release", "retreat", "return")
 #: one arm's home: upper arm tilted back 0.73 rad from the vertical, forearm level, tool down. The
@@ -109,17 +112,22 @@ class OperationConfig:
 
 def build_operation(joint_path: np.ndarray, limits: Limits, *, start: np.ndarray | None = None,
                     config: OperationConfig | None = None, timing: TimingConfig | None = None,
-                    cell=None, collision_free: EdgeChecker | None = None) -> Operation:
+                    cell=None, collision_free: EdgeChecker | None = None,
+                    gripper_events: Sequence[GripperEvent] | None = None) -> Operation:
     """Phases of the whole operation for an assembly motion ``joint_path`` (N, 12).
 
     ``start``: the arms' current joint vector (12,) (default: home). ``cell`` (a ``CellConfig``)
     is needed for the straight-line approach/retreat (IK); without it the retreat is a joint move
     of R2 back along the last part of its own assembly path. ``collision_free`` checks every
-    transfer (dense samples of the trajectory, consecutive pairs)."""
+    transfer (dense samples of the trajectory, consecutive pairs). ``gripper_events``: the plan's
+    (``AssemblyPlan.gripper_events``; default: both close at step 0, R2 opens at the last step with
+    ``config``'s positions): the events at step 0 are the ``close`` phase, those at the last step
+    the ``release`` phase (:func:`gripper_phases`)."""
     cfg = config or OperationConfig()
     path = np.asarray(joint_path, dtype=np.float64)
     if path.ndim != 2 or path.shape[1] != 12 or path.shape[0] < 1:
         raise InputError(f"assembly joint path must be (N, 12), got {path.shape}")
+    close_cmds, release_cmds = gripper_phases(gripper_events, path.shape[0], cfg)
     home = np.asarray(cfg.home, dtype=np.float64)
     q_now = home if start is None else np.asarray(start, dtype=np.float64).reshape(12)
     notes: list[str] = []
@@ -130,7 +138,6 @@ def build_operation(joint_path: np.ndarray, limits: Limits, *, start: np.ndarray
                      f"joints {joints}")
     phases: list[Phase] = []
     both_open = [GripperCommand("left", cfg.open_position), GripperCommand("right", cfg.open_position)]
-    both_closed = [GripperCommand("left", cfg.closed_position), GripperCommand("right", cfg.closed_position)]
 
     def transfer(name: str, qa: np.ndarray, qb: np.ndarray) -> Phase:
         tr, route = transfer_route(name, qa, qb, limits, collision_free, home=home,
@@ -154,12 +161,11 @@ def build_operation(joint_path: np.ndarray, limits: Limits, *, start: np.ndarray
         phases.append(Phase("approach", ap.trajectory))
     else:
         phases.append(transfer("transfer", home, q_start))
-    phases.append(Phase("close", TimedTrajectory.hold(q_start), both_closed, cfg.gripper_wait_s))
+    phases.append(Phase("close", TimedTrajectory.hold(q_start), close_cmds, cfg.gripper_wait_s if close_cmds else 0.0))
     assembly = parameterize_path(path, limits, timing)
     phases.append(Phase("assembly", assembly.trajectory))
     q_end = path[-1]
-    phases.append(Phase("release", TimedTrajectory.hold(q_end), [GripperCommand("right", cfg.open_position)],
-                        cfg.gripper_wait_s))
+    phases.append(Phase("release", TimedTrajectory.hold(q_end), release_cmds, cfg.gripper_wait_s))
     if cell is not None:
         # R2's TCP straight back along its tool z; where that line passes a singularity or collides,
         # R2 retraces its own assembly joint path instead (the way its gripper came in)
@@ -181,6 +187,32 @@ def build_operation(joint_path: np.ndarray, limits: Limits, *, start: np.ndarray
     phases.append(Phase("retreat", rt.trajectory))
     phases.append(transfer("return", retreat_path[-1], home))
     return Operation(phases, assembly, notes)
+
+
+def gripper_phases(events: Sequence[GripperEvent] | None, waypoints: int, config: OperationConfig
+                   ) -> tuple[list[GripperCommand], list[GripperCommand]]:
+    """The ``close`` and ``release`` phases' commands from a plan's gripper events (step 0 / the
+    last step). Events inside the motion, or a plan that does not open R2 at its end (the operation
+    then retreats R2 along its tool z), are refused with an InputError."""
+    last = waypoints - 1
+    if events is None:
+        events = [GripperEvent("left", config.closed_position, 0), GripperEvent("right", config.closed_position, 0),
+                  GripperEvent("right", config.open_position, last)]
+    close: list[GripperCommand] = []
+    release: list[GripperCommand] = []
+    for e in events:
+        opening = e.position <= config.open_position + 0.05
+        if e.step == last and (last > 0 or opening):  # a one-point motion: closing first, then opening
+            release.append(GripperCommand(e.arm, e.position))
+        elif e.step == 0:
+            close.append(GripperCommand(e.arm, e.position))
+        else:
+            raise InputError(f"the plan's gripper event at step {e.step} lies inside the assembly motion: the "
+                             f"operation executes gripper events only at its start (step 0) or end (step {last})")
+    if not any(c.arm == "right" and c.position <= config.open_position + 0.05 for c in release):
+        raise InputError("the plan must open the right gripper (R2) at the end of the assembly motion: the "
+                         "operation retreats R2 from the assembled parts")
+    return close, release
 
 
 def _position_limits(cell) -> tuple[np.ndarray, np.ndarray]:

@@ -243,6 +243,10 @@ class TimingConfig:
     check_rate_hz: float = 500.0
     max_iterations: int = 4  # local lowering rounds per acceleration scale
     margin: float = 0.98  # target ratio of the verified limits (the final fallback enforces <= 1)
+    # corner stops (see parameterize_path): turning angles (deg) above which the path is also tried
+    # split into pieces timed rest to rest; () = never split. At most max_corner_stops cuts.
+    corner_stop_deg: tuple[float, ...] = (8.0, 30.0)
+    max_corner_stops: int = 40
 
 
 @dataclass
@@ -340,8 +344,24 @@ def _forward_backward(cap2: np.ndarray, b: np.ndarray) -> np.ndarray:
     return (Br + np.minimum.accumulate(ur - Br))[::-1]
 
 
+def corner_angles(path: np.ndarray, velocity: np.ndarray) -> np.ndarray:
+    """Turning angle (rad) of the joint-linear path at each interior point (N-2,): the angle between
+    the directions of the segments before and after it, each joint scaled by its velocity limit."""
+    d = np.diff(np.asarray(path, dtype=np.float64), axis=0) / np.asarray(velocity)
+    u = d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-300)
+    return np.arccos(np.clip(np.einsum("ij,ij->i", u[:-1], u[1:]), -1.0, 1.0))
+
+
 def parameterize_path(path: np.ndarray, limits: Limits, config: TimingConfig | None = None) -> PathTiming:
-    """Jerk-limited timing of a joint path (N, J) that starts and ends at rest (see module doc)."""
+    """Jerk-limited timing of a joint path (N, J) that starts and ends at rest (see module doc).
+
+    Corner stops: a sharp corner of the joint-linear path (the planner's path turns by tens of
+    degrees between two points, e.g. lift -> twist) makes the path spline's third derivative huge
+    there, so the jerk limit forces the speed almost to zero at the corner anyway -- and the box
+    filter then slows down a whole window around it. For each threshold of
+    ``config.corner_stop_deg`` the path is also split at its corners sharper than that, each piece
+    timed rest to rest and the pieces joined at rest (exactly through the corner point, which the
+    planner checked); the fastest verified candidate (the unsplit path included) is returned."""
     cfg = config or TimingConfig()
     path = np.asarray(path, dtype=np.float64)
     if path.ndim != 2 or path.shape[1] != limits.dofs:
@@ -349,6 +369,42 @@ def parameterize_path(path: np.ndarray, limits: Limits, config: TimingConfig | N
     if not np.all(np.isfinite(path)):
         raise InputError("path contains NaN or inf")
     path = _dedupe(path)
+    best = _parameterize_whole(path, limits, cfg)
+    if path.shape[0] < 3 or not cfg.corner_stop_deg:
+        return best
+    angles = np.degrees(corner_angles(path, limits.velocity))
+    tried: set[tuple[int, ...]] = set()
+    for threshold in cfg.corner_stop_deg:
+        cuts = tuple(int(i) + 1 for i in np.flatnonzero(angles > threshold))
+        if not cuts or cuts in tried or len(cuts) > cfg.max_corner_stops:
+            continue
+        tried.add(cuts)
+        bounds = (0, *cuts, path.shape[0] - 1)
+        pieces = [_parameterize_whole(path[a:b + 1], limits, cfg) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
+        duration = sum(pc.trajectory.duration for pc in pieces)
+        if duration < best.trajectory.duration - 1e-9:
+            best = _joined(pieces, limits, cfg, f"stops at {len(cuts)} corners sharper than {threshold:g} deg")
+    return best
+
+
+def _joined(pieces: list[PathTiming], limits: Limits, cfg: TimingConfig, note: str) -> PathTiming:
+    """Pieces timed rest to rest, joined at rest into one timing (path parameters continue)."""
+    traj = concatenate([pc.trajectory for pc in pieces])
+    s_parts, offset = [], 0.0
+    for k, pc in enumerate(pieces):
+        s_parts.append(pc.path_parameter[(0 if k == 0 else 1):] + offset)
+        offset += pc.constant_speed_bound_s
+    report = check_limits(traj, limits, cfg.check_rate_hz)
+    if not report.ok:  # each piece was verified; the joins are at rest, so this does not happen
+        raise TwinfitError("joined trajectory pieces exceed the joint limits")
+    notes = [note] + [n for pc in pieces for n in pc.notes]
+    return PathTiming(traj, np.concatenate(s_parts), offset, report, sum(pc.iterations for pc in pieces),
+                      max(pc.uniformly_slowed for pc in pieces), max(pc.path_deviation_rad for pc in pieces),
+                      notes)
+
+
+def _parameterize_whole(path: np.ndarray, limits: Limits, cfg: TimingConfig) -> PathTiming:
+    """Steps 1-5 of the module doc on one deduplicated path."""
     if path.shape[0] < 2:
         traj = TimedTrajectory.hold(path[0])
         return PathTiming(traj, np.zeros(1), 0.0, LimitReport(0, 0, 0, 0, 1), 0)
@@ -580,5 +636,5 @@ def concatenate(trajectories: list[TimedTrajectory]) -> TimedTrajectory:
 
 
 __all__ = ["Limits", "LimitReport", "PathTiming", "TimedTrajectory", "TimingConfig", "check_limits",
-           "concatenate", "constant_speed_bound", "parameterize_path", "point_to_point", "rest_to_rest_bound",
+           "concatenate", "constant_speed_bound", "corner_angles", "parameterize_path", "point_to_point", "rest_to_rest_bound",
            "stop_trajectory", "ur5e_limits"]

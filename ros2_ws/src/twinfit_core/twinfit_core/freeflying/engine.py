@@ -11,7 +11,16 @@ Approximate queries (fast, vectorized over poses x samples):
   and the fields' interpolation error is about ``h/2`` at edges (exact on flat faces).
 
 Exact queries (coal 3 BVH, one call per pose): :meth:`TightFitEngine.collide_exact`,
-:meth:`TightFitEngine.distance_exact` (0 once overlapping).
+:meth:`TightFitEngine.distance_exact` (0 once overlapping). Between the two:
+:meth:`TightFitEngine.sample_distance_exact` re-measures the dense samples nearest to contact
+with exact point-mesh distances (no field interpolation error; a lower bound of the depth), and
+:meth:`TightFitEngine.dense_contacts` gives the dense contacts (field or exact values) that
+:func:`~twinfit_core.freeflying.postprocess.maximize_clearance` linearizes.
+
+Batches: every query but :meth:`contacts`/:meth:`dense_contacts` takes many poses per call and
+the approximate ones are vectorized over poses x samples; on 16505 (2,048 search samples per
+part) one call with 48-150 poses costs about a third per pose of one call per pose (the fixed
+numpy cost of the culling levels; ``twinfit bench freeflying`` reports both rates).
 
 Twists: :meth:`TightFitEngine.signed_distance_grad` gives the gradient with respect to a BODY
 twist ``xi = (v, w)`` of the moving part: ``q_new = q @ exp(xi)``, i.e. ``v`` is a translation
@@ -37,7 +46,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from twinfit_core import se3
 from twinfit_core.freeflying.meshes import Part
-from twinfit_core.freeflying.sdf import FORMAT_VERSION, SparseSDF, build_sparse_sdf
+from twinfit_core.freeflying.sdf import FORMAT_VERSION, MeshDistance, SparseSDF, build_sparse_sdf
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -51,6 +60,7 @@ _CHUNK_POINTS = 400_000  # points per vectorized field lookup (bounds memory)
 LEAF = 8  # samples per culling leaf
 GROUP = 8  # leaves per culling group (two-level culling: groups, then leaves, then samples)
 _LIP = 1.25  # Lipschitz bound assumed for the interpolated fields (culling)
+EXACT_DEPTHS = ("field", "points")  # TightFitEngine.exact_depth: how penetration_exact measures depth
 
 
 def default_cache_dir() -> Path:
@@ -245,9 +255,13 @@ class TightFitEngine:
     """Collision and distance queries between a static and a moving part (see module docstring)."""
 
     def __init__(self, static: Part, moving: Part, *, resolution: float | None = None,
-                 cache_dir: Path | None = None, surface_samples: int | None = None) -> None:
+                 cache_dir: Path | None = None, surface_samples: int | None = None,
+                 exact_depth: str = "field") -> None:
+        if exact_depth not in EXACT_DEPTHS:
+            raise ValueError(f"exact_depth must be one of {', '.join(EXACT_DEPTHS)}, got {exact_depth!r}")
         self.static = static
         self.moving = moving
+        self.exact_depth = exact_depth  # how penetration_exact measures depth (see there)
         self.scale = float(max(np.max(static.extent), np.max(moving.extent)))
         self.cache_dir = Path(cache_dir) if cache_dir is not None else default_cache_dir()
         self.build_seconds: dict[str, float] = {}
@@ -282,6 +296,13 @@ class TightFitEngine:
         self._bvh_static = _bvh(static)
         self._bvh_moving = _bvh(moving)
         self._identity = coal.Transform3s()
+        self._exact_distances: tuple[MeshDistance, MeshDistance] | None = None
+
+    @property
+    def slack(self) -> float:
+        """Allowance for the fields' interpolation error used by the culling (the coarser
+        field resolution; the error itself is about half of it at edges)."""
+        return self._slack
 
     # ----------------------------------------------------------------- fields and cache
     def _field(self, part: Part, h: float) -> tuple[SparseSDF, bool]:
@@ -379,6 +400,79 @@ class TightFitEngine:
         nrm /= np.maximum(np.linalg.norm(nrm, axis=1), 1e-12)[:, None]
         return pts, nrm, np.concatenate([dm, ds])
 
+    def signed_distance_dense(self, q: ArrayLike) -> FloatArray:
+        """:meth:`signed_distance` on the DENSE sample sets (the ones :meth:`penetration_exact`
+        measures depth with): batched ``(N,)``, about twice the cost."""
+        return self._lookup(_as_poses(q), gradient=False, dense=True)[0]
+
+    def dense_contacts(self, q: ArrayLike, threshold: float,
+                       exact: bool = False) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """:meth:`contacts` on the dense sample sets (same conventions: static-frame points,
+        unit normals along which moving the MOVING part increases the distance, values).
+
+        ``exact``: the values are exact point-mesh signed distances (:meth:`sample_distance_exact`)
+        instead of the fields' (normals stay the fields' gradients); samples are culled by the
+        field with one resolution of slack, so none whose exact value is within ``threshold``
+        is missed while the fields' error stays below their resolution.
+        """
+        Q = _as_poses(q)
+        if len(Q) != 1:
+            raise ValueError("dense_contacts() takes one pose")
+        R = Q[0, :3, :3]
+        t = Q[0, :3, 3]
+        cull = threshold + (self._slack if exact else 0.0)
+        _, xm, dm, gm = self.dense_tree_moving.near(self.sdf_static, R, t, cull, self._slack)
+        ys, yl, ds, gs = self.dense_tree_static.near(self.sdf_moving, R.T, -R.T @ t, cull, self._slack)
+        if exact:
+            exact_static, exact_moving = self._mesh_distances()
+            dm = exact_static.signed(xm) if len(xm) else dm
+            ds = exact_moving.signed(yl) if len(yl) else ds
+            km, ks = dm <= threshold, ds <= threshold
+            xm, dm, gm, ys, ds, gs = xm[km], dm[km], gm[km], ys[ks], ds[ks], gs[ks]
+        pts = np.concatenate([xm, ys])
+        nrm = np.concatenate([gm, -(gs @ R.T)])
+        nrm /= np.maximum(np.linalg.norm(nrm, axis=1), 1e-12)[:, None]
+        return pts, nrm, np.concatenate([dm, ds])
+
+    def sample_distance_exact(self, q: ArrayLike) -> FloatArray:
+        """Least EXACT signed distance over the dense surface samples of both parts ``(N,)``.
+
+        The dense field minimum ``m`` of each pose is computed first; every sample whose field
+        value is within ``m + 2 h`` (``h`` the coarser field resolution, above the fields'
+        interpolation error of about ``h / 2``) is re-measured with the exact point-mesh signed
+        distance to the other part (nearest triangle, angle-weighted pseudo-normal sign), so the
+        result does not carry the fields' error (:meth:`MeshDistance.least_signed`: candidate
+        triangles first, then every triangle for the deepest points until the minimum is
+        certain). Each sample is a point of one part's surface:
+        ``-value`` (when negative) is a LOWER bound of the pose's penetration depth (a
+        translation separating the parts moves that point at least that far). It misses
+        overlaps narrower than the sample spacing (the coal decision does not).
+        """
+        Q = _as_poses(q)
+        field_min = self.signed_distance_dense(Q)
+        exact_static, exact_moving = self._mesh_distances()
+        out = np.empty(len(Q))
+        for i, qi in enumerate(Q):
+            R, t = qi[:3, :3], qi[:3, 3]
+            band = float(field_min[i]) + 2.0 * self._slack
+            _, xm, dm, _ = self.dense_tree_moving.near(self.sdf_static, R, t, band, self._slack)
+            _, yl, ds, _ = self.dense_tree_static.near(self.sdf_moving, R.T, -R.T @ t, band, self._slack)
+            vals = [exact_static.least_signed(xm, dm), exact_moving.least_signed(yl, ds)]
+            out[i] = float(min(vals)) if np.isfinite(min(vals)) else float(field_min[i])
+        return out
+
+    def sample_depth_exact(self, q: ArrayLike) -> FloatArray:
+        """Deepest dense surface sample inside the other part by exact point-mesh distance,
+        ``(N,) >= 0`` (0 when every sample is outside): ``max(0, -sample_distance_exact(q))``."""
+        return np.maximum(-self.sample_distance_exact(q), 0.0)
+
+    def _mesh_distances(self) -> tuple[MeshDistance, MeshDistance]:
+        if self._exact_distances is None:
+            spacing = min(self.resolution.values())  # candidates only: least_signed certifies the minimum
+            self._exact_distances = (MeshDistance.build(self.static.vertices, self.static.faces, spacing),
+                                     MeshDistance.build(self.moving.vertices, self.moving.faces, spacing))
+        return self._exact_distances
+
     # ----------------------------------------------------------------- exact queries
     def _transform(self, q: FloatArray) -> coal.Transform3s:
         return coal.Transform3s(np.ascontiguousarray(q[:3, :3]), np.ascontiguousarray(q[:3, 3]))
@@ -415,16 +509,24 @@ class TightFitEngine:
         sets (mesh vertices plus area samples, both directions, up to ``DENSE_SAMPLE_LIMIT``
         points per part) in the distance fields; if those samples all stay outside (a grazing
         overlap between samples), coal's largest per-triangle-pair contact depth instead, capped
-        at the field resolution (coal's depth is local to a triangle pair and can be far off). "Exact" in the decision (coal) only: the
-        depth is accurate to about the field resolution plus the dense sample spacing.
+        at the field resolution (coal's depth is local to a triangle pair and can be far off).
+
+        ``exact_depth == "field"`` (default): the samples' depths are the fields' values, "exact"
+        in the decision (coal) only: accurate to about the field resolution (measured on 16505 at
+        h = 0.002: off by up to 0.0008 at the sleeve's hole edges, both ways). ``"points"``: the
+        samples' depths are exact point-mesh distances (:meth:`sample_depth_exact`, 10-30x slower
+        per colliding pose); only overlaps narrower than the sample spacing stay approximate.
         """
         Q = _as_poses(q)
         hit = self.collide_exact(Q)
         out = np.zeros(len(Q))
         if not np.any(hit):
             return out
-        vals, _ = self._lookup(Q[hit], gradient=False, dense=True)
-        depth = np.maximum(-vals, 0.0)
+        if self.exact_depth == "points":
+            depth = self.sample_depth_exact(Q[hit])
+        else:
+            vals, _ = self._lookup(Q[hit], gradient=False, dense=True)
+            depth = np.maximum(-vals, 0.0)
         grazing = np.nonzero(depth <= 0.0)[0]
         if len(grazing):
             req = _collision_request()

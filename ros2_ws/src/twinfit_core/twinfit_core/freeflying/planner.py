@@ -25,6 +25,17 @@ The TR-RRT anchor and what differs (all lengths default to fractions of ``engine
   remembered over the extension: one engine call a step) or "hybrid" (gradient steps seeded by
   the sampled contacts at the start of each extension). Poses deeper than
   ``penetration_tolerance`` (default 0.001 L, the anchor's -0.002 at size 2) end a slide.
+- Channel following (``follow_rate``; by default on when the parts start in contact, like a
+  ring threaded on a bent wire, ``general/06397``): from one of the nodes farthest from the
+  start (half the time), nearest the goal or a random one, the slide continues the node's own
+  motion (the twist from its parent) for up to ``follow_steps`` steps, and after every step the
+  direction bends towards the step actually made (``follow_inertia``), so the moving part
+  follows the channel round its bends. In contact, each such step first tries ``follow_feelers``
+  candidate steps (the direction and growing perturbations of it) in ONE batched engine query
+  and takes the one most aligned with the direction that stays within half the tolerance;
+  only when all sink deeper does it fall back to the projected slide step.
+- ``algorithm``: "sliding" (this RRT, the default), "connect" (a bidirectional RRT-Connect with
+  exact collision checks, :mod:`twinfit_core.freeflying.connect`) or "auto".
 - Goal connection: after every extension the straight ``se3.interpolate`` segment to the goal,
   certified by conservative advancement on the signed distance (few queries in free space).
 - The search runs on a copy of the engine with ``search_samples`` surface samples per part
@@ -63,6 +74,8 @@ from twinfit_core.progress import ProgressCallback
 FloatArray = NDArray[np.float64]
 
 CONTACT_MODELS = ("gradient", "hybrid", "sampled")
+ALGORITHMS = ("auto", "connect", "sliding")
+AUTO_FOLLOW_RATE = 0.5
 
 
 @dataclass(frozen=True)
@@ -79,6 +92,16 @@ class PlannerConfig:
     random_direction_rate: float = 0.1
     frontier_rate: float = 0.1  # rotations of nodes nearest to the goal (see plan_free_flying)
     frontier_size: int = 20
+    # "sliding" (the TR-RRT-style RRT), "connect" (bidirectional RRT-Connect with exact checks,
+    # :mod:`twinfit_core.freeflying.connect`) or "auto" (connect when the assembled pose has at
+    # least ``connect_clearance`` L of clearance, sliding otherwise)
+    algorithm: str = "sliding"
+    connect_clearance: float = 0.005
+    follow_rate: float | None = None  # channel-following extensions (None: AUTO_FOLLOW_RATE when
+    # the parts start in contact, else 0; see plan_free_flying)
+    follow_steps: int = 150  # longest channel-following extension, in slide steps
+    follow_inertia: float = 0.5  # weight of the previous direction against the step just made
+    follow_feelers: int = 16  # candidate steps per channel-following step, one batched query (0: slide only)
     coupled_rate: float = 0.5  # extensions moving rotation and translation together; the rest
     # move only the translation or only the rotation towards the target (half each)
     penetration_tolerance: float | None = None  # accepted depth during search (default 0.001 L)
@@ -380,6 +403,27 @@ class SlidingContext:
             return None  # the retract undid the step: stuck
         return cand, cand_sd
 
+    def feel_step(self, q: FloatArray, direction: FloatArray, length: float,
+                  feelers: int) -> tuple[FloatArray, float] | None:
+        """Channel-following step: ``feelers`` candidate steps of ``length`` (the unit scaled
+        twist ``direction`` and perturbations of it, growing in size), evaluated in ONE batched
+        engine query; returns the candidate most aligned with ``direction`` among those no deeper
+        than half the tolerance (the start of a bend shows as a turned candidate that stays out),
+        or None when every candidate sinks deeper."""
+        noise = self.rng.normal(size=(feelers, 6))
+        noise /= np.linalg.norm(noise, axis=1, keepdims=True)
+        sigma = np.linspace(0.0, 1.2, feelers)[:, None]
+        dirs = direction + sigma * noise
+        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+        poses = apply_twist(np.broadcast_to(q, (feelers, 4, 4)), self.frame.unscale(dirs * length), self.frame)
+        vals = self.signed_distance(poses)
+        ok = vals >= -0.5 * self.tolerance
+        if not np.any(ok):
+            return None
+        score = np.where(ok, dirs @ direction, -np.inf)
+        i = int(np.argmax(score))
+        return poses[i], float(vals[i])
+
     def _slide_step_gradient(self, q: FloatArray, sd: float, step: FloatArray,
                              length: float) -> tuple[FloatArray, float] | None:
         if sd <= self.threshold and self.memory:
@@ -461,6 +505,46 @@ def _pick_near_goal(tree: _Tree, q_goal: FloatArray, frame: TwistFrame, k: int, 
     return int(candidates[i])
 
 
+def _pick_far_from(tree: _Tree, q_ref: FloatArray, frame: TwistFrame, k: int, rng: np.random.Generator) -> int:
+    """A random one of the ``k`` nodes whose centres are farthest from that of ``q_ref``."""
+    d = np.linalg.norm(tree.centers[: tree.size] - frame.world_center(q_ref), axis=1)
+    k = min(k, tree.size)
+    candidates = np.arange(tree.size) if k == tree.size else np.argpartition(-d, k - 1)[:k]
+    candidates = candidates[np.argsort(-d[candidates], kind="stable")]
+    i = min(int(rng.geometric(0.3)) - 1, k - 1)
+    return int(candidates[i])
+
+
+def follow_direction(q0: FloatArray, q1: FloatArray, previous: FloatArray, frame: TwistFrame,
+                     inertia: float) -> FloatArray:
+    """Unit scaled twist for the next channel-following step: ``inertia`` of the previous
+    direction plus the rest of the step actually made from ``q0`` to ``q1`` (after projection
+    and retract, it shows where the channel goes)."""
+    made = frame.scale(twist_between(q0, q1, frame))
+    n = float(np.linalg.norm(made))
+    if n < 1e-15:
+        return previous
+    mix = inertia * previous + (1.0 - inertia) * made / n
+    m = float(np.linalg.norm(mix))
+    return mix / m if m > 1e-12 else previous
+
+
+def _momentum(tree: _Tree, i: int, frame: TwistFrame, rng: np.random.Generator) -> FloatArray:
+    """Unit scaled twist of the move that reached node ``i`` (random for the root), slightly
+    perturbed so repeated follows from one node differ."""
+    parent = int(tree.parents[i])
+    noise = rng.normal(size=6)
+    noise /= np.linalg.norm(noise)
+    if parent < 0:
+        return noise
+    made = frame.scale(twist_between(tree.poses[parent], tree.poses[i], frame))
+    n = float(np.linalg.norm(made))
+    if n < 1e-15:
+        return noise
+    mix = made / n + 0.3 * noise
+    return mix / np.linalg.norm(mix)
+
+
 def _random_rotation(rng: np.random.Generator) -> FloatArray:
     q = rng.normal(size=4)
     return se3.quat_to_matrix(q / np.linalg.norm(q))
@@ -486,6 +570,16 @@ def search_engine(engine: Any, samples: int | None) -> Any:
     coarse = TightFitEngine(engine.static, engine.moving, resolution=h, cache_dir=engine.cache_dir,
                             surface_samples=samples)
     return coarse
+
+
+def resolve_algorithm(config: PlannerConfig, start_signed_distance: float, scale: float) -> str:
+    """The search ``config.algorithm`` names ("auto": connect when the assembled pose is at least
+    ``connect_clearance * scale`` clear, else sliding)."""
+    if config.algorithm not in ALGORITHMS:
+        raise InputError(f"algorithm must be one of {', '.join(ALGORITHMS)}, got {config.algorithm!r}")
+    if config.algorithm != "auto":
+        return config.algorithm
+    return "connect" if start_signed_distance >= config.connect_clearance * scale else "sliding"
 
 
 def _check_pose(name: str, q: ArrayLike) -> FloatArray:
@@ -532,10 +626,11 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
     tree.add(q_start, -1, frame, sd_start)
     best_i, best_d = 0, float(pose_distance(q_start, q_goal, frame))
 
-    def finish(success: bool, message: str, path: FloatArray, iterations: int) -> FreeFlyingResult:
+    def finish(success: bool, message: str, path: FloatArray, iterations: int,
+               nodes: int | None = None) -> FreeFlyingResult:
         stats["engine_calls"] = ctx.engine_calls
         stats["found"] = success  # the search found a path (before the exact check of post-processing)
-        result = FreeFlyingResult(success, message, path, iterations, tree.size,
+        result = FreeFlyingResult(success, message, path, iterations, tree.size if nodes is None else nodes,
                                   time.perf_counter() - t0, best_d if not success else 0.0, stats,
                                   raw_path=path.copy())
         if success and config.postprocess:
@@ -570,6 +665,24 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
     if ok:
         return finish(True, "straight segment from the assembled pose to the goal", seg, 0)
 
+    algorithm = resolve_algorithm(config, sd_start, L)
+    stats["algorithm"] = algorithm
+    follow_rate = config.follow_rate
+    if follow_rate is None:  # channel following where the parts start in contact
+        follow_rate = AUTO_FOLLOW_RATE if sd_start <= ctx.threshold else 0.0
+    stats["follow_rate"] = follow_rate
+    if algorithm == "connect":
+        from twinfit_core.freeflying.connect import ConnectConfig, plan_connect
+
+        cc = ConnectConfig(seed=config.seed, time_budget_s=max(0.0, config.time_budget_s - (time.perf_counter() - t0)),
+                           max_iterations=config.max_iterations, progress_hz=config.progress_hz,
+                           sample_margin=config.sample_margin)
+        found = plan_connect(exact_engine, q_start, q_goal, frame, cc, search=engine, tolerance=tol,
+                             progress=progress, should_stop=should_stop)
+        stats.update({f"connect_{k}": v for k, v in found.stats.items()})
+        best_d = found.best_distance_to_goal
+        return finish(found.success, found.message, found.path, found.iterations, sum(found.tree_sizes))
+
     c_start, c_goal = frame.world_center(q_start), frame.world_center(q_goal)
     lo = np.minimum(c_start, c_goal) - margin
     hi = np.maximum(c_start, c_goal) + margin
@@ -586,16 +699,18 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
                       "best_distance_to_goal": best_d, "elapsed_s": now - t0})
 
     def extend(near: int, target: FloatArray | None, keep: slice,
-               direction: FloatArray | None) -> tuple[int, FloatArray, float]:
+               direction: FloatArray | None, follow: bool = False) -> tuple[int, FloatArray, float]:
         """Slides from node ``near`` towards ``target`` (components ``keep`` of the twist) or
-        along ``direction``; adds every step as a node; returns the last node."""
+        along ``direction``; adds every step as a node; returns the last node. ``follow``: the
+        direction bends after every step towards the step just made (channel following)."""
         nonlocal best_i, best_d
         q = tree.poses[near]
         sd_q = float(tree.sd[near])
         parent = near
         ctx.begin_extension(q, sd_q)
-        budget_left = config.max_slide_steps * eta  # length of one extension
-        for _ in range(config.max_slide_steps):
+        steps = config.follow_steps if follow else config.max_slide_steps
+        budget_left = steps * eta  # length of one extension
+        for _ in range(steps):
             if direction is not None:
                 unit, remaining = direction, budget_left
             else:
@@ -605,10 +720,16 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
                 if n < 0.5 * eta:
                     break
                 unit, remaining = xs / n, min(n, budget_left)
-            moved = ctx.slide_step(q, sd_q, unit, remaining)
+            moved = None
+            if follow and config.follow_feelers > 0 and sd_q <= ctx.threshold:  # in contact
+                moved = ctx.feel_step(q, unit, min(eta, remaining), config.follow_feelers)
+            if moved is None:
+                moved = ctx.slide_step(q, sd_q, unit, remaining)
             if moved is None:
                 break
             budget_left -= float(pose_distance(q, moved[0], frame))
+            if follow and direction is not None:
+                direction = follow_direction(q, moved[0], direction, frame, config.follow_inertia)
             q, sd_q = moved
             parent = tree.add(q, parent, frame, sd_q)
             d = float(pose_distance(q, q_goal, frame))
@@ -652,7 +773,19 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
             target = se3.make(_random_rotation(rng), np.zeros(3))
             target[:3, 3] = frame.world_center(tree.poses[near]) - target[:3, :3] @ frame.center
             last, q, sd_q = extend(near, target, rotation, None)
-        elif r < config.goal_bias + config.frontier_rate + config.random_direction_rate:
+        elif r < config.goal_bias + config.frontier_rate + follow_rate:
+            # Channel following: continue a node's own motion (the twist from its parent) and
+            # let the contacts bend it, for long parts threaded on a curved channel or wire.
+            u = rng.random()
+            if u < 0.5:  # the channel's far ends: nodes farthest from the start
+                near = _pick_far_from(tree, q_start, frame, config.frontier_size, rng)
+            elif u < 0.75:
+                near = _pick_near_goal(tree, q_goal, frame, config.frontier_size, rng, translation_only=True)
+            else:
+                near = int(rng.integers(tree.size))
+            direction = _momentum(tree, near, frame, rng)
+            last, q, sd_q = extend(near, None, full, direction, follow=True)
+        elif r < config.goal_bias + config.frontier_rate + follow_rate + config.random_direction_rate:
             # random direction from a uniformly chosen node: nearest-neighbour (Voronoi) bias
             # keeps extending the outermost, often wedged, node of a tight passage
             near = int(rng.integers(tree.size))

@@ -13,9 +13,13 @@ of a free-flying path, with the exact (coal) checks as the final word:
    origins) and ``max_step_rotation`` (rad), as measured by ``se3.distance``;
 4. *retract + exact check*: every pose whose exact penetration exceeds the start pose's own
    plus ``exact_tolerance`` is pushed out (contact retract on the field with a growing target
-   for ``field_rounds`` rounds, then :func:`exact_push`, random twists judged by the exact
-   check, for poses the field does not see as penetrating), the path is re-interpolated, and
-   moved and new poses are checked again, for up to ``retract_rounds`` rounds.
+   for ``field_rounds`` rounds; then :func:`maximize_clearance`, a sequential LP over all 6 DOF
+   on the dense contacts with the path tangent held, followed by :func:`exact_push`, random
+   twists judged by the exact check, where that is not enough), the path is re-interpolated,
+   and moved and new poses are checked again, for up to ``retract_rounds`` rounds. A pose the
+   LP leaves at a local optimum still too deep (random twists failing too) is not tried again;
+   the deepest such optimum is ``stats["worst_local_optimum_depth"]``: the bottleneck's depth
+   as far as a local search over all 6 DOF can tell (16505: ~0.0008, see ``test_postprocess``).
 
 The first and last poses never move. ``PostprocessResult.ok`` is True only when the final
 exact check passes.
@@ -44,7 +48,10 @@ class PostprocessConfig:
     shortcut_attempts: int = 60
     smooth_iterations: int = 4
     retract_rounds: int = 8
-    field_rounds: int = 3  # the first rounds retract with the field; later ones with exact_push
+    field_rounds: int = 3  # the first rounds retract with the field; later ones optimize (below)
+    optimize_iterations: int = 30  # maximize_clearance iterations per pose in the later rounds (0: off)
+    optimize_exact: bool = False  # maximize_clearance on exact point-mesh values (slower; see there);
+    # always so when the engine measures depth by points (TightFitEngine.exact_depth == "points")
     seed: int = 0
 
 
@@ -154,6 +161,104 @@ def exact_push(engine: Any, q: FloatArray, pen: float, allowed: float, frame: An
     return best_q, best_p
 
 
+@dataclass(frozen=True)
+class ClearanceOptimum:
+    """Outcome of :func:`maximize_clearance`: the pose, its dense signed distance, iterations
+    and ``converged`` (the linearized problem found no better pose within the trust region)."""
+
+    pose: FloatArray
+    signed_distance: float
+    iterations: int
+    converged: bool
+
+
+def maximize_clearance(engine: Any, q: ArrayLike, frame: Any, *, fixed: ArrayLike | None = None,
+                       target: float = np.inf, iterations: int = 40, radius: float | None = None,
+                       max_radius: float | None = None, exact: bool = False) -> ClearanceOptimum:
+    """Locally maximizes the least signed distance of pose ``q`` over all 6 DOF (sequential LP).
+
+    Each iteration linearizes every dense-sample contact near ``q`` (``engine.dense_contacts``:
+    ``d_i + a_i . xi >= s`` with ``a_i`` its screw in the planner's scaled twist, see
+    :mod:`~twinfit_core.freeflying.sliding`) and solves ``max s`` over the twist ``xi`` within a
+    box trust region (``scipy.optimize.linprog``, HiGHS); the step (or half, a quarter of it) is
+    kept when the dense signed distance (``engine.signed_distance_dense``) really improves, and
+    the region grows after a full step, shrinks otherwise. ``fixed`` (``(K, 6)`` scaled-twist
+    rows) are held at zero: e.g. the path tangent, so that a pose improves without sliding
+    along the path. Stops at ``target``, after ``iterations``, or when converged (the LP finds
+    no improvement larger than 1e-7 even in a small region): then the pose is a local optimum
+    of the max-min problem (for the sample set and the fields' accuracy). ``exact``: values are
+    exact point-mesh distances at the samples (``engine.dense_contacts(..., exact=True)`` and
+    ``engine.sample_distance_exact``), free of the fields' interpolation error (slower).
+    """
+    from scipy.optimize import linprog
+
+    from twinfit_core.freeflying.sliding import apply_twist, contact_screws
+
+    L = float(engine.scale)
+    r = float(radius) if radius is not None else 0.001 * L
+    r_max = float(max_radius) if max_radius is not None else 0.005 * L
+    r_min = 1e-6 * L
+    measure = engine.sample_distance_exact if exact else engine.signed_distance_dense
+    best = np.array(q, dtype=float)
+    best_sd = float(measure(best)[0])
+    A_eq = b_eq = None
+    if fixed is not None:
+        rows = np.asarray(fixed, dtype=float).reshape(-1, 6)
+        A_eq = np.hstack([rows, np.zeros((rows.shape[0], 1))])
+        b_eq = np.zeros(rows.shape[0])
+    cost = np.zeros(7)
+    cost[6] = -1.0
+    converged = False
+    done = 0
+    for _ in range(iterations):
+        done += 1
+        if best_sd >= target:
+            break
+        # every sample that a step within the region can bring down to the current minimum
+        threshold = best_sd + 4.0 * r + 2.0 * float(getattr(engine, "slack", 0.0))
+        pts, nrm, dist = engine.dense_contacts(best, threshold, exact=exact)
+        if len(dist) == 0:
+            break
+        A = contact_screws(pts, nrm, best, frame)
+        res = linprog(cost, A_ub=np.hstack([-A, np.ones((len(dist), 1))]), b_ub=dist, A_eq=A_eq, b_eq=b_eq,
+                      bounds=[(-r, r)] * 6 + [(None, None)], method="highs")
+        if res.status != 0 or res.x is None:
+            r *= 0.5
+            if r < r_min:
+                break
+            continue
+        x = np.asarray(res.x[:6])
+        if float(res.x[6]) <= best_sd + 1e-7:
+            if r <= 4.0 * r_min:
+                converged = True
+                break
+            r *= 0.25  # no better optimum of the linearization: confirm in a smaller region
+            continue
+        steps = np.array([x, 0.5 * x, 0.25 * x])
+        cands = apply_twist(np.broadcast_to(best, (3, 4, 4)), frame.unscale(steps), frame)
+        vals = np.asarray(measure(cands), dtype=float)
+        i = int(np.argmax(vals))
+        if vals[i] > best_sd + 1e-9:
+            best, best_sd = cands[i], float(vals[i])
+            r = min(1.5 * r, r_max) if i == 0 else max(0.5 * r, r_min)
+        else:
+            r *= 0.4
+            if r < r_min:
+                converged = True
+                break
+    return ClearanceOptimum(best, best_sd, done, converged)
+
+
+def path_tangent(path: FloatArray, k: int, frame: Any) -> FloatArray:
+    """Unit scaled twist from pose ``k - 1`` to pose ``k + 1`` (one-sided at the ends)."""
+    from twinfit_core.freeflying.sliding import twist_between
+
+    a, b = max(k - 1, 0), min(k + 1, path.shape[0] - 1)
+    xs = frame.scale(twist_between(path[a], path[b], frame))
+    n = float(np.linalg.norm(xs))
+    return xs / n if n > 0 else xs
+
+
 def exact_clearance(engine: Any, path: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Exact penetration depth (>= 0) and exact distance of every pose."""
     path = np.asarray(path, dtype=float)
@@ -208,6 +313,8 @@ def postprocess_path(engine: Any, path: ArrayLike, config: PostprocessConfig, fr
 
     pen = exact_pen(dense)
     retracted = 0
+    optimized = 0
+    settled: dict[bytes, float] = {}  # poses at a local optimum of the clearance, with their depth
     rounds = 0
     for rounds in range(1, config.retract_rounds + 1):
         bad = np.flatnonzero(pen > allowed)
@@ -225,12 +332,31 @@ def postprocess_path(engine: Any, path: ArrayLike, config: PostprocessConfig, fr
                 dense[k] = q
                 retracted += 1
         else:
-            # Poses the field cannot see out of: random twists scaled to the depth, judged by
-            # the exact check itself.
+            # Poses the contact retract cannot free: maximize their clearance over all 6 DOF
+            # (sequential LP on the dense contacts, the path tangent held so poses keep their
+            # place along the path) up to half the allowed depth, then random twists judged by
+            # the exact check itself (they also see overlaps between the fields' samples).
             for k in bad:
-                t = time.perf_counter()
-                dense[k], _ = exact_push(engine, dense[k], float(pen[k]), allowed, ctx.frame, rng)
-                exact_s += time.perf_counter() - t
+                if dense[k].tobytes() in settled:
+                    continue  # tried: a local optimum that random twists did not improve either
+                p_k = float(pen[k])
+                converged = False
+                if config.optimize_iterations > 0:
+                    opt = maximize_clearance(engine, dense[k], ctx.frame, fixed=path_tangent(dense, k, ctx.frame)[None],
+                                             target=-0.5 * allowed, iterations=config.optimize_iterations,
+                                             exact=config.optimize_exact
+                                             or getattr(engine, "exact_depth", "field") == "points")
+                    converged = opt.converged
+                    if opt.signed_distance > -p_k:
+                        dense[k] = opt.pose
+                        optimized += 1
+                        p_k = float(exact_pen(dense[k:k + 1])[0])
+                if p_k > allowed:
+                    t = time.perf_counter()
+                    dense[k], p_k = exact_push(engine, dense[k], p_k, allowed, ctx.frame, rng)
+                    exact_s += time.perf_counter() - t
+                    if converged and p_k > allowed:
+                        settled[dense[k].tobytes()] = p_k
                 retracted += 1
         dense = reinterpolate(dense, max_t, max_r)
         pen = exact_pen(dense)  # moved and newly inserted poses: everything is checked again
@@ -256,6 +382,9 @@ def postprocess_path(engine: Any, path: ArrayLike, config: PostprocessConfig, fr
         "max_step_rotation": float(dr.max()) if dr.size else 0.0,
         "retracted_poses": retracted,
         "retract_rounds": rounds,
+        "optimized_poses": optimized,
+        "worst_local_optimum_depth": max((settled.get(q.tobytes(), 0.0) for q in dense[pen > allowed]),
+                                         default=0.0),
         "exact_check_s": exact_s,
         "postprocess_s": time.perf_counter() - t0,
     }
@@ -266,5 +395,5 @@ def postprocess_path(engine: Any, path: ArrayLike, config: PostprocessConfig, fr
     return PostprocessResult(dense, ok, message, stats)
 
 
-__all__ = ["PostprocessConfig", "PostprocessResult", "exact_clearance", "path_lengths", "postprocess_path",
-           "reinterpolate", "shortcut", "smooth", "step_sizes"]
+__all__ = ["ClearanceOptimum", "PostprocessConfig", "PostprocessResult", "exact_clearance", "maximize_clearance",
+           "path_lengths", "path_tangent", "postprocess_path", "reinterpolate", "shortcut", "smooth", "step_sizes"]

@@ -91,6 +91,60 @@ class MeshDistance:
         return out
 
 
+    def signed_all_faces(self, points: FloatArray, chunk: int = 2_000_000) -> FloatArray:
+        """Signed distance of ``points (P, 3)`` against EVERY triangle (no candidate search:
+        exact, ``O(P F)``; for re-checking a few points)."""
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        n_faces = len(self.faces)
+        out = np.empty(len(pts))
+        per = max(1, chunk // max(n_faces, 1))
+        all_faces = np.arange(n_faces)
+        for s in range(0, len(pts), per):
+            p = pts[s:s + per]
+            tri = np.tile(all_faces, len(p))
+            d2, closest, feature = closest_point_on_triangles(np.repeat(p, n_faces, axis=0), self.vertices,
+                                                              self.faces, tri)
+            d2 = d2.reshape(len(p), n_faces)
+            best = np.argmin(d2, axis=1)
+            rows = np.arange(len(p)) * n_faces + best
+            n = self.feature_normals[tri[rows], feature[rows]]
+            side = np.einsum("ij,ij->i", p - closest[rows], n)
+            out[s:s + per] = np.where(side < 0.0, -1.0, 1.0) * np.sqrt(d2[np.arange(len(p)), best])
+        return out
+
+    def least_signed(self, points: FloatArray, field_values: FloatArray | None = None) -> float:
+        """Exact least signed distance over ``points``: :meth:`signed` for all of them, then
+        :meth:`signed_all_faces` for the candidates in increasing order of :meth:`signed`.
+
+        Inside the mesh :meth:`signed` measures against a subset of the triangles, so it never
+        reports a point shallower than it is (its value is a lower bound of the exact one):
+        the exact minimum is found once the next candidate's value is no lower than the least
+        exact value so far. Points that ``field_values`` (an independent estimate, e.g. a
+        distance field) puts inside while :meth:`signed` does not (a sign taken from a wrong
+        triangle) are measured exactly as well. Out of the mesh (no negative value) the least
+        :meth:`signed` value is returned (an upper bound; coal's distance is exact there)."""
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        if len(pts) == 0:
+            return np.inf
+        approx = self.signed(pts)
+        best = np.inf
+        if field_values is not None:
+            doubtful = np.flatnonzero((np.asarray(field_values) < 0.0) & (approx >= 0.0))
+            if len(doubtful):
+                exact = self.signed_all_faces(pts[doubtful])
+                approx[doubtful] = exact
+                best = float(np.min(exact))
+        order = np.argsort(approx)
+        if approx[order[0]] >= 0.0:
+            return float(approx[order[0]])
+        for start in range(0, len(order), 8):
+            idx = order[start:start + 8]
+            if approx[idx[0]] >= best:
+                break
+            best = min(best, float(np.min(self.signed_all_faces(pts[idx]))))
+        return best
+
+
 def face_neighbors(F: IntArray) -> IntArray:
     """``(F, 3)`` face across each edge (01, 12, 20); the face itself where the edge is open
     (or shared by more than two faces: one of them)."""

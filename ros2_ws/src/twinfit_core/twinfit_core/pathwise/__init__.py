@@ -18,18 +18,34 @@ from twinfit_core.pathwise.problem import PathwiseConfig, PathwiseProblem, Pathw
 ALGORITHMS = ("single_cpw", "dual_cpw", "gpw")
 
 
-def make_world(problem: PathwiseProblem) -> Any:
+GRIPPERS = ("fitted", "open")
+
+
+def make_world(problem: PathwiseProblem, grippers: str = "fitted") -> Any:
     """The cell's collision world with the problem's parts attached to their grippers.
 
+    ``grippers``: "fitted" (default) closes each gripper to its part as the assembly motion holds it
+    (:func:`twinfit_core.pipeline.grip_opening`; the world the placement search of the pipeline
+    checks with, so :func:`solve` without a world and the planner agree); "open" leaves both at the
+    cell's default opening (wide open on the 2F-85), the conservative model of the transfers.
     Build it once per process and pass it to :func:`solve` for every placement.
     """
     from twinfit_core.collision.world import CellCollisionWorld
 
+    if grippers not in GRIPPERS:
+        raise InputError(f"grippers must be one of {', '.join(GRIPPERS)}, got {grippers!r}")
     world = CellCollisionWorld(problem.cell)
-    if problem.static_part is not None:
-        world.set_part("left", problem.static_part[0], problem.static_part[1], problem.left_grasp)
-    if problem.moving_part is not None:
-        world.set_part("right", problem.moving_part[0], problem.moving_part[1], problem.right_grasp)
+    stroke = float(problem.cell.gripper.stroke)
+    for arm, part, grasp in (("left", problem.static_part, problem.left_grasp),
+                             ("right", problem.moving_part, problem.right_grasp)):
+        if part is None:
+            continue
+        opening = None
+        if grippers == "fitted":
+            from twinfit_core.pipeline import grip_opening
+
+            opening = grip_opening(part[0], grasp, stroke)
+        world.set_part(arm, part[0], part[1], grasp, opening=opening)
     return world
 
 
@@ -61,4 +77,4 @@ def solve(algorithm: str, problem: PathwiseProblem, placement: Placement, config
     return result
 
 
-__all__ = ["ALGORITHMS", "PathwiseConfig", "PathwiseProblem", "PathwiseResult", "Placement", "make_world", "solve"]
+__all__ = ["ALGORITHMS", "GRIPPERS", "PathwiseConfig", "PathwiseProblem", "PathwiseResult", "Placement", "make_world", "solve"]

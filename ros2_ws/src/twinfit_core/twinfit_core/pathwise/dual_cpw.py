@@ -6,13 +6,15 @@ decoupled SE(3) interpolation is left-invariant (``interpolate(A, A M, s) = A in
 ``p2_{i+1} = p2_i @ H_i`` with ``H_i = interpolate(I, inv(q_i) q_{i+1}, 1/2)``: the step transforms
 are computed in one vectorized batch, then accumulated (4x4 products).
 
-Layers hold pairs ``(c1, c2)`` of IK branches of R1 and R2 (at most 64 per layer, no pair explosion
-since representations are assigned after the search, see ``samplers``); only branches that lie on a
-complete path of their own arm's graph are paired (exact pruning: any pair path projects onto such
-paths), which usually leaves a few branches per arm. An edge needs each arm within delta; its cost
-is the norm of the 12-vector step. Same DP and lazy collision checks as the single-arm algorithm
-(full cell: arms, grippers, parts, table, each other). With a deviation tolerance epsilon, delta is
-at most ``epsilon / (D1 + D2)`` (both arms move: the relative deviation adds up).
+Cheapest first: both arms' IK at step 0 alone (most sampled placements fail right there), then the
+IK of the whole path in one batch. Layers hold pairs ``(c1, c2)`` of IK branches of R1 and R2 (at
+most 64 per layer, no pair explosion since representations are assigned after the search, see
+``samplers``); only branches that lie on a complete path of their own arm's graph are paired (exact
+pruning: any pair path projects onto such paths), which usually leaves a few branches per arm. An
+edge needs each arm within delta; its cost is the norm of the 12-vector step. Same DP and lazy
+collision checks as the single-arm algorithm (full cell: arms, grippers, parts, table, each other).
+With a deviation tolerance epsilon, delta is at most ``epsilon / (D1 + D2)`` (both arms move: the
+relative deviation adds up).
 """
 
 from __future__ import annotations
@@ -55,10 +57,17 @@ def solve_dual_cpw(problem: PathwiseProblem, placement: Placement, config: Pathw
     cell = problem.cell
     path = problem.relative_path
     L = path.shape[0]
+    base_metrics: dict[str, Any] = {"waypoints": int(L)}
+    # cheapest test first: both arms must reach the start (most sampled placements fail right here)
+    p1_0 = placement.static_pose
+    start = sample_ik(cell, [("left", p1_0[None], problem.left_grasp),
+                             ("right", (p1_0 @ path[0])[None], problem.right_grasp)])
+    for arm, (_, valid0) in zip(("left", "right"), start, strict=True):
+        if not valid0[0].any():
+            return PathwiseResult.failure(kinematic_failure_reason(0, valid0[0], arm), 0, base_metrics)
     p1, p2 = dual_world_poses(path, placement.static_pose)
     (sol1, valid1), (sol2, valid2) = sample_ik(cell, [("left", p1, problem.left_grasp),
                                                      ("right", p2, problem.right_grasp)])
-    base_metrics: dict[str, Any] = {"waypoints": int(L)}
     D = None
     if config.deviation_tolerance_m:
         D = metrics.deviation_radius_m(problem, p2, "right") + metrics.deviation_radius_m(problem, p2, "left")

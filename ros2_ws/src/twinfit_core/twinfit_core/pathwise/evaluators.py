@@ -49,11 +49,25 @@ class BranchEdges:
 
 def branch_edges(sol: np.ndarray, valid: np.ndarray, delta: float, norm: str) -> BranchEdges:
     """Edges of one arm's layered graph from its IK layers ``sol (L, 8, 6)``, ``valid (L, 8)``."""
-    # |wrapped difference| = min(|d|, 2 pi - |d|) for angles in [-pi, pi] (IK output)
-    a = np.abs(sol[1:, None, :, :] - sol[:-1, :, None, :])  # (L-1, 8, 8, 6)
-    np.minimum(a, 2.0 * np.pi - a, out=a)
-    mx = a.max(axis=-1)
-    cost = mx if norm == "max" else joint_distance(a, norm)
+    # |wrapped difference| = min(|d|, 2 pi - |d|) for angles in [-pi, pi] (IK output), one joint at a
+    # time on contiguous (L-1, 8, 8) planes: the same numbers as reducing an (L-1, 8, 8, 6) array
+    # over its last axis, without numpy's slow reductions over a short inner axis
+    cols = np.ascontiguousarray(np.moveaxis(np.asarray(sol, dtype=float), -1, 0))  # (6, L, 8)
+    mx = np.zeros((sol.shape[0] - 1, sol.shape[1], sol.shape[1]))
+    total = np.zeros_like(mx) if norm == "l1" else None
+    a = np.empty_like(mx)
+    other = np.empty_like(mx)
+    for c in cols:
+        np.subtract(c[1:, None, :], c[:-1, :, None], out=a)
+        np.abs(a, out=a)
+        np.subtract(2.0 * np.pi, a, out=other)
+        np.minimum(a, other, out=a)
+        np.maximum(mx, a, out=mx)
+        if total is not None:
+            total += a
+    if norm not in ("max", "l1"):
+        raise ValueError(f"joint norm must be 'max' or 'l1', got {norm!r}")
+    cost = mx if total is None else total
     ok = valid[:-1, :, None] & valid[1:, None, :] & (cost <= delta)
     return BranchEdges(np.where(ok, cost, np.inf), np.where(ok, mx, np.inf))
 
@@ -86,7 +100,8 @@ class CollisionEvaluator:
 
         With ``endpoints_free`` (the caller has checked both ends free), an edge that the world would
         cut into a single segment (``edge_segments == 1``: its samples are just its two ends) is free
-        without another query -- exactly what ``check_edges`` would answer.
+        without another query, and the others are checked at their interior samples only
+        (``check_edges(..., endpoints_free=True)``) -- exactly what ``check_edges`` would answer.
         """
         qa = np.asarray(qa, dtype=float).reshape(-1, 12)
         qb = np.asarray(qb, dtype=float).reshape(-1, 12)
@@ -95,7 +110,12 @@ class CollisionEvaluator:
             return free
         todo = np.arange(qa.shape[0])
         if endpoints_free and hasattr(self.world, "edge_segments"):
+            # a CellCollisionWorld: single-segment edges are free, the others need their interior only
             todo = np.flatnonzero(np.asarray(self.world.edge_segments(qa, qb)) > 1)
+            if todo.size:
+                self.edges_checked += int(todo.size)
+                free[todo] = np.asarray(self.world.check_edges(qa[todo], qb[todo], endpoints_free=True), dtype=bool)
+            return free
         if todo.size:
             self.edges_checked += int(todo.size)
             free[todo] = np.asarray(self.world.check_edges(qa[todo], qb[todo]), dtype=bool)

@@ -133,7 +133,7 @@ def solve_gpw(problem: PathwiseProblem, placement: Placement, config: PathwiseCo
         _, t1 = _nearest(r1, rv1, c1)
         d2, t2 = _nearest(r2, rv2, c2)
         x, seg_time = gpw_split(t1, t2)
-        x = np.nan_to_num(x, nan=0.0)
+        x = np.where(np.isnan(x), 0.0, x)  # (both arms unable: that start dies below)
         n2 = c2 + (1.0 - x)[:, None] * np.where(np.isfinite(t2)[:, None], d2, 0.0)
         b2 = part_poses(cell, "right", n2, g2)
         b1 = b2 @ inv_q[i + 1]

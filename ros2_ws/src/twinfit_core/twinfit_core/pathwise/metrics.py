@@ -109,21 +109,50 @@ def surface_points(vertices: np.ndarray, faces: np.ndarray, count: int, seed: in
 
 
 def moving_part_points(problem: PathwiseProblem, count: int = 16, seed: int = 0) -> np.ndarray:
-    """Sample points of B2 in its own frame (the cube corners when there is no mesh)."""
-    if problem.moving_part is not None and count > 0:
-        pts = surface_points(problem.moving_part[0], problem.moving_part[1], count, seed)
-        if pts.shape[0]:
-            return pts
-    h = NO_MESH_CUBE_M / 2
-    return np.array([[x, y, z] for x in (-h, h) for y in (-h, h) for z in (-h, h)])
+    """Sample points of B2 in its own frame (the cube corners when there is no mesh).
+
+    Computed once per ``(problem, count, seed)`` (kept in ``problem.memo``); returns a copy."""
+    key = ("moving_part_points", int(count), int(seed))
+    if key not in problem.memo:
+        pts = None
+        if problem.moving_part is not None and count > 0:
+            pts = surface_points(problem.moving_part[0], problem.moving_part[1], count, seed)
+        if pts is None or not pts.shape[0]:
+            h = NO_MESH_CUBE_M / 2
+            pts = np.array([[x, y, z] for x in (-h, h) for y in (-h, h) for z in (-h, h)])
+        problem.memo[key] = pts
+    return problem.memo[key].copy()
+
+
+def _desired_polyline(problem: PathwiseProblem, pts: np.ndarray, K: int) -> tuple[np.ndarray, ...]:
+    """``(seg_a, seg_b, at_waypoints)`` of :func:`path_error_m`: the desired polyline pieces of every
+    point ``(n_seg * K, P, 3)`` and the points at the waypoints ``(L, P, 3)``. They depend on the
+    relative path only, not on the placement: computed once per ``(problem, points, K)``."""
+    pts = np.ascontiguousarray(pts, dtype=float)
+    key = ("desired_polyline", int(K), pts.shape, pts.tobytes())
+    if key not in problem.memo:
+        if len(problem.memo) > 16:  # different point sets each call: do not grow without bound
+            for k in [k for k in problem.memo if k[0] == "desired_polyline"]:
+                del problem.memo[k]
+        path = problem.relative_path
+        n_seg = path.shape[0] - 1
+        s = np.arange(K + 1) / K
+        # desired polyline vertices: (n_seg, K+1, P, 3), consecutive segments share their ends
+        q_des = se3.interpolate(path[:-1, None], path[1:, None], np.broadcast_to(s, (n_seg, K + 1)))
+        desired = se3.transform_points(q_des, pts)
+        seg_a = desired[:, :-1].reshape(n_seg * K, *desired.shape[2:])
+        seg_b = desired[:, 1:].reshape(n_seg * K, *desired.shape[2:])
+        problem.memo[key] = (seg_a, seg_b, se3.transform_points(path, pts))
+    return problem.memo[key]
 
 
 def realized_relative_poses(problem: PathwiseProblem, joint_path: np.ndarray,
-                            samples_per_segment: int = 4) -> np.ndarray:
-    """``Q = p1^-1 p2`` at ``s = k/K``, ``k = 0..K`` of every segment: ``(L-1, K+1, 4, 4)``."""
+                            samples_per_segment: int = 4, interior: bool = False) -> np.ndarray:
+    """``Q = p1^-1 p2`` at ``s = k/K``, ``k = 0..K`` of every segment: ``(L-1, K+1, 4, 4)``
+    (``interior``: only ``k = 1..K-1``, ``(L-1, K-1, 4, 4)``, the same values)."""
     q = _joint_path(joint_path)
     K = int(samples_per_segment)
-    s = np.arange(K + 1) / K
+    s = np.arange(1, K) / K if interior else np.arange(K + 1) / K
     qs = q[:-1, None, :] + s[None, :, None] * (q[1:, None, :] - q[:-1, None, :])  # (L-1, K+1, 12)
     p1 = part_poses(problem.cell, "left", qs[..., :6], problem.left_grasp)
     p2 = part_poses(problem.cell, "right", qs[..., 6:], problem.right_grasp)
@@ -154,20 +183,15 @@ def path_error_m(problem: PathwiseProblem, joint_path: np.ndarray, samples_per_s
             problem.cell, "right", q[:, 6:], problem.right_grasp)
         return float(np.linalg.norm(se3.transform_points(Q, pts) - se3.transform_points(path, pts), axis=-1).max())
     K = int(samples_per_segment)
-    s = np.arange(K + 1) / K
-    # desired polyline vertices: (n_seg, K+1, P, 3), consecutive segments share their ends
-    q_des = se3.interpolate(path[:-1, None], path[1:, None], np.broadcast_to(s, (n_seg, K + 1)))
-    desired = se3.transform_points(q_des, pts)
-    seg_a = desired[:, :-1].reshape(n_seg * K, *desired.shape[2:])
-    seg_b = desired[:, 1:].reshape(n_seg * K, *desired.shape[2:])
+    seg_a, seg_b, desired_ends = _desired_polyline(problem, pts, K)
     # the waypoints themselves (s = 0 of every segment and the last pose)
     ends = se3.transform_points(se3.inverse(part_poses(problem.cell, "left", q[:, :6], problem.left_grasp))
                                 @ part_poses(problem.cell, "right", q[:, 6:], problem.right_grasp), pts)
-    worst = float(np.linalg.norm(ends - se3.transform_points(path, pts), axis=-1).max())
+    worst = float(np.linalg.norm(ends - desired_ends, axis=-1).max())
     for start in range(0, n_seg, chunk):
         stop = min(n_seg, start + chunk)
         # interior samples only: both ends of a segment are exact IK solutions of the waypoints
-        real = se3.transform_points(realized_relative_poses(problem, q[start:stop + 1], K)[:, 1:K], pts)
+        real = se3.transform_points(realized_relative_poses(problem, q[start:stop + 1], K, interior=True), pts)
         idx = np.arange(start, stop)
         # polyline pieces of the same segment plus one on each side: (c, K + 2)
         window = np.clip(idx[:, None] * K + np.arange(-1, K + 1)[None, :], 0, n_seg * K - 1)

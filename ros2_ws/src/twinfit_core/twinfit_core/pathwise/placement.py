@@ -12,6 +12,11 @@ The region bounds the sampled part's *centroid* (mean of its mesh vertices in it
 origin without a mesh); its rotation is ``R = R_tilt @ Rz(spin)``: the part's z axis uniform on the
 spherical cap of half-angle ``max_tilt_rad`` around world +z, then a spin about that axis uniform in
 ``yaw_range_rad``. ``max_tilt_rad = pi`` with a full spin range is the uniform distribution on SO(3).
+The cap may be about another world axis for another part axis (``world_axis``, ``part_axis``), and
+``rotations="euler"`` draws three uniform Euler angles instead (the published reference code's
+sampler). :func:`toward_moving_arm_region` is the default box with the parts turned so that B2 comes
+from the moving arm's side (within 90 degrees it doubles the success rate on 16505; it is not the
+default so that recorded plans stay reproducible -- see ``config/planner.yaml``).
 
 Determinism: trial ``i`` draws its sample from ``np.random.default_rng([seed, i])`` and the
 algorithms are deterministic, so a trial's outcome depends only on ``(seed, i)``. Trials run in
@@ -56,6 +61,7 @@ TrialFunction = Callable[[str, PathwiseProblem, Placement, PathwiseConfig, Any],
 WorldFactory = Callable[[PathwiseProblem], Any]
 """Builds the per-process collision world of a problem (default: ``make_world``)."""
 
+ROTATION_SAMPLERS = ("tilt_spin", "euler")
 PROGRESS_PERIOD_S = 0.2
 """Progress is reported at most every this many seconds (and at the end): ~5 Hz while working."""
 CHUNK_TARGET_S = 0.25
@@ -71,6 +77,14 @@ class PlacementRegion:
     half_extent: tuple[float, float, float]
     max_tilt_rad: float = math.pi
     yaw_range_rad: tuple[float, float] = (-math.pi, math.pi)
+    rotations: str = "tilt_spin"
+    """``tilt_spin`` (the cap + spin above; uniform on SO(3) by default) or ``euler`` (three Euler
+    angles ``euler_zyx(a, b, c)`` each uniform in ``[-pi, pi]``, as the published reference code
+    samples them: not uniform on SO(3); the tilt and yaw settings are ignored)."""
+    part_axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    """``tilt_spin``: the axis of the part (its frame) that is tilted by at most ``max_tilt_rad``
+    from ``world_axis``; the spin turns about it (default: the part's z axis and world +z)."""
+    world_axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
 
     def __post_init__(self) -> None:
         c = np.asarray(self.center, dtype=float)
@@ -84,6 +98,14 @@ class PlacementRegion:
         lo, hi = (float(v) for v in self.yaw_range_rad)
         if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
             raise InputError("placement region: yaw_range_rad must be (low, high) with low <= high")
+        for name in ("part_axis", "world_axis"):
+            v = np.asarray(getattr(self, name), dtype=float)
+            if v.shape != (3,) or not np.all(np.isfinite(v)) or np.linalg.norm(v) < 1e-9:
+                raise InputError(f"placement region: {name} must be 3 finite numbers, not all zero")
+            object.__setattr__(self, name, tuple(float(x) for x in v / np.linalg.norm(v)))
+        if self.rotations not in ROTATION_SAMPLERS:
+            raise InputError(f"placement region: rotations must be one of {', '.join(ROTATION_SAMPLERS)}, "
+                             f"got {self.rotations!r}")
         object.__setattr__(self, "center", tuple(float(v) for v in c))
         object.__setattr__(self, "half_extent", tuple(float(v) for v in h))
         object.__setattr__(self, "yaw_range_rad", (lo, hi))
@@ -93,14 +115,33 @@ class PlacementRegion:
         c = np.asarray(self.center)
         h = np.asarray(self.half_extent)
         position = c + rng.uniform(-1.0, 1.0, 3) * h
+        local = np.zeros(3) if centroid_local is None else np.asarray(centroid_local, dtype=float)
+        if self.rotations == "euler":
+            a, b, g = rng.uniform(-math.pi, math.pi, 3)
+            R = se3.euler_zyx(a, b, g)
+            return se3.make(R, position - R @ local)
         cos_tilt = 1.0 - rng.uniform() * (1.0 - math.cos(self.max_tilt_rad))
         tilt = math.acos(min(1.0, max(-1.0, cos_tilt)))
         azimuth = rng.uniform(-math.pi, math.pi)
         spin = rng.uniform(*self.yaw_range_rad)
         axis = np.array([-math.sin(azimuth), math.cos(azimuth), 0.0])  # tilts z toward azimuth
         R = se3.exp_so3(axis * tilt) @ se3.rot_z(spin)
-        local = np.zeros(3) if centroid_local is None else np.asarray(centroid_local, dtype=float)
+        if self.part_axis != (0.0, 0.0, 1.0) or self.world_axis != (0.0, 0.0, 1.0):
+            # the same cap about world_axis for part_axis: R = (z -> world_axis) R (part_axis -> z)
+            R = _z_to(np.asarray(self.world_axis)) @ R @ _z_to(np.asarray(self.part_axis)).T
         return se3.make(R, position - R @ local)
+
+
+def _z_to(v: np.ndarray) -> np.ndarray:
+    """The rotation taking +z to the unit vector ``v`` along the great circle (a turn of pi about x
+    for ``v = -z``)."""
+    z = np.array([0.0, 0.0, 1.0])
+    c = float(np.clip(z @ v, -1.0, 1.0))
+    axis = np.cross(z, v)
+    n = float(np.linalg.norm(axis))
+    if n < 1e-12:
+        return np.eye(3) if c > 0 else se3.rot_x(math.pi)
+    return se3.exp_so3(axis / n * math.atan2(n, c))
 
 
 @dataclass(frozen=True)
@@ -322,6 +363,29 @@ def region_from_cell(cell: Any, reach_m: float = 0.85, height_m: float = 0.35) -
         half[int(np.argmax(np.abs(right - left)))] = max(0.05, 0.25 * (reach_m - half_b))
     return PlacementRegion(center=(float(center[0]), float(center[1]), float(center[2])),
                            half_extent=(float(half[0]), float(half[1]), float(half[2])))
+
+
+def toward_moving_arm_region(problem: PathwiseProblem, algorithm: str, max_tilt_rad: float = math.radians(60.0),
+                             base: PlacementRegion | None = None) -> PlacementRegion:
+    """The default box, with the parts turned so that B2 comes from the moving arm's side.
+
+    The direction ``d`` from which B2 arrives (in B1's frame: ``t(q_0) - t(q_N)``) points from the
+    left (static) arm's base toward the right (moving) arm's base within ``max_tilt_rad``, any spin
+    about it. For ``single_cpw`` the sampled part is B2 at its start, so its axis is ``d`` in B2's
+    frame at ``q_0``. A path that does not move (``d = 0``) keeps the base region's rotations.
+    """
+    base = base or default_region(problem)
+    path = np.asarray(problem.relative_path, dtype=float)
+    d = path[0, :3, 3] - path[-1, :3, 3]
+    left = np.asarray(problem.cell.left.base_pose, dtype=float)[:3, 3]
+    right = np.asarray(problem.cell.right.base_pose, dtype=float)[:3, 3]
+    toward = right - left
+    if np.linalg.norm(d) < 1e-9 or np.linalg.norm(toward) < 1e-9:
+        return base
+    if algorithm == "single_cpw":
+        d = path[0, :3, :3].T @ d
+    return PlacementRegion(center=base.center, half_extent=base.half_extent, max_tilt_rad=float(max_tilt_rad),
+                           part_axis=tuple(float(x) for x in d), world_axis=tuple(float(x) for x in toward))
 
 
 class PlacementSearch:

@@ -71,6 +71,9 @@ class PathwiseProblem:
     right_grasp: np.ndarray
     static_part: tuple[np.ndarray, np.ndarray] | None = None
     moving_part: tuple[np.ndarray, np.ndarray] | None = None
+    memo: dict[Any, Any] = field(default_factory=dict, init=False, repr=False, compare=False)
+    """Placement-independent values derived from this problem (surface points, the desired polyline
+    of the path error, ...), computed once on first use and kept with the problem (see ``metrics``)."""
 
     def __post_init__(self) -> None:
         from twinfit_core import se3

@@ -59,12 +59,21 @@ def wrapped_difference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return d
 
 
+_LAST_FRAMES: list[tuple[CellConfig, dict[str, np.ndarray]]] = []
+"""The most recent cell and its frames: an identity check is much cheaper than hashing the config
+(GPW-IK asks for the frames of the same cell thousands of times per placement)."""
+
+
 def _frames(cell: CellConfig) -> dict[str, np.ndarray]:
     """Base poses, their inverses and the tool of a cell (memoized: ``CellConfig`` is frozen)."""
+    if _LAST_FRAMES and _LAST_FRAMES[0][0] is cell:
+        return _LAST_FRAMES[0][1]
     try:
-        return _cached_frames(cell)
+        frames = _cached_frames(cell)
     except TypeError:  # an unhashable field: compute without the cache
         return _compute_frames(cell)
+    _LAST_FRAMES[:] = [(cell, frames)]
+    return frames
 
 
 def _compute_frames(cell: CellConfig) -> dict[str, np.ndarray]:

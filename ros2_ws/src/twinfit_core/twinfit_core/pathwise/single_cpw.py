@@ -1,9 +1,10 @@
 """Single-arm CPW-IK: R1 (left) holds B1 still at the placement, R2 (right) moves B2 along the path.
 
-Layer ``i`` = the IK branches of R2 for ``p2_i = p1_0 @ q_i`` (one vectorized IK batch for R1's pose
-and every pose of the path, before any collision check); edges = joint steps within delta; DP
-(min-max or makespan); then lazy collision checks of the chosen path (states and joint-linear edges
-against the full cell model, with R1 at its configuration), re-solving around what collides.
+Layer ``i`` = the IK branches of R2 for ``p2_i = p1_0 @ q_i`` (R1's pose and R2's start first, then
+one vectorized IK batch for R1's pose and every pose of the path, before any collision check);
+edges = joint steps within delta; DP (min-max or makespan); then lazy collision checks of the chosen
+path (states and joint-linear edges against the full cell model, with R1 at its configuration),
+re-solving around what collides.
 
 R1's configuration: its IK solutions for ``p1_0`` are tried in branch order (each at the in-limit
 representation nearest to zero); the first whose collision-checked path keeps the kinematic optimum
@@ -40,9 +41,17 @@ def solve_single_cpw(problem: PathwiseProblem, placement: Placement, config: Pat
     path = problem.relative_path
     p1 = placement.static_pose
     p2 = p1 @ path  # (L, 4, 4)
+    base_metrics: dict[str, Any] = {"waypoints": int(path.shape[0])}
+    # cheapest test first: R1 at the placement and R2 at the start, before the whole path's IK
+    (_, start1), (_, start2) = sample_ik(cell, [("left", p1[None], problem.left_grasp),
+                                                ("right", p2[:1], problem.right_grasp)])
+    if not start1[0].any():
+        return PathwiseResult.failure("static arm cannot reach the placement (unreachable at layer 0)", 0,
+                                      base_metrics)
+    if not start2[0].any():
+        return PathwiseResult.failure(kinematic_failure_reason(0, start2[0]), 0, base_metrics)
     (sol1, valid1), (sol2, valid2) = sample_ik(cell, [("left", p1[None], problem.left_grasp),
                                                      ("right", p2, problem.right_grasp)])
-    base_metrics: dict[str, Any] = {"waypoints": int(path.shape[0])}
     if not valid1[0].any():
         return PathwiseResult.failure("static arm cannot reach the placement (unreachable at layer 0)", 0,
                                       base_metrics)

@@ -141,11 +141,15 @@ class LayerEdges:
 def _as_edges(node_valid: Sequence[np.ndarray], edge_cost: Any) -> tuple[np.ndarray, LayerEdges] | None:
     """``(valid (L, S), LayerEdges)`` when every layer has the same size, else None (generic lists)."""
     layers = len(node_valid)
-    sizes = {int(np.shape(v)[0]) for v in node_valid}
-    if len(sizes) != 1:
-        return None
-    S = sizes.pop()
-    valid = np.asarray(node_valid, dtype=bool).reshape(layers, S)
+    if isinstance(node_valid, np.ndarray) and node_valid.ndim == 2:  # (L, S) already: no per-layer loop
+        S = int(node_valid.shape[1])
+        valid = node_valid if node_valid.dtype == bool else node_valid.astype(bool)
+    else:
+        sizes = {int(np.shape(v)[0]) for v in node_valid}
+        if len(sizes) != 1:
+            return None
+        S = sizes.pop()
+        valid = np.asarray(node_valid, dtype=bool).reshape(layers, S)
     if isinstance(edge_cost, LayerEdges):
         return valid, edge_cost
     if isinstance(edge_cost, np.ndarray) and edge_cost.shape == (layers - 1, S, S):
@@ -387,7 +391,8 @@ def solve_lazy(objective: str, node_valid: np.ndarray, edges: LayerEdges,
     (no path even without collisions), "joint limit", "collision", "collision search gave up".
 
     Heuristics that only change how much is checked, never the answer: all nodes of ``probe_layers``
-    evenly spaced layers are checked first, and when a node of the path collides, the same node
+    evenly spaced layers are checked first (layer 0 before the others: when all of its nodes collide
+    the search ends there), and when a node of the path collides, the same node
     index on every layer (its IK-branch chain) is checked in the same batch. The ``failed_layer`` of a
     collision failure is where the search with the collisions found so far stopped (>= the first layer
     that truly cannot be reached).
@@ -400,13 +405,18 @@ def solve_lazy(objective: str, node_valid: np.ndarray, edges: LayerEdges,
     if sol.success and collisions.active and probe_layers > 0:
         # probe: every valid node of a few evenly spaced layers (first and last included)
         probe = np.unique(np.linspace(0, layers - 1, min(layers, probe_layers)).round().astype(np.intp))
-        rows, cols = np.nonzero(node_valid[probe])
-        rows = probe[rows]
-        ok = collisions.states_free(configs(rows, cols))
-        state_known[rows, cols] = True
-        node_valid[rows[~ok], cols[~ok]] = False
-        if not ok.all():
-            kinematic = False
+        # layer 0 first: when all its nodes collide, no path exists whatever the other layers hold
+        for part in (probe[:1], probe[1:]):
+            rows, cols = np.nonzero(node_valid[part])
+            rows = part[rows]
+            ok = collisions.states_free(configs(rows, cols))
+            state_known[rows, cols] = True
+            node_valid[rows[~ok], cols[~ok]] = False
+            if not ok.all():
+                kinematic = False
+            if not node_valid[0].any():
+                break
+        if not kinematic:
             sol = solve(objective, node_valid, edges)
     iterations = 0
     layer_idx = np.arange(layers)
