@@ -49,6 +49,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from twinfit_core import se3
+from twinfit_core.freeflying.budget import stop_reason
 from twinfit_core.freeflying.sliding import (
     TwistFrame,
     apply_twist,
@@ -358,16 +359,10 @@ def plan_connect(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, frame: Twis
                              densify(np.stack([q_start, q_goal]), [round(1.0 / grid)], frame), 0, (1, 1),
                              time.perf_counter() - t0, 0.0, stats)
 
-    stop_reason = "time budget"
     a = 0  # index of the tree that extends this iteration
     while True:
-        if time.perf_counter() - t0 >= config.time_budget_s:
-            break
-        if should_stop is not None and should_stop():
-            stop_reason = "cancelled"
-            break
-        if config.max_iterations is not None and iterations >= config.max_iterations:
-            stop_reason = "iteration limit"
+        stopped = stop_reason(t0, config.time_budget_s, iterations, config.max_iterations, should_stop)
+        if stopped is not None:
             break
         iterations += 1
         target = se3.make(_random_rotation(rng), np.zeros(3))
@@ -390,7 +385,7 @@ def plan_connect(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, frame: Twis
         report()
     report(force=True)
     stats["poses_checked"] = valid.poses_checked
-    budget = f"{config.time_budget_s:g} s" if stop_reason == "time budget" else stop_reason
+    budget = f"{config.time_budget_s:g} s" if stopped == "time budget" else stopped
     chain = trees[0].chain(best_i)
     partial = densify(trees[0].poses[chain], trees[0].subdivisions[chain[1:]], frame)
     return ConnectResult(False, f"no path found ({budget}, {iterations} iterations, "

@@ -59,6 +59,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from twinfit_core import se3
 from twinfit_core.errors import InputError
+from twinfit_core.freeflying.budget import stop_reason
 from twinfit_core.freeflying.sliding import (
     TwistFrame,
     apply_twist,
@@ -740,16 +741,9 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
         return parent, q, sd_q
 
     full, translation, rotation = slice(0, 6), slice(0, 3), slice(3, 6)
-    stop_reason = "time budget"
     while True:
-        elapsed = time.perf_counter() - t0
-        if elapsed >= config.time_budget_s:
-            break
-        if should_stop is not None and should_stop():
-            stop_reason = "cancelled"
-            break
-        if config.max_iterations is not None and iterations >= config.max_iterations:
-            stop_reason = "iteration limit"
+        stopped = stop_reason(t0, config.time_budget_s, iterations, config.max_iterations, should_stop)
+        if stopped is not None:
             break
         iterations += 1
         r = rng.random()
@@ -806,6 +800,6 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
                 return finish(True, f"path found after {iterations} iterations", path, iterations)
         report()
     report(force=True)
-    budget = f"{config.time_budget_s:g} s" if stop_reason == "time budget" else stop_reason
+    budget = f"{config.time_budget_s:g} s" if stopped == "time budget" else stopped
     return finish(False, f"no path found ({budget}, {iterations} iterations, {tree.size} nodes); "
                          f"partial path ends {best_d:.3g} from the goal", tree.path_to(best_i), iterations)
