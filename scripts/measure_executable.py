@@ -4,7 +4,9 @@
 Searches ``--valid`` valid placements (path-wise IK with the planner's collision model: grippers
 fitted to the parts) on the stored built-in path, then builds the streamer's operation for each
 one's joint path exactly as the streamer does (start at home, default cell, collision checks of
-every transfer/approach/retreat against ``CellCollisionWorld``) and counts the refusals by reason.
+every transfer/approach against ``CellCollisionWorld``, the release pose, retreat and return with R1
+holding the assembled pair, ``pipeline.after_release_world``) and counts the refusals by reason;
+``--without-parts`` checks the retreat and return without the parts (the check before that).
 It also reports what :func:`twinfit_core.pipeline.executable_problem` (the planner's own
 executability check) says about each, so planner and execution can be compared one to one.
 
@@ -33,6 +35,7 @@ def main() -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", default="", help="write the per-placement outcomes here")
     p.add_argument("--seeds", type=int, default=0, help="plan_assembly for this many seeds instead")
+    p.add_argument("--without-parts", action="store_true", help="retreat/return checked without the parts")
     args = p.parse_args()
     if args.seeds:
         return per_seed(args)
@@ -63,27 +66,38 @@ def main() -> int:
     limits = ur5e_limits(velocity=cell.limits.velocity[0], acceleration=cell.limits.acceleration[0],
                          jerk=cell.limits.jerk[0])
     world = CellCollisionWorld(cell)
+    held = None if args.without_parts else pipeline.after_release_world(
+        cell, problem.static_part, problem.moving_part, problem.left_grasp, problem.relative_path[-1])
     check = getattr(pipeline, "execution_problem", None)
     outcomes = []
     reasons: Counter[str] = Counter()
-    t_ops = 0.0
+    t_ops = c_ops = 0.0
+    ok_without = 0
     for vp in search.placements:
         path = vp.result.joint_path
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         try:
-            build_operation(path, limits, cell=cell, collision_free=world.check_edges)
+            build_operation(path, limits, cell=cell, collision_free=world.check_edges,
+                            collision_free_after_release=None if held is None else held.check_edges)
             reason = ""
         except TwinfitError as exc:
             reason = str(exc)
         t_ops += time.perf_counter() - t1
-        planner_says = check(path, cell, limits) if check is not None else None
+        c_ops += time.process_time() - c1
+        if held is not None:  # the same placement with the retreat/return checked without the parts
+            ok_without += check(path, cell, limits) == "" if check is not None else 0
+        planner_says = check(path, cell, limits, after_release=held) if check is not None else None
         reasons[reason.split(":")[0] if reason else "executable"] += 1
         outcomes.append({"trial": vp.trial, "executable": not reason, "reason": reason,
                          "planner_check": planner_says})
     n = len(outcomes)
     ok = sum(o["executable"] for o in outcomes)
     print(f"valid placements: {n} (search {t_search:.1f} s, {search.trials} trials)")
-    print(f"executable by the streamer: {ok}/{n}  (building the operations: {t_ops:.1f} s)")
+    parts = "without the parts" if held is None else "R1 holding the assembled pair"
+    print(f"executable by the streamer (retreat/return {parts}): {ok}/{n}  "
+          f"(building the operations: {t_ops:.1f} s wall, {c_ops:.1f} s CPU)")
+    if held is not None and check is not None:
+        print(f"  the same placements with retreat/return checked without the parts: {ok_without}/{n}")
     for k, v in reasons.most_common():
         print(f"  {v:3d}  {k}")
     if check is not None:
@@ -117,7 +131,8 @@ def per_seed(args: argparse.Namespace) -> int:
                 continue
             returned += 1
             skipped += int(plan.metrics.get("skipped_not_executable", 0))
-            reason = pipeline.execution_problem(plan.joint_path, cell)
+            held = pipeline.plan_after_release_world(plan, assembly, cell)
+            reason = pipeline.execution_problem(plan.joint_path, cell, after_release=held)
             refused += bool(reason)
         rows.append((check, returned, refused, skipped, t_sum, cpu_sum))
         print(f"execution check {'on ' if check else 'off'}: {returned} plans, {refused} refused by the streamer, "

@@ -16,22 +16,31 @@ pytest.importorskip("rclpy")
 Q_START = [-0.07, -1.48, 1.81, -1.11, -1.79, 0.15, 0.2, -1.78, 1.07, -1.1, -1.77, -0.19]
 HOME = [0.0, -2.3, 2.3, -1.5708, -1.5708, 0.0] * 2  # = config/execution.yaml home
 ACC, JERK = 5.0, 50.0
+# R1's home lowered until its TCP is 4 cm above the table (tool down): free without parts
+LOW_HOME = [0.0, -2.07, 2.72, -2.21, -1.5708, 0.0]
 PARAMS = str(Path(__file__).resolve().parents[1] / "config" / "execution.yaml")
 
 
-def make_plan(plan_dir, *, break_limits: bool = False, start=None) -> str:
+def make_plan(plan_dir, *, break_limits: bool = False, start=None, assembly: str = "builtin") -> str:
+    """A plan of the built-in assembly's parts (its grasps, B2 assembled in B1 at every step) on a
+    straight two-arm motion: the streamer checks the retreat and return with R1 holding the pair."""
     from twinfit_core.cell.config import default_cell_config
     from twinfit_core.execution.operation import tool_z_line
+    from twinfit_core.freeflying.builtin_assembly import builtin_assembly
+    from twinfit_core.pipeline import assembly_grasps, relative_poses
     from twinfit_core.plan import AssemblyPlan
 
     cell = default_cell_config()
     path = tool_z_line(np.array(Q_START if start is None else start), cell, 0.05, 1000, ("left", "right"))
     if break_limits:
         path[:, 2] = np.linspace(1.5, 3.3, path.shape[0])  # the elbow beyond its +-pi range
-    rel = np.repeat(np.eye(4)[None], path.shape[0], axis=0)
-    plan = AssemblyPlan(plan_id="", assembly="test", algorithm="gpw", objective="minmax", joint_path=path,
-                        relative_path=rel, static_pose=np.eye(4), moving_pose=np.eye(4), left_grasp=np.eye(4),
-                        right_grasp=np.eye(4))
+    parts = builtin_assembly()
+    assembled, _ = relative_poses(parts)
+    left_grasp, right_grasp = assembly_grasps(parts)
+    rel = np.repeat(assembled[None], path.shape[0], axis=0)
+    plan = AssemblyPlan(plan_id="", assembly=assembly, algorithm="gpw", objective="minmax", joint_path=path,
+                        relative_path=rel, static_pose=np.eye(4), moving_pose=np.eye(4), left_grasp=left_grasp,
+                        right_grasp=right_grasp)
     plan.save(plan_dir / f"{plan.plan_id}.npz")
     return plan.plan_id
 
@@ -293,7 +302,10 @@ def test_cancel_stops_within_limits(cell_nodes, ros_node):
     result, _ = send_goal(ros_node, plan_id, cancel_after=0.2)
     assert not result.success
     assert "cancel" in result.reason, result.reason
-    assert ON_PLAN_STOP in result.reason, result.reason
+    # the cancel is sent during the transfer; on a loaded machine it may land in a gripper hold,
+    # where the arms are already at rest
+    if "holding still" not in result.reason:
+        assert ON_PLAN_STOP in result.reason, result.reason
     for arm in ("left", "right"):
         t, q = settled_arrays(rec, arm)
         assert_controlled_stop(t, q)
@@ -312,20 +324,25 @@ def test_stale_joint_states_abort(cell_nodes, ros_node):
     assert_controlled_stop(t, q)
 
 
-def test_plan_breaking_a_limit_is_refused_before_anything_is_sent(cell_nodes, ros_node):
+def refused_inline(cell_nodes, ros_node, **plan_options) -> str:
+    """Send a plan made with ``plan_options`` inline; it must be refused with nothing sent."""
     start, rec, plan_dir = cell_nodes
     from twinfit_core.plan import AssemblyPlan
     from twinfit_ros.plan_msgs import plan_to_msg
 
-    plan_id = make_plan(plan_dir, break_limits=True)
+    plan_id = make_plan(plan_dir, **plan_options)
     inline = plan_to_msg(AssemblyPlan.load(plan_dir / f"{plan_id}.npz"))
     start()
     result, _ = send_goal(ros_node, "", inline=inline)
     assert not result.success
     assert result.reason.startswith("refused"), result.reason
-    assert "joint position range" in result.reason
     time.sleep(0.3)
     assert rec.controller_msgs == 0
+    return result.reason
+
+
+def test_plan_breaking_a_limit_is_refused_before_anything_is_sent(cell_nodes, ros_node):
+    assert "joint position range" in refused_inline(cell_nodes, ros_node, break_limits=True)
 
 
 def test_plan_with_a_colliding_transfer_is_refused(cell_nodes, ros_node):
@@ -426,3 +443,24 @@ def test_the_plan_message_carries_the_plans_gripper_events():
     msg.gripper_events = []  # a message without events: the default ones
     assert plan_from_msg(msg).gripper_events == AssemblyPlan.from_dict(
         {k: v for k, v in plan.to_dict().items() if k != "gripper_events"}).gripper_events
+
+
+def test_plan_of_an_unknown_assembly_is_refused_before_anything_is_sent(cell_nodes, ros_node):
+    """Its parts cannot be checked after the release: refused with one line, nothing sent."""
+    reason = refused_inline(cell_nodes, ros_node, assembly="no-such-assembly")
+    assert "'no-such-assembly' is not in the assembly registry" in reason
+    assert "\n" not in reason
+
+
+def test_a_return_that_puts_the_held_pair_into_the_table_is_refused(cell_nodes, ros_node):
+    """Home with R1's TCP 4 cm above the table: free for the open, empty gripper (the operation
+    without parts goes through), but the assembled pair R1 carries home reaches 5 cm beyond its TCP."""
+    start, rec, plan_dir = cell_nodes
+    plan_id = make_plan(plan_dir)
+    start(streamer={"home": LOW_HOME + HOME[6:]})
+    result, _ = send_goal(ros_node, plan_id)
+    assert not result.success
+    assert result.reason.startswith("refused"), result.reason
+    assert "the return motion collides" in result.reason, result.reason
+    time.sleep(0.3)
+    assert rec.controller_msgs == 0

@@ -95,6 +95,41 @@ def test_collision_checker_refuses_a_colliding_transfer(cell, path):
                         collision_free=everything_collides)
 
 
+def test_after_release_checker_checks_the_release_retreat_and_return_only(cell, path):
+    """``collision_free_after_release`` sees exactly the release pose, the retreat and the return;
+    the transfers before the release go to ``collision_free``; without it a note says so."""
+    seen: dict[str, list[np.ndarray]] = {"before": [], "after": []}
+
+    def recorder(key):
+        def check(qa, qb):
+            seen[key].append(np.concatenate([qa, qb]))
+            return np.ones(qa.shape[0], dtype=bool)
+        return check
+
+    cfg = OperationConfig(home=HOME)
+    op = build_operation(path, ur5e_limits(), start=np.array(HOME), config=cfg, cell=cell,
+                         collision_free=recorder("before"), collision_free_after_release=recorder("after"))
+    assert "retreat/return checked without the parts" not in op.notes
+    after = np.concatenate(seen["after"])
+    before = np.concatenate(seen["before"])
+    for q in (path[-1], op.phase("retreat").trajectory.positions[-1], np.array(HOME)):
+        assert np.min(np.max(np.abs(after - q), axis=1)) < 1e-9  # release pose, retreat, return (home)
+    # nothing of the transfer to the assembly start (R2 at the start) nor of the assembly reaches it
+    assert np.min(np.max(np.abs(after - path[0]), axis=1)) > 1e-3
+    assert np.min(np.max(np.abs(before - path[0]), axis=1)) < 1e-9
+    assert np.min(np.max(np.abs(before - op.phase("retreat").trajectory.positions[-1]), axis=1)) > 1e-3
+
+    def release_collides(qa, qb):
+        return np.zeros(qa.shape[0], dtype=bool)
+
+    with pytest.raises(TwinfitError, match="the release collides"):
+        build_operation(path, ur5e_limits(), start=np.array(HOME), config=cfg, cell=cell,
+                        collision_free=recorder("before"), collision_free_after_release=release_collides)
+    op = build_operation(path, ur5e_limits(), start=np.array(HOME), config=cfg, cell=cell,
+                         collision_free=recorder("before"))
+    assert "retreat/return checked without the parts" in op.notes
+
+
 def test_preflight_refuses_start_mismatch_limits_and_range(cell, path):
     limits = ur5e_limits()
     op = build_operation(path, limits, start=np.array(HOME), config=OperationConfig(home=HOME), cell=cell)

@@ -274,19 +274,21 @@ def test_gripper_events_default_round_trip_and_bad_input(tmp_path):
 
 def test_the_planner_returns_the_best_placement_the_streamer_will_execute():
     from twinfit_core.cell.config import default_cell_config
-    from twinfit_core.pipeline import execution_problem, plan_assembly
+    from twinfit_core.pipeline import execution_problem, plan_after_release_world, plan_assembly
 
     asm = _box_assembly()
     cell = default_cell_config()
     plan, search = plan_assembly(asm, "gpw", valid_target=3, time_budget_s=30.0, seed=2, workers=1,
                                  relative_path=_box_path(asm), cell=cell)
     assert plan is not None
-    # the streamer's own check, placement by placement (best first): the plan is the first that passes
-    problems = [execution_problem(vp.result.joint_path, cell) for vp in search.placements]
+    # the streamer's own check, placement by placement (best first), with R1 holding the assembled
+    # pair after the release: the plan is the first that passes
+    held = plan_after_release_world(plan, asm, cell)
+    problems = [execution_problem(vp.result.joint_path, cell, after_release=held) for vp in search.placements]
     first = next(i for i, p in enumerate(problems) if not p)
     assert plan.metrics["trial"] == search.placements[first].trial
     assert plan.metrics["skipped_not_executable"] == first
-    assert execution_problem(plan.joint_path, cell) == ""
+    assert execution_problem(plan.joint_path, cell, after_release=held) == ""
 
 
 def test_no_plan_when_no_valid_placement_is_executable():
@@ -310,3 +312,28 @@ def test_no_plan_when_no_valid_placement_is_executable():
     plan, _ = plan_assembly(asm, "gpw", valid_target=2, time_budget_s=30.0, seed=2, workers=1,
                             relative_path=_box_path(asm), cell=cell, operation=in_table, check_execution=False)
     assert plan is not None and "skipped_not_executable" not in plan.metrics
+
+
+def test_the_planner_skips_placements_whose_return_puts_the_held_pair_into_the_table():
+    """R1's home 4 cm above the table (TCP, tool down): free for the open, empty gripper, but the
+    assembled pair R1 carries home sticks out further: every placement is refused by the streamer's
+    check with the parts, while without the parts (today's check) the same home is fine."""
+    from twinfit_core.cell.config import default_cell_config
+    from twinfit_core.execution.operation import DEFAULT_HOME, OperationConfig
+    from twinfit_core.pipeline import execution_problem, plan_after_release_world, plan_assembly
+
+    asm = _box_assembly()
+    cell = default_cell_config()
+    low = OperationConfig(home=(0.0, -2.07, 2.72, -2.21, -1.5708, 0.0) + DEFAULT_HOME)
+    plan, search = plan_assembly(asm, "gpw", valid_target=1, time_budget_s=30.0, seed=2, workers=1,
+                                 relative_path=_box_path(asm), cell=cell, operation=low)
+    assert plan is None and search.valid == 4  # 1, then 2, then 4 valid placements: none executable
+    assert search.failures["not executable"] == 4
+    assert "the return motion collides" in search.stopped_reason
+    vp = search.placements[0]
+    assert execution_problem(vp.result.joint_path, cell, operation=low) == ""
+    plan, _ = plan_assembly(asm, "gpw", valid_target=1, time_budget_s=30.0, seed=2, workers=1,
+                            relative_path=_box_path(asm), cell=cell, operation=low, check_execution=False)
+    held = plan_after_release_world(plan, asm, cell)
+    assert "the return motion collides" in execution_problem(plan.joint_path, cell, operation=low,
+                                                             after_release=held)

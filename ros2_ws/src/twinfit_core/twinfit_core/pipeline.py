@@ -10,7 +10,8 @@
    algorithm until ``valid_target`` valid placements or ``time_budget_s`` (search only);
 3. the best valid placement (by the objective) that the trajectory streamer will execute
    (:func:`execution_problem`: the operation from home -- transfers with the grippers open, the
-   release, the retreat -- built and collision-checked exactly as the streamer does) as an
+   release, the retreat and return with R1 holding the assembled pair -- built and collision-checked
+   exactly as the streamer does) as an
    :class:`AssemblyPlan` with the search's metrics and the cell bounds of the assembly. The
    path-wise search checks the assembly motion with the grippers fitted to the parts; the operation
    arrives at its start with the grippers open, where open fingers may hit the other arm: such
@@ -289,6 +290,65 @@ def fitted_world(problem: PathwiseProblem) -> Any:
     return world
 
 
+def held_pair_mesh(static_part: tuple[np.ndarray, np.ndarray], moving_part: tuple[np.ndarray, np.ndarray],
+                   assembled_relative: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One mesh ``(V, F)`` in B1's frame of the assembled pair: B1 plus B2 at ``assembled_relative``
+    (B2's pose in B1's frame, the last pose of the plan's relative path)."""
+    V1, F1 = np.asarray(static_part[0], dtype=float), np.asarray(static_part[1], dtype=np.int64)
+    V2 = se3.transform_points(np.asarray(assembled_relative, dtype=float), np.asarray(moving_part[0], dtype=float))
+    F2 = np.asarray(moving_part[1], dtype=np.int64) + len(V1)
+    return np.vstack([V1, V2]), np.vstack([F1, F2])
+
+
+def after_release_world(cell: Any, static_part: tuple[np.ndarray, np.ndarray],
+                        moving_part: tuple[np.ndarray, np.ndarray], left_grasp: np.ndarray,
+                        assembled_relative: np.ndarray) -> Any:
+    """The cell's collision world of the operation after R2 released B2 (its ``retreat`` and
+    ``return``): R1 (left) holds the assembled pair (:func:`held_pair_mesh`, part ``"B1+B2"``) at
+    ``left_grasp`` with its gripper closed on B1 as in the plan (:func:`grip_opening`); the pair may
+    touch only R1's fingers. R2's gripper is open (the cell's default opening) and empty, so its
+    fingers count against B2 like any other body (within the world's margin)."""
+    from twinfit_core.collision.world import CellCollisionWorld
+
+    world = CellCollisionWorld(cell)
+    V, F = held_pair_mesh(static_part, moving_part, assembled_relative)
+    grasp = np.asarray(left_grasp, dtype=float)
+    world.set_part("left", V, F, grasp, name="B1+B2",
+                   opening=grip_opening(np.asarray(static_part[0], dtype=float), grasp, float(cell.gripper.stroke)))
+    return world
+
+
+def plan_after_release_world(plan: AssemblyPlan, assembly: Any, cell: Any) -> Any:
+    """:func:`after_release_world` of a plan: its ``left_grasp`` and the last pose of its relative
+    path, with the meshes of ``assembly`` (the plan's, e.g. from :func:`plan_assembly_parts`)."""
+    return after_release_world(cell, _part(assembly.static), _part(assembly.moving), plan.left_grasp,
+                               plan.relative_path[-1])
+
+
+def plan_assembly_parts(plan: AssemblyPlan, registry: Any = None) -> Any:
+    """The assembly (meshes) a plan was made for: the registry's (``twinfit_core.registry``; default:
+    the built-in assembly only) entry named ``plan.assembly``, or the built-in assembly under its own
+    name (a plan of :func:`plan_assembly` called with ``builtin_assembly()``). InputError with one
+    line when it cannot be loaded."""
+    from twinfit_core.registry import build_assembly, builtin_registry
+
+    reg = registry if registry is not None else builtin_registry()
+    name = str(plan.assembly)
+    if name not in reg.entries:
+        from twinfit_core.freeflying.builtin_assembly import builtin_assembly
+
+        if name == builtin_assembly().name:  # planned from the core directly ("bayonet"): the built-in one
+            return builtin_assembly()
+        known = ", ".join(sorted(reg.names(available_only=True))) or "none"
+        raise InputError(f"the plan's assembly {name!r} is not in the assembly registry (known: {known}): "
+                         f"its parts cannot be checked after the release")
+    try:
+        return build_assembly(reg.get(name))
+    except InputError as exc:
+        raise InputError(f"the plan's assembly {name!r} cannot be loaded ({exc}): its parts cannot be "
+                         f"checked after the release") from None
+
+
 def assembly_grasps(assembly: Any) -> tuple[np.ndarray | None, np.ndarray | None]:
     """The grasps an Assembly suggests: ``metadata["grasps"]`` (``{"static": Grasp, "moving": Grasp}``
     with ``part_in_tcp``, as the built-in assembly has) or attributes ``left_grasp``/``right_grasp``."""
@@ -392,7 +452,8 @@ def plan_assembly(assembly: Any, algorithm: str, *, objective: str | None = None
 
     ``check_execution`` (default: when the search checks collisions): skip valid placements the
     trajectory streamer would refuse (:func:`execution_problem` with ``operation``, an
-    ``OperationConfig``; default home and pick step)."""
+    ``OperationConfig``; default home and pick step; the retreat and return with R1 holding the
+    assembled pair, :func:`after_release_world`)."""
     t0 = time.monotonic()
     if algorithm not in ALGORITHM_NAMES:
         raise InputError(f"unknown algorithm {algorithm!r}; expected one of {', '.join(ALGORITHM_NAMES)}")
@@ -422,13 +483,18 @@ def plan_assembly(assembly: Any, algorithm: str, *, objective: str | None = None
     check = check_execution if check_execution is not None else pathwise.check_collisions
     checked: dict[int, str] = {}  # trial -> why the streamer would refuse it ('' = executable)
     chosen = 0
+    after_release = None
+    if check and problem.static_part is not None and problem.moving_part is not None:
+        after_release = after_release_world(cell, problem.static_part, problem.moving_part, problem.left_grasp,
+                                            problem.relative_path[-1])
     for extension in range(MAX_SEARCH_EXTENSIONS + 1):
         if not search.placements or not check:
             break
         chosen = -1
         for i, vp in enumerate(search.placements):
             if vp.trial not in checked:
-                checked[vp.trial] = execution_problem(vp.result.joint_path, cell, operation=operation)
+                checked[vp.trial] = execution_problem(vp.result.joint_path, cell, operation=operation,
+                                                      after_release=after_release)
             if not checked[vp.trial]:
                 chosen = i
                 break
@@ -457,12 +523,15 @@ def plan_assembly(assembly: Any, algorithm: str, *, objective: str | None = None
     return plan, search
 
 
-def execution_problem(joint_path: np.ndarray, cell: Any, limits: Any = None, operation: Any = None) -> str:
+def execution_problem(joint_path: np.ndarray, cell: Any, limits: Any = None, operation: Any = None,
+                      after_release: Any = None) -> str:
     """Why the trajectory streamer would refuse to execute ``joint_path`` (N, 12) from home ('' if
     it would not): the operation (:func:`twinfit_core.execution.operation.build_operation`, config
-    ``operation``) with every transfer, approach and retreat checked against the cell's collision
-    world with the grippers as the operation has them and no parts -- the streamer's own check.
-    ``limits``: default the cell's joint limits."""
+    ``operation``) with the transfers and the approach checked against the cell's collision world
+    with open grippers and no parts, and the release pose, retreat and return against
+    ``after_release`` (a collision world, :func:`after_release_world` / :func:`plan_after_release_world`:
+    R1 holding the assembled pair, R2 open and empty) -- the streamer's own check. Without
+    ``after_release`` those are checked without the parts. ``limits``: default the cell's joint limits."""
     from twinfit_core.collision.world import CellCollisionWorld
     from twinfit_core.errors import TwinfitError
     from twinfit_core.execution.operation import build_operation
@@ -474,7 +543,8 @@ def execution_problem(joint_path: np.ndarray, cell: Any, limits: Any = None, ope
                              jerk=float(lim.jerk[0]))
     try:
         build_operation(np.asarray(joint_path, dtype=float), limits, config=operation, cell=cell,
-                        collision_free=CellCollisionWorld(cell).check_edges)
+                        collision_free=CellCollisionWorld(cell).check_edges,
+                        collision_free_after_release=None if after_release is None else after_release.check_edges)
     except TwinfitError as exc:  # InputError included
         return str(exc)
     return ""

@@ -4,9 +4,13 @@ Action ``/twinfit/execute_plan`` (twinfit_interfaces/ExecutePlan): the goal name
 the planner (``$TWINFIT_PLAN_DIR/<plan_id>.npz``, default ``~/.cache/twinfit/plans``) or carries it
 inline. The operation (``twinfit_core.execution.operation``) is built from the arms' current state,
 checked before anything is sent (limits on the controllers' splines, joint ranges, continuity,
-start state; every transfer, approach and retreat against ``CellCollisionWorld`` (arms, grippers,
-table; parameter ``check_collisions``) -- the assembly motion itself was checked with the parts by
-the planner) and refused with the reason otherwise.
+start state; every transfer and approach against ``CellCollisionWorld`` (arms, open grippers,
+table; parameter ``check_collisions``), the release pose, retreat and return with R1 holding the
+assembled pair and R2 open and empty (``twinfit_core.pipeline.plan_after_release_world``, the parts
+of the plan's ``assembly`` from the assembly registry, parameter ``registry_path``) -- the assembly
+motion itself was checked with the parts by the planner) and refused with the reason otherwise. A
+plan whose assembly the registry does not know (or cannot load) is refused when collisions are
+checked: its parts cannot be checked after the release.
 
 Each phase goes to both ``/<arm>/scaled_joint_trajectory_controller/joint_trajectory`` topics with
 the same header stamp ``lead_s`` in the future (one time base), split into messages of at most
@@ -114,6 +118,11 @@ class TrajectoryStreamer(Node):
         self.use_cell = bool(p("use_cell_config", True).value)
         self.cell_config = str(p("cell_config", "").value)  # "" = the built-in default cell
         self.check_collisions = bool(p("check_collisions", True).value)
+        # the assembly registry the plans' parts come from ("" = the planner's default: $TWINFIT_ROOT's
+        # or the repository's config/assemblies.yaml, else the built-in assembly only)
+        self.registry_path = str(p("registry_path", "").value)
+        self.registry = None
+        self.assemblies: dict[str, object] = {}  # plan.assembly -> loaded parts
         self.timing = TimingConfig(output_dt=float(p("output_dt", 0.01).value))
         self.names = [self.joint_prefix.format(arm=arm) + n for arm in ARMS for n in JOINT_NAMES]
         self.lock = threading.Lock()
@@ -134,7 +143,8 @@ class TrajectoryStreamer(Node):
             self.create_subscription(Float64, self.scaling_topic.format(arm=arm),
                                      lambda m, a=arm: self._on_scaling(a, m), 10, callback_group=group)
         self.busy = False
-        self.collision_free = None
+        self.collision_free = None  # the running phase's checker (a straight stop off the plan)
+        self.phase_checkers: dict[str, object] = {}
         self.server = ActionServer(self, ExecutePlan, "/twinfit/execute_plan", self._execute,
                                    goal_callback=self._on_goal, cancel_callback=lambda _g: CancelResponse.ACCEPT,
                                    callback_group=group)
@@ -187,6 +197,24 @@ class TrajectoryStreamer(Node):
 
         return plan_from_msg(goal.plan)
 
+    def _plan_parts(self, plan: AssemblyPlan):
+        """The plan's assembly (meshes) from the registry, cached by name; InputError if unknown."""
+        from twinfit_core.pipeline import plan_assembly_parts
+
+        if self.registry is None:
+            from twinfit_core.registry import builtin_registry, load_registry
+
+            path = self.registry_path
+            if not path:
+                from twinfit_ros.planner_node import default_registry_path
+
+                found = default_registry_path()
+                path = str(found) if found else ""
+            self.registry = load_registry(path) if path else builtin_registry()
+        if plan.assembly not in self.assemblies:
+            self.assemblies[plan.assembly] = plan_assembly_parts(plan, self.registry)
+        return self.assemblies[plan.assembly]
+
     def _execute(self, handle):
         try:
             return self._run(handle)
@@ -226,14 +254,18 @@ class TrajectoryStreamer(Node):
                 from twinfit_core.cell.config import default_cell_config, load_cell_config
 
                 cell = load_cell_config(self.cell_config) if self.cell_config else default_cell_config()
-            collision_free = None
+            collision_free = after_release = None
             if self.check_collisions and cell is not None:
                 from twinfit_core.collision.world import CellCollisionWorld
+                from twinfit_core.pipeline import plan_after_release_world
 
                 collision_free = CellCollisionWorld(cell).check_edges
+                after_release = plan_after_release_world(plan, self._plan_parts(plan), cell).check_edges
             self.collision_free = collision_free  # also checks a straight stop (off the plan)
+            self.phase_checkers = {"retreat": after_release, "return": after_release} if after_release else {}
             op = build_operation(plan.joint_path, limits, start=q_now, config=self.op_config, timing=self.timing,
-                                 cell=cell, collision_free=collision_free, gripper_events=plan.gripper_events)
+                                 cell=cell, collision_free=collision_free, gripper_events=plan.gripper_events,
+                                 collision_free_after_release=after_release)
             check = preflight(op, limits, start_state=q_now, start_tolerance_rad=self.start_tolerance)
         except TwinfitError as exc:
             return self._result(handle, False, f"refused: {exc}", float("nan"), 0.0)
@@ -262,6 +294,8 @@ class TrajectoryStreamer(Node):
 
     def _run_phase(self, handle, phase: Phase, limits: Limits, done: float, total: float) -> None:
         tr = phase.trajectory
+        if phase.name in self.phase_checkers:  # after the release: a straight stop is checked with the parts
+            self.collision_free = self.phase_checkers[phase.name]
         if tr.positions.shape[0] >= 2:
             self._stream(handle, phase, limits, done, total)
         for cmd in phase.gripper:
@@ -273,7 +307,7 @@ class TrajectoryStreamer(Node):
         end = time.monotonic() + phase.wait_s
         while time.monotonic() < end:
             if handle.is_cancel_requested:
-                raise Aborted("canceled")
+                raise Aborted(f"canceled in phase {phase.name}: the arms were holding still (no stop needed)")
             q, t_state = self.measured()
             verdict = assess(self.monitor, now=self._now(), expected=q_hold, measured=q, last_state_time=t_state)
             if not verdict.ok:

@@ -12,8 +12,8 @@ samples (:meth:`TightFitEngine.sample_depth_exact`, free of the fields' interpol
 at a local optimum still too deep, exact-check time and the process's peak RSS so far
 (``ru_maxrss``: monotonic over the run, so a row shows the largest footprint up to and
 including it). ``goal_met`` is the issue's target: solved within 60 s with
-``max_penetration <= start_penetration + 0.0005 * (scale / 2)`` (0.0005 in dataset units,
-meshes about 2 wide); ``goal_met_points`` also requires ``max_penetration_points`` within it
+``max_penetration <= start_penetration + 0.0005`` in dataset units (the built-in, in metres:
+0.00025 of its size); ``goal_met_points`` also requires ``max_penetration_points`` within it
 (the start penetration is the fields' value). The summary also gives, per assembly, engine queries per CPU second with
 one pose per call and with 48 poses in one call (``sd_*``, ``sd_grad_*`` on the search engine's
 2,048 samples per part, ``penetration_exact_*`` on the full engine).
@@ -123,8 +123,9 @@ def run(args: Any) -> dict[str, Any]:
         engine = TightFitEngine(assembly.static, assembly.moving)
         build_s = time.perf_counter() - t0
         rates[name] = _engine_rates(engine, assembly.q_start)
-        # dataset meshes are about 2 wide: the issue's 0.0005 is 0.00025 of the size
-        exact_tol = 0.00025 * engine.scale
+        # the goal's 0.0005 is in dataset units (meshes about 2 wide, loaded at their own scale);
+        # the built-in (metres) gets the same fraction of its size, 0.00025 L
+        exact_tol = 0.00025 * engine.scale if name == "builtin" else 0.0005 * assembly.scale
         for seed in range(seeds):
             print(f"[bench freeflying] {name} seed {seed} (budget {budget:g} s)", file=sys.stderr, flush=True)
             t1 = time.perf_counter()

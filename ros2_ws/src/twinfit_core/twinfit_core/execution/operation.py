@@ -15,6 +15,11 @@ collides". Before that, the assembly path is shifted by whole turns per joint (s
 representation reachable from home (:func:`representation_near`). Where R2's straight tool-z retreat
 passes a singularity or collides, R2 retraces its own assembly joint path instead.
 
+What follows the release (the release pose itself, ``retreat``, ``return``) is checked in the world
+after R2 let go, given as ``collision_free_after_release``: R1 carrying the assembled pair with its
+gripper closed on B1, R2 open and empty (``twinfit_core.pipeline.after_release_world``). A release
+pose in collision there (R2's fingers opened into B2) is refused as "the release collides".
+
 Every trajectory is in the 12-joint order [left 6 | right 6] on its own time base starting at 0;
 phases follow each other, the next starting where the previous one ends.
 """
@@ -113,7 +118,8 @@ class OperationConfig:
 def build_operation(joint_path: np.ndarray, limits: Limits, *, start: np.ndarray | None = None,
                     config: OperationConfig | None = None, timing: TimingConfig | None = None,
                     cell=None, collision_free: EdgeChecker | None = None,
-                    gripper_events: Sequence[GripperEvent] | None = None) -> Operation:
+                    gripper_events: Sequence[GripperEvent] | None = None,
+                    collision_free_after_release: EdgeChecker | None = None) -> Operation:
     """Phases of the whole operation for an assembly motion ``joint_path`` (N, 12).
 
     ``start``: the arms' current joint vector (12,) (default: home). ``cell`` (a ``CellConfig``)
@@ -122,7 +128,13 @@ def build_operation(joint_path: np.ndarray, limits: Limits, *, start: np.ndarray
     transfer (dense samples of the trajectory, consecutive pairs). ``gripper_events``: the plan's
     (``AssemblyPlan.gripper_events``; default: both close at step 0, R2 opens at the last step with
     ``config``'s positions): the events at step 0 are the ``close`` phase, those at the last step
-    the ``release`` phase (:func:`gripper_phases`)."""
+    the ``release`` phase (:func:`gripper_phases`).
+
+    ``collision_free_after_release`` checks what follows the release -- the release pose itself
+    (R2's fingers just opened around B2), the ``retreat`` and the ``return`` -- in the world after
+    R2 let go: R1 holding the assembled pair, R2 open and empty
+    (``twinfit_core.pipeline.after_release_world``). None: those phases are checked with
+    ``collision_free`` (no parts) and the operation notes "retreat/return checked without the parts"."""
     cfg = config or OperationConfig()
     path = np.asarray(joint_path, dtype=np.float64)
     if path.ndim != 2 or path.shape[1] != 12 or path.shape[0] < 1:
@@ -139,8 +151,8 @@ def build_operation(joint_path: np.ndarray, limits: Limits, *, start: np.ndarray
     phases: list[Phase] = []
     both_open = [GripperCommand("left", cfg.open_position), GripperCommand("right", cfg.open_position)]
 
-    def transfer(name: str, qa: np.ndarray, qb: np.ndarray) -> Phase:
-        tr, route = transfer_route(name, qa, qb, limits, collision_free, home=home,
+    def transfer(name: str, qa: np.ndarray, qb: np.ndarray, checker: EdgeChecker | None = collision_free) -> Phase:
+        tr, route = transfer_route(name, qa, qb, limits, checker, home=home,
                                    output_dt=(timing or TimingConfig()).output_dt, notes=notes)
         if route != "direct":
             notes.append(f"{name}: route '{route}' (the direct joint line collides)")
@@ -166,6 +178,16 @@ def build_operation(joint_path: np.ndarray, limits: Limits, *, start: np.ndarray
     phases.append(Phase("assembly", assembly.trajectory))
     q_end = path[-1]
     phases.append(Phase("release", TimedTrajectory.hold(q_end), release_cmds, cfg.gripper_wait_s))
+    after_release = collision_free_after_release
+    if after_release is None:
+        after_release = collision_free
+        if collision_free is not None:
+            notes.append("retreat/return checked without the parts")
+    else:
+        # R2's fingers opened around B2 while R1 holds the pair: a contact here is a finding, not a detail
+        if not bool(np.asarray(after_release(q_end[None], q_end[None]), dtype=bool)[0]):
+            raise TwinfitError("the release collides: with R2's gripper open and R1 holding the assembled pair, "
+                               "the end of the assembly motion is in collision")
     if cell is not None:
         # R2's TCP straight back along its tool z; where that line passes a singularity or collides,
         # R2 retraces its own assembly joint path instead (the way its gripper came in)
@@ -173,19 +195,19 @@ def build_operation(joint_path: np.ndarray, limits: Limits, *, start: np.ndarray
             retreat_path = tool_z_line(q_end, cell, -cfg.retreat_distance_m, cfg.cartesian_steps_per_m,
                                         arms=("right",))
             rt = parameterize_path(retreat_path, limits, timing)
-            _check_collisions("retreat", rt.trajectory, collision_free, notes)
+            _check_collisions("retreat", rt.trajectory, after_release, notes)
         except TwinfitError as exc:
             retreat_path = _reverse_right_tcp(path, cell, cfg.retreat_distance_m)
             rt = parameterize_path(retreat_path, limits, timing)
-            _check_collisions("retreat", rt.trajectory, collision_free, notes)
+            _check_collisions("retreat", rt.trajectory, after_release, notes)
             notes.append(f"retreat: R2 back along its own assembly joint path ({exc})")
     else:
         retreat_path = _reverse_right(path, cfg.retreat_distance_m)
         notes.append("retreat: R2 back along its own assembly joint path (no cell config for IK)")
         rt = parameterize_path(retreat_path, limits, timing)
-        _check_collisions("retreat", rt.trajectory, collision_free, notes)
+        _check_collisions("retreat", rt.trajectory, after_release, notes)
     phases.append(Phase("retreat", rt.trajectory))
-    phases.append(transfer("return", retreat_path[-1], home))
+    phases.append(transfer("return", retreat_path[-1], home, after_release))
     return Operation(phases, assembly, notes)
 
 
