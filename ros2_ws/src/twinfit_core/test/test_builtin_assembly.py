@@ -11,6 +11,7 @@ import pytest
 from twinfit_core import se3
 from twinfit_core.cell.config import default_cell_config
 from twinfit_core.cell.geometry import PALM_Z, gripper_capsules
+from twinfit_core.collision.bvh import bvh_mesh
 from twinfit_core.freeflying import TightFitEngine, builtin_assembly, builtin_grasps
 from twinfit_core.freeflying.builtin_assembly import CLEARANCE, LIFT, PLATE_THICKNESS, TWIST
 
@@ -104,15 +105,6 @@ def _disassembly(n_twist: int = 46, n_lift: int = 36) -> np.ndarray:
     return np.concatenate([twist, _lift(np.linspace(0.0, LIFT, n_lift))])
 
 
-def _mesh(part) -> coal.BVHModelOBBRSS:
-    m = coal.BVHModelOBBRSS()
-    m.beginModel(len(part.faces), len(part.vertices))
-    m.addVertices(np.ascontiguousarray(part.vertices, dtype=np.float64))
-    m.addTriangles(np.ascontiguousarray(part.faces, dtype=np.int64))
-    m.endModel()
-    return m
-
-
 def _gripper_in_part(part, grasp) -> list[tuple[str, np.ndarray, np.ndarray, float]]:
     """The cell's 2F-85 capsules, at the opening the planner closes them to, in the part's frame."""
     from twinfit_core.pipeline import grip_opening
@@ -143,7 +135,7 @@ def test_each_gripper_keeps_the_margin_from_the_other_part_and_gripper_along_the
     margin = default_cell_config().safety_margin
     left = _gripper_in_part(a.static, grasps["static"])  # B1 frame
     right = _gripper_in_part(a.moving, grasps["moving"])  # B2 frame
-    b1, b2 = _mesh(a.static), _mesh(a.moving)
+    b1, b2 = bvh_mesh(a.static.vertices, a.static.faces), bvh_mesh(a.moving.vertices, a.moving.faces)
     eye = coal.Transform3s(np.eye(3), np.zeros(3))
     req = coal.DistanceRequest()
     path = _disassembly()

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import trimesh
 from twinfit_core import se3
-from twinfit_core.freeflying import TightFitEngine, builtin_assembly, datasets_root, load_dataset_assembly
+from twinfit_core.freeflying import TightFitEngine, builtin_assembly
 from twinfit_core.freeflying.builtin_assembly import CLEARANCE
 from twinfit_core.freeflying.meshes import part_from_arrays
 from twinfit_core.freeflying.sdf import build_sparse_sdf
@@ -233,11 +233,8 @@ def test_cache_is_reused(tmp_path: Path) -> None:
 
 
 @pytest.fixture(scope="module")
-def dataset_16505():
-    root = datasets_root()
-    if root is None or not (root / "general" / "16505").is_dir():
-        pytest.skip("dataset ../shared/datasets/tight-assemblies not found")
-    a = load_dataset_assembly(root / "general" / "16505")
+def dataset_16505(assembly_16505):
+    a = assembly_16505
     return a, TightFitEngine(a.static, a.moving, resolution=0.004)
 
 

@@ -67,30 +67,22 @@ def test_markdown_without_single_arm_has_no_measured_reductions():
     assert "| az |" not in md.split("## Reductions")[1]
 
 
-def _tiny_dataset(tmp_path):
-    """Two 4 cm boxes as a dataset folder plus a 12-pose relative path (B2 turned over B1, lowered)."""
-    import trimesh
+def _tiny_path(tmp_path):
+    """A 12-pose relative path for the ``box_dataset`` boxes (B2 turned over B1, lowered)."""
     from twinfit_core import se3
 
-    folder = tmp_path / "boxes"
-    folder.mkdir()
-    box = trimesh.creation.box((0.04, 0.04, 0.04))
-    for i in (0, 1):
-        box.export(folder / f"{i}.obj")
-    (folder / "properties.json").write_text(json.dumps(
-        {"q1": [0, 0, 0, 0, 0, 0], "q2_start": [0, 0, 0.05, 0.5, 0, math.pi], "q2_end": [0, 0, 0.12, 0, 0, math.pi]}))
     goal = se3.make(se3.rot_x(math.pi), [0.0, 0.0, 0.12])
     assembled = se3.make(se3.rot_x(math.pi) @ se3.rot_z(0.5), [0.0, 0.0, 0.05])
     path_file = tmp_path / "path.npy"
     np.save(path_file, se3.interpolate(goal, assembled, np.linspace(0.0, 1.0, 12)))
-    return folder, path_file
+    return path_file
 
 
 @pytest.mark.parametrize("algorithm", ["single_cpw", "gpw"])
-def test_cli_experiment_json_on_a_tiny_real_run(tmp_path, capsys, algorithm):
+def test_cli_experiment_json_on_a_tiny_real_run(tmp_path, box_dataset, capsys, algorithm):
     from twinfit_core.cli import main
 
-    folder, path_file = _tiny_dataset(tmp_path)
+    folder, path_file = box_dataset, _tiny_path(tmp_path)
     out_dir = tmp_path / "report"
     rc = main(["experiment", "--assembly", str(folder), "--scale", "1", "--path", str(path_file), "--algorithm",
                algorithm, "--valid", "2", "--time-budget", "40", "--workers", "1", "--seed", "1", "--json",
@@ -118,10 +110,10 @@ def test_cli_experiment_bad_input(capsys):
     assert "unknown assembly" in capsys.readouterr().err
 
 
-def test_cli_experiment_in_the_toward_moving_arm_region(tmp_path, capsys):
+def test_cli_experiment_in_the_toward_moving_arm_region(tmp_path, box_dataset, capsys):
     from twinfit_core.cli import main
 
-    folder, path_file = _tiny_dataset(tmp_path)
+    folder, path_file = box_dataset, _tiny_path(tmp_path)
     args = ["experiment", "--assembly", str(folder), "--scale", "1", "--path", str(path_file), "--algorithm",
             "dual_cpw", "--valid", "1", "--time-budget", "40", "--workers", "1", "--seed", "1", "--json",
             "--quiet", "--no-report"]

@@ -178,24 +178,10 @@ def test_plan_assembly_bad_input():
         plan_assembly(asm, "gpw", objective="fast", relative_path=_box_path(asm))
 
 
-def _box_dataset(tmp_path):
-    """A dataset-style folder (0.obj, 1.obj, properties.json) of the two boxes, in metres."""
-    import trimesh
-
-    folder = tmp_path / "boxes"
-    folder.mkdir()
-    box = trimesh.creation.box((0.04, 0.04, 0.04))
-    for i in (0, 1):
-        box.export(folder / f"{i}.obj")
-    (folder / "properties.json").write_text(json.dumps(
-        {"q1": [0, 0, 0, 0, 0, 0], "q2_start": [0, 0, 0.05, 0.5, 0, math.pi], "q2_end": [0, 0, 0.12, 0, 0, math.pi]}))
-    return folder
-
-
-def test_cli_plan_writes_a_loadable_plan(tmp_path, capsys):
+def test_cli_plan_writes_a_loadable_plan(tmp_path, box_dataset, capsys):
     from twinfit_core.cli import main
 
-    folder = _box_dataset(tmp_path)
+    folder = box_dataset
     path_file = tmp_path / "path.npy"
     np.save(path_file, _box_path(_box_assembly()))
     out = tmp_path / "plan.npz"

@@ -171,12 +171,14 @@ def test_follow_direction_bends_towards_the_step_made() -> None:
 
 
 def test_far_node_choice_prefers_the_channel_end() -> None:
-    from twinfit_core.freeflying.planner import _pick_far_from, _Tree
+    from twinfit_core.freeflying.planner import _pick_far_from
+    from twinfit_core.freeflying.tree import PoseTree
 
     frame = TwistFrame(center=np.zeros(3), rho=0.1)
-    tree = _Tree.empty(8)
-    for z in np.linspace(0.0, 1.0, 30):
-        tree.add(se3.make(np.eye(3), [0.0, 0.0, z]), max(tree.size - 1, -1), frame, 0.0)
+    zs = np.linspace(0.0, 1.0, 30)
+    tree = PoseTree(se3.make(np.eye(3), [0.0, 0.0, zs[0]]), frame, capacity=8)
+    for z in zs[1:]:
+        tree.add(se3.make(np.eye(3), [0.0, 0.0, z]), tree.size - 1)
     rng = np.random.default_rng(0)
     picks = [_pick_far_from(tree, np.eye(4), frame, 5, rng) for _ in range(200)]
     assert min(picks) >= 25  # one of the 5 farthest

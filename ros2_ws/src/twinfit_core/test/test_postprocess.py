@@ -188,14 +188,11 @@ BEND_POSE = se3.make(se3.exp_so3(np.array([0.2975253064441442, 0.272887279143777
 
 
 @pytest.fixture(scope="module")
-def dataset_16505():
-    from twinfit_core.freeflying import TightFitEngine, datasets_root, load_dataset_assembly
+def dataset_16505(assembly_16505):
+    from twinfit_core.freeflying import TightFitEngine
     from twinfit_core.freeflying.planner import moving_twist_frame
 
-    root = datasets_root()
-    if root is None or not (root / "general" / "16505").is_dir():
-        pytest.skip("dataset ../shared/datasets/tight-assemblies not found")
-    a = load_dataset_assembly(root / "general" / "16505")
+    a = assembly_16505
     engine = TightFitEngine(a.static, a.moving)
     return a, engine, moving_twist_frame(engine)
 

@@ -78,6 +78,7 @@ from numpy.typing import ArrayLike, NDArray
 from twinfit_core import se3
 from twinfit_core.cell.config import ARMS, CellConfig
 from twinfit_core.cell.geometry import Capsule, arm_capsules, gripper_capsules
+from twinfit_core.collision.bvh import bvh_mesh
 from twinfit_core.collision.primitives import (
     point_box_distance,
     segment_box_distance,
@@ -199,11 +200,7 @@ def _mesh_models(vertices: ArrayLike, faces: ArrayLike) -> tuple[FloatArray, coa
         raise InputError("part vertices contain NaN or inf")
     if F.min() < 0 or F.max() >= len(V):
         raise InputError(f"part faces index vertices outside 0..{len(V) - 1}")
-    mesh = coal.BVHModelOBBRSS()
-    mesh.beginModel(len(F), len(V))
-    mesh.addVertices(V)
-    mesh.addTriangles(F)
-    mesh.endModel()
+    mesh = bvh_mesh(V, F)
     try:
         mesh.buildConvexHull(True, "Qt")
     except Exception as exc:  # flat or degenerate meshes

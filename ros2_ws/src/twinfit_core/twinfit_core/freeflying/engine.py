@@ -45,6 +45,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from twinfit_core import se3
+from twinfit_core.collision.bvh import bvh_mesh
 from twinfit_core.freeflying.meshes import Part
 from twinfit_core.freeflying.sdf import FORMAT_VERSION, MeshDistance, SparseSDF, build_sparse_sdf
 
@@ -233,15 +234,6 @@ def _collision_request() -> coal.CollisionRequest:
     return req
 
 
-def _bvh(part: Part) -> coal.BVHModelOBBRSS:
-    model = coal.BVHModelOBBRSS()
-    model.beginModel(len(part.faces), len(part.vertices))
-    model.addVertices(np.asarray(part.vertices, dtype=np.float64))
-    model.addTriangles(np.asarray(part.faces, dtype=np.int64))
-    model.endModel()
-    return model
-
-
 def _as_poses(q: ArrayLike) -> FloatArray:
     Q = np.asarray(q, dtype=np.float64)
     if Q.shape == (4, 4):
@@ -293,8 +285,8 @@ class TightFitEngine:
         self.dense_moving = sample_surface(moving, min(DENSE_SAMPLE_LIMIT, 2 * counts["moving"]), seed=4)
         self.dense_tree_static = SampleTree.build(self.dense_static)
         self.dense_tree_moving = SampleTree.build(self.dense_moving)
-        self._bvh_static = _bvh(static)
-        self._bvh_moving = _bvh(moving)
+        self._bvh_static = bvh_mesh(static.vertices, static.faces)
+        self._bvh_moving = bvh_mesh(moving.vertices, moving.faces)
         self._identity = coal.Transform3s()
         self._exact_distances: tuple[MeshDistance, MeshDistance] | None = None
 

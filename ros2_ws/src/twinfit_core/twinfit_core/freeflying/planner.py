@@ -70,6 +70,7 @@ from twinfit_core.freeflying.sliding import (
     separating_twist,
     twist_between,
 )
+from twinfit_core.freeflying.tree import PoseTree
 from twinfit_core.progress import ProgressCallback
 
 FloatArray = NDArray[np.float64]
@@ -164,51 +165,6 @@ def moving_twist_frame(engine: Any, rotation_length: float | None = None) -> Twi
         center, radius = np.zeros(3), 0.5 * float(engine.scale)
     rho = float(rotation_length) if rotation_length is not None else max(radius, 1e-9)
     return TwistFrame(center=center, rho=rho)
-
-
-@dataclass
-class _Tree:
-    poses: FloatArray
-    centers: FloatArray
-    quats: FloatArray
-    parents: NDArray[np.int64]
-    sd: FloatArray
-    size: int = 0
-
-    @classmethod
-    def empty(cls, capacity: int = 4096) -> _Tree:
-        return cls(np.zeros((capacity, 4, 4)), np.zeros((capacity, 3)), np.zeros((capacity, 4)),
-                   np.full(capacity, -1, dtype=np.int64), np.zeros(capacity))
-
-    def add(self, pose: FloatArray, parent: int, frame: TwistFrame, sd: float) -> int:
-        if self.size == self.poses.shape[0]:
-            grow = self.size
-            self.poses = np.concatenate([self.poses, np.zeros((grow, 4, 4))])
-            self.centers = np.concatenate([self.centers, np.zeros((grow, 3))])
-            self.quats = np.concatenate([self.quats, np.zeros((grow, 4))])
-            self.parents = np.concatenate([self.parents, np.full(grow, -1, dtype=np.int64)])
-            self.sd = np.concatenate([self.sd, np.zeros(grow)])
-        i = self.size
-        self.poses[i] = pose
-        self.centers[i] = frame.world_center(pose)
-        self.quats[i] = se3.matrix_to_quat(pose[:3, :3])
-        self.parents[i] = parent
-        self.sd[i] = sd
-        self.size += 1
-        return i
-
-    def distances(self, pose: FloatArray, frame: TwistFrame) -> FloatArray:
-        n = self.size
-        dc = np.linalg.norm(self.centers[:n] - frame.world_center(pose), axis=1)
-        dots = np.abs(self.quats[:n] @ se3.matrix_to_quat(pose[:3, :3]))
-        return dc + frame.rho * 2.0 * np.arccos(np.clip(dots, 0.0, 1.0))
-
-    def path_to(self, i: int) -> FloatArray:
-        chain = []
-        while i >= 0:
-            chain.append(i)
-            i = int(self.parents[i])
-        return self.poses[chain[::-1]].copy()
 
 
 def segment_poses(q0: ArrayLike, q1: ArrayLike, max_translation: float, max_rotation: float,
@@ -491,13 +447,13 @@ class SlidingContext:
         return ok, poses, float(np.min(v_arr))
 
 
-def _pick_near_goal(tree: _Tree, q_goal: FloatArray, frame: TwistFrame, k: int, rng: np.random.Generator,
+def _pick_near_goal(tree: PoseTree, q_goal: FloatArray, frame: TwistFrame, k: int, rng: np.random.Generator,
                     translation_only: bool) -> int:
     """A random one of the ``k`` nodes nearest to the goal (full metric or centre distance)."""
     if translation_only:
         d = np.linalg.norm(tree.centers[: tree.size] - frame.world_center(q_goal), axis=1)
     else:
-        d = tree.distances(q_goal, frame)
+        d = tree.distances(q_goal)
     k = min(k, tree.size)
     candidates = np.arange(tree.size) if k == tree.size else np.argpartition(d, k - 1)[:k]
     candidates = candidates[np.argsort(d[candidates], kind="stable")]
@@ -506,7 +462,7 @@ def _pick_near_goal(tree: _Tree, q_goal: FloatArray, frame: TwistFrame, k: int, 
     return int(candidates[i])
 
 
-def _pick_far_from(tree: _Tree, q_ref: FloatArray, frame: TwistFrame, k: int, rng: np.random.Generator) -> int:
+def _pick_far_from(tree: PoseTree, q_ref: FloatArray, frame: TwistFrame, k: int, rng: np.random.Generator) -> int:
     """A random one of the ``k`` nodes whose centres are farthest from that of ``q_ref``."""
     d = np.linalg.norm(tree.centers[: tree.size] - frame.world_center(q_ref), axis=1)
     k = min(k, tree.size)
@@ -530,7 +486,7 @@ def follow_direction(q0: FloatArray, q1: FloatArray, previous: FloatArray, frame
     return mix / m if m > 1e-12 else previous
 
 
-def _momentum(tree: _Tree, i: int, frame: TwistFrame, rng: np.random.Generator) -> FloatArray:
+def _momentum(tree: PoseTree, i: int, frame: TwistFrame, rng: np.random.Generator) -> FloatArray:
     """Unit scaled twist of the move that reached node ``i`` (random for the root), slightly
     perturbed so repeated follows from one node differ."""
     parent = int(tree.parents[i])
@@ -623,8 +579,7 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
     stats: dict[str, Any] = {"step": eta, "penetration_tolerance": ctx.tolerance, "rho": frame.rho,
                              "start_signed_distance": sd_start, "goal_signed_distance": sd_goal}
 
-    tree = _Tree.empty()
-    tree.add(q_start, -1, frame, sd_start)
+    tree = PoseTree(q_start, frame, capacity=4096, sd=sd_start)
     best_i, best_d = 0, float(pose_distance(q_start, q_goal, frame))
 
     def finish(success: bool, message: str, path: FloatArray, iterations: int,
@@ -732,7 +687,7 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
             if follow and direction is not None:
                 direction = follow_direction(q, moved[0], direction, frame, config.follow_inertia)
             q, sd_q = moved
-            parent = tree.add(q, parent, frame, sd_q)
+            parent = tree.add(q, parent, sd=sd_q)
             d = float(pose_distance(q, q_goal, frame))
             if d < best_d:
                 best_i, best_d = parent, d
@@ -788,7 +743,7 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
         else:
             target = se3.make(_random_rotation(rng), np.zeros(3))
             target[:3, 3] = rng.uniform(lo, hi) - target[:3, :3] @ frame.center
-            near = int(np.argmin(tree.distances(target, frame)))
+            near = tree.nearest(target)
             last, q, sd_q = extend(near, target, keep, None)
         if last != near:
             ok, seg, _ = ctx.segment_valid(q, q_goal, max_t_check, max_r_check, -ctx.tolerance, sd0=sd_q,
