@@ -277,17 +277,11 @@ def default_grasps(static_vertices: np.ndarray, moving_vertices: np.ndarray, rel
 
 
 def fitted_world(problem: PathwiseProblem) -> Any:
-    """The cell's collision world with both parts attached and each gripper closed to the part
-    (:func:`grip_opening`) instead of wide open (``make_world``). A pool-picklable world factory."""
-    from twinfit_core.collision.world import CellCollisionWorld
+    """The cell's collision world with both parts attached and each gripper closed to its part
+    (:func:`twinfit_core.pathwise.make_world`, "fitted"). A pool-picklable world factory."""
+    from twinfit_core.pathwise import make_world
 
-    world = CellCollisionWorld(problem.cell)
-    stroke = float(problem.cell.gripper.stroke)
-    for arm, part, grasp in (("left", problem.static_part, problem.left_grasp),
-                             ("right", problem.moving_part, problem.right_grasp)):
-        if part is not None:
-            world.set_part(arm, part[0], part[1], grasp, opening=grip_opening(part[0], grasp, stroke))
-    return world
+    return make_world(problem, "fitted")
 
 
 def held_pair_mesh(static_part: tuple[np.ndarray, np.ndarray], moving_part: tuple[np.ndarray, np.ndarray],
