@@ -101,18 +101,38 @@ def ros_node() -> Iterator[object]:
         rclpy.shutdown()
 
 
-def call_service(node, srv_type, name: str, request, timeout: float = 30.0):
-    """Call a service synchronously from a test; fails the test on timeout."""
+def call_service(node, srv_type, name: str, request, timeout: float = 30.0,
+                 resend_after: float | None = 5.0):
+    """Call a service synchronously from a test; fails the test on timeout.
+
+    DDS discovery is asymmetric: ``wait_for_service`` can return before the server has
+    matched this client's response reader, and rmw_fastrtps then drops the response after
+    waiting 100 ms (ros2/ros2#1253). On a loaded 2-core CI machine that happens to a call
+    made right after a node starts, so a request that gets no answer within
+    ``resend_after`` seconds is sent again (the first answer wins). Pass
+    ``resend_after=None`` for long, non-idempotent work (planning), which outlasts discovery.
+    """
     import rclpy
 
     client = node.create_client(srv_type, name)
     try:
         if not client.wait_for_service(timeout_sec=timeout):
             pytest.fail(f"service {name} not available after {timeout} s")
-        future = client.call_async(request)
-        rclpy.spin_until_future_complete(node, future, timeout_sec=timeout)
-        if not future.done():
-            pytest.fail(f"service {name} did not answer within {timeout} s")
-        return future.result()
+        deadline = time.monotonic() + timeout
+        futures = [client.call_async(request)]
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                pytest.fail(f"service {name} did not answer within {timeout} s ({len(futures)} requests sent)")
+            wait = left if resend_after is None else min(left, resend_after)
+            end = time.monotonic() + wait
+            while time.monotonic() < end and not any(f.done() for f in futures):
+                rclpy.spin_once(node, timeout_sec=min(0.1, max(0.0, end - time.monotonic())))
+            done = [f for f in futures if f.done()]
+            if done:
+                return done[0].result()
+            if resend_after is not None and time.monotonic() < deadline:
+                print(f"[call_service] no answer from {name} after {resend_after} s: sending again", file=sys.stderr)
+                futures.append(client.call_async(request))
     finally:
         node.destroy_client(client)

@@ -101,7 +101,8 @@ def _compare_plans(rec, ros_node, PlanAssembly, request_from_json) -> None:
     for text in rec["requests"]:
         want_id = json.loads(text)["plan_id"]
         want = rec["plans"][want_id]
-        resp = call_service(ros_node, PlanAssembly, "/twinfit/plan_assembly", request_from_json(text), timeout=300)
+        resp = call_service(ros_node, PlanAssembly, "/twinfit/plan_assembly", request_from_json(text), timeout=300,
+                             resend_after=None)
         assert resp.success, resp.message
         got = resp.plan
         a, b = _plan_array(got), _plan_array(want)

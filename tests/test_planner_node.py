@@ -74,7 +74,7 @@ def test_plan_assembly_returns_a_stored_plan(planner, ros_node):
     from twinfit_interfaces.srv import PlanAssembly
 
     resp = call_service(ros_node, PlanAssembly, "/twinfit/plan_assembly", _request(algorithm="gpw", seed=3),
-                        timeout=PLAN_TIMEOUT)
+                        timeout=PLAN_TIMEOUT, resend_after=None)
     assert resp.success, resp.message
     plan = resp.plan
     assert plan.assembly == "builtin" and plan.algorithm == "gpw" and plan.objective == "makespan"
@@ -172,6 +172,9 @@ def test_search_placement_feedback_cancel_best_and_responsiveness(planner, ros_n
 
     client = ActionClient(ros_node, SearchPlacement, "/twinfit/search_placement")
     assert client.wait_for_server(timeout_sec=20)
+    # the server may match this client's response readers a little after the client saw the
+    # server (see conftest.call_service); a goal cannot simply be sent twice (one at a time)
+    time.sleep(1.0)
     goal = SearchPlacement.Goal()
     goal.assembly.name = "builtin"
     goal.algorithm = "gpw"  # objective makespan: makespans_deg is sorted ascending
@@ -270,7 +273,8 @@ def test_plan_free_flying_answers_within_its_budget_and_node_keeps_serving(plann
     req.time_budget_s = 2.0
     req.seed = 1
     t0 = time.monotonic()
-    resp = call_service(ros_node, PlanFreeFlying, "/twinfit/plan_free_flying", req, timeout=120)
+    resp = call_service(ros_node, PlanFreeFlying, "/twinfit/plan_free_flying", req, timeout=120,
+                        resend_after=None)
     # the built-in bayonet needs far more than 2 s here: a partial result with a reason, not an error
     assert resp.message and "internal error" not in resp.message
     assert resp.planning_s <= 2.0 + 5.0 and resp.tree_size >= 1
@@ -299,7 +303,8 @@ def test_request_meshes_inside_an_allowed_dir_are_planned(planner, ros_node):
     req.assembly.assembled_pose.position.z = 0.02  # apart: the "assembled" pose is free already
     req.assembly.goal_pose.position.z = 0.05
     req.time_budget_s = 5.0
-    resp = call_service(ros_node, PlanFreeFlying, "/twinfit/plan_free_flying", req, timeout=60)
+    resp = call_service(ros_node, PlanFreeFlying, "/twinfit/plan_free_flying", req, timeout=60,
+                        resend_after=None)
     assert resp.success, resp.message
     poses = resp.relative_path.poses
     assert poses[0].position.z == pytest.approx(0.02, abs=1e-6) and poses[-1].position.z == pytest.approx(0.05, abs=1e-6)
