@@ -34,8 +34,13 @@ The TR-RRT anchor and what differs (all lengths default to fractions of ``engine
   candidate steps (the direction and growing perturbations of it) in ONE batched engine query
   and takes the one most aligned with the direction that stays within half the tolerance;
   only when all sink deeper does it fall back to the projected slide step.
-- ``algorithm``: "sliding" (this RRT, the default), "connect" (a bidirectional RRT-Connect with
-  exact collision checks, :mod:`twinfit_core.freeflying.connect`) or "auto".
+- ``algorithm``: "sliding" (this RRT), "connect" (a bidirectional RRT-Connect with exact
+  collision checks, :mod:`twinfit_core.freeflying.connect`), "threading" (a ring slid off a
+  wire along the wire's centre line, :mod:`twinfit_core.freeflying.threading`) or "auto" (the
+  default): threading first when either part is a wire with free ends (up to
+  ``THREADING_SHARE`` of the budget; it needs seconds where it applies and ends at once where
+  no part is a wire), then connect when the assembled pose has ``connect_clearance`` L of
+  clearance, else sliding.
 - Goal connection: after every extension the straight ``se3.interpolate`` segment to the goal,
   certified by conservative advancement on the signed distance (few queries in free space).
 - The search runs on a copy of the engine with ``search_samples`` surface samples per part
@@ -76,8 +81,9 @@ from twinfit_core.progress import ProgressCallback
 FloatArray = NDArray[np.float64]
 
 CONTACT_MODELS = ("gradient", "hybrid", "sampled")
-ALGORITHMS = ("auto", "connect", "sliding")
+ALGORITHMS = ("auto", "connect", "sliding", "threading")
 AUTO_FOLLOW_RATE = 0.5
+THREADING_SHARE = 0.5  # of the budget for threading under "auto" (it ends early when it applies)
 
 
 @dataclass(frozen=True)
@@ -95,9 +101,10 @@ class PlannerConfig:
     frontier_rate: float = 0.1  # rotations of nodes nearest to the goal (see plan_free_flying)
     frontier_size: int = 20
     # "sliding" (the TR-RRT-style RRT), "connect" (bidirectional RRT-Connect with exact checks,
-    # :mod:`twinfit_core.freeflying.connect`) or "auto" (connect when the assembled pose has at
+    # :mod:`twinfit_core.freeflying.connect`), "threading" (:mod:`twinfit_core.freeflying.threading`)
+    # or "auto" (threading where a part is a wire, then connect when the assembled pose has at
     # least ``connect_clearance`` L of clearance, sliding otherwise)
-    algorithm: str = "sliding"
+    algorithm: str = "auto"
     connect_clearance: float = 0.005
     follow_rate: float | None = None  # channel-following extensions (None: AUTO_FOLLOW_RATE when
     # the parts start in contact, else 0; see plan_free_flying)
@@ -539,6 +546,44 @@ def resolve_algorithm(config: PlannerConfig, start_signed_distance: float, scale
     return "connect" if start_signed_distance >= config.connect_clearance * scale else "sliding"
 
 
+def _thread_then_connect(exact_engine: Any, engine: Any, ctx: SlidingContext, q_start: FloatArray,
+                         q_goal: FloatArray, sd_goal: float, frame: TwistFrame, config: PlannerConfig,
+                         t0: float, tol: float, progress: ProgressCallback | None,
+                         should_stop: Callable[[], bool] | None,
+                         stats: dict[str, Any]) -> tuple[FloatArray, str] | None:
+    """Threading (:mod:`twinfit_core.freeflying.threading`) off the wire, then a straight move
+    or RRT-Connect (free space) to the goal; the path and a message, or None."""
+    from twinfit_core.freeflying.connect import ConnectConfig, plan_connect
+    from twinfit_core.freeflying.threading import ThreadingConfig, plan_threading
+
+    budget = config.time_budget_s - (time.perf_counter() - t0)
+    share = budget if config.algorithm == "threading" else THREADING_SHARE * budget
+    threaded = plan_threading(engine, q_start, ThreadingConfig(time_budget_s=max(0.0, share)),
+                              tolerance=ctx.tolerance, should_stop=should_stop, context=ctx)
+    stats.update({f"threading_{k}": v for k, v in threaded.stats.items() if k != "routes"})
+    stats["threading_routes"] = len(threaded.stats.get("routes", []))
+    stats["threading_message"] = threaded.message
+    if not threaded.success:
+        return None
+    end = threaded.path[-1]
+    max_t, max_r = ctx.eta, ctx.eta / frame.rho
+    sd_end = float(ctx.signed_distance(end[None])[0])
+    ok, seg, _ = ctx.segment_valid(end, q_goal, max_t, max_r, -ctx.tolerance, sd0=sd_end, sd1=sd_goal)
+    if ok:
+        return np.concatenate([threaded.path, seg[1:]]), f"{threaded.message}, then straight to the goal"
+    left = config.time_budget_s - (time.perf_counter() - t0)
+    cc = ConnectConfig(seed=config.seed, time_budget_s=max(0.0, left), progress_hz=config.progress_hz,
+                       sample_margin=config.sample_margin)
+    found = plan_connect(exact_engine, end, q_goal, frame, cc, search=engine, tolerance=tol, progress=progress,
+                         should_stop=should_stop)
+    stats["threading_connect_s"] = found.seconds
+    if not found.success:
+        stats["threading_message"] = f"{threaded.message}, but no way from there to the goal: {found.message}"
+        return None
+    return (np.concatenate([threaded.path, found.path[1:]]),
+            f"{threaded.message}, then RRT-Connect to the goal ({found.seconds:.1f} s)")
+
+
 def _check_pose(name: str, q: ArrayLike) -> FloatArray:
     q = np.asarray(q, dtype=float)
     if q.shape != (4, 4) or not bool(se3.is_rigid(q, tol=1e-6)):
@@ -622,6 +667,15 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
         return finish(True, "straight segment from the assembled pose to the goal", seg, 0)
 
     algorithm = resolve_algorithm(config, sd_start, L)
+    if config.algorithm in ("auto", "threading"):
+        # a ring on a wire comes off like a bead: try that first (a few seconds when it applies)
+        threaded = _thread_then_connect(exact_engine, engine, ctx, q_start, q_goal, sd_goal, frame, config, t0,
+                                        tol, progress, should_stop, stats)
+        if threaded is not None:
+            stats["algorithm"] = "threading"
+            return finish(True, threaded[1], threaded[0], 0)
+        if config.algorithm == "threading":
+            return finish(False, f"no path found: {stats['threading_message']}", tree.path_to(0), 0)
     stats["algorithm"] = algorithm
     follow_rate = config.follow_rate
     if follow_rate is None:  # channel following where the parts start in contact
