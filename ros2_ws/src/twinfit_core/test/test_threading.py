@@ -102,8 +102,13 @@ def test_a_ring_is_closed_and_a_block_is_not_a_wire(tmp_path):
 def test_threading_slides_the_ring_off_the_wire(ring_on_wire):
     engine, q_start = ring_on_wire
     assert float(engine.signed_distance(q_start[None])[0]) > 0.0005
-    result = plan_threading(engine, q_start, ThreadingConfig(time_budget_s=60.0))
+    reports: list[dict] = []
+    q_goal = se3.make(np.eye(3), [-0.3, 0.0, 0.0])
+    result = plan_threading(engine, q_start, ThreadingConfig(time_budget_s=60.0), progress=reports.append,
+                            q_goal=q_goal, progress_hz=200.0)
     assert result.success, result.message
+    assert reports and {"iterations", "tree_size", "best_distance_to_goal", "elapsed_s"} <= set(reports[-1])
+    assert reports[-1]["iterations"] >= reports[0]["iterations"] and math.isfinite(reports[-1]["best_distance_to_goal"])
     path = result.path
     assert np.allclose(path[0], q_start)
     floor = -result.stats["tolerance"]
@@ -131,3 +136,24 @@ def test_a_ring_that_cannot_come_off_fails_cleanly(tmp_path):
     assert not result.success
     assert result.message.startswith("no threading route")
     assert result.path.shape == (1, 4, 4)
+
+
+def test_dataset_06397_ring_is_threaded_off_its_wire():
+    """The ring on a bent wire of the dataset (touching when assembled): the sliding RRT needed
+    minutes for it; threading finds the way off the wire's end (the search, before
+    post-processing; ``twinfit bench freeflying`` measures the whole planner)."""
+    from twinfit_core.freeflying import datasets_root, load_dataset_assembly
+    from twinfit_core.freeflying.planner import search_engine
+
+    root = datasets_root()
+    if root is None or not (root / "general" / "06397").is_dir():
+        pytest.skip("dataset ../shared/datasets/tight-assemblies not found")
+    a = load_dataset_assembly(root / "general" / "06397")
+    engine = search_engine(TightFitEngine(a.static, a.moving), 2048)
+    result = plan_threading(engine, a.q_start, ThreadingConfig(time_budget_s=60.0))
+    assert result.success, result.message
+    assert "static part's wire" in result.message  # the wire is the static part; the ring slides
+    assert result.stats["static_spread"] < 0.5
+    floor = -result.stats["tolerance"]
+    assert float(np.min(engine.signed_distance(result.path[1:]))) >= floor - 1e-9
+    assert float(engine.distance_exact(result.path[-1:])[0]) > 0.02

@@ -33,6 +33,8 @@ from twinfit_core.progress import StderrProgress
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from twinfit_core.freeflying.planner import ALGORITHMS
+
     parser.add_argument("dir", nargs="?", default=None,
                         help="assembly folder (0.obj, 1.obj, properties.json) or 'builtin'")
     parser.add_argument("--static", default=None, help="mesh of the static part (instead of DIR)")
@@ -49,6 +51,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--time-budget", type=float, default=60.0, help="planning budget in s (default 60)")
     parser.add_argument("--step", type=float, default=None,
                         help="slide step eta (default 0.005 x the engine's scale)")
+    parser.add_argument("--algorithm", choices=ALGORITHMS, default="auto",
+                        help="search: auto (default: threading where a part is a wire, then connect or "
+                             "sliding by the assembled clearance), threading, connect or sliding")
     parser.add_argument("--out", default=None, help="write the path here (.csv, .npz or .json)")
     parser.add_argument("--keep-partial", action="store_true",
                         help="with --out, also write the partial best path when none is found")
@@ -156,7 +161,7 @@ def run(args: argparse.Namespace) -> int:
     if progress is not None:
         print(f"[plan-free] {getattr(assembly, 'name', '')}: engine ready in {build_s:.2f} s, "
               f"scale {float(engine.scale):.4g}", file=sys.stderr, flush=True)
-    config = PlannerConfig(seed=args.seed, time_budget_s=args.time_budget, step=args.step)
+    config = PlannerConfig(seed=args.seed, time_budget_s=args.time_budget, step=args.step, algorithm=args.algorithm)
     result = plan_free_flying(engine, q_start, q_goal, config, progress=progress)
     result.stats["engine_build_s"] = build_s
     seconds = time.perf_counter() - t0

@@ -559,7 +559,8 @@ def _thread_then_connect(exact_engine: Any, engine: Any, ctx: SlidingContext, q_
     budget = config.time_budget_s - (time.perf_counter() - t0)
     share = budget if config.algorithm == "threading" else THREADING_SHARE * budget
     threaded = plan_threading(engine, q_start, ThreadingConfig(time_budget_s=max(0.0, share)),
-                              tolerance=ctx.tolerance, should_stop=should_stop, context=ctx)
+                              tolerance=ctx.tolerance, should_stop=should_stop, context=ctx, progress=progress,
+                              q_goal=q_goal, progress_hz=config.progress_hz)
     stats.update({f"threading_{k}": v for k, v in threaded.stats.items() if k != "routes"})
     stats["threading_routes"] = len(threaded.stats.get("routes", []))
     stats["threading_message"] = threaded.message

@@ -50,6 +50,9 @@ class ThreadingConfig:
     greed: float = 0.25  # weight of the steps taken against the steps left (1: plain A*)
     slices_s: tuple[float, ...] = (1.5, 6.0)  # time per route in the first rounds; then what is left
     max_jump: float = 4.0  # longest move between neighbouring nodes, in slide steps (pose_distance)
+    roll_cost: float = 1.5  # a roll step against one step along the wire
+    snug: float = 0.002  # clearance above the floor (in L) below which a step costs more ...
+    snug_cost: float = 0.0  # ... up to this much more at the floor (off: 1.0 made 06397 miss its 30 s)
 
 
 @dataclass
@@ -141,6 +144,7 @@ class RouteSearch:
         self.J = int(round(math.radians(config.max_roll_deg) / self.d_phi))
         self.K = len(route.frames)
         self.max_jump = config.max_jump * ctx.eta
+        self.snug = config.snug * float(ctx.engine.scale)
         self.inv_frames = se3.inverse(route.frames)
         self.poses = [route.x0.copy()]
         self.parents = [-1]
@@ -168,12 +172,15 @@ class RouteSearch:
         sd_q, row = self.ctx.sd_grad(q)
         return self.ctx.retract_grad(q, sd_q, row)
 
-    def run(self, deadline: float) -> FloatArray | None:
+    def run(self, deadline: float, tick: Callable[[], None] | None = None) -> FloatArray | None:
         """Searches until ``deadline``; the relative poses from the start to the first node past
-        the wire's end with ``free`` clearance, or None (not yet, or :attr:`exhausted`)."""
+        the wire's end with ``free`` clearance, or None (not yet, or :attr:`exhausted`).
+        ``tick()`` is called after every expansion (progress reports)."""
         started = time.perf_counter()
         route, ctx, K = self.route, self.ctx, self.K
         while self.goal is None and self.heap and time.perf_counter() < deadline:
+            if tick is not None:
+                tick()
             _, g, i = heapq.heappop(self.heap)
             k, j = self.cells[i]
             self.expanded += 1
@@ -203,7 +210,10 @@ class RouteSearch:
                     if v2 < self.floor or float(pose_distance(q_parent, q2, ctx.frame)) > self.max_jump:
                         continue
                     x, v = _to_relative(route, q2), v2  # the inverse is its own inverse map
-                step = 1.0 if (kk > k and jj == self.cells[i][1]) else 1.5
+                # rolls cost more than moving on (the ring should not spin about the wire), and so
+                # do poses closer than ``snug`` (where a roll or an offset gives more room, take it)
+                step = 1.0 if (kk > k and jj == self.cells[i][1]) else self.config.roll_cost
+                step += self.config.snug_cost * max(0.0, 1.0 - (float(v) - self.floor) / self.snug)
                 self.poses.append(x)
                 self.parents.append(i)
                 self.cells.append((kk, jj))
@@ -247,7 +257,9 @@ def _escape(ctx: Any, q: FloatArray, floor: float, radii: float) -> FloatArray |
 
 def plan_threading(engine: Any, q_start: ArrayLike, config: ThreadingConfig | None = None,
                    tolerance: float | None = None,
-                   should_stop: Callable[[], bool] | None = None, context: Any = None) -> ThreadingResult:
+                   should_stop: Callable[[], bool] | None = None, context: Any = None,
+                   progress: Callable[[dict[str, Any]], None] | None = None,
+                   q_goal: ArrayLike | None = None, progress_hz: float = 2.0) -> ThreadingResult:
     """Slides the ring off the wire (either part as the wire, either end); the path ends at a
     pose past the wire's end with ``free_clearance``. ``engine`` gives ``signed_distance`` for
     batches of relative poses, ``static``/``moving`` parts and ``scale``."""
@@ -288,6 +300,24 @@ def plan_threading(engine: Any, q_start: ArrayLike, config: ThreadingConfig | No
     # rounds over all routes with growing time slices (each search resumes where it stopped):
     # a dead end does not starve the others
     searches: dict[tuple[float, int], RouteSearch] = {}
+    goal = None if q_goal is None else np.asarray(q_goal, dtype=float)
+    period = 1.0 / progress_hz if progress_hz > 0 else math.inf
+    last = [-math.inf]
+
+    def tick() -> None:
+        now = time.perf_counter()
+        if progress is None or now - last[0] < period:
+            return
+        last[0] = now
+        # the goal distance of each search's deepest node along its wire
+        best = math.inf
+        if goal is not None:
+            for search in searches.values():
+                i = int(np.argmax([c[0] for c in search.cells]))
+                best = min(best, float(pose_distance(_to_relative(search.route, search.poses[i]), goal, ctx.frame)))
+        progress({"iterations": sum(v.expanded for v in searches.values()),
+                  "tree_size": sum(len(v.poses) for v in searches.values()),
+                  "best_distance_to_goal": best, "elapsed_s": now - t0, "phase": "threading"})
     for level in floors:
         for cap in (*config.slices_s, math.inf):
             for index, (_, neg_score, route) in enumerate(routes):
@@ -299,7 +329,7 @@ def plan_threading(engine: Any, q_start: ArrayLike, config: ThreadingConfig | No
                 if search.exhausted or search.goal is not None:
                     continue
                 left = deadline - time.perf_counter()
-                path = search.run(time.perf_counter() + min(cap, max(1.0, left / 2.0)))
+                path = search.run(time.perf_counter() + min(cap, max(1.0, left / 2.0)), tick)
                 if path is None:
                     continue
                 # past the wire's end with clearance is not enough (a ring that was never on
