@@ -41,7 +41,8 @@ class ThreadingConfig:
 
     roll_step_deg: float = 3.0
     max_roll_deg: float = 180.0
-    free_clearance: float | None = None  # clearance that ends the threading (default 0.02 L)
+    free_clearance: float | None = None  # past the end, poses this clear try the escape (default 0.02 L)
+    max_escapes: int = 12  # failed escapes before a route is given up
     clear_floor: float = 0.0  # the first search keeps this clearance, in L (or the start's, if less)
     s0_candidates: int = 8
     time_budget_s: float = 30.0
@@ -148,12 +149,12 @@ class RouteSearch:
         self.inv_frames = se3.inverse(route.frames)
         self.poses = [route.x0.copy()]
         self.parents = [-1]
-        self.cells = [(0, 0)]
+        self.cells = [(0, 0)]  # (k along the route, roll steps)
         self.sds = [math.inf]
         self.seen = {(0, 0)}
         self.heap: list[tuple[float, float, int]] = [(float(self.K), 0.0, 0)]
         self.goal: int | None = None
-        self.expanded = self.retracted = 0
+        self.expanded = self.retracted = self.escapes = 0
         self.seconds = 0.0
 
     @property
@@ -187,8 +188,9 @@ class RouteSearch:
             if k >= route.end_index and self.sds[i] >= self.free:
                 self.goal = i
                 break
+            # carried by the frame one step on (rolled by -1, 0, +1 steps) or rolled in place
             moves = [(k + 1, j + dj, dj) for dj in (0, -1, 1)] + [(k, j - 1, -1), (k, j + 1, 1)]
-            moves = [m for m in moves if m[0] < K and abs(m[1]) <= self.J and (m[0], m[1]) not in self.seen]
+            moves = [m for m in moves if m[0] < K and abs(m[1]) <= self.J and m[:2] not in self.seen]
             if not moves:
                 continue
             X = self.poses[i]
@@ -326,17 +328,25 @@ def plan_threading(engine: Any, q_start: ArrayLike, config: ThreadingConfig | No
                 if -neg_score < level:
                     continue
                 search = searches.setdefault((level, index), RouteSearch(route, ctx, level, max(free, level), config))
-                if search.exhausted or search.goal is not None:
+                if search.exhausted:
                     continue
                 left = deadline - time.perf_counter()
-                path = search.run(time.perf_counter() + min(cap, max(1.0, left / 2.0)), tick)
-                if path is None:
-                    continue
-                # past the wire's end with clearance is not enough (a ring that was never on
-                # this stretch of wire gets there too): it must get fully clear in a straight line
-                escape = _escape(ctx, path[-1], level, radii)
+                until = time.perf_counter() + min(cap, max(1.0, left / 2.0))
+                escape = None
+                while escape is None and time.perf_counter() < until:
+                    path = search.run(until, tick)
+                    if path is None:
+                        break
+                    # past the wire's end with clearance is not enough (a ring that was never on
+                    # this stretch of wire, or is still caught by a curl of it, gets there too): it
+                    # must get fully clear in a straight line; else the search goes on
+                    escape = _escape(ctx, path[-1], level, radii)
+                    if escape is None:
+                        search.goal = None
+                        search.escapes += 1
+                        if search.escapes >= config.max_escapes:
+                            search.heap.clear()  # this route leads nowhere
                 if escape is None:
-                    search.heap.clear()  # this route leads nowhere
                     continue
                 path = np.concatenate([path, escape[1:]])
                 path[0] = q_start
