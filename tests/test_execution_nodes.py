@@ -116,7 +116,7 @@ def cell_nodes(start_node, ros_node, tmp_path):
                        f"__node:=fake_robotiq_{arm}")
         start_node("twinfit_ros", "trajectory_streamer", "--ros-args", "--params-file", PARAMS, "-p", f"home:={HOME}",
                    "-p", "gripper_wait_s:=0.3", "-p", f"plan_dir:={tmp_path}", "-p", f"acceleration_limit:={ACC}",
-                   "-p", f"jerk_limit:={JERK}", "-p", "stale_s:=1.0",  # generous: 2 shared cores
+                   "-p", f"jerk_limit:={JERK}", "-p", "stale_s:=2.0",  # generous: 2 shared cores (1.1-1.2 s gaps seen in CI)
                    # the stop is the running plan up to stop_lead_s ahead, so a stop message arriving
                    # that late still continues the motion (the default 0.2 s; 0.3 s for 2 loaded cores)
                    "-p", "stop_lead_s:=0.3",

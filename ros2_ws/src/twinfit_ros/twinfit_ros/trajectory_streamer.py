@@ -138,7 +138,9 @@ class TrajectoryStreamer(Node):
         else:
             self.grip_pubs = {arm: self.create_publisher(Float64, self.gripper_topic.format(arm=arm), 10)
                               for arm in ARMS}
-        self.create_subscription(JointState, "/joint_states", self._on_state, 100, callback_group=group)
+        # only the newest states matter: a deep queue would hand over a backlog of old ones after a
+        # busy moment (pre-flight), and they would look stale
+        self.create_subscription(JointState, "/joint_states", self._on_state, 10, callback_group=group)
         for arm in ARMS:
             self.create_subscription(Float64, self.scaling_topic.format(arm=arm),
                                      lambda m, a=arm: self._on_scaling(a, m), 10, callback_group=group)
@@ -316,6 +318,18 @@ class TrajectoryStreamer(Node):
                            verdict.tracking_error_rad, 0.0)
             time.sleep(1.0 / self.rate_hz)
 
+    def _await_fresh_states(self) -> None:
+        """Waits (at most ``stale_s``) until both arms have reported since now: the pre-flight or a
+        gripper wait may have kept the subscription from running, and a phase must not start (nor
+        be judged stale) on states from before. Truly stale states still abort: the monitor
+        sees them once this returns."""
+        ready = self._now()
+        while self._now() - ready < self.monitor.stale_s:
+            _, t_arms = self.measured_per_arm()
+            if t_arms is not None and min(t_arms) >= ready:
+                return
+            time.sleep(0.002)
+
     def _send(self, tr: TimedTrajectory, stamp: float, first: int, last: int, t_offset: float = 0.0) -> None:
         for k, arm in enumerate(ARMS):
             msg = JointTrajectory()
@@ -342,6 +356,7 @@ class TrajectoryStreamer(Node):
 
     def _stream(self, handle, phase: Phase, limits: Limits, done: float, total: float) -> None:
         tr = phase.trajectory
+        self._await_fresh_states()
         q, t_state = self.measured()
         if q is None:
             raise Aborted(f"aborted before phase {phase.name}: no joint states")
