@@ -18,7 +18,6 @@ mesh alone:
 
 from __future__ import annotations
 
-import hashlib
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,6 +28,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra, minimum_spanning_tree
 from scipy.spatial import cKDTree
 
+from twinfit_core.freeflying.meshes import mesh_digest
 from twinfit_core.freeflying.sdf import face_normals_and_areas, surface_samples_with_faces
 
 FloatArray = NDArray[np.float64]
@@ -131,9 +131,9 @@ def _smooth(points: FloatArray, window: int) -> FloatArray:
     out = points.copy()
     c = np.concatenate([np.zeros((1, 3)), np.cumsum(points, axis=0)])
     n = len(points)
-    for i in range(1, n - 1):
-        h = min(window // 2, i, n - 1 - i)
-        out[i] = (c[i + h + 1] - c[i - h]) / (2 * h + 1)
+    i = np.arange(1, n - 1)
+    h = np.minimum(window // 2, np.minimum(i, n - 1 - i))
+    out[i] = (c[i + h + 1] - c[i - h]) / (2 * h + 1)[:, None]
     return out
 
 
@@ -223,12 +223,11 @@ def centerline(vertices: FloatArray, faces: NDArray[np.int64], step: float | Non
 
 def cached_centerline(vertices: FloatArray, faces: NDArray[np.int64], cache_dir: Path | None) -> Centerline | None:
     """:func:`centerline`, kept in ``cache_dir`` (keyed by the mesh; a few kB) when given."""
-    V = np.ascontiguousarray(vertices, dtype=np.float64)
-    F = np.ascontiguousarray(faces, dtype=np.int64)
+    V = np.asarray(vertices, dtype=np.float64)
+    F = np.asarray(faces, dtype=np.int64)
     if cache_dir is None:
         return centerline(V, F)
-    digest = hashlib.sha256(V.tobytes() + F.tobytes() + f"centerline={FORMAT_VERSION}".encode()).hexdigest()[:32]
-    path = Path(cache_dir) / f"centerline-{digest}.npz"
+    path = Path(cache_dir) / f"centerline-{mesh_digest(V, F, f'centerline={FORMAT_VERSION}')[:32]}.npz"
     if path.is_file():
         try:
             with np.load(path) as z:

@@ -34,7 +34,6 @@ Fields are cached on disk (``cache_dir``, default ``$TWINFIT_CACHE`` or ``~/.cac
 
 from __future__ import annotations
 
-import hashlib
 import os
 import time
 from dataclasses import dataclass
@@ -46,7 +45,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from twinfit_core import se3
 from twinfit_core.collision.bvh import bvh_mesh
-from twinfit_core.freeflying.meshes import Part
+from twinfit_core.freeflying.meshes import Part, mesh_digest
 from twinfit_core.freeflying.sdf import FORMAT_VERSION, MeshDistance, SparseSDF, build_sparse_sdf
 
 FloatArray = NDArray[np.float64]
@@ -298,11 +297,8 @@ class TightFitEngine:
 
     # ----------------------------------------------------------------- fields and cache
     def _field(self, part: Part, h: float) -> tuple[SparseSDF, bool]:
-        digest = hashlib.sha256()
-        digest.update(np.ascontiguousarray(part.vertices, dtype=np.float64).tobytes())
-        digest.update(np.ascontiguousarray(part.faces, dtype=np.int64).tobytes())
-        digest.update(f"h={h!r};brick={BRICK};format={FORMAT_VERSION}".encode())
-        path = self.cache_dir / f"sdf-{digest.hexdigest()[:32]}.npz"
+        digest = mesh_digest(part.vertices, part.faces, f"h={h!r};brick={BRICK};format={FORMAT_VERSION}")
+        path = self.cache_dir / f"sdf-{digest[:32]}.npz"
         if path.is_file():
             try:
                 field = SparseSDF.load(path)

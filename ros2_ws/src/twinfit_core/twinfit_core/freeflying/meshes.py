@@ -10,6 +10,7 @@ treats its surface as closed (see :mod:`twinfit_core.freeflying.sdf`).
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -54,6 +55,15 @@ class Part:
 
     def to_trimesh(self) -> trimesh.Trimesh:
         return trimesh.Trimesh(self.vertices.copy(), self.faces.copy(), process=False)
+
+
+def mesh_digest(vertices: ArrayLike, faces: ArrayLike, tag: str) -> str:
+    """Hex SHA-256 of a mesh (float64 vertices, int64 faces) and ``tag``: the key of on-disk caches."""
+    digest = hashlib.sha256()
+    digest.update(np.ascontiguousarray(vertices, dtype=np.float64).tobytes())
+    digest.update(np.ascontiguousarray(faces, dtype=np.int64).tobytes())
+    digest.update(tag.encode())
+    return digest.hexdigest()
 
 
 def load_part(path: str | Path, scale: float = 1.0, name: str | None = None) -> Part:

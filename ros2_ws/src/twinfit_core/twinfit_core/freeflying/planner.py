@@ -546,6 +546,15 @@ def resolve_algorithm(config: PlannerConfig, start_signed_distance: float, scale
     return "connect" if start_signed_distance >= config.connect_clearance * scale else "sliding"
 
 
+def _connect_config(config: PlannerConfig, t0: float, max_iterations: int | None) -> Any:
+    """The RRT-Connect settings of this plan for what is left of its budget."""
+    from twinfit_core.freeflying.connect import ConnectConfig
+
+    return ConnectConfig(seed=config.seed, time_budget_s=max(0.0, config.time_budget_s - (time.perf_counter() - t0)),
+                         max_iterations=max_iterations, progress_hz=config.progress_hz,
+                         sample_margin=config.sample_margin)
+
+
 def _thread_then_connect(exact_engine: Any, engine: Any, ctx: SlidingContext, q_start: FloatArray,
                          q_goal: FloatArray, sd_goal: float, frame: TwistFrame, config: PlannerConfig,
                          t0: float, tol: float, progress: ProgressCallback | None,
@@ -553,7 +562,7 @@ def _thread_then_connect(exact_engine: Any, engine: Any, ctx: SlidingContext, q_
                          stats: dict[str, Any]) -> tuple[FloatArray, str] | None:
     """Threading (:mod:`twinfit_core.freeflying.threading`) off the wire, then a straight move
     or RRT-Connect (free space) to the goal; the path and a message, or None."""
-    from twinfit_core.freeflying.connect import ConnectConfig, plan_connect
+    from twinfit_core.freeflying.connect import plan_connect
     from twinfit_core.freeflying.threading import ThreadingConfig, plan_threading
 
     budget = config.time_budget_s - (time.perf_counter() - t0)
@@ -572,11 +581,8 @@ def _thread_then_connect(exact_engine: Any, engine: Any, ctx: SlidingContext, q_
     ok, seg, _ = ctx.segment_valid(end, q_goal, max_t, max_r, -ctx.tolerance, sd0=sd_end, sd1=sd_goal)
     if ok:
         return np.concatenate([threaded.path, seg[1:]]), f"{threaded.message}, then straight to the goal"
-    left = config.time_budget_s - (time.perf_counter() - t0)
-    cc = ConnectConfig(seed=config.seed, time_budget_s=max(0.0, left), progress_hz=config.progress_hz,
-                       sample_margin=config.sample_margin)
-    found = plan_connect(exact_engine, end, q_goal, frame, cc, search=engine, tolerance=tol, progress=progress,
-                         should_stop=should_stop)
+    found = plan_connect(exact_engine, end, q_goal, frame, _connect_config(config, t0, max_iterations=None),
+                         search=engine, tolerance=tol, progress=progress, should_stop=should_stop)
     stats["threading_connect_s"] = found.seconds
     if not found.success:
         stats["threading_message"] = f"{threaded.message}, but no way from there to the goal: {found.message}"
@@ -683,13 +689,11 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
         follow_rate = AUTO_FOLLOW_RATE if sd_start <= ctx.threshold else 0.0
     stats["follow_rate"] = follow_rate
     if algorithm == "connect":
-        from twinfit_core.freeflying.connect import ConnectConfig, plan_connect
+        from twinfit_core.freeflying.connect import plan_connect
 
-        cc = ConnectConfig(seed=config.seed, time_budget_s=max(0.0, config.time_budget_s - (time.perf_counter() - t0)),
-                           max_iterations=config.max_iterations, progress_hz=config.progress_hz,
-                           sample_margin=config.sample_margin)
-        found = plan_connect(exact_engine, q_start, q_goal, frame, cc, search=engine, tolerance=tol,
-                             progress=progress, should_stop=should_stop)
+        found = plan_connect(exact_engine, q_start, q_goal, frame,
+                             _connect_config(config, t0, max_iterations=config.max_iterations), search=engine,
+                             tolerance=tol, progress=progress, should_stop=should_stop)
         stats.update({f"connect_{k}": v for k, v in found.stats.items()})
         best_d = found.best_distance_to_goal
         return finish(found.success, found.message, found.path, found.iterations, sum(found.tree_sizes))

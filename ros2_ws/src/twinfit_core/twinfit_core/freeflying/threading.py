@@ -46,14 +46,11 @@ class ThreadingConfig:
     clear_floor: float = 0.0  # the first search keeps this clearance, in L (or the start's, if less)
     s0_candidates: int = 8
     time_budget_s: float = 30.0
-    batch: int = 64
     max_spread: float = 1.2  # a part is a wire when its medial points lie this close to its centre line (radii)
     greed: float = 0.25  # weight of the steps taken against the steps left (1: plain A*)
     slices_s: tuple[float, ...] = (1.5, 6.0)  # time per route in the first rounds; then what is left
     max_jump: float = 4.0  # longest move between neighbouring nodes, in slide steps (pose_distance)
     roll_cost: float = 1.5  # a roll step against one step along the wire
-    snug: float = 0.002  # clearance above the floor (in L) below which a step costs more ...
-    snug_cost: float = 0.0  # ... up to this much more at the floor (off: 1.0 made 06397 miss its 30 s)
 
 
 @dataclass
@@ -74,19 +71,10 @@ class _Route:
     x0: FloatArray  # the ring's pose in the wire's frame at the start
 
 
-def _ring_in_wire_frame(q_start: FloatArray, wire: str) -> FloatArray:
-    return q_start.copy() if wire == "static" else se3.inverse(q_start)
-
-
-def poses_on_route(route: _Route, k: NDArray[np.int64], phi: FloatArray) -> FloatArray:
-    """Relative poses (moving in static) at grid cells ``(k, phi)`` of a route."""
-    C = route.frames[k]
-    roll = se3.rot_x(phi)
-    R = np.zeros((len(k), 4, 4))
-    R[:, :3, :3] = roll
-    R[:, 3, 3] = 1.0
-    X = C @ R @ (se3.inverse(route.frames[0]) @ route.x0)
-    return X if route.wire == "static" else se3.inverse(X)
+def _swap(wire: str, X: FloatArray) -> FloatArray:
+    """Relative poses (moving in static) <-> the ring's poses in the wire's frame: the same
+    poses when the static part is the wire, their inverses when the moving part is (an involution)."""
+    return X.copy() if wire == "static" else se3.inverse(X)
 
 
 def _routes(curve: Centerline, wire: str, q_start: FloatArray, signed_distance: Callable[[FloatArray], FloatArray],
@@ -96,13 +84,13 @@ def _routes(curve: Centerline, wire: str, q_start: FloatArray, signed_distance: 
     frames = extend_straight(curve.frames, extension, curve.step)
     pad = (len(frames) - len(curve.frames)) // 2
     K = len(frames)
-    x0 = _ring_in_wire_frame(q_start, wire)
+    x0 = _swap(wire, q_start)
     inner = np.arange(pad, K - pad)
     offsets = np.array([3, 6, -3, -6])  # two steps each way: forward routes, backward routes
     ks = np.clip(inner[:, None] + offsets[None, :], 0, K - 1)
     X = frames[ks] @ (se3.inverse(frames[inner]) @ x0)[:, None]
     X = X.reshape(-1, 4, 4)
-    sd = np.asarray(signed_distance(X if wire == "static" else se3.inverse(X)), dtype=float)
+    sd = np.asarray(signed_distance(_swap(wire, X)), dtype=float)
     sd = sd.reshape(len(inner), len(offsets))
     scores = (sd[:, :2].min(axis=1), sd[:, 2:].min(axis=1))  # forward, backward
     out: list[tuple[float, _Route]] = []
@@ -125,10 +113,6 @@ def _routes(curve: Centerline, wire: str, q_start: FloatArray, signed_distance: 
     return out
 
 
-def _to_relative(route: _Route, X: FloatArray) -> FloatArray:
-    return X if route.wire == "static" else se3.inverse(X)
-
-
 class RouteSearch:
     """Best-first search along one route, resumable (:meth:`run` continues where it stopped).
 
@@ -145,7 +129,6 @@ class RouteSearch:
         self.J = int(round(math.radians(config.max_roll_deg) / self.d_phi))
         self.K = len(route.frames)
         self.max_jump = config.max_jump * ctx.eta
-        self.snug = config.snug * float(ctx.engine.scale)
         self.inv_frames = se3.inverse(route.frames)
         self.poses = [route.x0.copy()]
         self.parents = [-1]
@@ -200,9 +183,9 @@ class RouteSearch:
                 roll[:3, :3] = se3.rot_x(dj * self.d_phi)
                 children.append(route.frames[kk] @ roll @ self.inv_frames[k] @ X)
             Xc = np.array(children)
-            qc = _to_relative(route, Xc)
+            qc = _swap(route.wire, Xc)
             sd = np.asarray(ctx.signed_distance(qc), dtype=float)
-            q_parent = _to_relative(route, X)
+            q_parent = _swap(route.wire, X)
             for (kk, jj, _), x, q, v in zip(moves, Xc, qc, sd, strict=True):
                 self.seen.add((kk, jj))
                 if float(pose_distance(q_parent, q, ctx.frame)) > self.max_jump:
@@ -211,11 +194,9 @@ class RouteSearch:
                     q2, v2 = self._push_out(q)
                     if v2 < self.floor or float(pose_distance(q_parent, q2, ctx.frame)) > self.max_jump:
                         continue
-                    x, v = _to_relative(route, q2), v2  # the inverse is its own inverse map
-                # rolls cost more than moving on (the ring should not spin about the wire), and so
-                # do poses closer than ``snug`` (where a roll or an offset gives more room, take it)
-                step = 1.0 if (kk > k and jj == self.cells[i][1]) else self.config.roll_cost
-                step += self.config.snug_cost * max(0.0, 1.0 - (float(v) - self.floor) / self.snug)
+                    x, v = _swap(route.wire, q2), v2
+                # rolls cost more than moving on (the ring should not spin about the wire)
+                step = 1.0 if (kk > k and jj == j) else self.config.roll_cost
                 self.poses.append(x)
                 self.parents.append(i)
                 self.cells.append((kk, jj))
@@ -230,7 +211,7 @@ class RouteSearch:
         while self.parents[chain[-1]] >= 0:
             chain.append(self.parents[chain[-1]])
         chain.reverse()
-        return _to_relative(route, np.array([self.poses[c] for c in chain]))
+        return _swap(route.wire, np.array([self.poses[c] for c in chain]))
 
 
 def _escape(ctx: Any, q: FloatArray, floor: float, radii: float) -> FloatArray | None:
@@ -245,9 +226,9 @@ def _escape(ctx: Any, q: FloatArray, floor: float, radii: float) -> FloatArray |
                     dtype=float)
     dirs += list(axes / np.linalg.norm(axes, axis=1, keepdims=True))
     sd_q = float(ctx.signed_distance(q[None])[0])
+    # far enough that the spheres are apart wherever the moving part's centre started
+    length = 1.1 * radii + float(np.linalg.norm(away))
     for d in dirs:
-        # far enough that the spheres are apart wherever the moving part's centre started
-        length = 1.1 * radii + float(np.linalg.norm(away))
         q1 = q.copy()
         q1[:3, 3] += length * d
         ok, poses, _ = ctx.segment_valid(q, q1, ctx.eta, ctx.eta / ctx.frame.rho, floor, sd0=sd_q,
@@ -316,7 +297,7 @@ def plan_threading(engine: Any, q_start: ArrayLike, config: ThreadingConfig | No
         if goal is not None:
             for search in searches.values():
                 i = int(np.argmax([c[0] for c in search.cells]))
-                best = min(best, float(pose_distance(_to_relative(search.route, search.poses[i]), goal, ctx.frame)))
+                best = min(best, float(pose_distance(_swap(search.route.wire, search.poses[i]), goal, ctx.frame)))
         progress({"iterations": sum(v.expanded for v in searches.values()),
                   "tree_size": sum(len(v.poses) for v in searches.values()),
                   "best_distance_to_goal": best, "elapsed_s": now - t0, "phase": "threading"})
