@@ -271,6 +271,13 @@ def assert_on_planned_motion(rec: Recorder, plan_dir, plan_id: str, tol: float =
         assert d.max() < tol, (arm, d.max())
 
 
+def assert_arms_stopped(rec: Recorder, arms: tuple[str, ...] = ("left", "right")) -> None:
+    """Each arm's recorded motion ended in a controlled stop (see :func:`assert_controlled_stop`)."""
+    for arm in arms:
+        t, q = settled_arrays(rec, arm)
+        assert_controlled_stop(t, q)
+
+
 def assert_controlled_stop(t: np.ndarray, q: np.ndarray, joints=slice(None)) -> None:
     tv, v = velocity_profile(t, q[:, joints])
     assert np.max(np.abs(v[-5:])) < 1e-3, "still moving at the end"
@@ -306,9 +313,7 @@ def test_cancel_stops_within_limits(cell_nodes, ros_node):
     # where the arms are already at rest
     if "holding still" not in result.reason:
         assert ON_PLAN_STOP in result.reason, result.reason
-    for arm in ("left", "right"):
-        t, q = settled_arrays(rec, arm)
-        assert_controlled_stop(t, q)
+    assert_arms_stopped(rec)
     # the stop did not leave the planned (collision-checked) motion
     assert_on_planned_motion(rec, plan_dir, plan_id)
 
@@ -320,8 +325,7 @@ def test_stale_joint_states_abort(cell_nodes, ros_node):
     result, _ = send_goal(ros_node, plan_id)
     assert not result.success
     assert "stale" in result.reason, result.reason
-    t, q = settled_arrays(rec, "right")
-    assert_controlled_stop(t, q)
+    assert_arms_stopped(rec, ("right",))
 
 
 def refused_inline(cell_nodes, ros_node, **plan_options) -> str:
@@ -367,9 +371,7 @@ def test_unequal_speed_scaling_aborts_with_a_controlled_stop(cell_nodes, ros_nod
     result, _ = send_goal(ros_node, plan_id)
     assert not result.success
     assert "speed scaling differs" in result.reason, result.reason
-    for arm in ("left", "right"):
-        t, q = settled_arrays(rec, arm)
-        assert_controlled_stop(t, q)
+    assert_arms_stopped(rec)
 
 
 def test_dropped_trajectory_message_is_noticed_and_aborts(cell_nodes, ros_node):
@@ -393,9 +395,7 @@ def test_tracking_lag_beyond_the_threshold_aborts_with_a_controlled_stop(cell_no
     assert not result.success
     assert "tracking error" in result.reason and "transfer" in result.reason, result.reason
     assert ON_PLAN_STOP in result.reason, result.reason
-    for arm in ("left", "right"):
-        t, q = settled_arrays(rec, arm)
-        assert_controlled_stop(t, q)
+    assert_arms_stopped(rec)
 
 
 def test_tracking_lag_below_the_threshold_succeeds(cell_nodes, ros_node):
@@ -421,9 +421,7 @@ def test_a_stop_delivered_late_still_stops_on_the_planned_motion(cell_nodes, ros
     result, _ = send_goal(ros_node, plan_id, cancel_after=0.3)
     assert not result.success
     assert "cancel" in result.reason and ON_PLAN_STOP in result.reason, result.reason
-    for arm in ("left", "right"):
-        t, q = settled_arrays(rec, arm)
-        assert_controlled_stop(t, q)
+    assert_arms_stopped(rec)
     assert_on_planned_motion(rec, plan_dir, plan_id)
 
 
