@@ -464,3 +464,15 @@ def test_a_return_that_puts_the_held_pair_into_the_table_is_refused(cell_nodes, 
     assert "the return motion collides" in result.reason, result.reason
     time.sleep(0.3)
     assert rec.controller_msgs == 0
+
+
+def test_a_bad_cell_config_stops_the_streamer_at_start_with_one_line(start_node, tmp_path):
+    """The cell (and its collision world) is loaded when the node starts, not per goal."""
+    bad = tmp_path / "cell.yaml"
+    bad.write_text("cell: [1, 2\n")
+    node = start_node("twinfit_ros", "trajectory_streamer", "--ros-args", "-p", f"cell_config:={bad}")
+    code = node.proc.wait(30)
+    out = node.output()
+    assert code == 2, out
+    assert "TrajectoryStreamer: error: cell config" in out and "is not valid YAML" in out, out
+    assert "Traceback" not in out, out

@@ -145,12 +145,26 @@ class TrajectoryStreamer(Node):
             self.create_subscription(Float64, self.scaling_topic.format(arm=arm),
                                      lambda m, a=arm: self._on_scaling(a, m), 10, callback_group=group)
         self.busy = False
+        self.cell, self.cell_world = self._load_cell()
         self.collision_free = None  # the running phase's checker (a straight stop off the plan)
         self.phase_checkers: dict[str, object] = {}
         self.server = ActionServer(self, ExecutePlan, "/twinfit/execute_plan", self._execute,
                                    goal_callback=self._on_goal, cancel_callback=lambda _g: CancelResponse.ACCEPT,
                                    callback_group=group)
         self.get_logger().info("trajectory streamer ready: /twinfit/execute_plan")
+
+    def _load_cell(self):
+        """The cell and its collision world, built once at start: a goal's pre-flight then only
+        checks (importing and building in the goal thread took seconds, during which the
+        executor, sharing the interpreter, delivered joint states only sporadically)."""
+        if not self.use_cell:
+            return None, None
+        from twinfit_core.cell.config import default_cell_config, load_cell_config
+        from twinfit_core.collision.world import CellCollisionWorld
+        from twinfit_core.pipeline import plan_after_release_world  # noqa: F401 - imported now, used per goal
+
+        cell = load_cell_config(self.cell_config) if self.cell_config else default_cell_config()
+        return cell, CellCollisionWorld(cell) if self.check_collisions else None
 
     # ---------------------------------------------------------------- inputs
     def _now(self) -> float:
@@ -251,17 +265,12 @@ class TrajectoryStreamer(Node):
                 q_now, _ = self.measured()
             if q_now is None:
                 return self._result(handle, False, "refused: no joint states from the arms", float("nan"), 0.0)
-            cell = None
-            if self.use_cell:
-                from twinfit_core.cell.config import default_cell_config, load_cell_config
-
-                cell = load_cell_config(self.cell_config) if self.cell_config else default_cell_config()
+            cell = self.cell
             collision_free = after_release = None
-            if self.check_collisions and cell is not None:
-                from twinfit_core.collision.world import CellCollisionWorld
+            if self.cell_world is not None:
                 from twinfit_core.pipeline import plan_after_release_world
 
-                collision_free = CellCollisionWorld(cell).check_edges
+                collision_free = self.cell_world.check_edges
                 after_release = plan_after_release_world(plan, self._plan_parts(plan), cell).check_edges
             self.collision_free = collision_free  # also checks a straight stop (off the plan)
             self.phase_checkers = {"retreat": after_release, "return": after_release} if after_release else {}
@@ -298,6 +307,7 @@ class TrajectoryStreamer(Node):
         tr = phase.trajectory
         if phase.name in self.phase_checkers:  # after the release: a straight stop is checked with the parts
             self.collision_free = self.phase_checkers[phase.name]
+        self._await_fresh_states()
         if tr.positions.shape[0] >= 2:
             self._stream(handle, phase, limits, done, total)
         for cmd in phase.gripper:
@@ -319,10 +329,10 @@ class TrajectoryStreamer(Node):
             time.sleep(1.0 / self.rate_hz)
 
     def _await_fresh_states(self) -> None:
-        """Waits (at most ``stale_s``) until both arms have reported since now: the pre-flight or a
-        gripper wait may have kept the subscription from running, and a phase must not start (nor
-        be judged stale) on states from before. Truly stale states still abort: the monitor
-        sees them once this returns."""
+        """Waits (at most ``stale_s``) until both arms have reported since now: the pre-flight may
+        have kept the subscription from running (CI: a hold phase right after it saw 3.3 s old
+        states), and a phase, streamed or held, must not start (nor be judged stale) on states
+        from before. Truly stale states still abort: the monitor sees them once this returns."""
         ready = self._now()
         while self._now() - ready < self.monitor.stale_s:
             _, t_arms = self.measured_per_arm()
@@ -356,7 +366,6 @@ class TrajectoryStreamer(Node):
 
     def _stream(self, handle, phase: Phase, limits: Limits, done: float, total: float) -> None:
         tr = phase.trajectory
-        self._await_fresh_states()
         q, t_state = self.measured()
         if q is None:
             raise Aborted(f"aborted before phase {phase.name}: no joint states")
