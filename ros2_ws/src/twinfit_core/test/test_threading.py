@@ -99,6 +99,29 @@ def test_a_ring_is_closed_and_a_block_is_not_a_wire(tmp_path):
     assert np.allclose(first.points, again.points) and np.allclose(first.frames, again.frames)
 
 
+def test_the_centerline_cache_keeps_the_newest_files(tmp_path):
+    import os
+
+    from twinfit_core.freeflying.centerline import prune_centerlines
+
+    for i in range(6):
+        f = tmp_path / f"centerline-{i}.npz"
+        f.write_bytes(b"x")
+        os.utime(f, (1000 + i, 1000 + i))
+    (tmp_path / "sdf-other.npz").write_bytes(b"x")  # not a centre line: left alone
+    prune_centerlines(tmp_path, keep=tmp_path / "centerline-0.npz", max_files=3)
+    left = sorted(p.name for p in tmp_path.iterdir())
+    assert left == ["centerline-0.npz", "centerline-3.npz", "centerline-4.npz", "centerline-5.npz", "sdf-other.npz"]
+    # cached_centerline prunes after writing: a cache full of old files gets bounded
+    tube = tube_mesh(bent_wire(), 0.002)
+    for i in range(3):
+        (tmp_path / f"centerline-old{i}.npz").write_bytes(b"x")
+        os.utime(tmp_path / f"centerline-old{i}.npz", (10 + i, 10 + i))
+    assert cached_centerline(tube.vertices, tube.faces, tmp_path, max_files=4) is not None
+    assert len(list(tmp_path.glob("centerline-*.npz"))) == 4
+    assert not list(tmp_path.glob("centerline-old*.npz"))
+
+
 def test_threading_slides_the_ring_off_the_wire(ring_on_wire):
     engine, q_start = ring_on_wire
     assert float(engine.signed_distance(q_start[None])[0]) > 0.0005

@@ -33,6 +33,7 @@ from twinfit_core.freeflying.sdf import face_normals_and_areas, surface_samples_
 
 FloatArray = NDArray[np.float64]
 MIN_MEDIAL_FRACTION = 0.5  # of the marches that must reach a medial axis within 0.1 of the extent
+CACHE_FILES = 500  # centre lines kept on disk (a few kB each), the newest first
 FORMAT_VERSION = 4  # bump when the centre line changes (part of the cache key)
 
 
@@ -221,8 +222,10 @@ def centerline(vertices: FloatArray, faces: NDArray[np.int64], step: float | Non
                       spread=spread, closed=closed)
 
 
-def cached_centerline(vertices: FloatArray, faces: NDArray[np.int64], cache_dir: Path | None) -> Centerline | None:
-    """:func:`centerline`, kept in ``cache_dir`` (keyed by the mesh; a few kB) when given."""
+def cached_centerline(vertices: FloatArray, faces: NDArray[np.int64], cache_dir: Path | None,
+                      max_files: int = CACHE_FILES) -> Centerline | None:
+    """:func:`centerline`, kept in ``cache_dir`` (keyed by the mesh; a few kB; the ``max_files``
+    newest are kept) when given."""
     V = np.asarray(vertices, dtype=np.float64)
     F = np.asarray(faces, dtype=np.int64)
     if cache_dir is None:
@@ -248,6 +251,15 @@ def cached_centerline(vertices: FloatArray, faces: NDArray[np.int64], cache_dir:
             np.savez(tmp, found=True, points=curve.points, step=curve.step, radius=curve.radius, spread=curve.spread,
                      closed=curve.closed)
         os.replace(tmp, path)
+        prune_centerlines(Path(cache_dir), path, max_files)
     except OSError:
         pass  # a read-only cache only costs time
     return curve
+
+
+def prune_centerlines(cache_dir: Path, keep: Path, max_files: int) -> None:
+    """Keeps the cache bounded: the ``max_files`` newest centre lines (and ``keep``)."""
+    files = sorted(cache_dir.glob("centerline-*.npz"), key=lambda p: p.stat().st_mtime, reverse=True)
+    for p in files[max_files:]:
+        if p != keep:
+            p.unlink(missing_ok=True)
