@@ -45,7 +45,6 @@ from builtin_interfaces.msg import Duration, Time
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
-from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from twinfit_core.errors import TwinfitError
@@ -59,6 +58,7 @@ from twinfit_core.plan import AssemblyPlan
 from twinfit_interfaces.action import ExecutePlan
 
 from twinfit_ros.spin import spin_node
+from twinfit_ros.state_tap import StateTap
 
 ARMS = ("left", "right")
 
@@ -126,9 +126,6 @@ class TrajectoryStreamer(Node):
         self.timing = TimingConfig(output_dt=float(p("output_dt", 0.01).value))
         self.names = [self.joint_prefix.format(arm=arm) + n for arm in ARMS for n in JOINT_NAMES]
         self.lock = threading.Lock()
-        self.positions: dict[str, float] = {}
-        self.state_time: dict[str, float] = {}
-        self.scalings = {arm: 1.0 for arm in ARMS}
         group = ReentrantCallbackGroup()
         self.traj_pubs = {arm: self.create_publisher(JointTrajectory, self.controller_topic.format(arm=arm), 10)
                           for arm in ARMS}
@@ -138,12 +135,9 @@ class TrajectoryStreamer(Node):
         else:
             self.grip_pubs = {arm: self.create_publisher(Float64, self.gripper_topic.format(arm=arm), 10)
                               for arm in ARMS}
-        # only the newest states matter: a deep queue would hand over a backlog of old ones after a
-        # busy moment (pre-flight), and they would look stale
-        self.create_subscription(JointState, "/joint_states", self._on_state, 10, callback_group=group)
-        for arm in ARMS:
-            self.create_subscription(Float64, self.scaling_topic.format(arm=arm),
-                                     lambda m, a=arm: self._on_scaling(a, m), 10, callback_group=group)
+        # joint states and scalings are taken when the monitor needs them, not dispatched as callbacks
+        self.states = StateTap(self, "/joint_states", {arm: self.scaling_topic.format(arm=arm) for arm in ARMS},
+                               self._now)
         self.busy = False
         self.cell, self.cell_world = self._load_cell()
         self.collision_free = None  # the running phase's checker (a straight stop off the plan)
@@ -170,29 +164,18 @@ class TrajectoryStreamer(Node):
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
-    def _on_state(self, msg: JointState) -> None:
-        stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
-        now = stamp if stamp > 0 else self._now()
-        with self.lock:
-            for name, pos in zip(msg.name, msg.position, strict=False):
-                self.positions[name] = float(pos)
-                self.state_time[name] = now
-
-    def _on_scaling(self, arm: str, msg: Float64) -> None:
-        self.scalings[arm] = float(msg.data)
-
     def measured(self) -> tuple[np.ndarray | None, float | None]:
         """The 12 joint positions and the stamp of the oldest of them."""
         q, times = self.measured_per_arm()
         return q, (None if times is None else min(times))
 
     def measured_per_arm(self) -> tuple[np.ndarray | None, tuple[float, float] | None]:
-        with self.lock:
-            if not all(n in self.positions for n in self.names):
-                return None, None
-            return (np.array([self.positions[n] for n in self.names]),
-                    (min(self.state_time[n] for n in self.names[:6]),
-                     min(self.state_time[n] for n in self.names[6:])))
+        """The 12 joint positions and, per arm, the stamp of its oldest joint (newest messages)."""
+        got = self.states.joints(self.names)
+        if got is None:
+            return None, None
+        q, stamps = got
+        return q, (min(stamps[:6]), min(stamps[6:]))
 
     # ---------------------------------------------------------------- action
     def _on_goal(self, _goal) -> GoalResponse:
@@ -388,13 +371,13 @@ class TrajectoryStreamer(Node):
         end_time: float | None = None
         while True:
             now = self._now()
-            scal = (self.scalings["left"], self.scalings["right"])
+            q, t_arms = self.measured_per_arm()  # also takes the newest speed scalings
+            scal = (self.states.scaling("left"), self.states.scaling("right"))
             taus = [clocks[k].advance(now, scal[k]) for k in range(2)]
             history_t.append(now)
             for k in range(2):
                 history_tau[k].append(taus[k])
             tau = min(taus)
-            q, t_arms = self.measured_per_arm()
             t_state = None if t_arms is None else min(t_arms)
             # compare each arm with what was expected when its joint state was measured (its stamp)
             expected = np.empty(12)
