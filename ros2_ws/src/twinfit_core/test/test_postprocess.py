@@ -9,6 +9,7 @@ from twinfit_core import se3
 from twinfit_core.freeflying.postprocess import (
     PostprocessConfig,
     maximize_clearance,
+    maximize_window_clearance,
     path_tangent,
     postprocess_path,
     reinterpolate,
@@ -153,6 +154,34 @@ def test_maximize_clearance_frees_a_pose_and_holds_the_fixed_direction(builtin) 
     assert exact.signed_distance >= 0.1e-3 and not engine.collide_exact(exact.pose)[0]
 
 
+def test_a_window_of_poses_is_freed_together_and_bends_smoothly(builtin) -> None:
+    """Five consecutive poses in the hole, pushed into its wall by 0.1-0.3 mm: the
+    window's LP frees them all, none moving along the held direction, neighbours (and the fixed
+    poses outside the window) at most ``continuity`` apart in every twist component."""
+    assembly, engine, ctx = builtin
+    depths = np.array([0.1e-3, 0.2e-3, 0.3e-3, 0.2e-3, 0.1e-3])
+    poses = np.stack([_pushed_into_the_wall(assembly, d) for d in depths])
+    before = engine.signed_distance_dense(poses)
+    assert float(np.min(before)) < -0.25e-3
+    tangents = np.tile([0.0, 0.0, 1.0, 0.0, 0.0, 0.0], (5, 1))  # the pull's direction, as in the test above
+    continuity = 0.15e-3
+    opt = maximize_window_clearance(engine, poses, ctx.frame, tangents=tangents, continuity=continuity,
+                                    target=0.05e-3, iterations=60)
+    assert opt.pose.shape == (5, 4, 4)
+    after = engine.signed_distance_dense(opt.pose)
+    assert float(np.min(after)) == pytest.approx(opt.signed_distance, abs=1e-12)
+    assert opt.signed_distance >= 0.05e-3 and not np.any(engine.collide_exact(opt.pose))
+    moves = np.array([ctx.frame.scale(twist_between(a, b, ctx.frame)) for a, b in zip(poses, opt.pose, strict=True)])
+    for move, tangent in zip(moves, tangents, strict=True):
+        assert abs(float(move @ tangent)) < 1e-6 + 0.02 * float(np.linalg.norm(move))
+    # twists compose nonlinearly: the linear bound holds up to a small fraction
+    steps = np.diff(np.concatenate([np.zeros((1, 6)), moves, np.zeros((1, 6))]), axis=0)
+    assert float(np.max(np.abs(steps))) <= 1.05 * continuity
+    # one pose alone, the same pushes: it may go anywhere its neighbours cannot follow; the window
+    # is bounded, so the middle pose moved no more than its share of the bend (3 steps from an end)
+    assert float(np.max(np.abs(moves[2]))) <= 3.05 * continuity
+
+
 def test_path_tangent_is_the_unit_scaled_twist_between_the_neighbours(builtin) -> None:
     _, _, ctx = builtin
     path = np.stack([se3.make(np.eye(3), [0.0, 0.0, 0.001 * k]) for k in range(4)])
@@ -224,3 +253,50 @@ def test_16505_bend_cannot_be_passed_within_the_goal_tolerance(dataset_16505) ->
     assert engine.collide_exact(held.pose)[0]
     free = maximize_clearance(engine, BEND_POSE, frame, target=allowed, iterations=60)
     assert free.signed_distance >= allowed and not engine.collide_exact(free.pose)[0]
+
+
+def test_dataset_06397_bend_is_passed_within_the_goal_tolerance() -> None:
+    """06397's threaded path (``data/06397_threaded_raw.npz``: the raw path of
+    ``plan_free_flying`` with ``PlannerConfig(seed=0)``, 308 poses, before post-processing) with
+    the planner's post-processing: one pose at its bend stayed 0.00107 deep when poses were freed
+    one at a time (their neighbours could not follow); bending windows of poses together gets the
+    whole path within the start's depth + 0.0005 (the issue's goal), checked exactly."""
+    from pathlib import Path
+
+    from twinfit_core.freeflying import datasets_root, load_dataset_assembly
+    from twinfit_core.freeflying.engine import TightFitEngine
+    from twinfit_core.freeflying.planner import (
+        PlannerConfig,
+        SlidingContext,
+        moving_twist_frame,
+        postprocess_config,
+    )
+
+    root = datasets_root()
+    if root is None or not (root / "general" / "06397").is_dir():
+        pytest.skip("dataset ../shared/datasets/tight-assemblies not found")
+    a = load_dataset_assembly(root / "general" / "06397")
+    engine = TightFitEngine(a.static, a.moving)
+    with np.load(Path(__file__).parent / "data" / "06397_threaded_raw.npz") as z:
+        raw = z["path"]
+    config = PlannerConfig(seed=0)
+    L = engine.scale
+    frame = moving_twist_frame(engine, config.rotation_length)
+    tol = 0.001 * L
+    tol = max(tol, -float(engine.signed_distance(raw[:1])[0]) + 0.5 * tol)  # as the planner: the start touches
+    ctx = SlidingContext(engine, frame, 0.005 * L, config.contact_factor, tol, np.random.default_rng(0),
+                         config.retract_iterations, config.max_cluster_k, "sampled")
+    post_config = postprocess_config(config, L, frame, ctx.threshold)
+    result = postprocess_path(engine, raw, post_config, frame=frame, context=ctx)
+    assert result.ok, result.message
+    stats = result.stats
+    assert stats["allowed_penetration"] == pytest.approx(stats["start_penetration"] + 0.0005)
+    assert stats["max_penetration"] <= stats["allowed_penetration"]
+    assert stats["optimized_windows"] >= 1  # the bend needed a window
+    pen = engine.penetration_exact(result.path)
+    assert float(np.max(pen[1:])) <= stats["allowed_penetration"]
+    dt, dr = step_sizes(result.path)
+    assert float(dt.max()) <= post_config.max_step_translation * (1 + 1e-9)
+    assert float(dr.max()) <= post_config.max_step_rotation * (1 + 1e-9)
+    np.testing.assert_allclose(result.path[0], raw[0])
+    np.testing.assert_allclose(result.path[-1], raw[-1])

@@ -591,6 +591,19 @@ def _thread_then_connect(exact_engine: Any, engine: Any, ctx: SlidingContext, q_
             f"{threaded.message}, then RRT-Connect to the goal ({found.seconds:.1f} s)")
 
 
+def postprocess_config(config: PlannerConfig, L: float, frame: TwistFrame, clearance_floor: float) -> Any:
+    """The :class:`~twinfit_core.freeflying.postprocess.PostprocessConfig` the planner uses for a
+    path of parts of size ``L`` (``None`` step bounds and tolerance derive from ``L``)."""
+    from twinfit_core.freeflying.postprocess import PostprocessConfig
+
+    max_t = config.max_step_translation if config.max_step_translation is not None else 0.005 * L
+    max_r = config.max_step_rotation if config.max_step_rotation is not None else max_t / frame.rho
+    exact_tol = config.exact_tolerance if config.exact_tolerance is not None else 0.00025 * L
+    return PostprocessConfig(max_step_translation=max_t, max_step_rotation=max_r, exact_tolerance=exact_tol,
+                             clearance_floor=clearance_floor, shortcut_attempts=config.shortcut_attempts,
+                             smooth_iterations=config.smooth_iterations, seed=config.seed)
+
+
 def _check_pose(name: str, q: ArrayLike) -> FloatArray:
     q = np.asarray(q, dtype=float)
     if q.shape != (4, 4) or not bool(se3.is_rigid(q, tol=1e-6)):
@@ -642,15 +655,9 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
                                   time.perf_counter() - t0, best_d if not success else 0.0, stats,
                                   raw_path=path.copy())
         if success and config.postprocess:
-            from twinfit_core.freeflying.postprocess import PostprocessConfig, postprocess_path
+            from twinfit_core.freeflying.postprocess import postprocess_path
 
-            max_t = config.max_step_translation if config.max_step_translation is not None else 0.005 * L
-            max_r = config.max_step_rotation if config.max_step_rotation is not None else max_t / frame.rho
-            exact_tol = config.exact_tolerance if config.exact_tolerance is not None else 0.00025 * L
-            post_cfg = PostprocessConfig(max_step_translation=max_t, max_step_rotation=max_r,
-                                         exact_tolerance=exact_tol, clearance_floor=ctx.threshold,
-                                         shortcut_attempts=config.shortcut_attempts,
-                                         smooth_iterations=config.smooth_iterations, seed=config.seed)
+            post_cfg = postprocess_config(config, L, frame, ctx.threshold)
             post_ctx = ctx
             if exact_engine is not engine:  # post-processing works on the full-resolution engine
                 post_ctx = SlidingContext(exact_engine, frame, eta, config.contact_factor, ctx.tolerance, rng,

@@ -15,7 +15,9 @@ of a free-flying path, with the exact (coal) checks as the final word:
    plus ``exact_tolerance`` is pushed out (contact retract on the field with a growing target
    for ``field_rounds`` rounds; then :func:`maximize_clearance`, a sequential LP over all 6 DOF
    on the dense contacts with the path tangent held, followed by :func:`exact_push`, random
-   twists judged by the exact check, where that is not enough), the path is re-interpolated,
+   twists judged by the exact check, and then :func:`maximize_window_clearance`, the same LP
+   over the pose and ``window`` neighbours either way bending together, where that is not
+   enough), the path is re-interpolated,
    and moved and new poses are checked again, for up to ``retract_rounds`` rounds. A pose the
    LP leaves at a local optimum still too deep (random twists failing too) is not tried again;
    the deepest such optimum is ``stats["worst_local_optimum_depth"]``: the bottleneck's depth
@@ -52,6 +54,9 @@ class PostprocessConfig:
     optimize_iterations: int = 30  # maximize_clearance iterations per pose in the later rounds (0: off)
     optimize_exact: bool = False  # maximize_clearance on exact point-mesh values (slower; see there);
     # always so when the engine measures depth by points (TightFitEngine.exact_depth == "points")
+    window: int = 3  # a pose still too deep after that: its neighbours this far either way optimized with it
+    max_windows: int = 10  # window optimizations per path at most (each costs about a second)
+    window_continuity: float | None = None  # neighbours' twists at most this apart (default 0.4 max_step_translation)
     seed: int = 0
 
 
@@ -190,6 +195,35 @@ def maximize_clearance(engine: Any, q: ArrayLike, frame: Any, *, fixed: ArrayLik
     exact point-mesh distances at the samples (``engine.dense_contacts(..., exact=True)`` and
     ``engine.sample_distance_exact``), free of the fields' interpolation error (slower).
     """
+    rows = None if fixed is None else [np.asarray(fixed, dtype=float).reshape(-1, 6)]
+    poses, sd, done, converged = _maximize_least_clearance(
+        engine, np.array(q, dtype=float)[None], frame, rows, None, target, iterations, radius, max_radius, exact)
+    return ClearanceOptimum(poses[0], sd, done, converged)
+
+
+def maximize_window_clearance(engine: Any, poses: ArrayLike, frame: Any, *, tangents: ArrayLike | None = None,
+                              continuity: float, target: float = np.inf, iterations: int = 40,
+                              radius: float | None = None, max_radius: float | None = None,
+                              exact: bool = False) -> ClearanceOptimum:
+    """:func:`maximize_clearance` for consecutive path poses at once: maximizes the least signed
+    distance over the window, one twist per pose, with every component of neighbouring twists
+    (and of the first and last against the fixed poses outside the window) at most
+    ``continuity`` apart, so the window bends as a whole. One pose at a time can find an
+    isolated pocket its neighbours cannot follow (06397's bend: the worst pose freed alone,
+    its neighbours deeper); the window finds where they all fit. ``tangents`` (``(N, 6)``, one
+    row per pose) are held at zero. ``ClearanceOptimum.pose`` holds the ``(N, 4, 4)`` poses."""
+    poses = np.array(poses, dtype=float).reshape(-1, 4, 4)
+    rows = None if tangents is None else [r.reshape(1, 6) for r in np.asarray(tangents, dtype=float)]
+    out, sd, done, converged = _maximize_least_clearance(
+        engine, poses, frame, rows, float(continuity), target, iterations, radius, max_radius, exact)
+    return ClearanceOptimum(out, sd, done, converged)
+
+
+def _maximize_least_clearance(engine: Any, poses: FloatArray, frame: Any, fixed: list[FloatArray] | None,
+                              continuity: float | None, target: float, iterations: int, radius: float | None,
+                              max_radius: float | None, exact: bool) -> tuple[FloatArray, float, int, bool]:
+    """The sequential LP of :func:`maximize_clearance` over ``N`` poses; variables: one scaled
+    twist per pose, then ``s`` (the least linearized distance)."""
     from scipy.optimize import linprog
 
     from twinfit_core.freeflying.sliding import apply_twist, contact_screws
@@ -199,15 +233,32 @@ def maximize_clearance(engine: Any, q: ArrayLike, frame: Any, *, fixed: ArrayLik
     r_max = float(max_radius) if max_radius is not None else 0.005 * L
     r_min = 1e-6 * L
     measure = engine.sample_distance_exact if exact else engine.signed_distance_dense
-    best = np.array(q, dtype=float)
-    best_sd = float(measure(best)[0])
+    n = len(poses)
+    nv = 6 * n + 1
+    best = poses.copy()
+    best_sd = float(np.min(measure(best)))
     A_eq = b_eq = None
     if fixed is not None:
-        rows = np.asarray(fixed, dtype=float).reshape(-1, 6)
-        A_eq = np.hstack([rows, np.zeros((rows.shape[0], 1))])
-        b_eq = np.zeros(rows.shape[0])
-    cost = np.zeros(7)
-    cost[6] = -1.0
+        eq = []
+        for a, rows in enumerate(fixed):
+            block = np.zeros((len(rows), nv))
+            block[:, 6 * a:6 * a + 6] = rows
+            eq.append(block)
+        A_eq = np.vstack(eq)
+        b_eq = np.zeros(len(A_eq))
+    # |X_a - X_(a-1)| <= continuity per component for the poses' total moves X (the sum of the
+    # steps so far plus this one; X_(-1) = X_n = 0: the fixed poses outside)
+    diff = np.zeros((6 * (n + 1), nv)) if continuity is not None else np.zeros((0, nv))
+    if continuity is not None:
+        for a in range(n + 1):
+            for c in range(6):
+                if a < n:
+                    diff[6 * a + c, 6 * a + c] = 1.0
+                if a > 0:
+                    diff[6 * a + c, 6 * (a - 1) + c] = -1.0
+    total = np.zeros(nv)
+    cost = np.zeros(nv)
+    cost[-1] = -1.0
     converged = False
     done = 0
     for _ in range(iterations):
@@ -216,37 +267,47 @@ def maximize_clearance(engine: Any, q: ArrayLike, frame: Any, *, fixed: ArrayLik
             break
         # every sample that a step within the region can bring down to the current minimum
         threshold = best_sd + 4.0 * r + 2.0 * float(getattr(engine, "slack", 0.0))
-        pts, nrm, dist = engine.dense_contacts(best, threshold, exact=exact)
-        if len(dist) == 0:
+        blocks, dists = [], []
+        for a in range(n):
+            pts, nrm, dist = engine.dense_contacts(best[a], threshold, exact=exact)
+            block = np.zeros((len(dist), nv))
+            block[:, 6 * a:6 * a + 6] = -contact_screws(pts, nrm, best[a], frame)
+            block[:, -1] = 1.0
+            blocks.append(block)
+            dists.append(dist)
+        if sum(len(d) for d in dists) == 0:
             break
-        A = contact_screws(pts, nrm, best, frame)
-        res = linprog(cost, A_ub=np.hstack([-A, np.ones((len(dist), 1))]), b_ub=dist, A_eq=A_eq, b_eq=b_eq,
-                      bounds=[(-r, r)] * 6 + [(None, None)], method="highs")
+        moved = diff @ total
+        A_ub = np.vstack([*blocks, diff, -diff])
+        b_ub = np.concatenate([*dists, (continuity or 0.0) - moved, (continuity or 0.0) + moved])
+        res = linprog(cost, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=b_eq,
+                      bounds=[(-r, r)] * (6 * n) + [(None, None)], method="highs")
         if res.status != 0 or res.x is None:
             r *= 0.5
             if r < r_min:
                 break
             continue
-        x = np.asarray(res.x[:6])
-        if float(res.x[6]) <= best_sd + 1e-7:
+        x = np.asarray(res.x[:-1]).reshape(n, 6)
+        if float(res.x[-1]) <= best_sd + 1e-7:
             if r <= 4.0 * r_min:
                 converged = True
                 break
             r *= 0.25  # no better optimum of the linearization: confirm in a smaller region
             continue
-        steps = np.array([x, 0.5 * x, 0.25 * x])
-        cands = apply_twist(np.broadcast_to(best, (3, 4, 4)), frame.unscale(steps), frame)
-        vals = np.asarray(measure(cands), dtype=float)
+        steps = np.concatenate([f * x for f in (1.0, 0.5, 0.25)])
+        cands = apply_twist(np.concatenate([best] * 3), frame.unscale(steps), frame)
+        vals = np.asarray(measure(cands), dtype=float).reshape(3, n).min(axis=1)
         i = int(np.argmax(vals))
         if vals[i] > best_sd + 1e-9:
-            best, best_sd = cands[i], float(vals[i])
+            best, best_sd = cands[i * n:(i + 1) * n], float(vals[i])
+            total[:-1] += steps[i * n:(i + 1) * n].reshape(-1)
             r = min(1.5 * r, r_max) if i == 0 else max(0.5 * r, r_min)
         else:
             r *= 0.4
             if r < r_min:
                 converged = True
                 break
-    return ClearanceOptimum(best, best_sd, done, converged)
+    return best, best_sd, done, converged
 
 
 def path_tangent(path: FloatArray, k: int, frame: Any) -> FloatArray:
@@ -314,6 +375,28 @@ def postprocess_path(engine: Any, path: ArrayLike, config: PostprocessConfig, fr
     pen = exact_pen(dense)
     retracted = 0
     optimized = 0
+    windows = attempts = 0
+    continuity = config.window_continuity if config.window_continuity is not None else 0.4 * max_t
+
+    def optimize_neighbourhood(k: int, p_k: float) -> tuple[float, bool]:
+        """Pose ``k`` with ``config.window`` neighbours either way optimized together, or twice as
+        many if that does not help (kept when the window's deepest exact depth decreases);
+        returns pose ``k``'s exact depth (``p_k`` now) and whether the path changed."""
+        nonlocal windows, attempts
+        for half in (config.window, 2 * config.window):
+            attempts += 1
+            J = np.arange(max(1, k - half), min(dense.shape[0] - 1, k + half + 1))
+            before = exact_pen(dense[J])
+            opt = maximize_window_clearance(
+                engine, dense[J], ctx.frame, tangents=np.array([path_tangent(dense, j, ctx.frame) for j in J]),
+                continuity=continuity, target=-0.5 * allowed, iterations=2 * config.optimize_iterations,
+                exact=config.optimize_exact or getattr(engine, "exact_depth", "field") == "points")
+            after = exact_pen(opt.pose)
+            if float(np.max(after)) < float(np.max(before)):
+                dense[J] = opt.pose
+                windows += 1
+                return float(after[k - J[0]]), True
+        return p_k, False
     settled: dict[bytes, float] = {}  # poses at a local optimum of the clearance, with their depth
     rounds = 0
     for rounds in range(1, config.retract_rounds + 1):
@@ -355,8 +438,11 @@ def postprocess_path(engine: Any, path: ArrayLike, config: PostprocessConfig, fr
                     t = time.perf_counter()
                     dense[k], p_k = exact_push(engine, dense[k], p_k, allowed, ctx.frame, rng)
                     exact_s += time.perf_counter() - t
-                    if converged and p_k > allowed:
-                        settled[dense[k].tobytes()] = p_k
+                bent = False
+                if p_k > allowed and attempts < config.max_windows and config.optimize_iterations > 0:
+                    p_k, bent = optimize_neighbourhood(k, p_k)
+                if converged and p_k > allowed and not bent:
+                    settled[dense[k].tobytes()] = p_k
                 retracted += 1
         dense = reinterpolate(dense, max_t, max_r)
         pen = exact_pen(dense)  # moved and newly inserted poses: everything is checked again
@@ -383,6 +469,8 @@ def postprocess_path(engine: Any, path: ArrayLike, config: PostprocessConfig, fr
         "retracted_poses": retracted,
         "retract_rounds": rounds,
         "optimized_poses": optimized,
+        "optimized_windows": windows,
+        "window_attempts": attempts,
         "worst_local_optimum_depth": max((settled.get(q.tobytes(), 0.0) for q in dense[pen > allowed]),
                                          default=0.0),
         "exact_check_s": exact_s,
@@ -396,4 +484,5 @@ def postprocess_path(engine: Any, path: ArrayLike, config: PostprocessConfig, fr
 
 
 __all__ = ["ClearanceOptimum", "PostprocessConfig", "PostprocessResult", "exact_clearance", "maximize_clearance",
-           "path_lengths", "path_tangent", "postprocess_path", "reinterpolate", "shortcut", "smooth", "step_sizes"]
+           "maximize_window_clearance", "path_lengths", "path_tangent", "postprocess_path", "reinterpolate", "shortcut",
+           "smooth", "step_sizes"]
