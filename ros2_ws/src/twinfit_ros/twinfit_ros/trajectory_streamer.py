@@ -22,7 +22,8 @@ assembly motion; the operation adds opening both at home), std_msgs/Float64 knuc
 ``<arm>_robotiq_85_left_knuckle_joint``, parameter ``gripper_command_type``).
 
 While a phase runs, the expected state (trajectory time advancing at the measured speed scaling)
-is compared with ``/joint_states``; a tracking error above ``tracking_error_rad``, joint states
+is compared with ``/joint_states`` (the newest states and scalings, taken when the monitor needs
+them: :mod:`twinfit_ros.state_tap`); a tracking error above ``tracking_error_rad``, joint states
 older than ``stale_s``, unequal speed scaling of the arms, or a cancel request end the motion with
 a controlled stop (``twinfit_core.execution.stop.stop_along_path``): the running phase slowed down
 to rest along its own (collision-checked) path, both arms on one time base, within the limits. It
@@ -149,8 +150,8 @@ class TrajectoryStreamer(Node):
 
     def _load_cell(self):
         """The cell and its collision world, built once at start: a goal's pre-flight then only
-        checks (importing and building in the goal thread took seconds, during which the
-        executor, sharing the interpreter, delivered joint states only sporadically)."""
+        checks (imports and building took seconds of the goal's time), and a bad cell file
+        stops the node with its reason at start instead of refusing every goal."""
         if not self.use_cell:
             return None, None
         from twinfit_core.cell.config import default_cell_config, load_cell_config
@@ -312,10 +313,11 @@ class TrajectoryStreamer(Node):
             time.sleep(1.0 / self.rate_hz)
 
     def _await_fresh_states(self) -> None:
-        """Waits (at most ``stale_s``) until both arms have reported since now: the pre-flight may
-        have kept the subscription from running (CI: a hold phase right after it saw 3.3 s old
-        states), and a phase, streamed or held, must not start (nor be judged stale) on states
-        from before. Truly stale states still abort: the monitor sees them once this returns."""
+        """Waits (at most ``stale_s``) until both arms have reported since now: a phase, streamed
+        or held, must not start (nor be judged stale) on states from before it was ready (CI once
+        saw a hold right after a pre-flight judge 3.3 s old states, when states were still
+        executor callbacks). Truly stale states still abort: the monitor sees them once this
+        returns."""
         ready = self._now()
         while self._now() - ready < self.monitor.stale_s:
             _, t_arms = self.measured_per_arm()

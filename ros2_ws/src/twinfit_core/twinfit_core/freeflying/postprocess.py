@@ -19,7 +19,8 @@ of a free-flying path, with the exact (coal) checks as the final word:
    over the pose and ``window`` neighbours either way bending together, where that is not
    enough), the path is re-interpolated,
    and moved and new poses are checked again, for up to ``retract_rounds`` rounds. A pose the
-   LP leaves at a local optimum still too deep (random twists failing too) is not tried again;
+   LP leaves at a local optimum still too deep (random twists and windows failing too) is not
+   tried again;
    the deepest such optimum is ``stats["worst_local_optimum_depth"]``: the bottleneck's depth
    as far as a local search over all 6 DOF can tell (16505: ~0.0008, see ``test_postprocess``).
 
@@ -56,7 +57,7 @@ class PostprocessConfig:
     # always so when the engine measures depth by points (TightFitEngine.exact_depth == "points")
     window: int = 3  # a pose still too deep after that: its neighbours this far either way optimized with it
     max_windows: int = 10  # window optimizations per path at most (each costs about a second)
-    window_continuity: float | None = None  # neighbours' twists at most this apart (default 0.4 max_step_translation)
+    window_continuity: float | None = None  # neighbours' total moves at most this apart (default 0.4 max_t)
     seed: int = 0
 
 
@@ -206,9 +207,9 @@ def maximize_window_clearance(engine: Any, poses: ArrayLike, frame: Any, *, tang
                               radius: float | None = None, max_radius: float | None = None,
                               exact: bool = False) -> ClearanceOptimum:
     """:func:`maximize_clearance` for consecutive path poses at once: maximizes the least signed
-    distance over the window, one twist per pose, with every component of neighbouring twists
-    (and of the first and last against the fixed poses outside the window) at most
-    ``continuity`` apart, so the window bends as a whole. One pose at a time can find an
+    distance over the window, one twist per pose, with every component of neighbouring poses'
+    total moves (and of the end poses' against the fixed poses outside the window) at most
+    ``continuity`` apart (to first order), so the window bends as a whole. One pose at a time can find an
     isolated pocket its neighbours cannot follow (06397's bend: the worst pose freed alone,
     its neighbours deeper); the window finds where they all fit. ``tangents`` (``(N, 6)``, one
     row per pose) are held at zero. ``ClearanceOptimum.pose`` holds the ``(N, 4, 4)`` poses."""
