@@ -46,12 +46,12 @@ class StateTap:
                  now: Callable[[], float], depth: int = 50) -> None:
         self._now = now
         self._lock = threading.Lock()
-        self.positions: dict[str, float] = {}
-        self.stamps: dict[str, float] = {}
-        self.scalings = {arm: 1.0 for arm in scaling_topics}
+        self._positions: dict[str, float] = {}
+        self._stamps: dict[str, float] = {}
+        self._scalings = {arm: 1.0 for arm in scaling_topics}
         group = TakenByHand()
         self._states = node.create_subscription(JointState, joint_state_topic, _unused, depth, callback_group=group)
-        self._scalings = {arm: node.create_subscription(Float64, topic, _unused, 10, callback_group=group)
+        self._scaling_subs = {arm: node.create_subscription(Float64, topic, _unused, 10, callback_group=group)
                           for arm, topic in scaling_topics.items()}
 
     def poll(self) -> int:
@@ -63,11 +63,11 @@ class StateTap:
                 stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
                 t = stamp if stamp > 0 else self._now()
                 for name, pos in zip(msg.name, msg.position, strict=False):
-                    self.positions[name] = float(pos)
-                    self.stamps[name] = t
-            for arm, sub in self._scalings.items():
+                    self._positions[name] = float(pos)
+                    self._stamps[name] = t
+            for arm, sub in self._scaling_subs.items():
                 for msg in _take_all(sub):
-                    self.scalings[arm] = float(msg.data)
+                    self._scalings[arm] = float(msg.data)
                     taken += 1
         return taken
 
@@ -76,13 +76,13 @@ class StateTap:
         self.poll()
         names = list(names)
         with self._lock:
-            if not all(n in self.positions for n in names):
+            if not all(n in self._positions for n in names):
                 return None
-            return np.array([self.positions[n] for n in names]), [self.stamps[n] for n in names]
+            return np.array([self._positions[n] for n in names]), [self._stamps[n] for n in names]
 
     def scaling(self, arm: str) -> float:
         with self._lock:
-            return self.scalings[arm]
+            return self._scalings[arm]
 
 
 def _unused(_msg: Any) -> None:  # never called: no executor runs the group's callbacks

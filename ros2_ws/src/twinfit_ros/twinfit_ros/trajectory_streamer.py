@@ -48,6 +48,8 @@ from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
 from std_msgs.msg import Float64
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+from twinfit_core.cell.config import default_cell_config, load_cell_config
+from twinfit_core.collision.world import CellCollisionWorld
 from twinfit_core.errors import TwinfitError
 from twinfit_core.execution.monitor import MonitorConfig, TrajectoryClock, assess, tracking_error
 from twinfit_core.execution.operation import OperationConfig, Phase, build_operation
@@ -55,6 +57,7 @@ from twinfit_core.execution.preflight import joint_range_problem, preflight
 from twinfit_core.execution.stop import StopPlan, stop_along_path
 from twinfit_core.execution.timing import Limits, TimedTrajectory, TimingConfig
 from twinfit_core.kinematics.ur5e import JOINT_NAMES
+from twinfit_core.pipeline import plan_after_release_world, plan_assembly_parts
 from twinfit_core.plan import AssemblyPlan
 from twinfit_interfaces.action import ExecutePlan
 
@@ -154,10 +157,6 @@ class TrajectoryStreamer(Node):
         stops the node with its reason at start instead of refusing every goal."""
         if not self.use_cell:
             return None, None
-        from twinfit_core.cell.config import default_cell_config, load_cell_config
-        from twinfit_core.collision.world import CellCollisionWorld
-        from twinfit_core.pipeline import plan_after_release_world  # noqa: F401 - imported now, used per goal
-
         cell = load_cell_config(self.cell_config) if self.cell_config else default_cell_config()
         return cell, CellCollisionWorld(cell) if self.check_collisions else None
 
@@ -199,8 +198,6 @@ class TrajectoryStreamer(Node):
 
     def _plan_parts(self, plan: AssemblyPlan):
         """The plan's assembly (meshes) from the registry, cached by name; InputError if unknown."""
-        from twinfit_core.pipeline import plan_assembly_parts
-
         if self.registry is None:
             from twinfit_core.registry import builtin_registry, load_registry
 
@@ -252,8 +249,6 @@ class TrajectoryStreamer(Node):
             cell = self.cell
             collision_free = after_release = None
             if self.cell_world is not None:
-                from twinfit_core.pipeline import plan_after_release_world
-
                 collision_free = self.cell_world.check_edges
                 after_release = plan_after_release_world(plan, self._plan_parts(plan), cell).check_edges
             self.collision_free = collision_free  # also checks a straight stop (off the plan)

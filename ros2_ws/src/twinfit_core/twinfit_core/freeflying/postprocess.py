@@ -249,14 +249,9 @@ def _maximize_least_clearance(engine: Any, poses: FloatArray, frame: Any, fixed:
         b_eq = np.zeros(len(A_eq))
     # |X_a - X_(a-1)| <= continuity per component for the poses' total moves X (the sum of the
     # steps so far plus this one; X_(-1) = X_n = 0: the fixed poses outside)
-    diff = np.zeros((6 * (n + 1), nv)) if continuity is not None else np.zeros((0, nv))
-    if continuity is not None:
-        for a in range(n + 1):
-            for c in range(6):
-                if a < n:
-                    diff[6 * a + c, 6 * a + c] = 1.0
-                if a > 0:
-                    diff[6 * a + c, 6 * (a - 1) + c] = -1.0
+    rows_diff = 6 * (n + 1) if continuity is not None else 0
+    diff = np.zeros((rows_diff, nv))
+    diff[:, :-1] = np.eye(rows_diff, 6 * n) - np.eye(rows_diff, 6 * n, k=-6)
     total = np.zeros(nv)
     cost = np.zeros(nv)
     cost[-1] = -1.0
@@ -378,6 +373,7 @@ def postprocess_path(engine: Any, path: ArrayLike, config: PostprocessConfig, fr
     optimized = 0
     windows = attempts = 0
     continuity = config.window_continuity if config.window_continuity is not None else 0.4 * max_t
+    optimize_exact = config.optimize_exact or getattr(engine, "exact_depth", "field") == "points"
 
     def optimize_neighbourhood(k: int, p_k: float) -> tuple[float, bool]:
         """Pose ``k`` with ``config.window`` neighbours either way optimized together, or twice as
@@ -391,7 +387,7 @@ def postprocess_path(engine: Any, path: ArrayLike, config: PostprocessConfig, fr
             opt = maximize_window_clearance(
                 engine, dense[J], ctx.frame, tangents=np.array([path_tangent(dense, j, ctx.frame) for j in J]),
                 continuity=continuity, target=-0.5 * allowed, iterations=2 * config.optimize_iterations,
-                exact=config.optimize_exact or getattr(engine, "exact_depth", "field") == "points")
+                exact=optimize_exact)
             after = exact_pen(opt.pose)
             if float(np.max(after)) < float(np.max(before)):
                 dense[J] = opt.pose
@@ -428,8 +424,7 @@ def postprocess_path(engine: Any, path: ArrayLike, config: PostprocessConfig, fr
                 if config.optimize_iterations > 0:
                     opt = maximize_clearance(engine, dense[k], ctx.frame, fixed=path_tangent(dense, k, ctx.frame)[None],
                                              target=-0.5 * allowed, iterations=config.optimize_iterations,
-                                             exact=config.optimize_exact
-                                             or getattr(engine, "exact_depth", "field") == "points")
+                                             exact=optimize_exact)
                     converged = opt.converged
                     if opt.signed_distance > -p_k:
                         dense[k] = opt.pose
