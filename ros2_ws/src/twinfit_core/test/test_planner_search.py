@@ -221,6 +221,8 @@ def test_plan_free_flying_with_connect_gives_a_checked_post_processed_path(windo
     # "auto" picks connect only with clearance at the assembled pose
     assert resolve_algorithm(PlannerConfig(algorithm="auto"), 0.02 * engine.scale, engine.scale) == "connect"
     assert resolve_algorithm(PlannerConfig(algorithm="auto"), 0.001 * engine.scale, engine.scale) == "sliding"
+    # abc_light's 0.01 L: the sliding search solves it, RRT-Connect does not (PlannerConfig's note)
+    assert resolve_algorithm(PlannerConfig(algorithm="auto"), 0.01 * engine.scale, engine.scale) == "sliding"
     with pytest.raises(InputError):
         resolve_algorithm(PlannerConfig(algorithm="bogus"), 0.0, 1.0)
 

@@ -38,9 +38,9 @@ The TR-RRT anchor and what differs (all lengths default to fractions of ``engine
   collision checks, :mod:`twinfit_core.freeflying.connect`), "threading" (a ring slid off a
   wire along the wire's centre line, :mod:`twinfit_core.freeflying.threading`) or "auto" (the
   default): threading first when either part is a wire with free ends (up to
-  ``THREADING_SHARE`` of the budget; it needs seconds where it applies and ends at once where
-  no part is a wire), then connect when the assembled pose has ``connect_clearance`` L of
-  clearance, else sliding.
+  ``THREADING_SHARE`` of the budget, at most ``THREADING_MAX_S``; it needs seconds where it
+  applies and ends at once where no part is a wire), then connect when the assembled pose has
+  ``connect_clearance`` L of clearance, else sliding.
 - Goal connection: after every extension the straight ``se3.interpolate`` segment to the goal,
   certified by conservative advancement on the signed distance (few queries in free space).
 - The search runs on a copy of the engine with ``search_samples`` surface samples per part
@@ -84,6 +84,8 @@ CONTACT_MODELS = ("gradient", "hybrid", "sampled")
 ALGORITHMS = ("auto", "connect", "sliding", "threading")
 AUTO_FOLLOW_RATE = 0.5
 THREADING_SHARE = 0.5  # of the budget for threading under "auto" (it ends early when it applies)
+THREADING_MAX_S = 30.0  # and at most this: where threading works it takes 3-21 s (16505, 06397);
+# a longer budget goes to the search that follows (abc_light: 150 s of a 300 s budget were threading)
 
 
 @dataclass(frozen=True)
@@ -105,7 +107,9 @@ class PlannerConfig:
     # or "auto" (threading where a part is a wire, then connect when the assembled pose has at
     # least ``connect_clearance`` L of clearance, sliding otherwise)
     algorithm: str = "auto"
-    connect_clearance: float = 0.005
+    # 0.02: only loose assemblies (az, 0.055 L) go to RRT-Connect; abc_light (0.01 L) is solved by
+    # the sliding search (3 of 6 seeds in 80-144 s), not by RRT-Connect (seed 0, 150 s)
+    connect_clearance: float = 0.02
     follow_rate: float | None = None  # channel-following extensions (None: AUTO_FOLLOW_RATE when
     # the parts start in contact, else 0; see plan_free_flying)
     follow_steps: int = 150  # longest channel-following extension, in slide steps
@@ -566,7 +570,7 @@ def _thread_then_connect(exact_engine: Any, engine: Any, ctx: SlidingContext, q_
     from twinfit_core.freeflying.threading import ThreadingConfig, plan_threading
 
     budget = config.time_budget_s - (time.perf_counter() - t0)
-    share = budget if config.algorithm == "threading" else THREADING_SHARE * budget
+    share = budget if config.algorithm == "threading" else min(THREADING_SHARE * budget, THREADING_MAX_S)
     threaded = plan_threading(engine, q_start, ThreadingConfig(time_budget_s=max(0.0, share)),
                               tolerance=ctx.tolerance, should_stop=should_stop, context=ctx, progress=progress,
                               q_goal=q_goal, progress_hz=config.progress_hz)
