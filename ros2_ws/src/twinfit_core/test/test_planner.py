@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from twinfit_core import se3
-from twinfit_core.freeflying.kmeans import cluster_by_silhouette, kmeans, silhouette
+from twinfit_core.freeflying.kmeans import cluster_by_silhouette, kmeans, pairwise_distances, silhouette
 from twinfit_core.freeflying.sliding import (
     TwistFrame,
     apply_twist,
@@ -43,6 +43,10 @@ def test_single_tight_cluster_is_one_cluster_and_silhouette_of_random_split_is_l
     wide = rng.uniform(size=(60, 2))
     labels, _ = kmeans(wide, 2, np.random.default_rng(0))
     assert silhouette(wide, labels) < 0.6
+    # the distances computed once for several labelings give the same score, bit for bit
+    dist = pairwise_distances(wide)
+    assert dist.shape == (60, 60) and dist[3, 7] == pytest.approx(np.linalg.norm(wide[3] - wide[7]))
+    assert silhouette(wide, labels, dist) == silhouette(wide, labels)
     two = np.concatenate([np.zeros((10, 2)), np.ones((10, 2)) * 5])
     assert silhouette(two, np.repeat([0, 1], 10)) == pytest.approx(1.0)
 

@@ -61,14 +61,22 @@ def kmeans(points: FloatArray, k: int, rng: np.random.Generator, iterations: int
     return labels, centers
 
 
-def silhouette(points: FloatArray, labels: IntArray) -> float:
-    """Mean silhouette coefficient (Rousseeuw 1987); 0 for a single cluster."""
+def pairwise_distances(points: FloatArray) -> FloatArray:
+    """Euclidean distances between all pairs of rows, ``(N, N)``."""
+    x = np.asarray(points, dtype=float)
+    return np.sqrt(np.maximum(np.sum((x[:, None, :] - x[None, :, :]) ** 2, axis=2), 0.0))
+
+
+def silhouette(points: FloatArray, labels: IntArray, dist: FloatArray | None = None) -> float:
+    """Mean silhouette coefficient (Rousseeuw 1987); 0 for a single cluster. ``dist``: the
+    points' :func:`pairwise_distances`, when the caller scores several labelings of them."""
     x = np.asarray(points, dtype=float)
     labels = np.asarray(labels)
     ks = np.unique(labels)
     if ks.size < 2 or ks.size >= x.shape[0]:
         return 0.0
-    dist = np.sqrt(np.maximum(np.sum((x[:, None, :] - x[None, :, :]) ** 2, axis=2), 0.0))
+    if dist is None:
+        dist = pairwise_distances(x)
     onehot = (labels[:, None] == ks[None, :]).astype(float)  # (N, k)
     counts = onehot.sum(axis=0)
     mean_to = dist @ onehot  # (N, k) summed distances to each cluster
@@ -99,9 +107,10 @@ def cluster_by_silhouette(points: FloatArray, rng: np.random.Generator, k_max: i
         return Clustering(np.zeros(n, dtype=np.int64), mean, 0.0)
     sub = x if n <= max_points else x[rng.choice(n, size=max_points, replace=False)]
     best: tuple[float, FloatArray] | None = None
+    dist = pairwise_distances(sub)  # once for every k (post-processing clusters at every retract)
     for k in range(2, min(k_max, sub.shape[0] - 1) + 1):
         labels, centers = kmeans(sub, k, rng)
-        score = silhouette(sub, labels)
+        score = silhouette(sub, labels, dist)
         if best is None or score > best[0] + 1e-9:
             best = (score, centers)
     if best is None:  # two or three points: split them all
