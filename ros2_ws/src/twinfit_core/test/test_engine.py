@@ -266,3 +266,32 @@ def test_deeply_interpenetrating_assembled_pose_is_rejected(bayonet) -> None:
         check_assembled(e, sunk)
     touching = se3.make(np.eye(3), [-(CLEARANCE + 0.05e-3), 0, 0]) @ a.q_start
     assert 0.0 < check_assembled(e, touching) < 0.2e-3
+
+
+def test_nearby_lookup_equals_the_full_lookup_along_a_slide(bayonet) -> None:
+    """One pose at a time along a random walk through contact (steps like a slide's): the
+    nearby lookup gives the full lookup's value and gradient bit for bit, from fewer anchors."""
+    a, e = bayonet
+    L = e.scale
+    rng = np.random.default_rng(3)
+    q = _shifted(a.q_start, [-(CLEARANCE + 0.1e-3), 0, 0])  # in contact, slightly penetrating
+    walk = []
+    for i in range(400):
+        xi = rng.normal(size=6) * np.r_[[0.002 * L] * 3, [0.004] * 3]
+        if i % 100 == 99:
+            xi *= 20.0  # a jump: a new extension elsewhere
+        moved = q @ se3.make(se3.exp_so3(xi[3:]), xi[:3])
+        walk.append(moved)
+        if e.signed_distance(moved)[0] > -0.3e-3:  # stays near the contact, like a slide
+            q = moved
+    nearby = e.nearby_lookup()
+    depths = []
+    for q in walk:
+        value, grad = nearby.signed_distance_grad(q)
+        full_value, full_grad = e.signed_distance_grad(q)
+        assert value == full_value[0]
+        assert np.array_equal(grad, full_grad[0])
+        depths.append(value)
+    assert min(depths) < 0.0 < max(depths)  # the walk met contact and left it
+    assert nearby.calls == len(walk)
+    assert 4 <= nearby.anchors < 0.6 * len(walk)  # the jumps re-anchor; most poses reuse samples

@@ -71,3 +71,22 @@ def test_interpolation_is_geodesic_midpoint(rotations):
 def test_zero_quaternion_is_rejected():
     with pytest.raises(ValueError, match="zero or non-finite"):
         se3.quat_to_matrix([0, 0, 0, 0])
+
+
+def test_one_matrix_gives_the_batched_quaternion_and_angle_bit_for_bit():
+    # the search calls these one pose at a time; their float fast path must not change a bit
+    rng = np.random.default_rng(7)
+    w = rng.normal(size=(3000, 3))
+    w *= (rng.uniform(0.0, np.pi, 3000) / np.linalg.norm(w, axis=1))[:, None]
+    w[:1000] *= 10.0 ** rng.uniform(-9.0, -2.0, (1000, 1)) / np.pi  # near the identity
+    w[1000:1500] *= np.pi / np.linalg.norm(w[1000:1500], axis=1)[:, None]  # at pi
+    R = se3.exp_so3(w)
+    R[1500:2000] = R[1500:2000] @ se3.exp_so3(1e-3 * rng.normal(size=(500, 3)))  # not orthonormal exactly
+    q_batch = se3.matrix_to_quat(R)
+    a_batch = se3.rotation_angle(R)
+    for i in range(len(R)):
+        assert np.array_equal(se3.matrix_to_quat(R[i]), q_batch[i])
+        assert se3.rotation_angle(R[i]) == a_batch[i]
+    assert se3.rotation_angle(np.eye(4)) == 0.0  # a pose works too
+    with pytest.raises(ValueError):
+        se3.matrix_to_quat(np.full((3, 3), np.nan))

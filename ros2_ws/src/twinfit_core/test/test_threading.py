@@ -99,6 +99,21 @@ def test_a_ring_is_closed_and_a_block_is_not_a_wire(tmp_path):
     assert np.allclose(first.points, again.points) and np.allclose(first.frames, again.frames)
 
 
+def test_a_loop_whose_tree_path_skips_a_bend_is_still_closed():
+    from twinfit_core.freeflying.centerline import _ends_meet
+
+    radius = 0.004
+    a = np.linspace(0.0, 2.0 * math.pi, 360, endpoint=False)
+    ring = np.stack([0.02 * np.cos(a), 0.02 * np.sin(a), 0.0 * a], axis=1)
+    # the longest tree path of a ring may leave out a bend (abc_light's triangle: a corner)
+    cut = ring[30:-30]  # 60 degrees left out
+    assert np.linalg.norm(cut[-1] - cut[0]) > 2.0 * radius  # the ends alone do not meet
+    assert _ends_meet(cut, ring, radius)  # but the chord between them runs inside the wire
+    # an open C (a quarter left open): its chord crosses the opening, away from the wire
+    c_wire = np.stack([0.04 * np.cos(a[:270]), 0.04 * np.sin(a[:270]), 0.0 * a[:270]], axis=1)
+    assert not _ends_meet(c_wire, c_wire, radius)
+
+
 def test_the_centerline_cache_keeps_the_newest_files(tmp_path):
     import os
 

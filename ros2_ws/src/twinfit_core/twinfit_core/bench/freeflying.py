@@ -101,6 +101,13 @@ def _engine_rates(engine: Any, q_start: Any, count: int = 48) -> dict[str, float
         batched = time.process_time() - c
         out[f"{key}_single_per_cpu_s"] = count / max(single, 1e-9)
         out[f"{key}_batched_per_cpu_s"] = count / max(batched, 1e-9)
+    # the sliding search's one-pose calls: the nearby lookup on the same poses (all within a
+    # few thousandths of L of each other, as the steps of a slide are)
+    nearby = search.nearby_lookup()
+    c = time.process_time()
+    for q in Q:
+        nearby.signed_distance_grad(q)
+    out["sd_grad_nearby_single_per_cpu_s"] = count / max(time.process_time() - c, 1e-9)
     return out
 
 

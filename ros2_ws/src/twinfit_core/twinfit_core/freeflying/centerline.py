@@ -34,7 +34,7 @@ from twinfit_core.freeflying.sdf import face_normals_and_areas, surface_samples_
 FloatArray = NDArray[np.float64]
 MIN_MEDIAL_FRACTION = 0.5  # of the marches that must reach a medial axis within 0.1 of the extent
 CACHE_FILES = 500  # centre lines kept on disk (a few kB each), the newest first
-FORMAT_VERSION = 4  # bump when the centre line changes (part of the cache key)
+FORMAT_VERSION = 6  # bump when the centre line changes (part of the cache key)
 
 
 @dataclass(frozen=True)
@@ -183,6 +183,19 @@ def extend_straight(frames: FloatArray, length: float, step: float) -> FloatArra
     return np.concatenate([head, frames, tail])
 
 
+def _ends_meet(curve: FloatArray, medial: FloatArray, radius: float) -> bool:
+    """Whether the curve's ends are joined through the wire: close, or the chord between them
+    runs inside the tube (every point of it within a radius of a medial point). A ring's
+    longest tree path leaves out a corner or so (abc_light's triangle: ends 3.3 radii apart
+    after trimming, chord at most 0.35 radii from the medial points); an open wire's chord
+    crosses free space (az, alpha: 3.4-4.1 radii away)."""
+    gap = float(np.linalg.norm(curve[-1] - curve[0]))
+    if gap < 2.0 * radius:
+        return True
+    chord = curve[0] + np.linspace(0.0, 1.0, max(3, int(np.ceil(2.0 * gap / radius))))[:, None] * (curve[-1] - curve[0])
+    return bool(np.max(cKDTree(medial).query(chord)[0]) <= radius)
+
+
 def centerline(vertices: FloatArray, faces: NDArray[np.int64], step: float | None = None,
                seed: int = 0) -> Centerline | None:
     """The centre line of a wire-like part (``None`` when the part has no elongated skeleton)."""
@@ -211,7 +224,7 @@ def centerline(vertices: FloatArray, faces: NDArray[np.int64], step: float | Non
     curve = _resample(curve, step)
     # the medial points of the end caps bend the last wire radius or so: cut them off (the
     # search continues straight past the ends anyway)
-    closed = float(np.linalg.norm(curve[-1] - curve[0])) < 2.0 * radius  # a loop cut open by the tree
+    closed = _ends_meet(curve, medial, radius)  # a loop cut open by the tree
     trim = int(np.ceil(3.0 * radius / step))
     if len(curve) > 2 * trim + 3:
         curve = curve[trim:-trim]

@@ -20,7 +20,10 @@ with exact point-mesh distances (no field interpolation error; a lower bound of 
 Batches: every query but :meth:`contacts`/:meth:`dense_contacts` takes many poses per call and
 the approximate ones are vectorized over poses x samples; on 16505 (2,048 search samples per
 part) one call with 48-150 poses costs about a third per pose of one call per pose (the fixed
-numpy cost of the culling levels; ``twinfit bench freeflying`` reports both rates).
+numpy cost of the culling levels; ``twinfit bench freeflying`` reports both rates). Searches
+that ask one pose at a time, each a small step from the last (a slide, a retract), use a
+:class:`NearbyLookup` (:meth:`TightFitEngine.nearby_lookup`): the same results bit for bit from
+the samples kept at the last anchor pose, 2.3x cheaper a call along abc_light's slides.
 
 Twists: :meth:`TightFitEngine.signed_distance_grad` gives the gradient with respect to a BODY
 twist ``xi = (v, w)`` of the moving part: ``q_new = q @ exp(xi)``, i.e. ``v`` is a translation
@@ -34,6 +37,7 @@ Fields are cached on disk (``cache_dir``, default ``$TWINFIT_CACHE`` or ``~/.cac
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from dataclasses import dataclass
@@ -225,6 +229,124 @@ def _refine(field: SparseSDF, tree: SampleTree, R: FloatArray, t: FloatArray, n_
     return vals, x_best, g_best, p_best
 
 
+class NearbyLookup:
+    """One-pose signed distance and gradient for a sequence of poses close to each other.
+
+    A slide or a retract asks for one pose at a time, each a small step from the one before;
+    :meth:`TightFitEngine.signed_distance_grad` pays its three culling levels (six field queries)
+    on every call. Here, at an *anchor* pose every leaf of both sample trees is bounded (one field
+    query per side without gradients), the samples of the leaves that may hold the minimum
+    anywhere within ``margin`` of point travel are looked up (one query per side: the anchor's
+    own result) and those that may still become the minimum are kept; a pose near the anchor
+    then looks up only the kept samples (one query per side). Its result is the full lookup's
+    (the same sample, value and gradient, bit for bit) when
+
+    - no point of the moving part, and no static point within ``reach`` of the moving part's
+      bounding ball, has travelled more than ``margin`` relative to the other part since the
+      anchor (bound: travel of the ball's centre + rotation angle x (radius + reach)), and
+    - the value found is below ``reach`` less the fields' slack (farther static samples are
+      not bounded by the travel) and below the bound every left-out sample keeps;
+
+    otherwise the pose becomes the new anchor. Same assumptions as the full lookup's culling
+    (fields Lipschitz with ``_LIP``, up to the interpolation ``slack``).
+    """
+
+    def __init__(self, engine: TightFitEngine, margin: float, reach: float) -> None:
+        self.engine = engine
+        self.margin = float(margin)
+        self.reach = float(reach)
+        V = np.asarray(engine.moving.vertices, dtype=float)
+        self.center = 0.5 * (V.min(axis=0) + V.max(axis=0))
+        self.radius = float(np.max(np.linalg.norm(V - self.center, axis=1)))
+        self.anchors = 0
+        self.calls = 0
+        self._anchor: FloatArray | None = None
+        self._anchor_center = np.zeros(3)
+        self._bound = -np.inf
+        self._moving = np.zeros((0, 3))
+        self._static = np.zeros((0, 3))
+
+    def signed_distance_grad(self, q: FloatArray) -> tuple[float, FloatArray]:
+        """Signed distance and body-twist gradient ``(6,)`` at one pose ``(4, 4)`` (the
+        conventions of :meth:`TightFitEngine.signed_distance_grad`)."""
+        self.calls += 1
+        q = np.asarray(q, dtype=float)
+        if self._anchor is not None and self._travel(q) <= self.margin:
+            value, grad, _, _ = self._query(q, self._moving, self._static)
+            if value <= self._bound and value < self.reach - self.engine.slack:
+                return value, grad
+        return self._set_anchor(q)
+
+    def _travel(self, q: FloatArray) -> float:
+        assert self._anchor is not None
+        R0, R = self._anchor[:3, :3], q[:3, :3]
+        centre = R @ self.center + q[:3, 3]
+        cos = 0.5 * (float(np.sum(R0 * R)) - 1.0)
+        angle = math.acos(max(-1.0, min(1.0, cos))) + 1e-7  # round-off: an upper bound
+        return float(np.linalg.norm(centre - self._anchor_center)) + angle * (self.radius + self.reach)
+
+    def _set_anchor(self, q: FloatArray) -> tuple[float, FloatArray]:
+        e = self.engine
+        self.anchors += 1
+        R, t = q[:3, :3], q[:3, 3]
+        tm, ts = e.tree_moving, e.tree_static
+        vm, _ = e.sdf_static.query(tm.centers @ R.T + t, False)
+        vs, _ = e.sdf_moving.query(ts.centers @ R - R.T @ t, False)
+        upper = min(float(np.min(vm + _LIP * tm.radii)), float(np.min(vs + _LIP * ts.radii)))
+        # leaves that may hold the minimum anywhere within the margin (a sample starting above
+        # the minimum + 2 LIP margin ends above the minimum + LIP margin, which is the most the
+        # minimum can grow by)
+        cut = upper + 2.0 * _LIP * self.margin
+        keep_m = np.nonzero(vm - _LIP * tm.radii - e.slack <= cut)[0]
+        keep_s = np.nonzero(vs - _LIP * ts.radii - e.slack <= cut)[0]
+        moving = tm.leaves[keep_m][tm.real[keep_m]]
+        static = ts.leaves[keep_s][ts.real[keep_s]]
+        value, grad, v_m, v_s = self._query(q, moving, static)
+        cut = value + 2.0 * _LIP * self.margin + e.slack  # the same rule, sample by sample
+        self._moving = moving[v_m <= cut]
+        self._static = static[v_s <= cut]
+        self._bound = value + _LIP * self.margin
+        self._anchor = q.copy()
+        self._anchor_center = R @ self.center + t
+        return value, grad
+
+    @staticmethod
+    def _same_bits_point(q: FloatArray, y: FloatArray) -> FloatArray:
+        """Static sample ``y`` in the moving frame computed exactly as :meth:`TightFitEngine._lookup`
+        does (the same operations on the same layouts: the same bits, so a search gives the same
+        path with either lookup)."""
+        Q = q[None]
+        Rt = np.swapaxes(Q[:, :3, :3], 1, 2)
+        ti = -np.einsum("nij,nj->ni", Rt, Q[:, :3, 3])
+        idx = np.zeros(1, dtype=np.int64)
+        return (np.matmul(y[None, None], np.swapaxes(Rt[idx], 1, 2)) + ti[idx, None])[0, 0]
+
+    def _query(self, q: FloatArray, moving: FloatArray,
+               static: FloatArray) -> tuple[float, FloatArray, FloatArray, FloatArray]:
+        """Min over the given samples: value, body-twist gradient and every sample's value."""
+        e = self.engine
+        R, t = q[:3, :3], q[:3, 3]
+        vm = vs = math.inf
+        v_m, g_m = e.sdf_static.query(moving @ R.T + t, True)
+        v_s, g_s = e.sdf_moving.query(static @ R - R.T @ t, True)
+        assert g_m is not None and g_s is not None
+        if len(v_m):
+            i = int(np.argmin(v_m))
+            vm = float(v_m[i])
+        if len(v_s):
+            j = int(np.argmin(v_s))
+            vs = float(v_s[j])
+        if vm == math.inf and vs == math.inf:
+            return math.inf, np.zeros(6), v_m, v_s
+        if vm <= vs:
+            # moving sample p: x = R p + t; body twist -> dx = R (v + w x p)
+            g_body = np.einsum("ji,j->i", R, g_m[i])  # as the full lookup computes it (same bits)
+            return vm, np.concatenate([g_body, np.cross(moving[i][None], g_body[None])[0]]), v_m, v_s
+        # static sample at y (moving frame): y' = exp(-xi) y -> dy = -(v + w x y)
+        y = self._same_bits_point(q, static[j])
+        return vs, np.concatenate([-g_s[j], -np.cross(y[None], g_s[j][None])[0]]), v_m, v_s
+
+
 def _collision_request() -> coal.CollisionRequest:
     # coal's default break_distance (1e-3) makes it compute distance lower bounds for every
     # bounding-volume pair closer than 1 mm: 50x slower on a 0.35 mm fit in metres.
@@ -358,6 +480,12 @@ class TightFitEngine:
                 gsv = np.concatenate([-gs, -np.cross(xs, gs)], axis=1)
                 grads[s:s + step] = np.where((vm <= vs)[:, None], gmv, gsv)
         return vals, grads
+
+    def nearby_lookup(self, margin: float | None = None, reach: float | None = None) -> NearbyLookup:
+        """A :class:`NearbyLookup` for one-pose queries of nearby poses (defaults: ``margin``
+        0.01 L of travel between anchors, ``reach`` 0.1 L)."""
+        return NearbyLookup(self, 0.01 * self.scale if margin is None else margin,
+                            0.1 * self.scale if reach is None else reach)
 
     def signed_distance(self, q: ArrayLike) -> FloatArray:
         """Approximate min signed distance ``(N,)`` between the parts at relative poses ``q``."""

@@ -45,7 +45,8 @@ The TR-RRT anchor and what differs (all lengths default to fractions of ``engine
   certified by conservative advancement on the signed distance (few queries in free space).
 - The search runs on a copy of the engine with ``search_samples`` surface samples per part
   (cheaper queries); post-processing (:mod:`twinfit_core.freeflying.postprocess`) and its exact
-  checks use the engine given.
+  checks use the engine given. Its one-pose gradient queries go through the engine's
+  :class:`~twinfit_core.freeflying.engine.NearbyLookup` where it has one (same results, cheaper).
 
 Deterministic for a given seed (one ``numpy`` generator drives every random choice; only the
 time budget or ``should_stop`` can cut a run short).
@@ -207,6 +208,9 @@ class SlidingContext:
         self.retract_iterations = retract_iterations
         self.max_cluster_k = max_cluster_k
         self.engine_calls = 0
+        # one-pose queries of a slide are steps apart: reuse the samples near the last anchor
+        make_nearby = getattr(engine, "nearby_lookup", None)
+        self.nearby = make_nearby() if callable(make_nearby) else None
         self.contact_model = contact_model
         self.memory_size = 8
         self.memory = []
@@ -289,11 +293,16 @@ class SlidingContext:
         distance for the planner twist ``(v, w)``), then ``w`` is scaled by ``1 / rho``.
         """
         self.engine_calls += 1
-        sd, g = self.engine.signed_distance_grad(np.asarray(q, dtype=float).reshape(1, 4, 4))
+        q = np.asarray(q, dtype=float)
+        if self.nearby is not None:
+            sd, g = self.nearby.signed_distance_grad(q)
+        else:
+            sd_n, g_n = self.engine.signed_distance_grad(q.reshape(1, 4, 4))
+            sd, g = float(sd_n[0]), g_n[0]
         R = q[:3, :3]
-        gv = R @ g[0, :3]
-        gw = R @ g[0, 3:] - np.cross(R @ self.frame.center, gv)
-        return float(sd[0]), np.concatenate([gv, gw / self.frame.rho])
+        gv = R @ g[:3]
+        gw = R @ g[3:] - np.cross(R @ self.frame.center, gv)
+        return float(sd), np.concatenate([gv, gw / self.frame.rho])
 
     def begin_extension(self, q: FloatArray, sd: float) -> None:
         """Resets the remembered contacts; seeds them from the sampled contacts when in contact."""

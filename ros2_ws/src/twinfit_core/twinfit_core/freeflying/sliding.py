@@ -160,13 +160,20 @@ def project_twist(step: ArrayLike, rows: ArrayLike, tol: float = 1e-12) -> Float
 def separating_twist(rows: ArrayLike, required: ArrayLike, iterations: int = 60) -> FloatArray:
     """Least-norm scaled twist with ``rows @ xi >= required`` (projected Gauss–Seidel on the dual)."""
     a = np.asarray(rows, dtype=float)
-    b = np.asarray(required, dtype=float)
-    lam = np.zeros(a.shape[0])
+    # Python floats and a list of rows: the same arithmetic as on numpy scalars, less overhead
+    b = np.asarray(required, dtype=float).tolist()
+    sq = np.maximum(np.sum(a * a, axis=1), 1e-12).tolist()
+    a_rows = list(a)
+    lam = [0.0] * len(a_rows)
     xi = np.zeros(a.shape[1])
-    sq = np.maximum(np.sum(a * a, axis=1), 1e-12)
     for _ in range(iterations):
-        for i in range(a.shape[0]):
-            new = max(0.0, lam[i] + (b[i] - a[i] @ xi) / sq[i])
-            xi += (new - lam[i]) * a[i]
-            lam[i] = new
+        changed = False
+        for i, a_i in enumerate(a_rows):
+            new = max(0.0, lam[i] + (b[i] - float(a_i @ xi)) / sq[i])
+            if new != lam[i]:
+                xi += (new - lam[i]) * a_i
+                lam[i] = new
+                changed = True
+        if not changed:  # a fixed point: every further sweep is the same (exactly)
+            break
     return xi
