@@ -162,6 +162,25 @@ def test_threading_slides_the_ring_off_the_wire(ring_on_wire):
     assert np.mean(near < 0.004) > 0.5
 
 
+def test_auto_threads_first_only_a_tight_ring(ring_on_wire):
+    """The ring has 1.5 mm (0.008 L) of play on the wire: "auto" leaves threading out for it
+    below ``threading_clearance`` 0.005 L and the sliding search takes it off; with the bound
+    raised above its clearance, "auto" threads it first."""
+    from twinfit_core.freeflying.planner import PlannerConfig, plan_free_flying
+
+    engine, q_start = ring_on_wire
+    clearance = float(engine.signed_distance(q_start[None])[0]) / engine.scale
+    assert 0.005 < clearance < 0.01
+    q_goal = se3.make(np.eye(3), [0.11, 0.0, 0.16])  # past the bent end, turned with it
+    loose = plan_free_flying(engine, q_start, q_goal, PlannerConfig(seed=0, time_budget_s=60.0, postprocess=False))
+    assert loose.success, loose.message
+    assert loose.stats["algorithm"] == "sliding" and "threading_message" not in loose.stats
+    tight = plan_free_flying(engine, q_start, q_goal, PlannerConfig(seed=0, time_budget_s=60.0, postprocess=False,
+                                                                    threading_clearance=0.01))
+    assert tight.success, tight.message
+    assert tight.stats["algorithm"] == "threading" and "threaded off" in tight.message
+
+
 def test_a_ring_that_cannot_come_off_fails_cleanly(tmp_path):
     """The ring on a closed loop of wire: nothing to slide off; a clean "not found"."""
     loop = trimesh.creation.torus(major_radius=0.03, minor_radius=0.002, major_sections=96, minor_sections=16)

@@ -37,10 +37,11 @@ The TR-RRT anchor and what differs (all lengths default to fractions of ``engine
 - ``algorithm``: "sliding" (this RRT), "connect" (a bidirectional RRT-Connect with exact
   collision checks, :mod:`twinfit_core.freeflying.connect`), "threading" (a ring slid off a
   wire along the wire's centre line, :mod:`twinfit_core.freeflying.threading`) or "auto" (the
-  default): threading first when either part is a wire with free ends (up to
-  ``THREADING_SHARE`` of the budget, at most ``THREADING_MAX_S``; it needs seconds where it
-  applies and ends at once where no part is a wire), then connect when the assembled pose has
-  ``connect_clearance`` L of clearance, else sliding.
+  default): threading first when either part is a wire with free ends and the assembled pose
+  is less than ``threading_clearance`` L clear (up to ``THREADING_SHARE`` of the budget, at
+  most ``THREADING_MAX_S``; it needs seconds where it applies and ends at once where no part is
+  a wire), then connect when the assembled pose has ``connect_clearance`` L of clearance, else
+  sliding.
 - Goal connection: after every extension the straight ``se3.interpolate`` segment to the goal,
   certified by conservative advancement on the signed distance (few queries in free space).
 - The search runs on a copy of the engine with ``search_samples`` surface samples per part
@@ -111,6 +112,12 @@ class PlannerConfig:
     # 0.02: only loose assemblies (az, 0.055 L) go to RRT-Connect; abc_light (0.01 L) is solved by
     # the sliding search (3 of 6 seeds in 80-144 s), not by RRT-Connect (seed 0, 150 s)
     connect_clearance: float = 0.02
+    # "auto" threads first only when the assembled pose is less clear than this (L): the bead
+    # model holds a tight ring (16505: 0.0015 L, 06397 touching: both threaded in 3-21 s); a
+    # looser ring has room the fixed offset does not use, and threading found nothing for any
+    # (abc_light 0.011 L: 23 s spent before the sliding search that solves it; alpha 0.007 L,
+    # az 0.055 L)
+    threading_clearance: float = 0.005
     follow_rate: float | None = None  # channel-following extensions (None: AUTO_FOLLOW_RATE when
     # the parts start in contact, else 0; see plan_free_flying)
     follow_steps: int = 150  # longest channel-following extension, in slide steps
@@ -694,8 +701,9 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
         return finish(True, "straight segment from the assembled pose to the goal", seg, 0)
 
     algorithm = resolve_algorithm(config, sd_start, L)
-    if config.algorithm in ("auto", "threading"):
-        # a ring on a wire comes off like a bead: try that first (a few seconds when it applies)
+    if config.algorithm == "threading" or (config.algorithm == "auto"
+                                           and sd_start < config.threading_clearance * L):
+        # a ring tight on a wire comes off like a bead: try that first (a few seconds when it applies)
         threaded = _thread_then_connect(exact_engine, engine, ctx, q_start, q_goal, sd_goal, frame, config, t0,
                                         tol, progress, should_stop, stats)
         if threaded is not None:
