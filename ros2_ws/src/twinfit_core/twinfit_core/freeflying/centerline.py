@@ -186,9 +186,9 @@ def extend_straight(frames: FloatArray, length: float, step: float) -> FloatArra
 def _ends_meet(curve: FloatArray, medial: FloatArray, radius: float) -> bool:
     """Whether the curve's ends are joined through the wire: close, or the chord between them
     runs inside the tube (every point of it within a radius of a medial point). A ring's
-    longest tree path leaves out a corner or so (abc_light's triangle: ends 3.3 radii apart
-    after trimming, chord at most 0.35 radii from the medial points); an open wire's chord
-    crosses free space (az, alpha: 3.4-4.1 radii away)."""
+    longest tree path leaves out a corner or so (abc_light's triangle: ends 3.65 radii apart,
+    chord at most 0.51 radii from the medial points); an open wire's chord crosses free space
+    (the other dataset parts: 1.4-25.9 radii away, az and alpha 3.6-4.5)."""
     gap = float(np.linalg.norm(curve[-1] - curve[0]))
     if gap < 2.0 * radius:
         return True
