@@ -208,7 +208,12 @@ def test_feel_step_keeps_the_straight_way_when_free_and_turns_or_stops_at_a_wall
 
 
 def test_plan_free_flying_with_connect_gives_a_checked_post_processed_path(window) -> None:
-    from twinfit_core.freeflying.planner import PlannerConfig, plan_free_flying, resolve_algorithm
+    from twinfit_core.freeflying.planner import (
+        PlannerConfig,
+        plan_free_flying,
+        resolve_algorithm,
+        threads_first,
+    )
 
     engine, q_start, q_goal, _ = window
     cfg = PlannerConfig(seed=1, time_budget_s=120.0, algorithm="connect", sample_margin=0.1)
@@ -223,6 +228,11 @@ def test_plan_free_flying_with_connect_gives_a_checked_post_processed_path(windo
     assert resolve_algorithm(PlannerConfig(algorithm="auto"), 0.001 * engine.scale, engine.scale) == "sliding"
     # abc_light's 0.01 L: the sliding search solves it, RRT-Connect does not (PlannerConfig's note)
     assert resolve_algorithm(PlannerConfig(algorithm="auto"), 0.01 * engine.scale, engine.scale) == "sliding"
+    # threading first: under "auto" only below 0.005 L (16505, 06397), always when asked for
+    assert threads_first(PlannerConfig(algorithm="auto"), 0.004 * engine.scale, engine.scale)
+    assert not threads_first(PlannerConfig(algorithm="auto"), 0.005 * engine.scale, engine.scale)
+    assert threads_first(PlannerConfig(algorithm="threading"), 0.05 * engine.scale, engine.scale)
+    assert not threads_first(PlannerConfig(algorithm="sliding"), 0.0, engine.scale)
     with pytest.raises(InputError):
         resolve_algorithm(PlannerConfig(algorithm="bogus"), 0.0, 1.0)
 

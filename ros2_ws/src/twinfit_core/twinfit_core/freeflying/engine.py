@@ -51,6 +51,7 @@ from twinfit_core import se3
 from twinfit_core.collision.bvh import bvh_mesh
 from twinfit_core.freeflying.meshes import Part, mesh_digest
 from twinfit_core.freeflying.sdf import FORMAT_VERSION, MeshDistance, SparseSDF, build_sparse_sdf
+from twinfit_core.freeflying.sliding import TwistFrame, pose_distance
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -256,12 +257,13 @@ class NearbyLookup:
         self.margin = float(margin)
         self.reach = float(reach)
         V = np.asarray(engine.moving.vertices, dtype=float)
-        self.center = 0.5 * (V.min(axis=0) + V.max(axis=0))
-        self.radius = float(np.max(np.linalg.norm(V - self.center, axis=1)))
+        center = 0.5 * (V.min(axis=0) + V.max(axis=0))
+        radius = float(np.max(np.linalg.norm(V - center, axis=1)))
+        # travel of any point concerned: centre travel + angle x (radius + reach)
+        self._travel_frame = TwistFrame(center=center, rho=radius + self.reach)
         self.anchors = 0
         self.calls = 0
         self._anchor: FloatArray | None = None
-        self._anchor_center = np.zeros(3)
         self._bound = -np.inf
         self._moving = np.zeros((0, 3))
         self._static = np.zeros((0, 3))
@@ -271,19 +273,11 @@ class NearbyLookup:
         conventions of :meth:`TightFitEngine.signed_distance_grad`)."""
         self.calls += 1
         q = np.asarray(q, dtype=float)
-        if self._anchor is not None and self._travel(q) <= self.margin:
+        if self._anchor is not None and float(pose_distance(self._anchor, q, self._travel_frame)) <= self.margin:
             value, grad, _, _ = self._query(q, self._moving, self._static)
             if value <= self._bound and value < self.reach - self.engine.slack:
                 return value, grad
         return self._set_anchor(q)
-
-    def _travel(self, q: FloatArray) -> float:
-        assert self._anchor is not None
-        R0, R = self._anchor[:3, :3], q[:3, :3]
-        centre = R @ self.center + q[:3, 3]
-        cos = 0.5 * (float(np.sum(R0 * R)) - 1.0)
-        angle = math.acos(max(-1.0, min(1.0, cos))) + 1e-7  # round-off: an upper bound
-        return float(np.linalg.norm(centre - self._anchor_center)) + angle * (self.radius + self.reach)
 
     def _set_anchor(self, q: FloatArray) -> tuple[float, FloatArray]:
         e = self.engine
@@ -307,7 +301,6 @@ class NearbyLookup:
         self._static = static[v_s <= cut]
         self._bound = value + _LIP * self.margin
         self._anchor = q.copy()
-        self._anchor_center = R @ self.center + t
         return value, grad
 
     @staticmethod

@@ -106,8 +106,9 @@ class PlannerConfig:
     frontier_size: int = 20
     # "sliding" (the TR-RRT-style RRT), "connect" (bidirectional RRT-Connect with exact checks,
     # :mod:`twinfit_core.freeflying.connect`), "threading" (:mod:`twinfit_core.freeflying.threading`)
-    # or "auto" (threading where a part is a wire, then connect when the assembled pose has at
-    # least ``connect_clearance`` L of clearance, sliding otherwise)
+    # or "auto" (threading where a part is a wire and the assembled pose is less than
+    # ``threading_clearance`` L clear, then connect when it has at least ``connect_clearance`` L
+    # of clearance, sliding otherwise)
     algorithm: str = "auto"
     # 0.02: only loose assemblies (az, 0.055 L) go to RRT-Connect; abc_light (0.01 L) is solved by
     # the sliding search (3 of 6 seeds in 80-144 s), not by RRT-Connect (seed 0, 150 s)
@@ -566,6 +567,14 @@ def resolve_algorithm(config: PlannerConfig, start_signed_distance: float, scale
     return "connect" if start_signed_distance >= config.connect_clearance * scale else "sliding"
 
 
+def threads_first(config: PlannerConfig, start_signed_distance: float, scale: float) -> bool:
+    """Whether the plan tries threading before the search :func:`resolve_algorithm` names:
+    always for "threading", for "auto" when the assembled pose is less than
+    ``threading_clearance * scale`` clear."""
+    return config.algorithm == "threading" or (config.algorithm == "auto"
+                                               and start_signed_distance < config.threading_clearance * scale)
+
+
 def _connect_config(config: PlannerConfig, t0: float, max_iterations: int | None) -> Any:
     """The RRT-Connect settings of this plan for what is left of its budget."""
     from twinfit_core.freeflying.connect import ConnectConfig
@@ -701,8 +710,7 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
         return finish(True, "straight segment from the assembled pose to the goal", seg, 0)
 
     algorithm = resolve_algorithm(config, sd_start, L)
-    if config.algorithm == "threading" or (config.algorithm == "auto"
-                                           and sd_start < config.threading_clearance * L):
+    if threads_first(config, sd_start, L):
         # a ring tight on a wire comes off like a bead: try that first (a few seconds when it applies)
         threaded = _thread_then_connect(exact_engine, engine, ctx, q_start, q_goal, sd_goal, frame, config, t0,
                                         tol, progress, should_stop, stats)
