@@ -138,6 +138,21 @@ def test_least_signed_is_the_all_triangles_minimum_even_with_sparse_candidates()
     for chosen in (np.arange(len(pts)), np.flatnonzero(inside)[:40], wrong):
         assert md.least_signed(pts[chosen]) == pytest.approx(float(brute[chosen].min()), abs=1e-15)
     assert np.all(approx[inside] <= brute[inside] + 1e-15)  # never shallower inside
+    # coal's nearest triangle gives the same signed distances, points on vertices and edges too
+    from twinfit_core.collision.bvh import bvh_mesh
+
+    with_bvh = MeshDistance.build(plate.vertices, plate.faces, spacing=5e-3, bvh=bvh_mesh(plate.vertices, plate.faces))
+    F = plate.faces[rng.choice(len(plate.faces), 40)]
+    edges = 0.5 * (plate.vertices[F[:, 0]] + plate.vertices[F[:, 1]]) + rng.normal(scale=1e-5, size=(40, 3))
+    probe = np.concatenate([pts, edges])
+    brute_probe = md.signed_all_faces(probe)
+    nearest = with_bvh.signed_nearest(probe)
+    np.testing.assert_allclose(nearest, brute_probe, atol=1e-15)
+    assert np.all(np.sign(nearest) == np.sign(brute_probe))
+    for chosen in (np.arange(len(pts)), np.flatnonzero(inside)[:40], wrong):
+        assert with_bvh.least_signed(pts[chosen]) == pytest.approx(float(brute[chosen].min()), abs=1e-15)
+    with pytest.raises(ValueError, match="BVH"):
+        md.signed_nearest(pts[:1])
     # the fine default (half the field spacing) agrees with every triangle point by point
     fine = MeshDistance.build(plate.vertices, plate.faces, spacing=0.5 * H_BAYONET)
     np.testing.assert_allclose(fine.signed(pts), brute, atol=1e-12)

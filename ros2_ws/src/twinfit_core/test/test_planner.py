@@ -3,6 +3,8 @@ on the built-in assembly with the real tight-fit engine (small budgets)."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 from twinfit_core import se3
@@ -211,3 +213,24 @@ def test_plan_free_bad_input_is_a_one_line_error(tmp_path, capsys) -> None:
     assert "--assembled-pose" in capsys.readouterr().err
     assert main(["plan-free", "builtin", "--time-budget", "0"]) == 2
     assert main(["plan-free", "builtin", "--out", str(tmp_path / "p.txt")]) == 2
+
+
+def test_plan_free_depth_by_points_reports_exact_point_depths(tmp_path, capsys) -> None:
+    from twinfit_core.cli import main
+    from twinfit_core.freeflying.builtin_assembly import builtin_assembly
+    from twinfit_core.freeflying.engine import TightFitEngine
+    from twinfit_core.freeflying.path_io import read_path
+
+    out_csv = tmp_path / "path.csv"
+    code = main(["plan-free", "builtin", "--seed", "2", "--depth", "points", "--json", "--quiet",
+                 "--out", str(out_csv)])
+    out = json.loads(capsys.readouterr().out)
+    assert code == 0 and out["success"], out["message"]
+    assert out["depth_measure"] == "points"
+    assert 0.0 <= out["max_penetration"] <= out["allowed_penetration"]
+    # the reported depth is the exact point-mesh depth of the written path's deepest pose
+    assembly = builtin_assembly()
+    engine = TightFitEngine(assembly.static, assembly.moving, exact_depth="points")
+    path, _ = read_path(out_csv)
+    assert len(path) == out["poses"]
+    assert float(np.max(engine.penetration_exact(path))) == pytest.approx(out["max_penetration"], abs=1e-9)

@@ -300,3 +300,26 @@ def test_dataset_06397_bend_is_passed_within_the_goal_tolerance() -> None:
     assert float(dr.max()) <= post_config.max_step_rotation * (1 + 1e-9)
     np.testing.assert_allclose(result.path[0], raw[0])
     np.testing.assert_allclose(result.path[-1], raw[-1])
+
+
+def test_row_generation_finds_the_optimum_of_all_rows() -> None:
+    from scipy.optimize import linprog
+    from twinfit_core.freeflying.postprocess import _solve_by_row_generation
+
+    rng = np.random.default_rng(3)
+    for trial in range(20):
+        # max s: d_i + a_i . x >= s (as rows [-a_i, 1] . (x, s) <= d_i), |x| <= r, a twist held
+        n_rows = int(rng.integers(5, 2000))
+        a = rng.normal(size=(n_rows, 6))
+        d = rng.uniform(-1e-3, 4e-3, size=n_rows)
+        A = np.hstack([-a, np.ones((n_rows, 1))])
+        cost = np.zeros(7)
+        cost[-1] = -1.0
+        A_eq = np.zeros((1, 7))
+        A_eq[0, :6] = rng.normal(size=6)
+        bounds = [(-1e-3, 1e-3)] * 6 + [(None, None)]
+        full = linprog(cost, A_ub=A, b_ub=d, A_eq=A_eq, b_eq=[0.0], bounds=bounds, method="highs")
+        part = _solve_by_row_generation(cost, A, d, np.zeros((0, 7)), np.zeros(0), A_eq, np.zeros(1), bounds)
+        assert full.status == 0 and part.status == 0
+        assert part.x[-1] == pytest.approx(full.x[-1], abs=1e-10), trial
+        assert np.all(A @ part.x - d <= 1e-9)  # every row holds, not just the generated ones

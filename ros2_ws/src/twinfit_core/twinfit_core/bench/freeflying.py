@@ -5,16 +5,18 @@ post-processed path passed the exact check), ``seconds``: time to the first path
 engine build and post-processing not included), ``total_s`` (search + post-processing),
 iterations, tree size, poses, path length (translation in the assembly's units, rotation in
 rad), start penetration, max penetration before and after post-processing, min clearance after
-it (all exactly checked, input units), ``max_penetration_points``: the deepest of the final
-path's ``DEEPEST`` deepest poses re-measured with exact point-mesh distances at the dense
-samples (:meth:`TightFitEngine.sample_depth_exact`, free of the fields' interpolation error),
+it (all exactly checked, input units), ``start_penetration_points`` / ``max_penetration_points``:
+the same depths with every pose that coal finds colliding re-measured by exact point-mesh
+distances at the dense samples (:meth:`TightFitEngine.sample_depth_exact`, free of the fields'
+interpolation error; ``points_check_s`` is its time),
 ``local_optimum_depth``: the deepest pose that post-processing's 6-DOF clearance optimizer left
 at a local optimum still too deep, exact-check time and the process's peak RSS so far
 (``ru_maxrss``: monotonic over the run, so a row shows the largest footprint up to and
 including it). ``goal_met`` is the issue's target: solved within 60 s with
 ``max_penetration <= start_penetration + 0.0005`` in dataset units (the built-in, in metres:
-0.00025 of its size); ``goal_met_points`` also requires ``max_penetration_points`` within it
-(the start penetration is the fields' value). The summary also gives, per assembly, engine queries per CPU second with
+0.00025 of its size); ``goal_met_points``: found within 60 s with
+``max_penetration_points <= start_penetration_points + 0.0005`` (both depths by exact point
+distances; the field's depth check need not pass). The summary also gives, per assembly, engine queries per CPU second with
 one pose per call and with 48 poses in one call (``sd_*``, ``sd_grad_*`` on the search engine's
 2,048 samples per part, ``penetration_exact_*`` on the full engine).
 
@@ -41,9 +43,8 @@ DATASET = ("puzzle/az", "puzzle/abc_light", "general/16505", "general/06397", "p
 COLUMNS = ["assembly", "seed", "found", "success", "goal_met", "goal_met_points", "seconds", "total_s", "iterations",
            "tree_size", "poses",
            "path_length_translation", "path_length_rotation", "start_penetration", "max_penetration_before",
-           "max_penetration", "max_penetration_points", "min_clearance", "local_optimum_depth", "exact_check_s",
-           "peak_rss_mb", "message"]
-DEEPEST = 40  # poses re-measured by exact point-mesh distances (max_penetration_points)
+           "max_penetration", "start_penetration_points", "max_penetration_points", "min_clearance",
+           "local_optimum_depth", "exact_check_s", "points_check_s", "peak_rss_mb", "message"]
 
 
 def _peak_rss_mb() -> float:
@@ -140,12 +141,16 @@ def run(args: Any) -> dict[str, Any]:
                                       PlannerConfig(seed=seed, time_budget_s=budget, exact_tolerance=exact_tol))
             total_s = time.perf_counter() - t1
             st = result.stats
-            points_depth = None
+            points_depth = points_start = points_s = None
             if st.get("found") and len(result.path):
-                pen = engine.penetration_exact(result.path)
-                deepest = np.argsort(pen)[::-1][:DEEPEST]
-                deepest = deepest[pen[deepest] > 0]
-                points_depth = float(np.max(engine.sample_depth_exact(result.path[deepest]), initial=0.0))
+                # every pose coal finds colliding, re-measured by exact point-mesh distances
+                c = time.perf_counter()
+                colliding = engine.penetration_exact(result.path) > 0.0
+                depth = np.zeros(len(result.path))
+                if np.any(colliding):
+                    depth[colliding] = engine.sample_depth_exact(result.path[colliding])
+                points_depth, points_start = float(depth[1:].max(initial=depth[0])), float(depth[0])
+                points_s = time.perf_counter() - c
             row = {
                 "assembly": name, "seed": seed, "found": bool(st.get("found", False)),
                 "success": bool(result.success),
@@ -157,7 +162,9 @@ def run(args: Any) -> dict[str, Any]:
                 "start_penetration": st.get("start_penetration"),
                 "max_penetration_before": st.get("max_penetration_before"),
                 "max_penetration": st.get("max_penetration"),
+                "start_penetration_points": points_start,
                 "max_penetration_points": points_depth,
+                "points_check_s": points_s,
                 "min_clearance": st.get("min_clearance"),
                 "local_optimum_depth": st.get("worst_local_optimum_depth"),
                 "exact_check_s": st.get("exact_check_s"),
@@ -169,9 +176,9 @@ def run(args: Any) -> dict[str, Any]:
             row["goal_met"] = bool(result.success and result.planning_s <= 60.0
                                    and st.get("max_penetration", np.inf)
                                    <= st.get("start_penetration", 0.0) + exact_tol + 1e-12)
-            # the same goal judged by the exact point-mesh depths of the deepest poses
-            row["goal_met_points"] = bool(row["goal_met"] and points_depth is not None
-                                          and points_depth <= st.get("start_penetration", 0.0) + exact_tol + 1e-12)
+            # the same goal with both depths measured by exact point-mesh distances
+            row["goal_met_points"] = bool(st.get("found") and result.planning_s <= 60.0 and points_depth is not None
+                                          and points_depth <= (points_start or 0.0) + exact_tol + 1e-12)
             rows.append(row)
     by_assembly: dict[str, list[dict[str, Any]]] = {}
     for r in rows:

@@ -54,6 +54,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--algorithm", choices=ALGORITHMS, default="auto",
                         help="search: auto (default: threading where a part is a wire, then connect or "
                              "sliding by the assembled clearance), threading, connect or sliding")
+    parser.add_argument("--depth", choices=("field", "points"), default="field",
+                        help="how the exact check measures a colliding pose's depth: field (default: the "
+                             "distance fields at the dense samples, accurate to about their resolution) or "
+                             "points (exact point-mesh distances at the samples; slower post-processing)")
     parser.add_argument("--out", default=None, help="write the path here (.csv, .npz or .json)")
     parser.add_argument("--keep-partial", action="store_true",
                         help="with --out, also write the partial best path when none is found")
@@ -154,7 +158,7 @@ def run(args: argparse.Namespace) -> int:
             raise InputError(f"folder of --out {args.out} does not exist")
     t0 = time.perf_counter()
     assembly = load_problem(args)
-    engine = TightFitEngine(assembly.static, assembly.moving)
+    engine = TightFitEngine(assembly.static, assembly.moving, exact_depth=args.depth)
     build_s = time.perf_counter() - t0
     q_start, q_goal = relative_problem(assembly)
     progress = None if args.quiet else StderrProgress("plan-free")
@@ -166,6 +170,7 @@ def run(args: argparse.Namespace) -> int:
     result.stats["engine_build_s"] = build_s
     seconds = time.perf_counter() - t0
     out = summary(result, assembly, seconds)
+    out["depth_measure"] = args.depth
     if args.out is not None and (result.success or args.keep_partial):
         from twinfit_core.freeflying.path_io import write_path
 

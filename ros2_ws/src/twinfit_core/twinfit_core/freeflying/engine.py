@@ -578,8 +578,9 @@ class TightFitEngine:
     def _mesh_distances(self) -> tuple[MeshDistance, MeshDistance]:
         if self._exact_distances is None:
             spacing = min(self.resolution.values())  # candidates only: least_signed certifies the minimum
-            self._exact_distances = (MeshDistance.build(self.static.vertices, self.static.faces, spacing),
-                                     MeshDistance.build(self.moving.vertices, self.moving.faces, spacing))
+            self._exact_distances = (
+                MeshDistance.build(self.static.vertices, self.static.faces, spacing, bvh=self._bvh_static),
+                MeshDistance.build(self.moving.vertices, self.moving.faces, spacing, bvh=self._bvh_moving))
         return self._exact_distances
 
     # ----------------------------------------------------------------- exact queries
@@ -623,8 +624,9 @@ class TightFitEngine:
         ``exact_depth == "field"`` (default): the samples' depths are the fields' values, "exact"
         in the decision (coal) only: accurate to about the field resolution (measured on 16505 at
         h = 0.002: off by up to 0.0008 at the sleeve's hole edges, both ways). ``"points"``: the
-        samples' depths are exact point-mesh distances (:meth:`sample_depth_exact`, 10-30x slower
-        per colliding pose); only overlaps narrower than the sample spacing stay approximate.
+        samples' depths are exact point-mesh distances (:meth:`sample_depth_exact`; a colliding
+        pose of 09301 / 16505 takes 20.8 / 8.3 ms against the field's 2.9 / 2.0 ms); only
+        overlaps narrower than the sample spacing stay approximate.
         """
         Q = _as_poses(q)
         hit = self.collide_exact(Q)

@@ -225,8 +225,6 @@ def _maximize_least_clearance(engine: Any, poses: FloatArray, frame: Any, fixed:
                               max_radius: float | None, exact: bool) -> tuple[FloatArray, float, int, bool]:
     """The sequential LP of :func:`maximize_clearance` over ``N`` poses; variables: one scaled
     twist per pose, then ``s`` (the least linearized distance)."""
-    from scipy.optimize import linprog
-
     from twinfit_core.freeflying.sliding import apply_twist, contact_screws
 
     L = float(engine.scale)
@@ -274,10 +272,10 @@ def _maximize_least_clearance(engine: Any, poses: FloatArray, frame: Any, fixed:
         if sum(len(d) for d in dists) == 0:
             break
         moved = diff @ total
-        A_ub = np.vstack([*blocks, diff, -diff])
-        b_ub = np.concatenate([*dists, (continuity or 0.0) - moved, (continuity or 0.0) + moved])
-        res = linprog(cost, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=b_eq,
-                      bounds=[(-r, r)] * (6 * n) + [(None, None)], method="highs")
+        res = _solve_by_row_generation(
+            cost, np.vstack(blocks), np.concatenate(dists), np.vstack([diff, -diff]),
+            np.concatenate([(continuity or 0.0) - moved, (continuity or 0.0) + moved]), A_eq, b_eq,
+            [(-r, r)] * (6 * n) + [(None, None)])
         if res.status != 0 or res.x is None:
             r *= 0.5
             if r < r_min:
@@ -304,6 +302,34 @@ def _maximize_least_clearance(engine: Any, poses: FloatArray, frame: Any, fixed:
                 converged = True
                 break
     return best, best_sd, done, converged
+
+
+def _solve_by_row_generation(cost: FloatArray, A_rows: FloatArray, b_rows: FloatArray, A_fixed: FloatArray,
+                             b_fixed: FloatArray, A_eq: FloatArray | None, b_eq: FloatArray | None,
+                             bounds: list[tuple[float | None, float | None]], batch: int = 48) -> Any:
+    """``linprog(cost, A_ub=[A_rows; A_fixed], ...)`` (HiGHS) solved on a growing subset of the
+    contact rows: first the ``batch`` nearest contacts (smallest ``b_rows``), then, while the
+    solution violates any row left out, the ``batch`` most violated ones. A 7-variable LP with
+    1,800 contact rows (06397's post-processing) is solved on 50-150 of them: the optimum of
+    the subset that satisfies every row is the optimum of the whole problem."""
+    from scipy.optimize import linprog
+
+    order = np.argsort(b_rows, kind="stable")
+    active = order[:batch]
+    left = np.ones(len(b_rows), dtype=bool)
+    left[active] = False
+    while True:
+        res = linprog(cost, A_ub=np.vstack([A_rows[active], A_fixed]), b_ub=np.concatenate([b_rows[active], b_fixed]),
+                      A_eq=A_eq, b_eq=b_eq, bounds=bounds, method="highs")
+        if res.status != 0 or res.x is None or not np.any(left):
+            return res
+        violation = np.where(left, A_rows @ res.x - b_rows, 0.0)
+        worst = np.argsort(violation, kind="stable")[::-1][:batch]
+        worst = worst[violation[worst] > 1e-12]
+        if worst.size == 0:
+            return res
+        active = np.concatenate([active, worst])
+        left[worst] = False
 
 
 def path_tangent(path: FloatArray, k: int, frame: Any) -> FloatArray:

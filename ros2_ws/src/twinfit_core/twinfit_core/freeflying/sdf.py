@@ -24,6 +24,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import coal
 import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
@@ -49,14 +50,18 @@ class MeshDistance:
     sample_face: IntArray
     tree: cKDTree
     neighbors: IntArray  # (F, 3): the face across edge 01, 12, 20 (itself on open edges)
+    bvh: coal.BVHModelOBBRSS | None = None  # the same triangles in coal (exact nearest triangle)
 
     @classmethod
-    def build(cls, vertices: FloatArray, faces: IntArray, spacing: float, seed: int = 0) -> MeshDistance:
+    def build(cls, vertices: FloatArray, faces: IntArray, spacing: float, seed: int = 0,
+              bvh: coal.BVHModelOBBRSS | None = None) -> MeshDistance:
+        """``bvh``: a coal BVH of exactly these triangles in this order (:func:`bvh_mesh`);
+        with it :meth:`least_signed` certifies minima with :meth:`signed_nearest`."""
         V = np.asarray(vertices, dtype=np.float64)
         F = np.asarray(faces, dtype=np.int64)
         normals = feature_pseudo_normals(V, F)
         samples, sample_face = surface_samples_with_faces(V, F, spacing, seed)
-        return cls(V, F, normals, samples, sample_face, cKDTree(samples), face_neighbors(F))
+        return cls(V, F, normals, samples, sample_face, cKDTree(samples), face_neighbors(F), bvh)
 
     def signed(self, points: FloatArray, k: int = 3, chunk: int = 40_000,
                max_distance: float = np.inf) -> FloatArray:
@@ -71,11 +76,12 @@ class MeshDistance:
         k = min(k, len(self.samples))
         for s in range(0, len(pts), chunk):
             p = pts[s:s + chunk]
-            _, idx = self.tree.query(p, k=k, workers=-1, distance_upper_bound=max_distance)
+            workers = -1 if len(p) > 4096 else 1  # threads cost more than they save on small batches
+            _, idx = self.tree.query(p, k=k, workers=workers, distance_upper_bound=max_distance)
             idx = idx.reshape(len(p), k)
             missing = idx[:, 0] >= len(self.samples)
             if np.any(missing):
-                idx[missing] = self.tree.query(p[missing], k=k, workers=-1)[1].reshape(-1, k)
+                idx[missing] = self.tree.query(p[missing], k=k, workers=workers)[1].reshape(-1, k)
             idx = np.where(idx >= len(self.samples), idx[:, :1], idx)
             tri = self.sample_face[idx]  # (P, k)
             tri = np.concatenate([tri, self.neighbors[tri[:, 0]]], axis=1)
@@ -112,9 +118,37 @@ class MeshDistance:
             out[s:s + per] = np.where(side < 0.0, -1.0, 1.0) * np.sqrt(d2[np.arange(len(p)), best])
         return out
 
+    def signed_nearest(self, points: FloatArray) -> FloatArray:
+        """:meth:`signed_all_faces` with the nearest triangle found by coal's BVH distance
+        (a point against the mesh: exact, ``O(log F)``, about 30 us a point against 18 ms
+        for all 30,848 triangles of 09301's static part); the sign from that triangle's
+        feature pseudo-normal. Needs :attr:`bvh`."""
+        if self.bvh is None:
+            raise ValueError("MeshDistance.signed_nearest needs the mesh's coal BVH (build(..., bvh=...))")
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        tri = np.empty(len(pts), dtype=np.int64)
+        point = coal.Sphere(0.0)
+        identity = coal.Transform3s()
+        request = coal.DistanceRequest()
+        result = coal.DistanceResult()
+        at = coal.Transform3s()
+        for i, p in enumerate(pts):
+            result.clear()
+            at.setTranslation(p)
+            coal.distance(self.bvh, identity, point, at, request, result)
+            tri[i] = result.b1
+        d2, closest, feature = closest_point_on_triangles(pts, self.vertices, self.faces, tri)
+        n = self.feature_normals[tri, feature]
+        side = np.einsum("ij,ij->i", pts - closest, n)
+        return np.where(side < 0.0, -1.0, 1.0) * np.sqrt(d2)
+
+    def _signed_exact(self, points: FloatArray) -> FloatArray:
+        return self.signed_nearest(points) if self.bvh is not None else self.signed_all_faces(points)
+
     def least_signed(self, points: FloatArray, field_values: FloatArray | None = None) -> float:
         """Exact least signed distance over ``points``: :meth:`signed` for all of them, then
-        :meth:`signed_all_faces` for the candidates in increasing order of :meth:`signed`.
+        :meth:`signed_nearest` (or, without a BVH, :meth:`signed_all_faces`) for the
+        candidates in increasing order of :meth:`signed`.
 
         Inside the mesh :meth:`signed` measures against a subset of the triangles, so it never
         reports a point shallower than it is (its value is a lower bound of the exact one):
@@ -131,7 +165,7 @@ class MeshDistance:
         if field_values is not None:
             doubtful = np.flatnonzero((np.asarray(field_values) < 0.0) & (approx >= 0.0))
             if len(doubtful):
-                exact = self.signed_all_faces(pts[doubtful])
+                exact = self._signed_exact(pts[doubtful])
                 approx[doubtful] = exact
                 best = float(np.min(exact))
         order = np.argsort(approx)
@@ -141,7 +175,7 @@ class MeshDistance:
             idx = order[start:start + 8]
             if approx[idx[0]] >= best:
                 break
-            best = min(best, float(np.min(self.signed_all_faces(pts[idx]))))
+            best = min(best, float(np.min(self._signed_exact(pts[idx]))))
         return best
 
 

@@ -1,0 +1,29 @@
+"""``twinfit bench freeflying`` on the built-in assembly: one real seed, the row's depths by the
+field and by exact point distances, and the goal columns computed from them."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from twinfit_core.bench import freeflying
+from twinfit_core.freeflying.builtin_assembly import builtin_assembly
+
+
+def test_bench_row_measures_depth_by_points_on_every_colliding_pose(monkeypatch) -> None:
+    monkeypatch.setenv("TWINFIT_BENCH_BUDGET", "30")
+    out = freeflying.run(SimpleNamespace(assemblies=["builtin"], seeds=1, quick=False))
+    (row,) = out["rows"]
+    assert set(freeflying.COLUMNS) <= set(row)
+    assert row["found"] and row["success"], row["message"]
+    # the built-in is free when assembled: both measures say 0 at the start
+    assert row["start_penetration"] == 0.0 and row["start_penetration_points"] == 0.0
+    # the field and the exact point distances agree to about the field's resolution (0.25 mm here)
+    assert 0.0 <= row["max_penetration_points"] < 2.5e-4
+    assert abs(row["max_penetration_points"] - row["max_penetration"]) < 2.5e-4
+    assert row["points_check_s"] > 0.0
+    a = builtin_assembly()
+    tol = 0.00025 * float(max(np.max(a.static.extent), np.max(a.moving.extent)))  # the bench's, in metres
+    assert row["goal_met_points"] == (row["seconds"] <= 60.0 and row["max_penetration_points"] <= tol + 1e-12)
+    assert out["summary"]["goal_met_points_rate"] == pytest.approx(float(row["goal_met_points"]))
