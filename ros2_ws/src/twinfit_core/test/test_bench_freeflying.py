@@ -16,6 +16,7 @@ def test_bench_row_measures_depth_by_points_on_every_colliding_pose(monkeypatch)
     out = freeflying.run(SimpleNamespace(assemblies=["builtin"], seeds=1, quick=False))
     (row,) = out["rows"]
     assert set(freeflying.COLUMNS) <= set(row)
+    assert row["workers"] == 1 and row["worker_seed"] == 0
     assert row["found"] and row["success"], row["message"]
     # the built-in is free when assembled: both measures say 0 at the start
     assert row["start_penetration"] == 0.0 and row["start_penetration_points"] == 0.0
@@ -26,4 +27,5 @@ def test_bench_row_measures_depth_by_points_on_every_colliding_pose(monkeypatch)
     a = builtin_assembly()
     tol = 0.00025 * float(max(np.max(a.static.extent), np.max(a.moving.extent)))  # the bench's, in metres
     assert row["goal_met_points"] == (row["seconds"] <= 60.0 and row["max_penetration_points"] <= tol + 1e-12)
+    assert row["goal_met_total"] == (row["goal_met"] and row["total_s"] <= 60.0)
     assert out["summary"]["goal_met_points_rate"] == pytest.approx(float(row["goal_met_points"]))

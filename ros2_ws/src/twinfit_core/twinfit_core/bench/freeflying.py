@@ -10,11 +10,13 @@ the same depths with every pose that coal finds colliding re-measured by exact p
 distances at the dense samples (:meth:`TightFitEngine.sample_depth_exact`, free of the fields'
 interpolation error; ``points_check_s`` is its time),
 ``local_optimum_depth``: the deepest pose that post-processing's 6-DOF clearance optimizer left
-at a local optimum still too deep, exact-check time and the process's peak RSS so far
-(``ru_maxrss``: monotonic over the run, so a row shows the largest footprint up to and
-including it). ``goal_met`` is the issue's target: solved within 60 s with
+at a local optimum still too deep, exact-check time and the peak RSS so far of this process
+or of the largest worker process (``ru_maxrss``: monotonic over the run, so a row shows the
+largest footprint up to and including it; forked workers share the engine's pages with this
+process, so two processes take less than twice that). ``goal_met`` is the issue's target: solved within 60 s with
 ``max_penetration <= start_penetration + 0.0005`` in dataset units (the built-in, in metres:
-0.00025 of its size); ``goal_met_points``: found within 60 s with
+0.00025 of its size); ``goal_met_total``: that, with the whole plan (``total_s``: search,
+post-processing and exact checks) within 60 s; ``goal_met_points``: found within 60 s with
 ``max_penetration_points <= start_penetration_points + 0.0005`` (both depths by exact point
 distances; the field's depth check need not pass). The summary also gives, per assembly, engine queries per CPU second with
 one pose per call and with 48 poses in one call (``sd_*``, ``sd_grad_*`` on the search engine's
@@ -25,7 +27,9 @@ Assemblies: ``puzzle/az``, ``puzzle/abc_light``, ``general/16505``, ``general/06
 ``../shared/datasets/tight-assemblies`` (skipped with a note when absent) and ``builtin``;
 ``args.assemblies`` (a list, when the caller provides it; ``16505`` stands for
 ``general/16505``) or ``$TWINFIT_BENCH_ASSEMBLIES`` (comma-separated) selects some.
-``--seeds N`` (default 5, also for ``make bench``); ``--quick``: the built-in and
+``--seeds N`` (default 5, also for ``make bench``); ``--workers N``: each plan searches ``N``
+seeds at once, one process each (:mod:`twinfit_core.freeflying.parallel`; ``worker_seed`` is
+the seed of the path found, ``seed`` the plan's); ``--quick``: the built-in and
 ``general/06397``, 1 seed, 20 s budget. ``$TWINFIT_BENCH_BUDGET`` overrides the 60 s budget.
 """
 
@@ -40,7 +44,7 @@ from typing import Any
 import numpy as np
 
 DATASET = ("puzzle/az", "puzzle/abc_light", "general/16505", "general/06397", "puzzle/alpha", "general/09301")
-COLUMNS = ["assembly", "seed", "found", "success", "goal_met", "goal_met_points", "seconds", "total_s", "iterations",
+COLUMNS = ["assembly", "seed", "worker_seed", "found", "success", "goal_met", "goal_met_total", "goal_met_points", "seconds", "total_s", "iterations",
            "tree_size", "poses",
            "path_length_translation", "path_length_rotation", "start_penetration", "max_penetration_before",
            "max_penetration", "start_penetration_points", "max_penetration_points", "min_clearance",
@@ -48,7 +52,9 @@ COLUMNS = ["assembly", "seed", "found", "success", "goal_met", "goal_met_points"
 
 
 def _peak_rss_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
+    """Largest resident set of this process or any worker process it waited for (KiB on Linux)."""
+    own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return max(own, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss) / 1024.0
 
 
 def _selection(args: Any) -> list[str]:
@@ -119,6 +125,7 @@ def run(args: Any) -> dict[str, Any]:
     quick = bool(getattr(args, "quick", False))
     seeds = int(args.seeds) if getattr(args, "seeds", None) else (1 if quick else 5)
     budget = float(os.environ.get("TWINFIT_BENCH_BUDGET", 20.0 if quick else 60.0))
+    workers = int(getattr(args, "workers", None) or 1)
     rows: list[dict[str, Any]] = []
     notes: list[str] = []
     rates: dict[str, dict[str, float]] = {}
@@ -138,7 +145,8 @@ def run(args: Any) -> dict[str, Any]:
             print(f"[bench freeflying] {name} seed {seed} (budget {budget:g} s)", file=sys.stderr, flush=True)
             t1 = time.perf_counter()
             result = plan_free_flying(engine, assembly.q_start, assembly.q_goal,
-                                      PlannerConfig(seed=seed, time_budget_s=budget, exact_tolerance=exact_tol))
+                                      PlannerConfig(seed=seed, time_budget_s=budget, exact_tolerance=exact_tol,
+                                                    workers=workers))
             total_s = time.perf_counter() - t1
             st = result.stats
             points_depth = points_start = points_s = None
@@ -152,7 +160,8 @@ def run(args: Any) -> dict[str, Any]:
                 points_depth, points_start = float(depth[1:].max(initial=depth[0])), float(depth[0])
                 points_s = time.perf_counter() - c
             row = {
-                "assembly": name, "seed": seed, "found": bool(st.get("found", False)),
+                "assembly": name, "seed": seed, "workers": int(st.get("workers", 1)),
+                "worker_seed": int(st.get("worker_seed", seed)), "found": bool(st.get("found", False)),
                 "success": bool(result.success),
                 "seconds": result.planning_s, "planning_s": result.planning_s, "total_s": total_s,
                 "iterations": result.iterations, "tree_size": result.tree_size,
@@ -176,6 +185,8 @@ def run(args: Any) -> dict[str, Any]:
             row["goal_met"] = bool(result.success and result.planning_s <= 60.0
                                    and st.get("max_penetration", np.inf)
                                    <= st.get("start_penetration", 0.0) + exact_tol + 1e-12)
+            # the same goal with the whole plan (search, post-processing, exact checks) within 60 s
+            row["goal_met_total"] = bool(row["goal_met"] and total_s <= 60.0)
             # the same goal with both depths measured by exact point-mesh distances
             row["goal_met_points"] = bool(st.get("found") and result.planning_s <= 60.0 and points_depth is not None
                                           and points_depth <= (points_start or 0.0) + exact_tol + 1e-12)
@@ -189,6 +200,7 @@ def run(args: Any) -> dict[str, Any]:
         "found_rate": sum(r["found"] for r in rows) / len(rows) if rows else 0.0,
         "success_rate": len(solved) / len(rows) if rows else 0.0,
         "goal_met_rate": sum(r["goal_met"] for r in rows) / len(rows) if rows else 0.0,
+        "goal_met_total_rate": sum(r["goal_met_total"] for r in rows) / len(rows) if rows else 0.0,
         "goal_met_points_rate": sum(r["goal_met_points"] for r in rows) / len(rows) if rows else 0.0,
         "assemblies_solved": sum(any(r["success"] for r in rs) for rs in by_assembly.values()),
         "assemblies": len(by_assembly),
@@ -196,6 +208,7 @@ def run(args: Any) -> dict[str, Any]:
         "peak_rss_mb": _peak_rss_mb(),
         "budget_s": budget,
         "seeds": seeds,
+        "workers": workers,
     }
     for name, rs in by_assembly.items():
         summary[f"success_rate[{name}]"] = sum(r["success"] for r in rs) / len(rs)

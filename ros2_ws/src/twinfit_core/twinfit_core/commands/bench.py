@@ -40,6 +40,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="directory for <name>.json (default: bench/results)")
     parser.add_argument("--quick", action="store_true", help="smaller problem sizes (smoke runs)")
     parser.add_argument("--seeds", type=int, default=None, help="number of seeds where relevant")
+    parser.add_argument("--workers", type=int, default=None,
+                        help="processes per plan where relevant (freeflying: parallel seeds, default 1)")
     parser.add_argument("--assemblies", type=lambda v: [a for a in v.split(",") if a], default=None,
                         help="comma-separated assembly names where relevant (e.g. builtin,16505)")
 

@@ -54,6 +54,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--algorithm", choices=ALGORITHMS, default="auto",
                         help="search: auto (default: threading where a part is a wire, then connect or "
                              "sliding by the assembled clearance), threading, connect or sliding")
+    parser.add_argument("--workers", type=int, default=1,
+                        help="searches with different seeds at once, one process (core) each; the first path "
+                             "wins and the output names its seed (default 1)")
     parser.add_argument("--depth", choices=("field", "points"), default="field",
                         help="how the exact check measures a colliding pose's depth: field (default: the "
                              "distance fields at the dense samples, accurate to about their resolution) or "
@@ -139,6 +142,7 @@ def summary(result: Any, assembly: Any, seconds: float) -> dict[str, Any]:
         "exact_check_s": st.get("exact_check_s"),
         "best_distance_to_goal": result.best_distance_to_goal,
         "engine_build_s": st.get("engine_build_s"),
+        "workers": st.get("workers", 1),
     }
 
 
@@ -148,6 +152,8 @@ def run(args: argparse.Namespace) -> int:
 
     if not (args.time_budget > 0):
         raise InputError(f"--time-budget must be positive, got {args.time_budget}")
+    if args.workers < 1:
+        raise InputError(f"--workers must be at least 1, got {args.workers}")
     if args.step is not None and not (args.step > 0):
         raise InputError(f"--step must be positive, got {args.step}")
     if args.out is not None:
@@ -165,12 +171,14 @@ def run(args: argparse.Namespace) -> int:
     if progress is not None:
         print(f"[plan-free] {getattr(assembly, 'name', '')}: engine ready in {build_s:.2f} s, "
               f"scale {float(engine.scale):.4g}", file=sys.stderr, flush=True)
-    config = PlannerConfig(seed=args.seed, time_budget_s=args.time_budget, step=args.step, algorithm=args.algorithm)
+    config = PlannerConfig(seed=args.seed, time_budget_s=args.time_budget, step=args.step, algorithm=args.algorithm,
+                           workers=args.workers)
     result = plan_free_flying(engine, q_start, q_goal, config, progress=progress)
     result.stats["engine_build_s"] = build_s
     seconds = time.perf_counter() - t0
     out = summary(result, assembly, seconds)
     out["depth_measure"] = args.depth
+    out["seed"] = int(result.stats.get("worker_seed", args.seed))  # the seed of the path given (see --workers)
     if args.out is not None and (result.success or args.keep_partial):
         from twinfit_core.freeflying.path_io import write_path
 

@@ -144,6 +144,9 @@ class PlannerConfig:
     exact_tolerance: float | None = None  # exact depth allowed beyond the start's (default 0.00025 L)
     shortcut_attempts: int = 40
     smooth_iterations: int = 2
+    # searches with different seeds at once, one process each, the first path wins
+    # (:mod:`twinfit_core.freeflying.parallel`); 1: this process only
+    workers: int = 1
 
 
 @dataclass
@@ -642,16 +645,25 @@ def _check_pose(name: str, q: ArrayLike) -> FloatArray:
 
 def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config: PlannerConfig | None = None,
                      progress: ProgressCallback | None = None,
-                     should_stop: Callable[[], bool] | None = None) -> FreeFlyingResult:
+                     should_stop: Callable[[], bool] | None = None,
+                     on_found: Callable[[], bool] | None = None) -> FreeFlyingResult:
     """Plans a relative path from the assembled pose ``q_start`` to the disassembled ``q_goal``.
 
     ``engine`` is a :class:`~twinfit_core.freeflying.engine.TightFitEngine` (or anything with
     ``scale``, ``signed_distance``, ``contacts`` and, for post-processing, the exact checks).
     Returns a :class:`FreeFlyingResult`; when no path is found within the time budget (or
     ``should_stop()`` turns true) ``success`` is False and ``path`` leads to the node closest
-    to the goal.
+    to the goal. ``config.workers > 1``: :func:`~twinfit_core.freeflying.parallel.plan_in_parallel`.
+    ``on_found()`` is asked when the search has found a path, before post-processing: False
+    drops it (another worker's path was taken).
     """
     config = config or PlannerConfig()
+    if not (isinstance(config.workers, int) and config.workers >= 1):
+        raise InputError(f"workers must be a positive integer, got {config.workers!r}")
+    if config.workers > 1:
+        from twinfit_core.freeflying.parallel import plan_in_parallel
+
+        return plan_in_parallel(engine, q_start, q_goal, config, progress=progress, should_stop=should_stop)
     q_start = _check_pose("q_start", q_start)
     q_goal = _check_pose("q_goal", q_goal)
     t0 = time.perf_counter()
@@ -683,6 +695,10 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
         result = FreeFlyingResult(success, message, path, iterations, tree.size if nodes is None else nodes,
                                   time.perf_counter() - t0, best_d if not success else 0.0, stats,
                                   raw_path=path.copy())
+        if success and on_found is not None and not on_found():
+            result.success = False
+            result.message = "another worker found a path first"
+            return result
         if success and config.postprocess:
             from twinfit_core.freeflying.postprocess import postprocess_path
 

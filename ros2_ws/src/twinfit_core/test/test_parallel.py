@@ -1,0 +1,110 @@
+"""Parallel seeds (:mod:`twinfit_core.freeflying.parallel`) on the built-in bayonet: the path is
+the winning seed's own, the workers are gone afterwards, and a process with other threads
+plans alone."""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+from twinfit_core.freeflying.parallel import worker_seed
+from twinfit_core.freeflying.planner import PlannerConfig, plan_free_flying
+
+
+@pytest.fixture(scope="module")
+def builtin():
+    from twinfit_core.freeflying.builtin_assembly import builtin_assembly
+    from twinfit_core.freeflying.engine import TightFitEngine
+
+    assembly = builtin_assembly()
+    return assembly, TightFitEngine(assembly.static, assembly.moving)
+
+
+def test_worker_seeds_are_the_plan_seed_then_distinct_31_bit_seeds() -> None:
+    assert worker_seed(7, 0) == 7
+    seeds = [worker_seed(7, k) for k in range(1, 5)]
+    assert len(set(seeds)) == 4 and 7 not in seeds
+    assert all(0 <= s < 2**31 for s in seeds)
+    assert seeds == [worker_seed(7, k) for k in range(1, 5)]  # a function of (seed, worker) only
+    assert worker_seed(8, 1) != worker_seed(7, 1)
+
+
+def test_two_workers_give_exactly_the_path_of_the_seed_that_won(builtin, tmp_path) -> None:
+    # the CLI in a fresh process (this one may run other threads: then it would plan alone)
+    from twinfit_core.freeflying.path_io import read_path
+
+    out = tmp_path / "path.npz"
+    run = subprocess.run([sys.executable, "-m", "twinfit_core.cli", "plan-free", "builtin", "--seed", "0",
+                          "--workers", "2", "--time-budget", "90", "--json", "--out", str(out)],
+                         capture_output=True, text=True, timeout=300, cwd=Path(__file__).resolve().parents[1])
+    assert run.returncode == 0, run.stderr
+    summary = json.loads(run.stdout)
+    assert summary["success"] and summary["workers"] == 2
+    assert summary["seed"] in (0, worker_seed(0, 1))
+    path, _ = read_path(out)
+    # one worker with the winner's seed plans the same path, pose for pose
+    assembly, engine = builtin
+    alone = plan_free_flying(engine, assembly.q_start, assembly.q_goal,
+                             PlannerConfig(seed=summary["seed"], time_budget_s=90.0))
+    assert alone.success and alone.iterations == summary["iterations"]
+    np.testing.assert_array_equal(alone.path, path)
+
+
+def test_two_workers_in_this_process_report_progress_and_leave_no_process(builtin) -> None:
+    if threading.active_count() > 1:
+        pytest.skip("another test left a thread running: this process plans alone (tested below)")
+    assembly, engine = builtin
+    seen: list[dict] = []
+    result = plan_free_flying(engine, assembly.q_start, assembly.q_goal,
+                              PlannerConfig(seed=2, time_budget_s=90.0, workers=2), progress=seen.append)
+    assert result.success, result.message
+    assert result.stats["workers"] == 2 and result.stats["worker_seed"] == worker_seed(2, result.stats["worker"])
+    assert not mp.active_children()  # the other worker stopped and was joined
+    assert seen and all(p["workers"] == 2 and p["worker"] == 0 for p in seen)
+
+
+def test_cancel_stops_every_worker(builtin) -> None:
+    if threading.active_count() > 1:
+        pytest.skip("another test left a thread running: this process plans alone (tested below)")
+    assembly, engine = builtin
+    calls = []
+
+    def stop() -> bool:
+        calls.append(1)
+        return len(calls) > 3
+
+    result = plan_free_flying(engine, assembly.q_start, assembly.q_goal,
+                              PlannerConfig(seed=1, time_budget_s=60.0, workers=2), should_stop=stop)
+    assert not result.success and "cancelled" in result.message
+    assert result.iterations <= 3
+    assert not mp.active_children()
+
+
+def test_a_process_with_other_threads_plans_alone(builtin) -> None:
+    assembly, engine = builtin
+    release = threading.Event()
+    other = threading.Thread(target=release.wait, daemon=True)
+    other.start()
+    try:
+        result = plan_free_flying(engine, assembly.q_start, assembly.q_goal,
+                                  PlannerConfig(seed=2, time_budget_s=60.0, workers=2))
+    finally:
+        release.set()
+        other.join()
+    assert result.success, result.message
+    assert result.stats["workers"] == 1 and result.stats["worker_seed"] == 2
+    assert "other threads" in result.stats["worker_notes"]
+
+
+def test_workers_must_be_a_positive_integer(builtin) -> None:
+    from twinfit_core.errors import InputError
+
+    assembly, engine = builtin
+    with pytest.raises(InputError, match="workers"):
+        plan_free_flying(engine, assembly.q_start, assembly.q_goal, PlannerConfig(workers=0))
