@@ -323,3 +323,28 @@ def test_row_generation_finds_the_optimum_of_all_rows() -> None:
         assert full.status == 0 and part.status == 0
         assert part.x[-1] == pytest.approx(full.x[-1], abs=1e-10), trial
         assert np.all(A @ part.x - d <= 1e-9)  # every row holds, not just the generated ones
+
+
+def test_polish_by_points_repairs_what_exact_point_depths_find(builtin) -> None:
+    from twinfit_core.freeflying.postprocess import polish_by_points
+
+    assembly, engine, ctx = builtin
+    waypoints = _known_disassembly(assembly)
+    waypoints[1] = _lifted(waypoints[1], 0.45e-3)  # 0.1 mm into the plate bottom
+    L = engine.scale
+    cfg = PostprocessConfig(max_step_translation=0.005 * L, max_step_rotation=0.02, exact_tolerance=0.00025 * L,
+                            clearance_floor=ctx.threshold, shortcut_attempts=0, smooth_iterations=0)
+    dense = reinterpolate(waypoints, cfg.max_step_translation, cfg.max_step_rotation)
+    before = engine.penetration_exact(dense, depth="points")
+    tight = PostprocessConfig(**{**cfg.__dict__, "exact_tolerance": 0.2 * float(before.max())})
+    result = polish_by_points(engine, dense, tight, context=ctx)
+    # the depths it reports and judges by are the exact point depths
+    assert result.stats["max_penetration_before"] == pytest.approx(float(before.max()), abs=1e-15)
+    assert result.ok, result.message
+    after = engine.penetration_exact(result.path, depth="points")
+    assert float(after.max()) <= result.stats["allowed_penetration"] == pytest.approx(tight.exact_tolerance)
+    assert result.stats["max_penetration"] == pytest.approx(float(after[1:].max(initial=0.0)), abs=1e-15)
+    np.testing.assert_allclose(result.path[0], assembly.q_start)
+    np.testing.assert_allclose(result.path[-1], assembly.q_goal)
+    with pytest.raises(ValueError, match="depth"):
+        engine.penetration_exact(dense[:1], depth="coal")

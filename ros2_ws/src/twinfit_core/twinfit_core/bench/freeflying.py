@@ -29,7 +29,8 @@ Assemblies: ``puzzle/az``, ``puzzle/abc_light``, ``general/16505``, ``general/06
 ``general/16505``) or ``$TWINFIT_BENCH_ASSEMBLIES`` (comma-separated) selects some.
 ``--seeds N`` (default 5, also for ``make bench``); ``--workers N``: each plan searches ``N``
 seeds at once, one process each (:mod:`twinfit_core.freeflying.parallel`; ``worker_seed`` is
-the seed of the path found, ``seed`` the plan's); ``--quick``: the built-in and
+the seed of the path found, ``seed`` the plan's); ``--depth points``: the plans' exact check
+measures depth by points (``plan-free --depth``), so ``goal_met`` is judged by them too; ``--quick``: the built-in and
 ``general/06397``, 1 seed, 20 s budget. ``$TWINFIT_BENCH_BUDGET`` overrides the 60 s budget.
 """
 
@@ -126,6 +127,7 @@ def run(args: Any) -> dict[str, Any]:
     seeds = int(args.seeds) if getattr(args, "seeds", None) else (1 if quick else 5)
     budget = float(os.environ.get("TWINFIT_BENCH_BUDGET", 20.0 if quick else 60.0))
     workers = int(getattr(args, "workers", None) or 1)
+    depth = getattr(args, "depth", None) or "field"
     rows: list[dict[str, Any]] = []
     notes: list[str] = []
     rates: dict[str, dict[str, float]] = {}
@@ -135,7 +137,7 @@ def run(args: Any) -> dict[str, Any]:
             notes.append(f"{name}: dataset not found, skipped")
             continue
         t0 = time.perf_counter()
-        engine = TightFitEngine(assembly.static, assembly.moving)
+        engine = TightFitEngine(assembly.static, assembly.moving, exact_depth=depth)
         build_s = time.perf_counter() - t0
         rates[name] = _engine_rates(engine, assembly.q_start)
         # the goal's 0.0005 is in dataset units (meshes about 2 wide, loaded at their own scale);
@@ -209,6 +211,7 @@ def run(args: Any) -> dict[str, Any]:
         "budget_s": budget,
         "seeds": seeds,
         "workers": workers,
+        "depth": depth,
     }
     for name, rs in by_assembly.items():
         summary[f"success_rate[{name}]"] = sum(r["success"] for r in rs) / len(rs)

@@ -612,8 +612,8 @@ class TightFitEngine:
             out[i] = max(float(d), 0.0)
         return out
 
-    def penetration_exact(self, q: ArrayLike) -> FloatArray:
-        """Penetration depth estimate ``(N,) >= 0``.
+    def penetration_exact(self, q: ArrayLike, depth: str | None = None) -> FloatArray:
+        """Penetration depth estimate ``(N,) >= 0``; ``depth`` overrides :attr:`exact_depth`.
 
         0 where coal finds no collision. Where it does: the deepest point of the DENSE sample
         sets (mesh vertices plus area samples, both directions, up to ``DENSE_SAMPLE_LIMIT``
@@ -629,16 +629,19 @@ class TightFitEngine:
         overlaps narrower than the sample spacing stay approximate.
         """
         Q = _as_poses(q)
+        measure = self.exact_depth if depth is None else depth
+        if measure not in EXACT_DEPTHS:
+            raise ValueError(f"depth must be one of {', '.join(EXACT_DEPTHS)}, got {measure!r}")
         hit = self.collide_exact(Q)
         out = np.zeros(len(Q))
         if not np.any(hit):
             return out
-        if self.exact_depth == "points":
-            depth = self.sample_depth_exact(Q[hit])
+        if measure == "points":
+            depth_of = self.sample_depth_exact(Q[hit])
         else:
             vals, _ = self._lookup(Q[hit], gradient=False, dense=True)
-            depth = np.maximum(-vals, 0.0)
-        grazing = np.nonzero(depth <= 0.0)[0]
+            depth_of = np.maximum(-vals, 0.0)
+        grazing = np.nonzero(depth_of <= 0.0)[0]
         if len(grazing):
             req = _collision_request()
             req.enable_contact = True
@@ -651,8 +654,8 @@ class TightFitEngine:
                              req, res)
                 if res.numContacts():
                     local = max(abs(c.penetration_depth) for c in res.getContacts())
-                    depth[j] = min(local, max(self.resolution.values()))
-        out[hit] = depth
+                    depth_of[j] = min(local, max(self.resolution.values()))
+        out[hit] = depth_of
         return out
 
     def describe(self) -> dict[str, object]:

@@ -5,19 +5,23 @@ How long a search takes to reach the goal depends a lot on its seed (``puzzle/ab
 free cores ``N`` searches with different seeds find a path sooner than one.
 
 Worker 0 is the calling process with ``config.seed``; worker ``k >= 1`` is a forked process
-(sharing the engine, no start-up) that searches with :func:`worker_seed` ``(config.seed, k)``. The first worker whose search reaches
-the goal claims the win (one shared integer, under its lock), the others stop at their next
-iteration, and the winner post-processes its own path: the result is exactly
-:func:`~twinfit_core.freeflying.planner.plan_free_flying` with that worker's seed and one
-worker, which ``stats["worker"]`` and ``stats["worker_seed"]`` name (``--seed`` that value to
-reproduce it). Forking is only safe while the calling process runs no other Python thread
-(rclpy's executors, for one: a forked child could wait forever on a lock such a thread held);
-then, and where ``fork`` does not exist, the plan runs in this process alone
-(``stats["worker_notes"]`` says so). Spawned processes are not used: they re-import the
-caller's main module, which hangs an unguarded script. When no worker finds a path, worker 0's partial best is returned. Every worker
-has the same deadline (the calling process's start plus ``config.time_budget_s``); a
-worker's ``planning_s`` counts from that start too (its start-up, ``stats["worker_start_s"]``,
-included). Progress is worker 0's.
+(sharing the engine, no start-up) that searches with :func:`worker_seed` ``(config.seed, k)``.
+The first worker whose search reaches the goal claims the win (one shared integer, under its
+lock), the others stop at their next iteration, and the winner post-processes its own path:
+the result is exactly :func:`~twinfit_core.freeflying.planner.plan_free_flying` with that
+worker's seed and one worker, which ``stats["worker"]`` and ``stats["worker_seed"]`` name
+(``--seed`` that value to reproduce it). When no worker finds a path, worker 0's partial best
+is returned. Every worker has the same deadline (the calling process's start plus
+``config.time_budget_s``); a worker's ``planning_s`` counts from that start too (its start-up,
+``stats["worker_start_s"]``, included). Progress is worker 0's.
+
+Forking is only safe while the calling process runs no other Python thread (rclpy's
+executors, for one: a forked child could wait forever on a lock such a thread held); then, and
+where ``fork`` does not exist, the plan runs in this process alone (``stats["worker_notes"]``
+says so). Spawned processes are not used: they re-import the caller's main module, which
+hangs an unguarded script. On this 2-core machine two searches at once run at 0.84-0.90x the
+speed of one alone (``puzzle/abc_light``, 300 iterations: 12.0 s alone, 13.3 and 14.4 s
+together).
 """
 
 from __future__ import annotations

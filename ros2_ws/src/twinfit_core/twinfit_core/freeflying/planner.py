@@ -707,7 +707,19 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
             if exact_engine is not engine:  # post-processing works on the full-resolution engine
                 post_ctx = SlidingContext(exact_engine, frame, eta, config.contact_factor, ctx.tolerance, rng,
                                           config.retract_iterations, config.max_cluster_k, "sampled")
-            post = postprocess_path(exact_engine, path, post_cfg, frame=frame, context=post_ctx)
+            if getattr(exact_engine, "exact_depth", "field") == "points":
+                # the fields' rounds first (cheap), then exact point depths where still too deep
+                from twinfit_core.freeflying.postprocess import polish_by_points
+
+                by_field = postprocess_path(exact_engine, path, post_cfg, frame=frame, context=post_ctx, depth="field")
+                post = polish_by_points(exact_engine, by_field.path, post_cfg, frame=frame, context=post_ctx)
+                stats.update({f"{k}_field": v for k, v in by_field.stats.items()
+                              if k in ("max_penetration", "allowed_penetration", "postprocess_s")})
+                post.stats["postprocess_s"] += by_field.stats["postprocess_s"]
+                post.stats["exact_check_s"] += by_field.stats["exact_check_s"]
+                post.stats["max_penetration_before"] = by_field.stats["max_penetration_before"]
+            else:
+                post = postprocess_path(exact_engine, path, post_cfg, frame=frame, context=post_ctx)
             result.path = post.path
             stats.update(post.stats)
             if not post.ok:

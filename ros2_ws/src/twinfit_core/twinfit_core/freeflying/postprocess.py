@@ -146,7 +146,7 @@ def smooth(path: FloatArray, sd: FloatArray, signed_distance: Any, iterations: i
 
 
 def exact_push(engine: Any, q: FloatArray, pen: float, allowed: float, frame: Any, rng: np.random.Generator,
-               candidates: int = 16, iterations: int = 3) -> tuple[FloatArray, float]:
+               candidates: int = 16, iterations: int = 3, depth: str | None = None) -> tuple[FloatArray, float]:
     """Moves ``q`` by the best of ``candidates`` random scaled twists (lengths 1-3x the depth),
     judged by ``engine.penetration_exact``; a few greedy iterations. Returns the pose and depth."""
     from twinfit_core.freeflying.sliding import apply_twist
@@ -159,7 +159,8 @@ def exact_push(engine: Any, q: FloatArray, pen: float, allowed: float, frame: An
         dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
         lengths = max(best_p, 1e-12) * rng.uniform(1.0, 3.0, size=(candidates, 1))
         cands = apply_twist(np.broadcast_to(best_q, (candidates, 4, 4)), frame.unscale(dirs * lengths), frame)
-        p = np.asarray(engine.penetration_exact(cands), dtype=float)
+        p = np.asarray(engine.penetration_exact(cands) if depth is None else engine.penetration_exact(cands, depth),
+                       dtype=float)
         i = int(np.argmin(p))
         if p[i] >= best_p:
             continue
@@ -351,8 +352,9 @@ def exact_clearance(engine: Any, path: FloatArray) -> tuple[FloatArray, FloatArr
 
 
 def postprocess_path(engine: Any, path: ArrayLike, config: PostprocessConfig, frame: Any = None,
-                     context: Any = None) -> PostprocessResult:
-    """Runs the four stages (module doc) on a raw path ``q_0 .. q_N`` and checks it exactly."""
+                     context: Any = None, depth: str | None = None) -> PostprocessResult:
+    """Runs the four stages (module doc) on a raw path ``q_0 .. q_N`` and checks it exactly;
+    ``depth`` ("field" or "points") overrides how the engine's exact check measures depth."""
     from twinfit_core.freeflying.planner import SlidingContext, moving_twist_frame
 
     t0 = time.perf_counter()
@@ -375,7 +377,8 @@ def postprocess_path(engine: Any, path: ArrayLike, config: PostprocessConfig, fr
         todo = [i for i, k in enumerate(keys) if k not in known]
         if todo:
             t = time.perf_counter()
-            vals = np.asarray(engine.penetration_exact(poses[todo]), dtype=float)
+            vals = np.asarray(engine.penetration_exact(poses[todo]) if depth is None
+                              else engine.penetration_exact(poses[todo], depth), dtype=float)
             exact_s += time.perf_counter() - t
             known.update(zip((keys[i] for i in todo), vals.tolist(), strict=True))
         return np.array([known[k] for k in keys])
@@ -399,7 +402,8 @@ def postprocess_path(engine: Any, path: ArrayLike, config: PostprocessConfig, fr
     optimized = 0
     windows = attempts = 0
     continuity = config.window_continuity if config.window_continuity is not None else 0.4 * max_t
-    optimize_exact = config.optimize_exact or getattr(engine, "exact_depth", "field") == "points"
+    measure = depth if depth is not None else getattr(engine, "exact_depth", "field")
+    optimize_exact = config.optimize_exact or measure == "points"
 
     def optimize_neighbourhood(k: int, p_k: float) -> tuple[float, bool]:
         """Pose ``k`` with ``config.window`` neighbours either way optimized together, or twice as
@@ -458,7 +462,7 @@ def postprocess_path(engine: Any, path: ArrayLike, config: PostprocessConfig, fr
                         p_k = float(exact_pen(dense[k:k + 1])[0])
                 if p_k > allowed:
                     t = time.perf_counter()
-                    dense[k], p_k = exact_push(engine, dense[k], p_k, allowed, ctx.frame, rng)
+                    dense[k], p_k = exact_push(engine, dense[k], p_k, allowed, ctx.frame, rng, depth=depth)
                     exact_s += time.perf_counter() - t
                 bent = False
                 if p_k > allowed and attempts < config.max_windows and config.optimize_iterations > 0:
@@ -505,6 +509,20 @@ def postprocess_path(engine: Any, path: ArrayLike, config: PostprocessConfig, fr
     return PostprocessResult(dense, ok, message, stats)
 
 
+def polish_by_points(engine: Any, path: ArrayLike, config: PostprocessConfig, frame: Any = None,
+                     context: Any = None) -> PostprocessResult:
+    """A post-processed path checked, and where too deep repaired, by exact point-mesh depths:
+    :func:`postprocess_path` with ``depth="points"`` and no shortcut, smoothing or field rounds
+    (the clearance LP on exact values, random twists and windows only). The start depth and
+    the allowance are the points' too. Starting from the field's result leaves few poses to
+    repair (09301, seed 3: 0.000707 -> 0.000638 by points in 50 s; from the raw path the
+    same rounds ended at 0.00107 in 71 s, too many poses for ``retract_rounds``)."""
+    from dataclasses import replace
+
+    polish = replace(config, shortcut_attempts=0, smooth_iterations=0, field_rounds=0)
+    return postprocess_path(engine, path, polish, frame=frame, context=context, depth="points")
+
+
 __all__ = ["ClearanceOptimum", "PostprocessConfig", "PostprocessResult", "exact_clearance", "maximize_clearance",
-           "maximize_window_clearance", "path_lengths", "path_tangent", "postprocess_path", "reinterpolate", "shortcut",
+           "maximize_window_clearance", "path_lengths", "path_tangent", "polish_by_points", "postprocess_path", "reinterpolate", "shortcut",
            "smooth", "step_sizes"]
