@@ -16,7 +16,7 @@ def test_bench_row_measures_depth_by_points_on_every_colliding_pose(monkeypatch)
     out = freeflying.run(SimpleNamespace(assemblies=["builtin"], seeds=1, quick=False))
     (row,) = out["rows"]
     assert set(freeflying.COLUMNS) <= set(row)
-    assert row["workers"] == 1 and row["worker_seed"] == 0
+    assert row["workers"] == 1 and row["worker_seed"] == 0 and out["summary"]["depth"] == "field"
     assert row["found"] and row["success"], row["message"]
     # the built-in is free when assembled: both measures say 0 at the start
     assert row["start_penetration"] == 0.0 and row["start_penetration_points"] == 0.0
@@ -29,3 +29,16 @@ def test_bench_row_measures_depth_by_points_on_every_colliding_pose(monkeypatch)
     assert row["goal_met_points"] == (row["seconds"] <= 60.0 and row["max_penetration_points"] <= tol + 1e-12)
     assert row["goal_met_total"] == (row["goal_met"] and row["total_s"] <= 60.0)
     assert out["summary"]["goal_met_points_rate"] == pytest.approx(float(row["goal_met_points"]))
+
+
+def test_bench_plans_with_depth_by_points_on_every_assembly(monkeypatch) -> None:
+    # two assemblies: the second one's engine is built after the first one's rows
+    monkeypatch.setenv("TWINFIT_BENCH_BUDGET", "30")
+    out = freeflying.run(SimpleNamespace(assemblies=["builtin", "builtin"], seeds=1, quick=False, depth="points"))
+    assert out["summary"]["depth"] == "points" and len(out["rows"]) == 2
+    for row in out["rows"]:
+        assert row["success"], row["message"]
+        # the plan's own exact check measured by points (plus coal's depth where only a sliver
+        # between the samples overlaps): at least the bench's re-measure at the samples
+        assert row["max_penetration_points"] <= row["max_penetration"] + 1e-12
+        assert row["goal_met"] and row["goal_met_points"]  # the built-in is within 0.00025 L by points

@@ -156,10 +156,10 @@ def run(args: Any) -> dict[str, Any]:
                 # every pose coal finds colliding, re-measured by exact point-mesh distances
                 c = time.perf_counter()
                 colliding = engine.penetration_exact(result.path) > 0.0
-                depth = np.zeros(len(result.path))
+                by_points = np.zeros(len(result.path))
                 if np.any(colliding):
-                    depth[colliding] = engine.sample_depth_exact(result.path[colliding])
-                points_depth, points_start = float(depth[1:].max(initial=depth[0])), float(depth[0])
+                    by_points[colliding] = engine.sample_depth_exact(result.path[colliding])
+                points_depth, points_start = float(by_points[1:].max(initial=by_points[0])), float(by_points[0])
                 points_s = time.perf_counter() - c
             row = {
                 "assembly": name, "seed": seed, "workers": int(st.get("workers", 1)),
