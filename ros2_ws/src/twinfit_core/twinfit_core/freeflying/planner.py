@@ -696,7 +696,7 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
                                   time.perf_counter() - t0, best_d if not success else 0.0, stats,
                                   raw_path=path.copy())
         if success and on_found is not None and not on_found():
-            result.success = False
+            result.success = stats["found"] = False  # this path is dropped: another worker's is taken
             result.message = "another worker found a path first"
             return result
         if success and config.postprocess:
