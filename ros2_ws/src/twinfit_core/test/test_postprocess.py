@@ -3,6 +3,8 @@ shortcuts that keep clearance, and the whole pipeline's exact check."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from twinfit_core import se3
@@ -44,6 +46,22 @@ def _known_disassembly(assembly) -> np.ndarray:
     q0 = assembly.q_start
     turned = q0 @ se3.make(se3.rot_z(-np.pi / 2), np.zeros(3))
     return np.stack([q0, se3.interpolate(q0, turned, 0.5), turned, _lifted(turned, 0.015), assembly.q_goal])
+
+
+def _pushed_disassembly(assembly) -> np.ndarray:
+    """:func:`_known_disassembly` with its second waypoint 0.1 mm into the plate bottom (lug
+    lifted 0.45 mm)."""
+    waypoints = _known_disassembly(assembly)
+    waypoints[1] = _lifted(waypoints[1], 0.45e-3)
+    return waypoints
+
+
+def _config(engine, ctx, **changes) -> PostprocessConfig:
+    """The built-in's post-processing settings (0.005 L steps, 0.02 rad, 0.00025 L allowed)."""
+    L = engine.scale
+    base = PostprocessConfig(max_step_translation=0.005 * L, max_step_rotation=0.02, exact_tolerance=0.00025 * L,
+                             clearance_floor=ctx.threshold)
+    return replace(base, **changes)
 
 
 def test_reinterpolate_bounds_steps_and_keeps_the_waypoints() -> None:
@@ -105,12 +123,8 @@ def test_shortcut_never_takes_a_chord_through_the_plate(builtin) -> None:
 
 def test_postprocess_makes_a_slightly_penetrating_path_exactly_valid(builtin) -> None:
     assembly, engine, ctx = builtin
-    waypoints = _known_disassembly(assembly)
-    # push one waypoint 0.1 mm into the plate bottom (lug lifted 0.45 mm)
-    waypoints[1] = _lifted(waypoints[1], 0.45e-3)
-    L = engine.scale
-    cfg = PostprocessConfig(max_step_translation=0.005 * L, max_step_rotation=0.02, exact_tolerance=0.00025 * L,
-                            clearance_floor=ctx.threshold, shortcut_attempts=10, smooth_iterations=1)
+    waypoints = _pushed_disassembly(assembly)
+    cfg = _config(engine, ctx, shortcut_attempts=10, smooth_iterations=1)
     result = postprocess_path(engine, waypoints, cfg, context=ctx)
     assert result.stats["max_penetration_before"] > 0.05e-3
     assert result.ok, result.message
@@ -192,12 +206,8 @@ def test_path_tangent_is_the_unit_scaled_twist_between_the_neighbours(builtin) -
 
 def test_postprocess_optimizer_rounds_alone_make_the_path_valid(builtin) -> None:
     assembly, engine, ctx = builtin
-    waypoints = _known_disassembly(assembly)
-    waypoints[1] = _lifted(waypoints[1], 0.45e-3)  # 0.1 mm into the plate bottom
-    L = engine.scale
-    cfg = PostprocessConfig(max_step_translation=0.005 * L, max_step_rotation=0.02, exact_tolerance=0.00025 * L,
-                            clearance_floor=ctx.threshold, shortcut_attempts=0, smooth_iterations=0,
-                            field_rounds=0)
+    waypoints = _pushed_disassembly(assembly)
+    cfg = _config(engine, ctx, shortcut_attempts=0, smooth_iterations=0, field_rounds=0)
     result = postprocess_path(engine, waypoints, cfg, context=ctx)
     assert result.stats["max_penetration_before"] > 0.05e-3
     assert result.ok, result.message
@@ -329,14 +339,10 @@ def test_polish_by_points_repairs_what_exact_point_depths_find(builtin) -> None:
     from twinfit_core.freeflying.postprocess import polish_by_points
 
     assembly, engine, ctx = builtin
-    waypoints = _known_disassembly(assembly)
-    waypoints[1] = _lifted(waypoints[1], 0.45e-3)  # 0.1 mm into the plate bottom
-    L = engine.scale
-    cfg = PostprocessConfig(max_step_translation=0.005 * L, max_step_rotation=0.02, exact_tolerance=0.00025 * L,
-                            clearance_floor=ctx.threshold, shortcut_attempts=0, smooth_iterations=0)
-    dense = reinterpolate(waypoints, cfg.max_step_translation, cfg.max_step_rotation)
+    cfg = _config(engine, ctx, shortcut_attempts=0, smooth_iterations=0)
+    dense = reinterpolate(_pushed_disassembly(assembly), cfg.max_step_translation, cfg.max_step_rotation)
     before = engine.penetration_exact(dense, depth="points")
-    tight = PostprocessConfig(**{**cfg.__dict__, "exact_tolerance": 0.2 * float(before.max())})
+    tight = replace(cfg, exact_tolerance=0.2 * float(before.max()))
     result = polish_by_points(engine, dense, tight, context=ctx)
     # the depths it reports and judges by are the exact point depths
     assert result.stats["max_penetration_before"] == pytest.approx(float(before.max()), abs=1e-15)

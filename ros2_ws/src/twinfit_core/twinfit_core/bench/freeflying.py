@@ -155,7 +155,7 @@ def run(args: Any) -> dict[str, Any]:
             if st.get("found") and len(result.path):
                 # every pose coal finds colliding, re-measured by exact point-mesh distances
                 c = time.perf_counter()
-                colliding = engine.penetration_exact(result.path) > 0.0
+                colliding = engine.collide_exact(result.path)
                 by_points = np.zeros(len(result.path))
                 if np.any(colliding):
                     by_points[colliding] = engine.sample_depth_exact(result.path[colliding])

@@ -148,7 +148,8 @@ def smooth(path: FloatArray, sd: FloatArray, signed_distance: Any, iterations: i
 def exact_push(engine: Any, q: FloatArray, pen: float, allowed: float, frame: Any, rng: np.random.Generator,
                candidates: int = 16, iterations: int = 3, depth: str | None = None) -> tuple[FloatArray, float]:
     """Moves ``q`` by the best of ``candidates`` random scaled twists (lengths 1-3x the depth),
-    judged by ``engine.penetration_exact``; a few greedy iterations. Returns the pose and depth."""
+    judged by ``engine.penetration_exact`` (``depth``: its measure, None the engine's); a few
+    greedy iterations. Returns the pose and depth."""
     from twinfit_core.freeflying.sliding import apply_twist
 
     best_q, best_p = q, pen
@@ -159,8 +160,7 @@ def exact_push(engine: Any, q: FloatArray, pen: float, allowed: float, frame: An
         dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
         lengths = max(best_p, 1e-12) * rng.uniform(1.0, 3.0, size=(candidates, 1))
         cands = apply_twist(np.broadcast_to(best_q, (candidates, 4, 4)), frame.unscale(dirs * lengths), frame)
-        p = np.asarray(engine.penetration_exact(cands) if depth is None else engine.penetration_exact(cands, depth),
-                       dtype=float)
+        p = np.asarray(engine.penetration_exact(cands, depth), dtype=float)
         i = int(np.argmin(p))
         if p[i] >= best_p:
             continue
@@ -377,8 +377,7 @@ def postprocess_path(engine: Any, path: ArrayLike, config: PostprocessConfig, fr
         todo = [i for i, k in enumerate(keys) if k not in known]
         if todo:
             t = time.perf_counter()
-            vals = np.asarray(engine.penetration_exact(poses[todo]) if depth is None
-                              else engine.penetration_exact(poses[todo], depth), dtype=float)
+            vals = np.asarray(engine.penetration_exact(poses[todo], depth), dtype=float)
             exact_s += time.perf_counter() - t
             known.update(zip((keys[i] for i in todo), vals.tolist(), strict=True))
         return np.array([known[k] for k in keys])
