@@ -31,7 +31,7 @@ COPY requirements/ requirements/
 # numpy stays at the system version: the apt ROS message packages are compiled against it.
 # Ubuntu 24.04 marks the system Python externally managed; this image is single-purpose.
 RUN python3 -c "import numpy; print('numpy==' + numpy.__version__)" > /tmp/system-numpy.txt \
-    && grep -E '^(pin|coal|trimesh|ruckig|mcap|mcap-ros2-support|rosbags)==' requirements/constraints.txt \
+    && grep -E '^(pin|coal|trimesh|ruckig|mcap|mcap-ros2-support|rosbags|numba|llvmlite)==' requirements/constraints.txt \
        >> /tmp/system-numpy.txt \
     && pip3 install --no-cache-dir --break-system-packages --ignore-installed \
         -c /tmp/system-numpy.txt -r requirements/python.txt

@@ -30,6 +30,8 @@ from numpy.typing import NDArray
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
+from twinfit_core.freeflying import kernels
+
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
@@ -332,6 +334,8 @@ class SparseSDF:
         B = self.brick
         H = self.h * B
         lo, hi = self._cell_bounds
+        if kernels.available():
+            return self._query_compiled(p, shape, H, hi, gradient)
         u = ((p - self.origin) * (1.0 / H)).astype(np.float32)
         uc = np.clip(u, 0.0, hi)
         outside = (u[:, 0] != uc[:, 0]) | (u[:, 1] != uc[:, 1]) | (u[:, 2] != uc[:, 2])
@@ -372,6 +376,16 @@ class SparseSDF:
             if gradient:
                 out_grad[outside] = vec / np.maximum(dist, 1e-300)[:, None]
         return out_val.reshape(shape), (out_grad.reshape(shape + (3,)) if gradient else None)
+
+    def _query_compiled(self, p: FloatArray, shape: tuple[int, ...], H: float, hi: NDArray[np.float32],
+                        gradient: bool) -> tuple[FloatArray, FloatArray | None]:
+        """:meth:`query` by the compiled loop of :mod:`.kernels` (the same bits)."""
+        p = np.ascontiguousarray(p, dtype=np.float64)
+        val = np.empty(len(p))
+        grad = np.empty((len(p), 3)) if gradient else np.empty((0, 3))
+        kernels.sdf_query_into(p, self.origin, H, hi, self.cell_index, self.brick, self._bricks_flat, self.far,
+                              self.h, gradient, val, grad)
+        return val.reshape(shape), (grad.reshape(shape + (3,)) if gradient else None)
 
     def __post_init__(self) -> None:
         cells = np.asarray(self.cell_index.shape, dtype=np.float32)

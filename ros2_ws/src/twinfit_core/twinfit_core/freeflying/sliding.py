@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from twinfit_core import se3
+from twinfit_core.freeflying import kernels
 from twinfit_core.freeflying.kmeans import cluster_by_silhouette
 
 FloatArray = NDArray[np.float64]
@@ -160,6 +161,11 @@ def project_twist(step: ArrayLike, rows: ArrayLike, tol: float = 1e-12) -> Float
 def separating_twist(rows: ArrayLike, required: ArrayLike, iterations: int = 60) -> FloatArray:
     """Least-norm scaled twist with ``rows @ xi >= required`` (projected Gauss–Seidel on the dual)."""
     a = np.asarray(rows, dtype=float)
+    if kernels.available():
+        xi = np.zeros(a.shape[1])
+        kernels.separating_twist_into(np.ascontiguousarray(a), np.asarray(required, dtype=float).reshape(-1),
+                                      np.maximum(np.sum(a * a, axis=1), 1e-12), iterations, xi)
+        return xi
     # Python floats and a list of rows: the same arithmetic as on numpy scalars, less overhead
     b = np.asarray(required, dtype=float).tolist()
     sq = np.maximum(np.sum(a * a, axis=1), 1e-12).tolist()

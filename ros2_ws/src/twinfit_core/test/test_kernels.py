@@ -1,0 +1,104 @@
+"""The compiled loops (numba) against the numpy code they replace: the same SDF values and
+gradients bit for bit on the built-in parts' fields, the same separating twists, and a
+process with ``TWINFIT_KERNELS=numpy`` runs the numpy code."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from twinfit_core.freeflying import TightFitEngine, builtin_assembly, kernels
+from twinfit_core.freeflying.sliding import separating_twist
+
+pytestmark = pytest.mark.skipif(not kernels.available(), reason="numba is not installed (or TWINFIT_KERNELS=numpy): "
+                                "the compiled loops are optional, the numpy code is tested everywhere else")
+
+
+@pytest.fixture(scope="module")
+def fields():
+    a = builtin_assembly()
+    engine = TightFitEngine(a.static, a.moving, resolution=2e-4)
+    return [engine.sdf_static, engine.sdf_moving]
+
+
+@pytest.fixture
+def numpy_only(monkeypatch):
+    """Runs the numpy code in this process (the compiled loops taken out for the test)."""
+    monkeypatch.setattr(kernels, "_compiled", {"done": True})
+
+
+def _probe_points(field, seed: int) -> np.ndarray:
+    """Points inside the field's box (fine bricks and far cells), beyond it, and on brick nodes."""
+    rng = np.random.default_rng(seed)
+    lo = field.origin
+    hi = field.origin + np.asarray(field.cell_index.shape) * field.h * field.brick
+    span = hi - lo
+    inside = rng.uniform(lo, hi, (6000, 3))
+    beyond = rng.uniform(lo - 0.3 * span, hi + 0.3 * span, (3000, 3))
+    nodes = lo + field.h * rng.integers(0, np.asarray(field.cell_index.shape) * field.brick, (1000, 3))
+    return np.concatenate([inside, beyond, nodes])
+
+
+def test_sdf_query_compiled_gives_the_numpy_bits(fields, monkeypatch) -> None:
+    for k, field in enumerate(fields):
+        pts = _probe_points(field, k)
+        compiled = [field.query(pts, gradient=g) for g in (False, True)]
+        compiled_small = field.query(pts[:7].reshape(7, 1, 3), gradient=True)
+        monkeypatch.setattr(kernels, "_compiled", {"done": True})
+        assert not kernels.available()
+        reference = [field.query(pts, gradient=g) for g in (False, True)]
+        reference_small = field.query(pts[:7].reshape(7, 1, 3), gradient=True)
+        monkeypatch.undo()
+        assert kernels.available()
+        (v0, none0), (v1, g1) = compiled
+        (r0, rnone), (r1, rg1) = reference
+        assert none0 is None and rnone is None
+        np.testing.assert_array_equal(v0, r0)
+        np.testing.assert_array_equal(v1, r1)
+        np.testing.assert_array_equal(g1, rg1)
+        # shapes follow the input's leading dimensions
+        assert compiled_small[0].shape == (7, 1) and compiled_small[1].shape == (7, 1, 3)
+        np.testing.assert_array_equal(compiled_small[0], reference_small[0])
+        np.testing.assert_array_equal(compiled_small[1], reference_small[1])
+        # the probe really covers both branches and the outside of the box
+        ids = field.cell_index.reshape(-1)
+        assert np.any(ids >= 0) and np.any(ids < 0)
+        assert np.any(v0 > 20 * field.h) and np.any(np.abs(v0) < 2 * field.h)
+
+
+def test_separating_twist_compiled_matches_the_python_sweeps(numpy_only) -> None:
+    rng = np.random.default_rng(3)
+    problems = []
+    for _ in range(400):
+        m = int(rng.integers(0, 14))
+        problems.append((rng.normal(size=(m, 6)), rng.normal(size=m) * 0.01, int(rng.integers(1, 80))))
+    reference = [separating_twist(a, b, iterations=it) for a, b, it in problems]
+    kernels._compiled.clear()  # numpy_only's patch replaced the dict: compile again into it
+    assert kernels.available()
+    for (a, b, it), ref in zip(problems, reference, strict=True):
+        xi = separating_twist(a, b, iterations=it)
+        assert xi.shape == (6,)
+        # the same sweeps; the dot products may round differently on a CPU without FMA
+        np.testing.assert_allclose(xi, ref, rtol=0, atol=1e-12)
+    # orthogonal rows: the least-norm twist is exact after one sweep
+    np.testing.assert_array_equal(separating_twist(2.0 * np.eye(6), np.arange(6.0)), np.arange(6.0) / 2.0)
+    assert np.count_nonzero([np.any(r != 0) for r in reference]) > 300  # not a test of zeros
+
+
+def test_environment_turns_the_compiled_loops_off() -> None:
+    code = ("from twinfit_core.freeflying import kernels, builtin_assembly, TightFitEngine;"
+            "import numpy as np;"
+            "a = builtin_assembly(); e = TightFitEngine(a.static, a.moving, resolution=2e-4);"
+            "print(kernels.available(), float(e.signed_distance(a.q_start[None])[0]))")
+    out = {}
+    for mode in ("numpy", "numba"):
+        env = dict(os.environ, TWINFIT_KERNELS=mode)
+        run = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+        assert run.returncode == 0, run.stderr
+        flag, value = run.stdout.split()
+        out[mode] = (flag, float(value))
+    assert out["numpy"][0] == "False" and out["numba"][0] == "True"
+    assert out["numpy"][1] == out["numba"][1]
