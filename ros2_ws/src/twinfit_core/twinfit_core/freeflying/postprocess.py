@@ -425,6 +425,7 @@ def postprocess_path(engine: Any, path: ArrayLike, config: PostprocessConfig, fr
         return p_k, False
     settled: dict[bytes, float] = {}  # poses at a local optimum of the clearance, with their depth
     rounds = 0
+    worst_by_round: list[float] = []  # the deepest interior pose after each round
     for rounds in range(1, config.retract_rounds + 1):
         bad = np.flatnonzero(pen > allowed)
         bad = bad[(bad > 0) & (bad < dense.shape[0] - 1)]
@@ -471,6 +472,7 @@ def postprocess_path(engine: Any, path: ArrayLike, config: PostprocessConfig, fr
                 retracted += 1
         dense = reinterpolate(dense, max_t, max_r)
         pen = exact_pen(dense)  # moved and newly inserted poses: everything is checked again
+        worst_by_round.append(float(np.max(pen[1:-1])) if dense.shape[0] > 2 else 0.0)
     t = time.perf_counter()
     dist = np.asarray(engine.distance_exact(dense), dtype=float)
     exact_s += time.perf_counter() - t
@@ -493,6 +495,7 @@ def postprocess_path(engine: Any, path: ArrayLike, config: PostprocessConfig, fr
         "max_step_rotation": float(dr.max()) if dr.size else 0.0,
         "retracted_poses": retracted,
         "retract_rounds": rounds,
+        "worst_by_round": worst_by_round,
         "optimized_poses": optimized,
         "optimized_windows": windows,
         "window_attempts": attempts,

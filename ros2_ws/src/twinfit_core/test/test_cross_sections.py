@@ -1,0 +1,54 @@
+"""bench/cross_sections.py (the evidence for 16505's bound in issue 4) on the built-in bayonet's
+shipped path: the LP in a hyperplane never ends worse than the pose it starts from, keeps the
+moving centre on the hyperplane, and finds the free clearance where the shaft is out."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+from twinfit_core.freeflying import TightFitEngine, builtin_assembly
+from twinfit_core.freeflying.path_io import read_path
+from twinfit_core.freeflying.planner import PlannerConfig, moving_twist_frame
+
+ROOT = Path(__file__).resolve().parents[4]
+SCRIPT = ROOT / "bench" / "cross_sections.py"
+
+
+@pytest.fixture(scope="module")
+def cross_sections():
+    if not SCRIPT.exists():
+        pytest.skip(f"{SCRIPT} is not in this tree (installed package only)")
+    spec = importlib.util.spec_from_file_location("cross_sections", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_best_in_section_on_the_builtin_path(cross_sections) -> None:
+    a = builtin_assembly()
+    engine = TightFitEngine(a.static, a.moving, resolution=2e-4)
+    frame = moving_twist_frame(engine, PlannerConfig().rotation_length)
+    path, _ = read_path(ROOT / "config" / "paths" / "builtin.csv")
+    centres = frame.world_center(path)[:, 2]
+    sd = engine.signed_distance_dense(path)
+    tight = int(np.argmin(sd[1:-1])) + 1  # the path's closest pose to the plate (not the assembled end)
+    rng = np.random.default_rng(0)
+    row = cross_sections.best_in_section(engine, frame, path, 2, float(centres[tight]), 3, 0, rng)
+    # the path pose nearest the hyperplane (this one or another at the same height) moved onto it
+    assert row["starts"] == 4 and abs(centres[row["path_pose"]] - centres[tight]) < 1e-6
+    assert row["best_sd"] >= row["path_pose_sd"] - 1e-12
+    assert row["best_sd"] < 0.005  # still in the keyhole: a fraction of a millimetre to millimetres
+    # where the shaft is out of the plate, the best pose is free by more than the fit's clearance
+    out = cross_sections.best_in_section(engine, frame, path, 2, float(centres.max()), 2, 0, rng)
+    assert out["best_sd"] > 0.005
+    # the LP holds the centre on the hyperplane (the held row) while it moves the other DOF
+    held = np.zeros((1, 6))
+    held[0, 2] = 1.0
+    from twinfit_core.freeflying.postprocess import maximize_clearance
+
+    q = path[tight]
+    o = maximize_clearance(engine, q, frame, fixed=held, iterations=30)
+    assert abs(float(frame.world_center(o.pose)[2] - centres[tight])) < 1e-6
