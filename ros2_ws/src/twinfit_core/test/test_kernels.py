@@ -102,3 +102,13 @@ def test_environment_turns_the_compiled_loops_off() -> None:
         out[mode] = (flag, float(value))
     assert out["numpy"][0] == "False" and out["numba"][0] == "True"
     assert out["numpy"][1] == out["numba"][1]
+
+
+def test_non_finite_points_stay_in_the_tables(fields) -> None:
+    """NaN or infinite coordinates give a NaN or large value, never a read outside the field's
+    tables (the compiled loop does not check bounds)."""
+    field = fields[0]
+    pts = np.array([[np.nan, 0.0, 0.0], [np.inf, 0.0, 0.0], [-np.inf, 1.0, 0.0], [0.0, 0.0, 0.0]])
+    val, grad = field.query(pts, gradient=True)
+    assert np.isnan(val[0]) and val[1] == np.inf and val[2] == np.inf
+    assert np.isfinite(val[3]) and np.all(np.isfinite(grad[3]))

@@ -44,7 +44,7 @@ def _query_loop(p, origin, inv_H, H, hi, cell_flat, s1, s2, B, bricks_flat, far_
         for a in range(3):
             u[a] = np.float32((p[n, a] - origin[a]) * inv_H)
             v = u[a]
-            if v < np.float32(0.0):
+            if not v >= np.float32(0.0):  # also NaN: a cell index in range whatever the input
                 v = np.float32(0.0)
             if v > hi[a]:
                 v = hi[a]
