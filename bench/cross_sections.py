@@ -38,6 +38,13 @@ from twinfit_core.freeflying.sliding import apply_twist
 AXES = {"x": 0, "y": 1, "z": 2}
 
 
+def held_row(axis: int) -> np.ndarray:
+    """The scaled-twist row ``maximize_clearance`` holds at zero: the centre's motion along ``axis``."""
+    row = np.zeros((1, 6))
+    row[0, axis] = 1.0
+    return row
+
+
 def best_in_section(engine, frame, q_path: np.ndarray, axis: int, value: float, starts: int, random: int,
                     rng: np.random.Generator) -> dict[str, float]:
     """The best least signed distance found in the hyperplane ``centre[axis] = value``."""
@@ -47,8 +54,7 @@ def best_in_section(engine, frame, q_path: np.ndarray, axis: int, value: float, 
     move = np.zeros(6)
     move[axis] = value - centres[k]
     q0 = apply_twist(q_path[k][None], move[None], frame)[0]
-    held = np.zeros((1, 6))
-    held[0, axis] = 1.0
+    held = held_row(axis)
     free = np.ones(6, dtype=bool)
     free[axis] = False
     candidates = [q0]
@@ -76,8 +82,7 @@ def spine(engine, frame, q_start: np.ndarray, axis: int, sign: float, step: floa
     """Poses of locally best clearance in hyperplanes ``centre[axis] = c``, ``c`` from the start's
     value to ``to`` by ``step`` (each LP started from the previous pose moved by ``step``)."""
     L = float(engine.scale)
-    held = np.zeros((1, 6))
-    held[0, axis] = 1.0
+    held = held_row(axis)
     q = maximize_clearance(engine, q_start, frame, fixed=held, iterations=100, max_radius=0.005 * L).pose
     poses = [q]
     move = np.zeros(6)
@@ -123,12 +128,13 @@ def main() -> None:
         parser.error("give a path or --spine")
     depth = np.asarray(engine.penetration_exact(path))
     deepest = int(np.argmax(depth))
-    c0 = float(frame.world_center(path[deepest])[axis])
+    centres = frame.world_center(path)[:, axis]
+    c0 = float(centres[deepest])
     if args.centre is not None:
-        deepest = int(np.argmin(np.abs(frame.world_center(path)[:, axis] - args.centre)))
+        deepest = int(np.argmin(np.abs(centres - args.centre)))
         c0 = float(args.centre)
     # the passage's stretch of the path: the poses around the deepest one within the scan
-    near = np.abs(frame.world_center(path)[:, axis] - c0) <= 2 * args.around
+    near = np.abs(centres - c0) <= 2 * args.around
     lo = hi = deepest
     while lo > 0 and near[lo - 1]:
         lo -= 1

@@ -45,10 +45,7 @@ def test_best_in_section_on_the_builtin_path(cross_sections) -> None:
     out = cross_sections.best_in_section(engine, frame, path, 2, float(centres.max()), 2, 0, rng)
     assert out["best_sd"] > 0.005
     # the LP holds the centre on the hyperplane (the held row) while it moves the other DOF
-    held = np.zeros((1, 6))
-    held[0, 2] = 1.0
     from twinfit_core.freeflying.postprocess import maximize_clearance
 
-    q = path[tight]
-    o = maximize_clearance(engine, q, frame, fixed=held, iterations=30)
+    o = maximize_clearance(engine, path[tight], frame, fixed=cross_sections.held_row(2), iterations=30)
     assert abs(float(frame.world_center(o.pose)[2] - centres[tight])) < 1e-6

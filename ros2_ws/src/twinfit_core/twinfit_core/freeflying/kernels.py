@@ -183,10 +183,11 @@ def separating_twist_into(a: np.ndarray, b: np.ndarray, sq: np.ndarray, iteratio
     _compiled["separating"](a, b, sq, int(iterations), xi)
 
 
-def sdf_query_into(p: np.ndarray, origin: np.ndarray, H: float, hi: np.ndarray, cell_index: np.ndarray,
-               B: int, bricks_flat: np.ndarray, far: np.ndarray, h: float, gradient: bool,
-               out_val: np.ndarray, out_grad: np.ndarray) -> None:
+def sdf_query_into(p: np.ndarray, origin: np.ndarray, H: float, hi: np.ndarray, cell_flat: np.ndarray,
+                   cells: tuple[int, int, int], B: int, bricks_flat: np.ndarray, far_flat: np.ndarray,
+                   far_shape: tuple[int, int, int], h: float, gradient: bool, out_val: np.ndarray,
+                   out_grad: np.ndarray) -> None:
     """Fills ``out_val (n,)`` and, if ``gradient``, ``out_grad (n, 3)`` for points ``p (n, 3)``
-    (float64, C-contiguous); the arguments are the field's own tables (see SparseSDF)."""
-    _compiled["query"](p, origin, 1.0 / H, H, hi, cell_index.reshape(-1), cell_index.shape[1], cell_index.shape[2],
-              B, bricks_flat, far.reshape(-1), far.shape[1], far.shape[2], 1.0 / h, gradient, out_val, out_grad)
+    (float64, C-contiguous); the arguments are the field's own (flattened) tables (see SparseSDF)."""
+    _compiled["query"](p, origin, 1.0 / H, H, hi, cell_flat, cells[1], cells[2], B, bricks_flat, far_flat,
+                       far_shape[1], far_shape[2], 1.0 / h, gradient, out_val, out_grad)

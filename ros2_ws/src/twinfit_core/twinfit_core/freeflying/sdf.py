@@ -341,7 +341,7 @@ class SparseSDF:
         outside = (u[:, 0] != uc[:, 0]) | (u[:, 1] != uc[:, 1]) | (u[:, 2] != uc[:, 2])
         ci = uc.astype(np.int32)
         flat = (ci[:, 0] * self.cell_index.shape[1] + ci[:, 1]) * self.cell_index.shape[2] + ci[:, 2]
-        bid = self.cell_index.reshape(-1)[flat]
+        bid = self._cell_flat[flat]
         fine = bid >= 0
         n_fine = int(np.count_nonzero(fine))
         val = np.empty(len(p), dtype=np.float32)
@@ -383,8 +383,8 @@ class SparseSDF:
         p = np.ascontiguousarray(p, dtype=np.float64)
         val = np.empty(len(p))
         grad = np.empty((len(p), 3)) if gradient else np.empty((0, 3))
-        kernels.sdf_query_into(p, self.origin, H, hi, self.cell_index, self.brick, self._bricks_flat, self.far,
-                              self.h, gradient, val, grad)
+        kernels.sdf_query_into(p, self.origin, H, hi, self._cell_flat, self.cell_index.shape, self.brick,
+                               self._bricks_flat, self._far_flat, self.far.shape, self.h, gradient, val, grad)
         return val.reshape(shape), (grad.reshape(shape + (3,)) if gradient else None)
 
     def __post_init__(self) -> None:
@@ -392,6 +392,7 @@ class SparseSDF:
         object.__setattr__(self, "_cell_bounds", (np.zeros(3, np.float32), (cells - 1e-3).astype(np.float32)))
         object.__setattr__(self, "_bricks_flat", self.bricks.reshape(-1))
         object.__setattr__(self, "_far_flat", self.far.reshape(-1))
+        object.__setattr__(self, "_cell_flat", self.cell_index.reshape(-1))
         n1 = self.brick + 1
         object.__setattr__(self, "_brick_offsets", _corner_offsets((n1 * n1, n1, 1)))
         fs = self.far.shape

@@ -161,14 +161,15 @@ def project_twist(step: ArrayLike, rows: ArrayLike, tol: float = 1e-12) -> Float
 def separating_twist(rows: ArrayLike, required: ArrayLike, iterations: int = 60) -> FloatArray:
     """Least-norm scaled twist with ``rows @ xi >= required`` (projected Gauss–Seidel on the dual)."""
     a = np.asarray(rows, dtype=float)
+    norms2 = np.maximum(np.sum(a * a, axis=1), 1e-12)
     if kernels.available():
         xi = np.zeros(a.shape[1])
         kernels.separating_twist_into(np.ascontiguousarray(a), np.asarray(required, dtype=float).reshape(-1),
-                                      np.maximum(np.sum(a * a, axis=1), 1e-12), iterations, xi)
+                                      norms2, iterations, xi)
         return xi
     # Python floats and a list of rows: the same arithmetic as on numpy scalars, less overhead
     b = np.asarray(required, dtype=float).tolist()
-    sq = np.maximum(np.sum(a * a, axis=1), 1e-12).tolist()
+    sq = norms2.tolist()
     a_rows = list(a)
     lam = [0.0] * len(a_rows)
     xi = np.zeros(a.shape[1])
