@@ -1,6 +1,6 @@
 """Parallel seeds (:mod:`twinfit_core.freeflying.parallel`) on the built-in bayonet: the path is
-the winning seed's own, the workers are gone afterwards, and a process with other threads
-plans alone."""
+the winning seed's own, the winner is the seed that needs the fewest iterations (not the first
+in time), the workers are gone afterwards, and a process with other threads plans alone."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from twinfit_core.freeflying.parallel import worker_seed
+from twinfit_core.freeflying.parallel import Record, worker_seed
 from twinfit_core.freeflying.planner import PlannerConfig, plan_free_flying
 
 
@@ -33,6 +33,52 @@ def test_worker_seeds_are_the_plan_seed_then_distinct_31_bit_seeds() -> None:
     assert all(0 <= s < 2**31 for s in seeds)
     assert seeds == [worker_seed(7, k) for k in range(1, 5)]  # a function of (seed, worker) only
     assert worker_seed(8, 1) != worker_seed(7, 1)
+
+
+def test_the_record_goes_to_the_fewest_iterations_then_the_lower_worker() -> None:
+    record = Record(mp.get_context("fork"), 3)
+    assert record.limit(0) is None and record.holder() == -1
+    assert record.claim(2, 40)
+    # worker 1 may still find a path after 40 iterations (it would win the tie), worker 2 not
+    assert record.limit(0) == 40 and record.limit(1) == 40 and record.limit(2) == 39
+    assert not record.claim(0, 41) and record.holder() == 2
+    assert record.claim(1, 40) and record.holder() == 1  # same count, lower worker
+    assert not record.claim(2, 40)
+    assert record.claim(0, 12) and record.holder() == 0
+    assert record.limit(1) == 11 and record.limit(2) == 11
+
+
+def test_an_iteration_limit_ends_the_search_as_outpaced(builtin) -> None:
+    assembly, engine = builtin
+    limits: list[int] = []
+
+    def limit() -> int:
+        limits.append(1)
+        return 3
+
+    result = plan_free_flying(engine, assembly.q_start, assembly.q_goal,
+                              PlannerConfig(seed=0, postprocess=False), iteration_limit=limit)
+    assert not result.success and "outpaced" in result.message and result.iterations == 3
+    assert len(limits) == 4  # asked before every iteration and once more to stop
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_the_winner_is_the_seed_needing_fewest_iterations_whatever_its_speed(builtin, seed) -> None:
+    if threading.active_count() > 1:
+        pytest.skip("another test left a thread running: this process plans alone (tested below)")
+    assembly, engine = builtin
+    alone = [plan_free_flying(engine, assembly.q_start, assembly.q_goal,
+                              PlannerConfig(seed=worker_seed(seed, k), postprocess=False)) for k in range(3)]
+    assert all(r.success for r in alone)
+    counts = [(r.iterations, k) for k, r in enumerate(alone)]
+    _, expected = min(counts)
+    for _ in range(2):  # the same winner every time
+        result = plan_free_flying(engine, assembly.q_start, assembly.q_goal,
+                                  PlannerConfig(seed=seed, postprocess=False, workers=3))
+        assert result.success and result.stats["worker"] == expected, (counts, result.stats["worker"])
+        assert result.iterations == alone[expected].iterations
+        np.testing.assert_array_equal(result.path, alone[expected].path)
+        assert not mp.active_children()
 
 
 def test_two_workers_give_exactly_the_path_of_the_seed_that_won(builtin, tmp_path) -> None:

@@ -193,12 +193,14 @@ def contact_row(field: Any, q: FloatArray, frame: TwistFrame) -> FloatArray:
 def plan_connect(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, frame: TwistFrame,
                  config: ConnectConfig | None = None, search: Any = None, tolerance: float | None = None,
                  progress: ProgressCallback | None = None,
-                 should_stop: Callable[[], bool] | None = None) -> ConnectResult:
+                 should_stop: Callable[[], bool] | None = None,
+                 iteration_limit: Callable[[], int | None] | None = None) -> ConnectResult:
     """RRT-Connect from ``q_start`` and ``q_goal`` (relative poses) on ``engine``.
 
     ``engine`` gives the exact checks (``collide_exact``) and ``scale``; ``search`` (default:
     ``engine``) the signed distances used when the start already collides, with ``tolerance``
-    (default 0.001 L) the depth accepted then.
+    (default 0.001 L) the depth accepted then. ``iteration_limit()`` (see
+    :func:`~twinfit_core.freeflying.budget.stop_reason`) can end the search early.
     """
     config = config or ConnectConfig()
     t0 = time.perf_counter()
@@ -313,7 +315,8 @@ def plan_connect(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, frame: Twis
 
     a = 0  # index of the tree that extends this iteration
     while True:
-        stopped = stop_reason(t0, config.time_budget_s, iterations, config.max_iterations, should_stop)
+        stopped = stop_reason(t0, config.time_budget_s, iterations, config.max_iterations, should_stop,
+                              iteration_limit)
         if stopped is not None:
             break
         iterations += 1

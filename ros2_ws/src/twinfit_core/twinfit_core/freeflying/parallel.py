@@ -1,4 +1,4 @@
-"""Several seeds searched at once, one process each: the first path found wins.
+"""Several seeds searched at once, one process each: the path found in the fewest iterations wins.
 
 How long a search takes to reach the goal depends a lot on its seed (``puzzle/abc_light``:
 44-49 s for seeds 0 and 3, more than 60 s for seeds 1, 2 and 4), so on a machine with ``N``
@@ -6,13 +6,20 @@ free cores ``N`` searches with different seeds find a path sooner than one.
 
 Worker 0 is the calling process with ``config.seed``; worker ``k >= 1`` is a forked process
 (sharing the engine, no start-up) that searches with :func:`worker_seed` ``(config.seed, k)``.
-The first worker whose search reaches the goal claims the win (one shared integer, under its
-lock), the others stop at their next iteration, and the winner post-processes its own path:
-the result is exactly :func:`~twinfit_core.freeflying.planner.plan_free_flying` with that
-worker's seed and one worker, which ``stats["worker"]`` and ``stats["worker_seed"]`` name
-(``--seed`` that value to reproduce it). When no worker finds a path, worker 0's partial best
-is returned. Every worker has the same deadline (the calling process's start plus
-``config.time_budget_s``); a worker's ``planning_s`` counts from that start too (its start-up,
+The winner is the worker whose search reaches the goal after the fewest iterations (ties: the
+lower worker number), not the first in time, so the result does not depend on which process
+the machine happened to run faster: it is exactly
+:func:`~twinfit_core.freeflying.planner.plan_free_flying` with that worker's seed and one
+worker, which ``stats["worker"]`` and ``stats["worker_seed"]`` name (``--seed`` that value to
+reproduce it). A search that finds a path records ``(iterations, worker)`` in one shared
+record (under its lock) when it beats the record, and then post-processes its path at once
+(it may still be beaten; then that work is dropped); every search stops as soon as it can no
+longer beat the record (``iteration_limit``: it would need more iterations). The call returns
+when every search has ended, with the record holder's post-processed result; when no worker
+finds a path, worker 0's partial best. Every worker has the same deadline (the calling
+process's start plus ``config.time_budget_s``): only a search the deadline cuts short before
+it reaches the record's iteration count can make the result depend on timing, as the budget
+does for one search. A worker's ``planning_s`` counts from the call (its start-up,
 ``stats["worker_start_s"]``, included). Progress is worker 0's.
 
 Forking is only safe while the calling process runs no other Python thread (rclpy's
@@ -37,9 +44,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-NO_WINNER = -1
-STOPPED = -2  # every worker stops (the caller cancelled or worker 0's search ended)
-JOIN_S = 10.0  # the winning worker exits this soon after sending its result
+JOIN_S = 10.0  # a worker exits this soon after sending its result
+POLL_S = 0.05  # how often the caller looks whether the other searches have ended
+NOBODY = -1
 
 
 def worker_seed(seed: int, worker: int) -> int:
@@ -51,33 +58,77 @@ def worker_seed(seed: int, worker: int) -> int:
     return int(np.random.SeedSequence([int(seed), int(worker)]).generate_state(1)[0] >> 1)
 
 
-def _claim(winner: Any, worker: int) -> bool:
-    with winner.get_lock():
-        if winner.value == NO_WINNER:
-            winner.value = worker
-        return winner.value == worker
+class Record:
+    """The fewest iterations any worker has found a path in, and by whom (shared memory)."""
+
+    def __init__(self, ctx: Any, workers: int) -> None:
+        self._best = ctx.Array("q", [0, NOBODY])  # (iterations, worker)
+        self._searching = ctx.Array("b", [1] * workers)  # whose search has not ended yet
+        self._cancel = ctx.Value("b", 0)
+
+    def claim(self, worker: int, iterations: int) -> bool:
+        """Records a path found after ``iterations``; True when it holds the record now."""
+        with self._best.get_lock():
+            best_n, best_w = int(self._best[0]), int(self._best[1])
+            if best_w == NOBODY or (iterations, worker) < (best_n, best_w):
+                self._best[0], self._best[1] = iterations, worker
+            return int(self._best[1]) == worker
+
+    def limit(self, worker: int) -> int | None:
+        """Iterations ``worker``'s search may complete and still beat the record (None: no
+        record yet): its next path would be found after one more."""
+        with self._best.get_lock():
+            best_n, best_w = int(self._best[0]), int(self._best[1])
+        if best_w == NOBODY:
+            return None
+        return best_n if worker < best_w else best_n - 1
+
+    def holder(self) -> int:
+        with self._best.get_lock():
+            return int(self._best[1])
+
+    def ended(self, worker: int) -> None:
+        self._searching[worker] = 0
+
+    def still_searching(self, procs: list[Any]) -> bool:
+        """Whether a worker's search may still beat the record (a dead worker's has ended)."""
+        return any(self._searching[k] and procs[k - 1].is_alive() for k in range(1, len(self._searching)))
+
+    def cancel(self) -> None:
+        self._cancel.value = 1
+
+    @property
+    def cancelled(self) -> bool:
+        return bool(self._cancel.value)
 
 
-def _worker(engine: Any, q_start: Any, q_goal: Any, config: Any, worker: int, t0: float, winner: Any,
+def _worker(engine: Any, q_start: Any, q_goal: Any, config: Any, worker: int, t0: float, record: Record,
             results: Any) -> None:
-    """A forked worker: a search until ``t0 + config.time_budget_s`` (``time.monotonic``) or
-    another worker's win, post-processing if it won; the result (or the error) goes to
-    ``results``."""
+    """A forked worker: a search until ``t0 + config.time_budget_s`` (``time.monotonic``), a
+    cancel or the record out of its reach, post-processing when it set the record; the result
+    (or the error) goes to ``results``."""
     try:
-        if winner.value != NO_WINNER:
-            return
         from twinfit_core.freeflying.planner import plan_free_flying
 
         start = time.monotonic()
         budget = t0 + float(config.time_budget_s) - start
-        if budget <= 0 or winner.value != NO_WINNER:
+        if budget <= 0 or record.cancelled:
+            record.ended(worker)
+            results.put((worker, None, "no time left"))
             return
+
+        def found(iterations: int) -> bool:
+            record.ended(worker)  # the search is over; post-processing follows if it holds the record
+            return record.claim(worker, iterations)
+
         result = plan_free_flying(engine, q_start, q_goal, dataclasses.replace(config, time_budget_s=budget),
-                                  should_stop=lambda: winner.value not in (NO_WINNER, worker),
-                                  on_found=lambda: _claim(winner, worker))
+                                  should_stop=lambda: record.cancelled, on_found=found,
+                                  iteration_limit=lambda: record.limit(worker))
+        record.ended(worker)
         result.stats["worker_start_s"] = start - t0  # from the call to this worker's search
-        results.put((worker, result if winner.value == worker else None, result.message))
+        results.put((worker, result if result.stats.get("found") or result.success else None, result.message))
     except BaseException as exc:  # reported to the caller, which goes on with its own search
+        record.ended(worker)
         results.put((worker, None, f"worker {worker} failed: {type(exc).__name__}: {exc}"))
 
 
@@ -99,32 +150,33 @@ def plan_in_parallel(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
         return result
     t0 = time.monotonic()
     ctx = mp.get_context("fork")
-    winner = ctx.Value("i", NO_WINNER)
+    record = Record(ctx, n)
     results = ctx.Queue()
     procs = []
     for k in range(1, n):
         cfg = dataclasses.replace(single, seed=worker_seed(config.seed, k))
         proc = ctx.Process(target=_worker, name=f"twinfit-plan-worker-{k}", daemon=True,
-                           args=(engine, np.asarray(q_start), np.asarray(q_goal), cfg, k, t0, winner,
-                                 results))
+                           args=(engine, np.asarray(q_start), np.asarray(q_goal), cfg, k, t0, record, results))
         proc.start()
         procs.append(proc)
 
-    def stop_own() -> bool:
+    def cancelled() -> bool:
         if should_stop is not None and should_stop():
-            with winner.get_lock():
-                if winner.value == NO_WINNER:
-                    winner.value = STOPPED
-            return True
-        return winner.value not in (NO_WINNER, 0)
+            record.cancel()
+        return record.cancelled
+
+    def found(iterations: int) -> bool:
+        record.ended(0)
+        return record.claim(0, iterations)
 
     def with_worker(p: dict[str, Any]) -> None:
         if progress is not None:
             progress({**p, "worker": 0, "workers": n})
 
-    own = plan_free_flying(engine, q_start, q_goal, single, progress=with_worker, should_stop=stop_own,
-                           on_found=lambda: _claim(winner, 0))
-    chosen, won, notes = _collect(own, procs, winner, results)
+    own = plan_free_flying(engine, q_start, q_goal, single, progress=with_worker, should_stop=cancelled,
+                           on_found=found, iteration_limit=lambda: record.limit(0))
+    record.ended(0)
+    chosen, won, notes = _collect(own, procs, record, results, t0 + float(config.time_budget_s), cancelled)
     chosen.stats.update({"workers": n, "worker": max(won, 0), "worker_seed": worker_seed(config.seed, max(won, 0))})
     if notes:
         chosen.stats["worker_notes"] = "; ".join(notes)
@@ -133,50 +185,50 @@ def plan_in_parallel(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
     return chosen
 
 
-def _collect(own: Any, procs: list[Any], winner: Any, results: Any) -> tuple[Any, int, list[str]]:
-    """Worker 0's result unless another worker won (then its result, waiting while it
-    post-processes); every worker stopped and joined, failures noted."""
-    with winner.get_lock():
-        if winner.value == NO_WINNER:
-            winner.value = STOPPED  # worker 0's search ended without a path: the others stop too
-    won = int(winner.value)
-    chosen, notes = own, []
+def _collect(own: Any, procs: list[Any], record: Record, results: Any, deadline: float,
+             cancelled: Callable[[], bool]) -> tuple[Any, int, list[str]]:
+    """Once no search can beat the record any more: worker 0's result unless another worker
+    holds the record (then its result, waiting while it post-processes); every worker
+    stopped and joined, failures noted."""
+    while record.still_searching(procs) and not cancelled():
+        if time.monotonic() > deadline + JOIN_S:  # a worker past the deadline is stuck: stop it
+            record.cancel()
+            break
+        time.sleep(POLL_S)
+    won = record.holder()
+    chosen, notes, messages = own, [], {}
     if won > 0:
         proc = procs[won - 1]
-        while True:
+        while won not in messages:
             try:
                 worker, result, message = results.get(timeout=0.5)
             except queue_module.Empty:
                 if not proc.is_alive():
                     break
                 continue
-            if worker == won:
-                if result is not None:
-                    chosen = result
-                else:
-                    notes.append(message)
-                break
-            if "failed" in message:
-                notes.append(message)
-        if chosen is own:
+            messages[worker] = (result, message)
+        result, message = messages.get(won, (None, "it exited"))
+        if result is not None:
+            chosen = result
+        else:
             own.success = False
-            own.message = f"worker {won} found a path but returned none ({'; '.join(notes) or 'it exited'})"
+            own.message = f"worker {won} found a path but returned none ({message})"
     while True:  # failures reported so far
         try:
-            _, _, message = results.get_nowait()
+            worker, _, message = results.get_nowait()
         except (queue_module.Empty, OSError, ValueError):
             break
-        if message and "failed" in message:
-            notes.append(message)
+        messages[worker] = (None, message)
+    notes.extend(m for _, m in messages.values() if m and "failed" in m)
+    record.cancel()  # a worker still post-processing a beaten path has nothing to give
     for p in procs:
-        if won > 0 and p is procs[won - 1]:
-            p.join(JOIN_S)  # it has sent its result and exits
+        p.join(JOIN_S if won > 0 and p is procs[won - 1] else 0.0)
         if p.is_alive():
-            # a loser has nothing to report (and may still be starting up): no need to wait.
-            # The shared integer is not touched after this (a killed worker may hold its lock).
+            # nothing left to report (a beaten worker, or one still starting up): no need to
+            # wait. The shared record is not touched after this (a killed worker may hold its lock).
             p.terminate()
         p.join(JOIN_S)
     return chosen, won, notes
 
 
-__all__ = ["plan_in_parallel", "worker_seed"]
+__all__ = ["Record", "plan_in_parallel", "worker_seed"]

@@ -144,7 +144,7 @@ class PlannerConfig:
     exact_tolerance: float | None = None  # exact depth allowed beyond the start's (default 0.00025 L)
     shortcut_attempts: int = 40
     smooth_iterations: int = 2
-    # searches with different seeds at once, one process each, the first path wins
+    # searches with different seeds at once, one process each, the path found in the fewest iterations wins
     # (:mod:`twinfit_core.freeflying.parallel`); 1: this process only
     workers: int = 1
 
@@ -646,7 +646,8 @@ def _check_pose(name: str, q: ArrayLike) -> FloatArray:
 def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config: PlannerConfig | None = None,
                      progress: ProgressCallback | None = None,
                      should_stop: Callable[[], bool] | None = None,
-                     on_found: Callable[[], bool] | None = None) -> FreeFlyingResult:
+                     on_found: Callable[[int], bool] | None = None,
+                     iteration_limit: Callable[[], int | None] | None = None) -> FreeFlyingResult:
     """Plans a relative path from the assembled pose ``q_start`` to the disassembled ``q_goal``.
 
     ``engine`` is a :class:`~twinfit_core.freeflying.engine.TightFitEngine` (or anything with
@@ -654,8 +655,10 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
     Returns a :class:`FreeFlyingResult`; when no path is found within the time budget (or
     ``should_stop()`` turns true) ``success`` is False and ``path`` leads to the node closest
     to the goal. ``config.workers > 1``: :func:`~twinfit_core.freeflying.parallel.plan_in_parallel`.
-    ``on_found()`` is asked when the search has found a path, before post-processing: False
-    drops it (another worker's path was taken).
+    ``on_found(iterations)`` is asked when the search has found a path (after ``iterations``
+    iterations), before post-processing: False drops it (another worker's path is taken);
+    ``iteration_limit()`` can end the search early (:func:`~twinfit_core.freeflying.budget.stop_reason`).
+    Both are for :mod:`~twinfit_core.freeflying.parallel`.
     """
     config = config or PlannerConfig()
     if not (isinstance(config.workers, int) and config.workers >= 1):
@@ -695,7 +698,7 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
         result = FreeFlyingResult(success, message, path, iterations, tree.size if nodes is None else nodes,
                                   time.perf_counter() - t0, best_d if not success else 0.0, stats,
                                   raw_path=path.copy())
-        if success and on_found is not None and not on_found():
+        if success and on_found is not None and not on_found(iterations):
             result.success = stats["found"] = False  # this path is dropped: another worker's is taken
             result.message = "another worker found a path first"
             return result
@@ -757,7 +760,8 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
 
         found = plan_connect(exact_engine, q_start, q_goal, frame,
                              _connect_config(config, t0, max_iterations=config.max_iterations), search=engine,
-                             tolerance=tol, progress=progress, should_stop=should_stop)
+                             tolerance=tol, progress=progress, should_stop=should_stop,
+                             iteration_limit=iteration_limit)
         stats.update({f"connect_{k}": v for k, v in found.stats.items()})
         best_d = found.best_distance_to_goal
         return finish(found.success, found.message, found.path, found.iterations, sum(found.tree_sizes))
@@ -820,7 +824,8 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
 
     full, translation, rotation = slice(0, 6), slice(0, 3), slice(3, 6)
     while True:
-        stopped = stop_reason(t0, config.time_budget_s, iterations, config.max_iterations, should_stop)
+        stopped = stop_reason(t0, config.time_budget_s, iterations, config.max_iterations, should_stop,
+                              iteration_limit)
         if stopped is not None:
             break
         iterations += 1
