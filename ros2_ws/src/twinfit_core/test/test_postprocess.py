@@ -354,3 +354,28 @@ def test_polish_by_points_repairs_what_exact_point_depths_find(builtin) -> None:
     np.testing.assert_allclose(result.path[-1], assembly.q_goal)
     with pytest.raises(ValueError, match="depth"):
         engine.penetration_exact(dense[:1], depth="coal")
+
+
+def test_rounds_stop_after_two_without_progress_but_not_while_poses_improve(builtin) -> None:
+    from twinfit_core.freeflying.postprocess import POLISH_STALL_ROUNDS, polish_by_points
+
+    assembly, engine, ctx = builtin
+    # free poses judged against an allowance below zero: no round can lower either measure
+    q = assembly.q_goal
+    free = np.stack([q, _lifted(q, 0.004)])
+    hopeless = _config(engine, ctx, shortcut_attempts=0, smooth_iterations=0, field_rounds=0, exact_tolerance=-1e-3)
+    every = postprocess_path(engine, free, hopeless, context=ctx)
+    assert len(every.stats["worst_by_round"]) == hopeless.retract_rounds and not every.stats["stopped_stalled"]
+    stopping = postprocess_path(engine, free, replace(hopeless, stall_rounds=2), context=ctx)
+    assert stopping.stats["stopped_stalled"]
+    assert len(stopping.stats["worst_by_round"]) == 3  # one to compare with, then two without progress
+    assert stopping.stats["max_penetration"] == every.stats["max_penetration"] and not stopping.ok
+    polished = polish_by_points(engine, free, hopeless, context=ctx)  # the points polish stops by default
+    assert POLISH_STALL_ROUNDS == 2 and polished.stats["stopped_stalled"]
+    # rounds that free poses are not cut short: the pushed disassembly is repaired as without the rule
+    pushed = _pushed_disassembly(assembly)
+    cfg = _config(engine, ctx, shortcut_attempts=0, smooth_iterations=0, field_rounds=0, stall_rounds=1)
+    result = postprocess_path(engine, pushed, cfg, context=ctx)
+    assert result.ok, result.message
+    assert not result.stats["stopped_stalled"]
+    assert result.stats["bad_by_round"][-1] == 0

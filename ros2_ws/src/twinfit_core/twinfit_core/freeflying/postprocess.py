@@ -58,6 +58,9 @@ class PostprocessConfig:
     window: int = 3  # a pose still too deep after that: its neighbours this far either way optimized with it
     max_windows: int = 10  # window optimizations per path at most (each costs about a second)
     window_continuity: float | None = None  # neighbours' total moves at most this apart (default 0.4 max_t)
+    # stop after this many optimizing rounds in a row that lower neither the deepest pose's depth
+    # nor the number of poses too deep (0: run every round)
+    stall_rounds: int = 0
     seed: int = 0
 
 
@@ -424,12 +427,17 @@ def postprocess_path(engine: Any, path: ArrayLike, config: PostprocessConfig, fr
                 return float(after[k - J[0]]), True
         return p_k, False
     settled: dict[bytes, float] = {}  # poses at a local optimum of the clearance, with their depth
-    rounds = 0
+    rounds = stalled = 0
     worst_by_round: list[float] = []  # the deepest interior pose after each round
+    bad_by_round: list[int] = []  # how many interior poses were too deep after each round
+    stopped_stalled = False
     for rounds in range(1, config.retract_rounds + 1):
         bad = np.flatnonzero(pen > allowed)
         bad = bad[(bad > 0) & (bad < dense.shape[0] - 1)]
         if bad.size == 0:
+            break
+        if config.stall_rounds > 0 and stalled >= config.stall_rounds:
+            stopped_stalled = True
             break
         if rounds <= config.field_rounds:
             base = ctx.target * (2.0 ** (rounds - 1))
@@ -473,6 +481,11 @@ def postprocess_path(engine: Any, path: ArrayLike, config: PostprocessConfig, fr
         dense = reinterpolate(dense, max_t, max_r)
         pen = exact_pen(dense)  # moved and newly inserted poses: everything is checked again
         worst_by_round.append(float(np.max(pen[1:-1])) if dense.shape[0] > 2 else 0.0)
+        bad_by_round.append(int(np.sum(pen[1:-1] > allowed)))
+        if rounds > config.field_rounds and len(worst_by_round) >= 2:
+            # an optimizing round that lowered neither measure: the next one starts where it did
+            progress = worst_by_round[-1] < worst_by_round[-2] or bad_by_round[-1] < bad_by_round[-2]
+            stalled = 0 if progress else stalled + 1
     t = time.perf_counter()
     dist = np.asarray(engine.distance_exact(dense), dtype=float)
     exact_s += time.perf_counter() - t
@@ -496,6 +509,8 @@ def postprocess_path(engine: Any, path: ArrayLike, config: PostprocessConfig, fr
         "retracted_poses": retracted,
         "retract_rounds": rounds,
         "worst_by_round": worst_by_round,
+        "bad_by_round": bad_by_round,
+        "stopped_stalled": stopped_stalled,
         "optimized_poses": optimized,
         "optimized_windows": windows,
         "window_attempts": attempts,
@@ -511,6 +526,11 @@ def postprocess_path(engine: Any, path: ArrayLike, config: PostprocessConfig, fr
     return PostprocessResult(dense, ok, message, stats)
 
 
+# the points polish stops after two rounds in a row without progress: its rounds cost seconds each
+# and can all end alike (16505, seed 0: eight rounds, each at 0.000911, 29 s after the first)
+POLISH_STALL_ROUNDS = 2
+
+
 def polish_by_points(engine: Any, path: ArrayLike, config: PostprocessConfig, frame: Any = None,
                      context: Any = None) -> PostprocessResult:
     """A post-processed path checked, and where too deep repaired, by exact point-mesh depths:
@@ -518,10 +538,13 @@ def polish_by_points(engine: Any, path: ArrayLike, config: PostprocessConfig, fr
     (the clearance LP on exact values, random twists and windows only). The start depth and
     the allowance are the points' too. Starting from the field's result leaves few poses to
     repair (09301, seed 3: 0.000707 -> 0.000638 by points in 50 s; from the raw path the
-    same rounds ended at 0.00107 in 71 s, too many poses for ``retract_rounds``)."""
+    same rounds ended at 0.00107 in 71 s, too many poses for ``retract_rounds``). It stops
+    after ``POLISH_STALL_ROUNDS`` rounds in a row that lower neither the deepest depth nor the
+    number of poses too deep."""
     from dataclasses import replace
 
-    polish = replace(config, shortcut_attempts=0, smooth_iterations=0, field_rounds=0)
+    polish = replace(config, shortcut_attempts=0, smooth_iterations=0, field_rounds=0,
+                     stall_rounds=max(config.stall_rounds, POLISH_STALL_ROUNDS))
     return postprocess_path(engine, path, polish, frame=frame, context=context, depth="points")
 
 
