@@ -700,7 +700,7 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
                                   raw_path=path.copy())
         if success and on_found is not None and not on_found(iterations):
             result.success = stats["found"] = False  # this path is dropped: another worker's is taken
-            result.message = "another worker found a path first"
+            result.message = "another worker found a path in fewer iterations"
             return result
         if success and config.postprocess:
             from twinfit_core.freeflying.postprocess import postprocess_path
