@@ -48,9 +48,9 @@ def owners(curve: Centerline, points: np.ndarray) -> np.ndarray:
     return cKDTree(frames[:, :3, 3]).query(points)[1] - pad
 
 
-def wire_diameter(curve: Centerline, points: np.ndarray) -> float:
-    """Median over the centre line of (least + largest) surface distance in the normal plane."""
-    owner = owners(curve, points)
+def wire_diameter(curve: Centerline, points: np.ndarray, owner: np.ndarray) -> float:
+    """Median over the centre line of (least + largest) surface distance in the normal plane
+    (``owner``: :func:`owners` of ``points``)."""
     inside = (owner >= 0) & (owner < len(curve.points))
     points, owner = points[inside], owner[inside]
     offset = points - curve.points[owner]
@@ -70,13 +70,12 @@ LOOP_RADII = 6.0  # an end closes a loop when it comes back this near (wire radi
 STRETCH_RADII = 6.0  # the gap is the narrowest between the stretches this long either side
 
 
-def loop_gaps(curve: Centerline, points: np.ndarray) -> list[dict[str, Any]]:
+def loop_gaps(curve: Centerline, points: np.ndarray, owner: np.ndarray) -> list[dict[str, Any]]:
     """For each end of the centre line that closes a loop: the body point it comes back nearest
     to (more than ten radii along the wire away, within ``LOOP_RADII`` radii), the centre-line
     distance and the narrowest surface gap between the two stretches (``STRETCH_RADII`` along
     the wire either side: where the strands cross, as in alpha, the pinch is a few radii from
-    the end)."""
-    owner = owners(curve, points)
+    the end). ``owner``: :func:`owners` of ``points``."""
     k = len(curve.points)
     away = int(np.ceil(10.0 * curve.radius / curve.step))
     half = int(np.ceil(STRETCH_RADII * curve.radius / curve.step))
@@ -132,14 +131,15 @@ def measure(static: Part, moving: Part, q_rel: np.ndarray, cache_dir: Path | Non
             report[role] = {"wire": False}
             continue
         points = surface_points(parts[role])
-        loops = loop_gaps(curve, points)
+        owner = owners(curve, points)
+        loops = loop_gaps(curve, points, owner)
         other = "moving" if role == "static" else "static"
         for loop in loops:
             lo, hi = sorted((loop["end"], loop["body"]))
             ring = placed[role][lo:hi + 1]
             loop["pierced_by"] = [] if placed[other] is None else piercings(ring, placed[other])
         report[role] = {"wire": True, "length": curve.length, "points": len(curve.points), "step": curve.step,
-                        "radius_medial": curve.radius, "diameter": wire_diameter(curve, points), "loops": loops}
+                        "radius_medial": curve.radius, "diameter": wire_diameter(curve, points, owner), "loops": loops}
     for role, other in (("static", "moving"), ("moving", "static")):
         if report[role].get("wire") and report[other].get("wire"):
             for loop in report[role]["loops"]:

@@ -4,34 +4,24 @@ moving centre on the hyperplane, and finds the free clearance where the shaft is
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
+from bench_scripts import REPO, bench_script
 from twinfit_core.freeflying import TightFitEngine, builtin_assembly
 from twinfit_core.freeflying.path_io import read_path
 from twinfit_core.freeflying.planner import PlannerConfig, moving_twist_frame
 
-ROOT = Path(__file__).resolve().parents[4]
-SCRIPT = ROOT / "bench" / "cross_sections.py"
-
 
 @pytest.fixture(scope="module")
 def cross_sections():
-    if not SCRIPT.exists():
-        pytest.skip(f"{SCRIPT} is not in this tree (installed package only)")
-    spec = importlib.util.spec_from_file_location("cross_sections", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return bench_script("cross_sections")
 
 
 def test_best_in_section_on_the_builtin_path(cross_sections) -> None:
     a = builtin_assembly()
     engine = TightFitEngine(a.static, a.moving, resolution=2e-4)
     frame = moving_twist_frame(engine, PlannerConfig().rotation_length)
-    path, _ = read_path(ROOT / "config" / "paths" / "builtin.csv")
+    path, _ = read_path(REPO / "config" / "paths" / "builtin.csv")
     centres = frame.world_center(path)[:, 2]
     sd = engine.signed_distance_dense(path)
     tight = int(np.argmin(sd[1:-1])) + 1  # the path's closest pose to the plate (not the assembled end)

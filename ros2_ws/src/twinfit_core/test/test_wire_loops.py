@@ -4,30 +4,22 @@ between the coil's layers at each end and which rings the other pierces."""
 
 from __future__ import annotations
 
-import importlib.util
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
+from bench_scripts import bench_script
 from test_threading import tube_mesh
 from twinfit_core import se3
 from twinfit_core.freeflying.meshes import part_from_arrays
 
-ROOT = Path(__file__).resolve().parents[4]
-SCRIPT = ROOT / "bench" / "wire_loops.py"
 R, r = 0.05, 0.004  # ring radius and wire radius (metres)
 PITCH = 3.0 * r  # the coil rises this much a turn: its layers 1 r apart where they overlap
 
 
 @pytest.fixture(scope="module")
 def wire_loops():
-    if not SCRIPT.exists():
-        pytest.skip(f"{SCRIPT} is not in this tree (installed package only)")
-    spec = importlib.util.spec_from_file_location("wire_loops", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return bench_script("wire_loops")
 
 
 def key_ring():
