@@ -13,6 +13,7 @@ from twinfit_core.freeflying.sliding import (
     TwistFrame,
     apply_twist,
     contact_screws,
+    pose_distance,
     project_twist,
     separating_twist,
     twist_between,
@@ -62,6 +63,20 @@ def test_apply_twist_and_twist_between_are_inverse_and_pivot_about_the_center() 
     np.testing.assert_allclose(twist_between(q0, q1, frame), xi, atol=1e-12)
     # the pivot moves by v exactly
     np.testing.assert_allclose(frame.world_center(q1) - frame.world_center(q0), xi[:3], atol=1e-12)
+
+
+def test_one_pose_twists_and_distances_are_the_batched_bits() -> None:
+    # the search moves one pose at a time through the fast one-pose paths; a batch of one
+    # goes through the batched code: both must agree to the bit (the same seed, the same path)
+    rng = np.random.default_rng(5)
+    frame = TwistFrame(center=np.array([0.1, -0.2, 0.05]), rho=0.8)
+    for _ in range(2000):
+        q0 = se3.make(se3.exp_so3(rng.normal(size=3) * rng.choice([1e-9, 0.5, 3.1])), rng.normal(size=3))
+        xi = np.concatenate([0.01 * rng.normal(size=3), rng.normal(size=3) * rng.choice([1e-10, 1e-3, 0.2])])
+        q1 = apply_twist(q0, xi, frame)
+        np.testing.assert_array_equal(q1, apply_twist(q0[None], xi[None], frame)[0])
+        np.testing.assert_array_equal(twist_between(q0, q1, frame), twist_between(q0[None], q1[None], frame)[0])
+        assert pose_distance(q0, q1, frame) == pose_distance(q0[None], q1[None], frame)[0]
 
 
 def test_projection_off_a_floor_contact_slides_along_the_floor() -> None:

@@ -90,3 +90,33 @@ def test_one_matrix_gives_the_batched_quaternion_and_angle_bit_for_bit():
     assert se3.rotation_angle(np.eye(4)) == 0.0  # a pose works too
     with pytest.raises(ValueError):
         se3.matrix_to_quat(np.full((3, 3), np.nan))
+
+
+def test_one_vector_paths_give_the_batched_bits():
+    # exp_so3, quat_to_rotvec (log_so3), cross3 and interpolate between two poses have float
+    # fast paths for one input; each must return exactly what the batched code returns
+    rng = np.random.default_rng(11)
+    w = rng.normal(size=(3000, 3))
+    w *= (rng.uniform(0.0, np.pi, 3000) / np.linalg.norm(w, axis=1))[:, None]
+    w[:1000] *= 10.0 ** rng.uniform(-12.0, -2.0, (1000, 1)) / np.pi  # tiny, across the 1e-8 switch
+    w[1000:1100] = 0.0
+    w[1100:1500] *= np.pi / np.linalg.norm(w[1100:1500], axis=1)[:, None]  # at pi
+    R_batch = se3.exp_so3(w)
+    quats = rng.normal(size=(3000, 4))
+    quats[:500, :3] *= 1e-13  # near the identity: the 1e-12 switch of the rotation vector
+    quats[500:1000, 3] *= -1.0
+    v_batch = se3.quat_to_rotvec(quats)
+    a, b = rng.normal(size=(3000, 3)), rng.normal(size=(3000, 3))
+    c_batch = np.cross(a, b)
+    for i in range(len(w)):
+        assert np.array_equal(se3.exp_so3(w[i]), R_batch[i])
+        assert np.array_equal(se3.quat_to_rotvec(quats[i]), v_batch[i])
+        assert np.array_equal(se3.cross3(a[i], b[i]), c_batch[i])
+    assert np.array_equal(se3.log_so3(R_batch[5]), se3.log_so3(R_batch[None, 5])[0])
+    with pytest.raises(ValueError):
+        se3.quat_to_rotvec(np.zeros(4))
+    q0 = se3.make(R_batch[2000], [0.1, 0.2, 0.3])
+    q1 = se3.make(R_batch[2001] @ R_batch[2000], [-0.4, 0.0, 0.5])
+    s = np.sort(rng.random(37))
+    np.testing.assert_array_equal(se3.interpolate(q0, q1, s),
+                                  se3.interpolate(np.broadcast_to(q0, (37, 4, 4)), np.broadcast_to(q1, (37, 4, 4)), s))

@@ -334,10 +334,10 @@ class NearbyLookup:
         if vm <= vs:
             # moving sample p: x = R p + t; body twist -> dx = R (v + w x p)
             g_body = np.einsum("ji,j->i", R, g_m[i])  # as the full lookup computes it (same bits)
-            return vm, np.concatenate([g_body, np.cross(moving[i][None], g_body[None])[0]]), v_m, v_s
+            return vm, np.concatenate([g_body, se3.cross3(moving[i], g_body)]), v_m, v_s
         # static sample at y (moving frame): y' = exp(-xi) y -> dy = -(v + w x y)
         y = self._same_bits_point(q, static[j])
-        return vs, np.concatenate([-g_s[j], -np.cross(y[None], g_s[j][None])[0]]), v_m, v_s
+        return vs, np.concatenate([-g_s[j], -se3.cross3(y, g_s[j])]), v_m, v_s
 
 
 def _collision_request() -> coal.CollisionRequest:

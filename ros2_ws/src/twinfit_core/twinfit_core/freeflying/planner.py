@@ -198,7 +198,7 @@ def segment_poses(q0: ArrayLike, q1: ArrayLike, max_translation: float, max_rota
     s = np.linspace(0.0, 1.0, n + 1)
     if not include_start:
         s = s[1:]
-    return se3.interpolate(np.broadcast_to(q0, (s.size, 4, 4)), np.broadcast_to(q1, (s.size, 4, 4)), s)
+    return se3.interpolate(q0, q1, s)  # one pair of end poses: their quaternions once (same bits)
 
 
 class SlidingContext:
@@ -312,7 +312,7 @@ class SlidingContext:
             sd, g = float(sd_n[0]), g_n[0]
         R = q[:3, :3]
         gv = R @ g[:3]
-        gw = R @ g[3:] - np.cross(R @ self.frame.center, gv)
+        gw = R @ g[3:] - se3.cross3(R @ self.frame.center, gv)
         return float(sd), np.concatenate([gv, gw / self.frame.rho])
 
     def begin_extension(self, q: FloatArray, sd: float) -> None:
@@ -457,8 +457,7 @@ class SlidingContext:
             if not np.any(need):
                 return True, s_arr, v_arr
             mids = 0.5 * (s_arr[:-1][need] + s_arr[1:][need])
-            poses = se3.interpolate(np.broadcast_to(q0, (mids.size, 4, 4)),
-                                    np.broadcast_to(q1, (mids.size, 4, 4)), mids)
+            poses = se3.interpolate(q0, q1, mids)
             new = self.signed_distance(poses)
             s_arr = np.concatenate([s_arr, mids])
             v_arr = np.concatenate([v_arr, new])
@@ -469,12 +468,13 @@ class SlidingContext:
 
     def segment_valid(self, q0: FloatArray, q1: FloatArray, max_t: float, max_r: float, floor: float,
                       sd0: float | None = None, sd1: float | None = None) -> tuple[bool, FloatArray, float]:
-        """:meth:`certify_segment` returning ``(ok, evaluated poses, least value)``."""
+        """:meth:`certify_segment` returning ``(ok, evaluated poses, least value)``; the poses only
+        when ``ok`` (else none, shape ``(0, 4, 4)``: the search tries a segment to the goal after
+        every extension and drops it when blocked)."""
         if sd0 is None or sd1 is None:
             sd0, sd1 = (float(v) for v in self.signed_distance(np.stack([q0, q1])))
         ok, s_arr, v_arr = self.certify_segment(q0, q1, floor, max_t, max_r, sd0=sd0, sd1=sd1)
-        poses = se3.interpolate(np.broadcast_to(q0, (s_arr.size, 4, 4)), np.broadcast_to(q1, (s_arr.size, 4, 4)),
-                                s_arr)
+        poses = se3.interpolate(q0, q1, s_arr) if ok else np.zeros((0, 4, 4))
         return ok, poses, float(np.min(v_arr))
 
 

@@ -17,6 +17,7 @@ distance) constrains a twist linearly: ``n . (v + w x (p - c_w)) >= 0``, i.e.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -77,9 +78,20 @@ def pose_distance(q0: ArrayLike, q1: ArrayLike, frame: TwistFrame) -> FloatArray
     """Weighted SE(3) distance ``|delta c| + rho * angle`` (broadcasts)."""
     q0 = np.asarray(q0, dtype=float)
     q1 = np.asarray(q1, dtype=float)
+    if q0.shape == q1.shape == (4, 4):
+        return _pose_distance_one(q0, q1, frame)
     dc = np.linalg.norm(frame.world_center(q1) - frame.world_center(q0), axis=-1)
     rel = np.swapaxes(q0[..., :3, :3], -1, -2) @ q1[..., :3, :3]
     return dc + frame.rho * se3.rotation_angle(rel)
+
+
+def _pose_distance_one(q0: FloatArray, q1: FloatArray, frame: TwistFrame) -> np.float64:
+    """:func:`pose_distance` of two poses: the same operations, the norm and sums on floats
+    (the same bits), without the batch handling (the search asks ~100 of these per iteration)."""
+    x, y, z = (float(v) for v in (np.einsum("ij,j->i", q1[:3, :3], frame.center) + q1[:3, 3])
+               - (np.einsum("ij,j->i", q0[:3, :3], frame.center) + q0[:3, 3]))
+    dc = math.sqrt(x * x + y * y + z * z)
+    return np.float64(dc + frame.rho * float(se3.rotation_angle(q0[:3, :3].T @ q1[:3, :3])))
 
 
 def contact_screws(points: ArrayLike, normals: ArrayLike, q: ArrayLike, frame: TwistFrame) -> FloatArray:
