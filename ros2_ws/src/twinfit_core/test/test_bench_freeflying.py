@@ -42,3 +42,16 @@ def test_bench_plans_with_depth_by_points_on_every_assembly(monkeypatch) -> None
         # between the samples overlaps): at least the bench's re-measure at the samples
         assert row["max_penetration_points"] <= row["max_penetration"] + 1e-12
         assert row["goal_met"] and row["goal_met_points"]  # the built-in is within 0.00025 L by points
+
+
+def test_bench_iteration_budget_reaches_every_plan(monkeypatch) -> None:
+    from twinfit_core.errors import InputError
+
+    monkeypatch.setenv("TWINFIT_BENCH_BUDGET", "30")
+    out = freeflying.run(SimpleNamespace(assemblies=["builtin"], seeds=1, quick=False, max_iterations=2))
+    (row,) = out["rows"]
+    assert out["summary"]["max_iterations"] == 2
+    assert not row["found"] and row["iterations"] == 2 and "iteration limit" in row["message"]
+    assert not row["goal_met"] and not row["goal_met_total"]
+    with pytest.raises(InputError):
+        freeflying.run(SimpleNamespace(assemblies=["builtin"], seeds=1, quick=False, max_iterations=0))

@@ -181,11 +181,12 @@ def test_time_budget_gives_a_clean_not_found_with_the_partial_best(builtin) -> N
     from twinfit_core.freeflying.sliding import pose_distance
 
     assembly, engine = builtin
-    cfg = PlannerConfig(seed=0, time_budget_s=1.0)
+    # seed 0 needs 59 iterations, about 1 s here: a third of that stops it well before
+    cfg = PlannerConfig(seed=0, time_budget_s=0.3)
     result = plan_free_flying(engine, assembly.q_start, assembly.q_goal, cfg)
     assert not result.success
-    assert "no path found" in result.message and "1 s" in result.message
-    assert result.planning_s < 1.0 + 3.0  # one slide step may run past the budget
+    assert "no path found" in result.message and "0.3 s" in result.message
+    assert result.planning_s < 0.3 + 3.0  # one slide step may run past the budget
     np.testing.assert_allclose(result.path[0], assembly.q_start)
     # the partial path ends at the node closest to the goal
     from twinfit_core.freeflying.planner import moving_twist_frame
@@ -249,3 +250,26 @@ def test_plan_free_depth_by_points_reports_exact_point_depths(tmp_path, capsys) 
     path, _ = read_path(out_csv)
     assert len(path) == out["poses"]
     assert float(np.max(engine.penetration_exact(path))) == pytest.approx(out["max_penetration"], abs=1e-9)
+
+
+def test_plan_free_iteration_budget_stops_the_search_after_that_many_iterations(tmp_path, capsys) -> None:
+    from twinfit_core.cli import main
+    from twinfit_core.freeflying.path_io import read_path
+
+    # the built-in's seed 0 needs more than 3 sliding iterations: a clean "not found" after 3
+    code = main(["plan-free", "builtin", "--algorithm", "sliding", "--max-iterations", "3", "--json", "--quiet"])
+    out = json.loads(capsys.readouterr().out)
+    assert code == 1 and not out["success"] and out["iterations"] == 3
+    assert "iteration limit" in out["message"]
+    assert main(["plan-free", "builtin", "--max-iterations", "0"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--max-iterations" in err
+    # a work budget large enough: the path the time budget alone gives, whatever that budget
+    paths = []
+    for budget in ("60", "45"):
+        csv = tmp_path / f"{budget}.csv"
+        assert main(["plan-free", "builtin", "--algorithm", "sliding", "--max-iterations", "5000",
+                     "--time-budget", budget, "--quiet", "--json", "--out", str(csv)]) == 0
+        assert json.loads(capsys.readouterr().out)["success"]
+        paths.append(read_path(csv)[0])
+    np.testing.assert_array_equal(paths[0], paths[1])

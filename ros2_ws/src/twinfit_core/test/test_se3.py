@@ -113,6 +113,11 @@ def test_one_vector_paths_give_the_batched_bits():
         assert np.array_equal(se3.quat_to_rotvec(quats[i]), v_batch[i])
         assert np.array_equal(se3.cross3(a[i], b[i]), c_batch[i])
     assert np.array_equal(se3.log_so3(R_batch[5]), se3.log_so3(R_batch[None, 5])[0])
+    # the tree's centre distances, by columns
+    for scale in (1e-9, 1.0, 1e3):
+        v = scale * rng.normal(size=(5000, 3))
+        assert np.array_equal(se3.norm3(v), np.linalg.norm(v, axis=-1))
+    assert np.array_equal(se3.norm3(v[0]), np.linalg.norm(v[0]))
     with pytest.raises(ValueError):
         se3.quat_to_rotvec(np.zeros(4))
     q0 = se3.make(R_batch[2000], [0.1, 0.2, 0.3])

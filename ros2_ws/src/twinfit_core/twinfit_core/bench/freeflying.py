@@ -31,7 +31,10 @@ Assemblies: ``puzzle/az``, ``puzzle/abc_light``, ``general/16505``, ``general/06
 seeds at once, one process each (:mod:`twinfit_core.freeflying.parallel`; ``worker_seed`` is
 the seed of the path found, ``seed`` the plan's); ``--depth points``: the plans' exact check
 measures depth by points (``plan-free --depth``), so ``goal_met`` is judged by them too; ``--quick``: the built-in and
-``general/06397``, 1 seed, 20 s budget. ``$TWINFIT_BENCH_BUDGET`` overrides the 60 s budget.
+``general/06397``, 1 seed, 20 s budget. ``$TWINFIT_BENCH_BUDGET`` overrides the 60 s budget;
+``--max-iterations N`` also stops every search after ``N`` iterations (a work budget: the rows'
+paths are then the same on any machine, only their times differ; ``goal_met`` still asks for
+60 s).
 """
 
 from __future__ import annotations
@@ -120,6 +123,7 @@ def _engine_rates(engine: Any, q_start: Any, count: int = 48) -> dict[str, float
 
 
 def run(args: Any) -> dict[str, Any]:
+    from twinfit_core.errors import InputError
     from twinfit_core.freeflying.engine import TightFitEngine
     from twinfit_core.freeflying.planner import PlannerConfig, plan_free_flying
 
@@ -128,6 +132,9 @@ def run(args: Any) -> dict[str, Any]:
     budget = float(os.environ.get("TWINFIT_BENCH_BUDGET", 20.0 if quick else 60.0))
     workers = int(getattr(args, "workers", None) or 1)
     depth = getattr(args, "depth", None) or "field"
+    max_iterations = getattr(args, "max_iterations", None)
+    if max_iterations is not None and int(max_iterations) < 1:
+        raise InputError(f"--max-iterations must be at least 1, got {max_iterations}")
     rows: list[dict[str, Any]] = []
     notes: list[str] = []
     rates: dict[str, dict[str, float]] = {}
@@ -148,7 +155,7 @@ def run(args: Any) -> dict[str, Any]:
             t1 = time.perf_counter()
             result = plan_free_flying(engine, assembly.q_start, assembly.q_goal,
                                       PlannerConfig(seed=seed, time_budget_s=budget, exact_tolerance=exact_tol,
-                                                    workers=workers))
+                                                    workers=workers, max_iterations=max_iterations))
             total_s = time.perf_counter() - t1
             st = result.stats
             points_depth = points_start = points_s = None
@@ -212,6 +219,7 @@ def run(args: Any) -> dict[str, Any]:
         "seeds": seeds,
         "workers": workers,
         "depth": depth,
+        "max_iterations": max_iterations,
     }
     for name, rs in by_assembly.items():
         summary[f"success_rate[{name}]"] = sum(r["success"] for r in rs) / len(rs)

@@ -42,6 +42,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seeds", type=int, default=None, help="number of seeds where relevant")
     parser.add_argument("--workers", type=int, default=None,
                         help="processes per plan where relevant (freeflying: parallel seeds, default 1)")
+    parser.add_argument("--max-iterations", type=int, default=None, metavar="N",
+                        help="freeflying: also stop each search after N iterations (plan-free --max-iterations)")
     parser.add_argument("--depth", choices=("field", "points"), default=None,
                         help="freeflying: how the plans' exact check measures depth (plan-free --depth; default field)")
     parser.add_argument("--assemblies", type=lambda v: [a for a in v.split(",") if a], default=None,

@@ -49,6 +49,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="unit factor for meshes and poses (default 1; builtin: its own units)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     parser.add_argument("--time-budget", type=float, default=60.0, help="planning budget in s (default 60)")
+    parser.add_argument("--max-iterations", type=int, default=None, metavar="N",
+                        help="also stop the search after N iterations (each worker's, with --workers): unlike "
+                             "a time budget, the same result on any machine (default: time budget only)")
     parser.add_argument("--step", type=float, default=None,
                         help="slide step eta (default 0.005 x the engine's scale)")
     parser.add_argument("--algorithm", choices=ALGORITHMS, default="auto",
@@ -154,6 +157,8 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--time-budget must be positive, got {args.time_budget}")
     if args.workers < 1:
         raise InputError(f"--workers must be at least 1, got {args.workers}")
+    if args.max_iterations is not None and args.max_iterations < 1:
+        raise InputError(f"--max-iterations must be at least 1, got {args.max_iterations}")
     if args.step is not None and not (args.step > 0):
         raise InputError(f"--step must be positive, got {args.step}")
     if args.out is not None:
@@ -172,7 +177,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"[plan-free] {getattr(assembly, 'name', '')}: engine ready in {build_s:.2f} s, "
               f"scale {float(engine.scale):.4g}", file=sys.stderr, flush=True)
     config = PlannerConfig(seed=args.seed, time_budget_s=args.time_budget, step=args.step, algorithm=args.algorithm,
-                           workers=args.workers)
+                           workers=args.workers, max_iterations=args.max_iterations)
     result = plan_free_flying(engine, q_start, q_goal, config, progress=progress)
     result.stats["engine_build_s"] = build_s
     seconds = time.perf_counter() - t0

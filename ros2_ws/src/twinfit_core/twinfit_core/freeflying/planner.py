@@ -482,7 +482,7 @@ def _pick_near_goal(tree: PoseTree, q_goal: FloatArray, frame: TwistFrame, k: in
                     translation_only: bool) -> int:
     """A random one of the ``k`` nodes nearest to the goal (full metric or centre distance)."""
     if translation_only:
-        d = np.linalg.norm(tree.centers[: tree.size] - frame.world_center(q_goal), axis=1)
+        d = se3.norm3(tree.centers[: tree.size] - frame.world_center(q_goal))
     else:
         d = tree.distances(q_goal)
     k = min(k, tree.size)
@@ -495,7 +495,7 @@ def _pick_near_goal(tree: PoseTree, q_goal: FloatArray, frame: TwistFrame, k: in
 
 def _pick_far_from(tree: PoseTree, q_ref: FloatArray, frame: TwistFrame, k: int, rng: np.random.Generator) -> int:
     """A random one of the ``k`` nodes whose centres are farthest from that of ``q_ref``."""
-    d = np.linalg.norm(tree.centers[: tree.size] - frame.world_center(q_ref), axis=1)
+    d = se3.norm3(tree.centers[: tree.size] - frame.world_center(q_ref))
     k = min(k, tree.size)
     candidates = np.arange(tree.size) if k == tree.size else np.argpartition(-d, k - 1)[:k]
     candidates = candidates[np.argsort(-d[candidates], kind="stable")]

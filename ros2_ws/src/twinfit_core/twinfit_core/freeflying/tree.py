@@ -49,7 +49,7 @@ class PoseTree:
     def distances(self, pose: FloatArray) -> FloatArray:
         """Weighted distance ``|delta centre| + rho * angle`` of every node to ``pose``."""
         n = self.size
-        dc = np.linalg.norm(self.centers[:n] - self.frame.world_center(pose), axis=1)
+        dc = se3.norm3(self.centers[:n] - self.frame.world_center(pose))
         dots = np.abs(self.quats[:n] @ se3.matrix_to_quat(pose[:3, :3]))
         return dc + self.frame.rho * 2.0 * np.arccos(np.clip(dots, 0.0, 1.0))
 
