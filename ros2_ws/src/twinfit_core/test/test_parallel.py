@@ -4,6 +4,7 @@ in time), the workers are gone afterwards, and a process with other threads plan
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import multiprocessing as mp
 import subprocess
@@ -35,17 +36,27 @@ def test_worker_seeds_are_the_plan_seed_then_distinct_31_bit_seeds() -> None:
     assert worker_seed(8, 1) != worker_seed(7, 1)
 
 
-def test_the_record_goes_to_the_fewest_iterations_then_the_lower_worker() -> None:
+def test_the_record_goes_to_the_fewest_iterations_of_a_passing_path_then_the_lower_worker() -> None:
     record = Record(mp.get_context("fork"), 3)
     assert record.limit(0) is None and record.holder() == -1
-    assert record.claim(2, 40)
+    # a path found is post-processed (claim), but only one that passes sets the record
+    assert record.claim(2, 40) and record.holder() == -1 and record.limit(0) is None
+    record.checked(2, 40, ok=True)
+    assert record.holder() == 2
     # worker 1 may still find a path after 40 iterations (it would win the tie), worker 2 not
     assert record.limit(0) == 40 and record.limit(1) == 40 and record.limit(2) == 39
     assert not record.claim(0, 41) and record.holder() == 2
-    assert record.claim(1, 40) and record.holder() == 1  # same count, lower worker
+    assert record.claim(1, 40)
+    record.checked(1, 40, ok=True)
+    assert record.holder() == 1  # same count, lower worker
     assert not record.claim(2, 40)
-    assert record.claim(0, 12) and record.holder() == 0
-    assert record.limit(1) == 11 and record.limit(2) == 11
+    # fewer iterations but the exact check fails: the record stays
+    assert record.claim(0, 12)
+    record.checked(0, 12, ok=False)
+    assert record.holder() == 1 and record.limit(2) == 39
+    assert record.claim(0, 13)
+    record.checked(0, 13, ok=True)
+    assert record.holder() == 0 and record.limit(1) == 12 and record.limit(2) == 12
 
 
 def test_an_iteration_limit_ends_the_search_as_outpaced(builtin) -> None:
@@ -154,3 +165,29 @@ def test_workers_must_be_a_positive_integer(builtin) -> None:
     assembly, engine = builtin
     with pytest.raises(InputError, match="workers"):
         plan_free_flying(engine, assembly.q_start, assembly.q_goal, PlannerConfig(workers=0))
+
+
+def test_a_first_path_that_fails_the_exact_check_does_not_stop_the_other_worker() -> None:
+    # general/09301, seed 2: worker 1 reaches the goal in fewer iterations than worker 0, but
+    # its post-processed path is too deep; worker 0's passes. The plan is worker 0's path.
+    if threading.active_count() > 1:
+        pytest.skip("another test left a thread running: this process plans alone (tested above)")
+    from twinfit_core.freeflying import datasets_root, load_dataset_assembly
+    from twinfit_core.freeflying.engine import TightFitEngine
+
+    root = datasets_root()
+    if root is None or not (root / "general" / "09301").is_dir():
+        pytest.skip("dataset ../shared/datasets/tight-assemblies not found")
+    assembly = load_dataset_assembly(root / "general" / "09301")
+    engine = TightFitEngine(assembly.static, assembly.moving)
+    config = PlannerConfig(seed=2, exact_tolerance=0.0005 * assembly.scale)  # the benchmark's goal
+    alone = [plan_free_flying(engine, assembly.q_start, assembly.q_goal,
+                              dataclasses.replace(config, seed=worker_seed(2, k))) for k in range(2)]
+    assert all(r.stats["found"] for r in alone)
+    assert alone[1].iterations < alone[0].iterations and not alone[1].success and alone[0].success, \
+        [(r.iterations, r.success, r.message) for r in alone]
+    result = plan_free_flying(engine, assembly.q_start, assembly.q_goal, dataclasses.replace(config, workers=2))
+    assert result.success and result.stats["worker"] == 0, result.message
+    assert result.iterations == alone[0].iterations
+    np.testing.assert_array_equal(result.path, alone[0].path)
+    assert not mp.active_children()

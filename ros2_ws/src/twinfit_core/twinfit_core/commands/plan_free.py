@@ -58,8 +58,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="search: auto (default: threading where a part is a wire, then connect or "
                              "sliding by the assembled clearance), threading, connect or sliding")
     parser.add_argument("--workers", type=int, default=1,
-                        help="searches with different seeds at once, one process (core) each; the path found in "
-                             "the fewest iterations wins and the output names its seed (default 1)")
+                        help="searches with different seeds at once, one process (core) each; of the paths that pass "
+                             "the exact check, the one found in the fewest iterations wins and the output "
+                             "names its seed (default 1)")
     parser.add_argument("--depth", choices=("field", "points"), default="field",
                         help="how the exact check measures a colliding pose's depth: field (default: the "
                              "distance fields at the dense samples, accurate to about their resolution) or "

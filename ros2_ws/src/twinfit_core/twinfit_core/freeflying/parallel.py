@@ -1,25 +1,28 @@
 """Several seeds searched at once, one process each: the path found in the fewest iterations wins.
 
 How long a search takes to reach the goal depends a lot on its seed (``puzzle/abc_light``:
-44-49 s for seeds 0 and 3, more than 60 s for seeds 1, 2 and 4), so on a machine with ``N``
+1,148-3,070 iterations for seeds 0, 2, 3 and 4, 8,678 for seed 1), so on a machine with ``N``
 free cores ``N`` searches with different seeds find a path sooner than one.
 
 Worker 0 is the calling process with ``config.seed``; worker ``k >= 1`` is a forked process
 (sharing the engine, no start-up) that searches with :func:`worker_seed` ``(config.seed, k)``.
-The winner is the worker whose search reaches the goal after the fewest iterations (ties: the
-lower worker number), not the first in time, so the result does not depend on which process
-the machine happened to run faster: it is exactly
+The winner is the worker whose path passes the exact check (post-processing) and was found
+after the fewest iterations (ties: the lower worker number), not the first in time, so the
+result does not depend on which process the machine happened to run faster: it is exactly
 :func:`~twinfit_core.freeflying.planner.plan_free_flying` with that worker's seed and one
 worker, which ``stats["worker"]`` and ``stats["worker_seed"]`` name (``--seed`` that value to
-reproduce it). A search that finds a path records ``(iterations, worker)`` in one shared
-record (under its lock) when it beats the record, and then post-processes its path at once
-(it may still be beaten; then that work is dropped); every search stops as soon as it can no
-longer beat the record (``iteration_limit``: it would need more iterations). The call returns
-when every search has ended, with the record holder's post-processed result; when no worker
-finds a path, worker 0's partial best. Every worker has the same deadline (the calling
-process's start plus ``config.time_budget_s``): only a search the deadline cuts short before
-it reaches the record's iteration count can make the result depend on timing, as the budget
-does for one search. A worker's ``planning_s`` counts from the call (its start-up,
+reproduce it). A search that finds a path post-processes it at once unless a path found in
+fewer iterations has already passed; a path that passes is recorded ``(iterations, worker)``
+in one shared record (under its lock) when it beats the record, and every search stops as
+soon as it can no longer beat the record (``iteration_limit``: it would need more
+iterations). So a path found first whose post-processing fails the exact check does not stop
+the others: the next one that passes is taken. The call returns when no search nor
+post-processing can beat the record any more, with the record holder's result; when no path
+passes, the failed one found in the fewest iterations; when no worker finds a path, worker
+0's partial best. Every worker has the same deadline (the calling process's start plus
+``config.time_budget_s``): only a search the deadline cuts short before it reaches the
+record's iteration count can make the result depend on timing, as the budget does for one
+search. A worker's ``planning_s`` counts from the call (its start-up,
 ``stats["worker_start_s"]``, included). Progress is worker 0's.
 
 Forking is only safe while the calling process runs no other Python thread (rclpy's
@@ -59,20 +62,34 @@ def worker_seed(seed: int, worker: int) -> int:
 
 
 class Record:
-    """The fewest iterations any worker has found a path in, and by whom (shared memory)."""
+    """The fewest iterations a path that passed the exact check was found in, and by whom, and
+    the paths being post-processed (shared memory)."""
 
     def __init__(self, ctx: Any, workers: int) -> None:
-        self._best = ctx.Array("q", [0, NOBODY])  # (iterations, worker)
+        self._best = ctx.Array("q", [0, NOBODY])  # (iterations, worker) of the best passing path
+        self._pending = ctx.Array("q", [NOBODY] * workers)  # iterations of a path being checked
         self._searching = ctx.Array("b", [1] * workers)  # whose search has not ended yet
         self._cancel = ctx.Value("b", 0)
 
+    def _beats(self, worker: int, iterations: int) -> bool:  # with the lock held
+        best_n, best_w = int(self._best[0]), int(self._best[1])
+        return best_w == NOBODY or (iterations, worker) < (best_n, best_w)
+
     def claim(self, worker: int, iterations: int) -> bool:
-        """Records a path found after ``iterations``; True when it holds the record now."""
+        """A path found after ``iterations``: True when it may still beat the record (then it
+        is post-processed; :meth:`checked` tells how that went)."""
         with self._best.get_lock():
-            best_n, best_w = int(self._best[0]), int(self._best[1])
-            if best_w == NOBODY or (iterations, worker) < (best_n, best_w):
+            worth = self._beats(worker, iterations)
+            if worth:
+                self._pending[worker] = iterations
+            return worth
+
+    def checked(self, worker: int, iterations: int, ok: bool) -> None:
+        """``worker``'s path (found after ``iterations``) passed the exact check (``ok``) or not."""
+        with self._best.get_lock():
+            self._pending[worker] = NOBODY
+            if ok and self._beats(worker, iterations):
                 self._best[0], self._best[1] = iterations, worker
-            return int(self._best[1]) == worker
 
     def limit(self, worker: int) -> int | None:
         """Iterations ``worker``'s search may complete and still beat the record (None: no
@@ -91,8 +108,16 @@ class Record:
         self._searching[worker] = 0
 
     def still_searching(self, procs: list[Any]) -> bool:
-        """Whether a worker's search may still beat the record (a dead worker's has ended)."""
-        return any(self._searching[k] and procs[k - 1].is_alive() for k in range(1, len(self._searching)))
+        """Whether a worker's search, or the post-processing of a path it found, may still beat
+        the record (a dead worker's has ended)."""
+        with self._best.get_lock():
+            for k in range(1, len(self._searching)):
+                if not procs[k - 1].is_alive():
+                    continue
+                pending = int(self._pending[k])
+                if self._searching[k] or (pending != NOBODY and self._beats(k, pending)):
+                    return True
+        return False
 
     def cancel(self) -> None:
         self._cancel.value = 1
@@ -118,12 +143,13 @@ def _worker(engine: Any, q_start: Any, q_goal: Any, config: Any, worker: int, t0
             return
 
         def found(iterations: int) -> bool:
-            record.ended(worker)  # the search is over; post-processing follows if it holds the record
+            record.ended(worker)  # the search is over; post-processing follows if it may still win
             return record.claim(worker, iterations)
 
         result = plan_free_flying(engine, q_start, q_goal, dataclasses.replace(config, time_budget_s=budget),
                                   should_stop=lambda: record.cancelled, on_found=found,
-                                  iteration_limit=lambda: record.limit(worker))
+                                  iteration_limit=lambda: record.limit(worker),
+                                  on_checked=lambda iterations, ok: record.checked(worker, iterations, ok))
         record.ended(worker)
         result.stats["worker_start_s"] = start - t0  # from the call to this worker's search
         results.put((worker, result if result.stats.get("found") or result.success else None, result.message))
@@ -174,7 +200,8 @@ def plan_in_parallel(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
             progress({**p, "worker": 0, "workers": n})
 
     own = plan_free_flying(engine, q_start, q_goal, single, progress=with_worker, should_stop=cancelled,
-                           on_found=found, iteration_limit=lambda: record.limit(0))
+                           on_found=found, iteration_limit=lambda: record.limit(0),
+                           on_checked=lambda iterations, ok: record.checked(0, iterations, ok))
     record.ended(0)
     chosen, won, notes = _collect(own, procs, record, results, t0 + float(config.time_budget_s), cancelled)
     chosen.stats.update({"workers": n, "worker": max(won, 0), "worker_seed": worker_seed(config.seed, max(won, 0))})
@@ -187,9 +214,10 @@ def plan_in_parallel(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
 
 def _collect(own: Any, procs: list[Any], record: Record, results: Any, deadline: float,
              cancelled: Callable[[], bool]) -> tuple[Any, int, list[str]]:
-    """Once no search can beat the record any more: worker 0's result unless another worker
-    holds the record (then its result, waiting while it post-processes); every worker
-    stopped and joined, failures noted."""
+    """Once no search nor post-processing can beat the record any more: the record holder's
+    result (waiting for a worker's to arrive); when no path passed the exact check, the one
+    found in the fewest iterations; when none was found, worker 0's. Every worker stopped and
+    joined, failures noted."""
     while record.still_searching(procs) and not cancelled():
         if time.monotonic() > deadline + JOIN_S:  # a worker past the deadline is stuck: stop it
             record.cancel()
@@ -197,22 +225,35 @@ def _collect(own: Any, procs: list[Any], record: Record, results: Any, deadline:
         time.sleep(POLL_S)
     won = record.holder()
     chosen, notes, messages = own, [], {}
-    if won > 0:
-        proc = procs[won - 1]
-        while won not in messages:
+
+    def receive(worker: int) -> None:
+        """Waits for ``worker``'s one message (until it exits, or a stuck one's time is up)."""
+        proc = procs[worker - 1]
+        while worker not in messages and time.monotonic() < deadline + 3.0 * JOIN_S:
             try:
-                worker, result, message = results.get(timeout=0.5)
+                k, result, message = results.get(timeout=0.5)
             except queue_module.Empty:
                 if not proc.is_alive():
                     break
                 continue
-            messages[worker] = (result, message)
+            messages[k] = (result, message)
+
+    if won > 0:
+        receive(won)
         result, message = messages.get(won, (None, "it exited"))
         if result is not None:
             chosen = result
         else:
             own.success = False
             own.message = f"worker {won} found a path but returned none ({message})"
+    elif won == NOBODY:  # no path passed: the one found in the fewest iterations, if any
+        for k in range(1, len(procs) + 1):
+            receive(k)
+        found = [(int(own.iterations), 0, own)] if own.stats.get("found") else []
+        found += [(int(r.iterations), k, r) for k, (r, _) in messages.items()
+                  if r is not None and r.stats.get("found")]
+        if found:
+            _, won, chosen = min(found, key=lambda f: (f[0], f[1]))
     while True:  # failures reported so far
         try:
             worker, _, message = results.get_nowait()

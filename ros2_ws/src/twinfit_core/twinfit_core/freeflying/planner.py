@@ -144,8 +144,8 @@ class PlannerConfig:
     exact_tolerance: float | None = None  # exact depth allowed beyond the start's (default 0.00025 L)
     shortcut_attempts: int = 40
     smooth_iterations: int = 2
-    # searches with different seeds at once, one process each, the path found in the fewest iterations wins
-    # (:mod:`twinfit_core.freeflying.parallel`); 1: this process only
+    # searches with different seeds at once, one process each: of the paths that pass the exact check, the one
+    # found in the fewest iterations wins (:mod:`twinfit_core.freeflying.parallel`); 1: this process only
     workers: int = 1
 
 
@@ -647,7 +647,8 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
                      progress: ProgressCallback | None = None,
                      should_stop: Callable[[], bool] | None = None,
                      on_found: Callable[[int], bool] | None = None,
-                     iteration_limit: Callable[[], int | None] | None = None) -> FreeFlyingResult:
+                     iteration_limit: Callable[[], int | None] | None = None,
+                     on_checked: Callable[[int, bool], None] | None = None) -> FreeFlyingResult:
     """Plans a relative path from the assembled pose ``q_start`` to the disassembled ``q_goal``.
 
     ``engine`` is a :class:`~twinfit_core.freeflying.engine.TightFitEngine` (or anything with
@@ -657,8 +658,10 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
     to the goal. ``config.workers > 1``: :func:`~twinfit_core.freeflying.parallel.plan_in_parallel`.
     ``on_found(iterations)`` is asked when the search has found a path (after ``iterations``
     iterations), before post-processing: False drops it (another worker's path is taken);
-    ``iteration_limit()`` can end the search early (:func:`~twinfit_core.freeflying.budget.stop_reason`).
-    Both are for :mod:`~twinfit_core.freeflying.parallel`.
+    ``on_checked(iterations, ok)`` is told after post-processing whether the path passed the
+    exact check; ``iteration_limit()`` can end the search early
+    (:func:`~twinfit_core.freeflying.budget.stop_reason`). All three are for
+    :mod:`~twinfit_core.freeflying.parallel`.
     """
     config = config or PlannerConfig()
     if not (isinstance(config.workers, int) and config.workers >= 1):
@@ -700,7 +703,7 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
                                   raw_path=path.copy())
         if success and on_found is not None and not on_found(iterations):
             result.success = stats["found"] = False  # this path is dropped: another worker's is taken
-            result.message = "another worker found a path in fewer iterations"
+            result.message = "another worker's path, found in fewer iterations, passed the exact check"
             return result
         if success and config.postprocess:
             from twinfit_core.freeflying.postprocess import postprocess_path
@@ -728,6 +731,8 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
             if not post.ok:
                 result.success = False
                 result.message = post.message
+        if success and on_checked is not None:
+            on_checked(iterations, result.success)
         return result
 
     if sd_goal < -tol:
