@@ -191,3 +191,26 @@ def test_a_first_path_that_fails_the_exact_check_does_not_stop_the_other_worker(
     assert result.iterations == alone[0].iterations
     np.testing.assert_array_equal(result.path, alone[0].path)
     assert not mp.active_children()
+
+
+def test_a_winner_still_post_processing_after_the_deadline_is_waited_for(builtin, monkeypatch) -> None:
+    # the deadline bounds the searches, not post-processing (16505 by points: 50-90 s of it).
+    # Seed 3 with 30 iterations at most: worker 1 reaches the goal after 30, worker 0 (57
+    # needed) stops without a path and waits; with a budget just long enough for worker 1's
+    # search, its post-processing ends after the deadline and after the short grace given to
+    # stuck workers here: its path must still be the plan.
+    if threading.active_count() > 1:
+        pytest.skip("another test left a thread running: this process plans alone (tested above)")
+    from twinfit_core.freeflying import parallel
+
+    assembly, engine = builtin
+    alone = plan_free_flying(engine, assembly.q_start, assembly.q_goal, PlannerConfig(seed=worker_seed(3, 1)))
+    assert alone.success and alone.iterations == 30
+    budget = 1.6 * alone.planning_s + 0.2  # two searches at once run at 0.84-0.90x the speed of one
+    assert alone.stats["postprocess_s"] > budget - alone.planning_s + 0.1, alone.stats["postprocess_s"]
+    monkeypatch.setattr(parallel, "JOIN_S", 0.05)
+    result = plan_free_flying(engine, assembly.q_start, assembly.q_goal,
+                              PlannerConfig(seed=3, workers=2, time_budget_s=budget, max_iterations=30))
+    assert result.success and result.stats["worker"] == 1, result.message
+    np.testing.assert_array_equal(result.path, alone.path)
+    assert not mp.active_children()

@@ -91,6 +91,12 @@ class Record:
             if ok and self._beats(worker, iterations):
                 self._best[0], self._best[1] = iterations, worker
 
+    def may_win(self, worker: int) -> bool:
+        """Whether ``worker`` holds the record or is post-processing a path that may take it."""
+        with self._best.get_lock():
+            pending = int(self._pending[worker])
+            return int(self._best[1]) == worker or (pending != NOBODY and self._beats(worker, pending))
+
     def limit(self, worker: int) -> int | None:
         """Iterations ``worker``'s search may complete and still beat the record (None: no
         record yet): its next path would be found after one more."""
@@ -203,7 +209,8 @@ def plan_in_parallel(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
                            on_found=found, iteration_limit=lambda: record.limit(0),
                            on_checked=lambda iterations, ok: record.checked(0, iterations, ok))
     record.ended(0)
-    chosen, won, notes = _collect(own, procs, record, results, t0 + float(config.time_budget_s), cancelled)
+    chosen, won, notes = _collect(own, procs, record, results, t0 + float(config.time_budget_s),
+                                  lambda: should_stop is not None and bool(should_stop()))
     chosen.stats.update({"workers": n, "worker": max(won, 0), "worker_seed": worker_seed(config.seed, max(won, 0))})
     if notes:
         chosen.stats["worker_notes"] = "; ".join(notes)
@@ -213,27 +220,32 @@ def plan_in_parallel(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
 
 
 def _collect(own: Any, procs: list[Any], record: Record, results: Any, deadline: float,
-             cancelled: Callable[[], bool]) -> tuple[Any, int, list[str]]:
+             asked_to_stop: Callable[[], bool]) -> tuple[Any, int, list[str]]:
     """Once no search nor post-processing can beat the record any more: the record holder's
     result (waiting for a worker's to arrive); when no path passed the exact check, the one
     found in the fewest iterations; when none was found, worker 0's. Every worker stopped and
     joined, failures noted."""
-    while record.still_searching(procs) and not cancelled():
-        if time.monotonic() > deadline + JOIN_S:  # a worker past the deadline is stuck: stop it
+    while record.still_searching(procs):
+        if asked_to_stop():  # the caller cancelled: stop every worker, wait no more
             record.cancel()
             break
+        if time.monotonic() > deadline + JOIN_S and not record.cancelled:
+            # a search past the deadline is stuck: stop the searches (post-processing, which
+            # the deadline does not bound, goes on)
+            record.cancel()
         time.sleep(POLL_S)
     won = record.holder()
     chosen, notes, messages = own, [], {}
 
     def receive(worker: int) -> None:
-        """Waits for ``worker``'s one message (until it exits, or a stuck one's time is up)."""
-        proc = procs[worker - 1]
-        while worker not in messages and time.monotonic() < deadline + 3.0 * JOIN_S:
+        """Waits for ``worker``'s one message: while it is alive if its path holds or may still
+        take the record, else at most ``JOIN_S`` (its work is over: the message is on its way)."""
+        proc, give_up = procs[worker - 1], time.monotonic() + JOIN_S
+        while worker not in messages:
             try:
                 k, result, message = results.get(timeout=0.5)
             except queue_module.Empty:
-                if not proc.is_alive():
+                if not proc.is_alive() or (time.monotonic() > give_up and not record.may_win(worker)):
                     break
                 continue
             messages[k] = (result, message)
