@@ -75,6 +75,10 @@ class Record:
         best_n, best_w = int(self._best[0]), int(self._best[1])
         return best_w == NOBODY or (iterations, worker) < (best_n, best_w)
 
+    def _pending_beats(self, worker: int) -> bool:  # with the lock held
+        pending = int(self._pending[worker])
+        return pending != NOBODY and self._beats(worker, pending)
+
     def claim(self, worker: int, iterations: int) -> bool:
         """A path found after ``iterations``: True when it may still beat the record (then it
         is post-processed; :meth:`checked` tells how that went)."""
@@ -94,8 +98,7 @@ class Record:
     def may_win(self, worker: int) -> bool:
         """Whether ``worker`` holds the record or is post-processing a path that may take it."""
         with self._best.get_lock():
-            pending = int(self._pending[worker])
-            return int(self._best[1]) == worker or (pending != NOBODY and self._beats(worker, pending))
+            return int(self._best[1]) == worker or self._pending_beats(worker)
 
     def limit(self, worker: int) -> int | None:
         """Iterations ``worker``'s search may complete and still beat the record (None: no
@@ -120,8 +123,7 @@ class Record:
             for k in range(1, len(self._searching)):
                 if not procs[k - 1].is_alive():
                     continue
-                pending = int(self._pending[k])
-                if self._searching[k] or (pending != NOBODY and self._beats(k, pending)):
+                if self._searching[k] or self._pending_beats(k):
                     return True
         return False
 

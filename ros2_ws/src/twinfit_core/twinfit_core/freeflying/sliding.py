@@ -88,8 +88,7 @@ def pose_distance(q0: ArrayLike, q1: ArrayLike, frame: TwistFrame) -> FloatArray
 def _pose_distance_one(q0: FloatArray, q1: FloatArray, frame: TwistFrame) -> np.float64:
     """:func:`pose_distance` of two poses: the same operations, the norm and sums on floats
     (the same bits), without the batch handling (the search asks ~100 of these per iteration)."""
-    x, y, z = (float(v) for v in (np.einsum("ij,j->i", q1[:3, :3], frame.center) + q1[:3, 3])
-               - (np.einsum("ij,j->i", q0[:3, :3], frame.center) + q0[:3, 3]))
+    x, y, z = (float(v) for v in frame.world_center(q1) - frame.world_center(q0))
     dc = math.sqrt(x * x + y * y + z * z)
     return np.float64(dc + frame.rho * float(se3.rotation_angle(q0[:3, :3].T @ q1[:3, :3])))
 
