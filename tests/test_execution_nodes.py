@@ -114,13 +114,13 @@ def cell_nodes(start_node, ros_node, tmp_path):
             start_node("twinfit_ros", "fake_ur_driver", *args)
             start_node("twinfit_ros", "fake_robotiq", "--ros-args", "--params-file", PARAMS, "-p", f"arm:={arm}", "-r",
                        f"__node:=fake_robotiq_{arm}")
-        start_node("twinfit_ros", "trajectory_streamer", "--ros-args", "--params-file", PARAMS, "-p", f"home:={HOME}",
-                   "-p", "gripper_wait_s:=0.3", "-p", f"plan_dir:={tmp_path}", "-p", f"acceleration_limit:={ACC}",
-                   "-p", f"jerk_limit:={JERK}", "-p", "stale_s:=2.0",  # generous: 2 shared cores (1.1-1.2 s gaps seen in CI)
-                   # the stop is the running plan up to stop_lead_s ahead, so a stop message arriving
-                   # that late still continues the motion (the default 0.2 s; 0.3 s for 2 loaded cores)
-                   "-p", "stop_lead_s:=0.3",
-                   *[a for k, v in (streamer or {}).items() for a in ("-p", f"{k}:={v}")])
+        params = {"home": HOME, "gripper_wait_s": 0.3, "plan_dir": tmp_path, "acceleration_limit": ACC,
+                  "jerk_limit": JERK, "stale_s": 2.0,  # generous: 2 shared cores (1.1-1.2 s gaps seen in CI)
+                  # the stop is the running plan up to stop_lead_s ahead, so a stop message arriving
+                  # that late still continues the motion (the default 0.2 s; 0.3 s for 2 loaded cores)
+                  "stop_lead_s": 0.3, **(streamer or {})}
+        start_node("twinfit_ros", "trajectory_streamer", "--ros-args", "--params-file", PARAMS,
+                   *[a for k, v in params.items() for a in ("-p", f"{k}:={v}")])
 
     yield start, recorder, tmp_path
     stop.set()
@@ -282,7 +282,10 @@ def assert_controlled_stop(t: np.ndarray, q: np.ndarray, joints=slice(None)) -> 
     tv, v = velocity_profile(t, q[:, joints])
     assert np.max(np.abs(v[-5:])) < 1e-3, "still moving at the end"
     ta, a = velocity_profile(tv, v)
-    assert np.max(np.abs(a)) < ACC * 1.3, np.max(np.abs(a))  # finite differences of 100 Hz samples
+    i, j = np.unravel_index(int(np.argmax(np.abs(a))), a.shape)
+    # finite differences of 100 Hz samples; the message says where (a late message jumps)
+    assert abs(a[i, j]) < ACC * 1.3, (f"{a[i, j]:.2f} rad/s^2 at joint {j}, {ta[i] - motion_start(t, q):.3f} s "
+                                      f"after the motion started (samples {np.diff(t)[max(i - 2, 0):i + 3]} s apart)")
     # it was moving and came to rest gradually, not by a jump
     assert np.max(np.abs(v)) > 0.05
 
@@ -412,12 +415,15 @@ def test_tracking_lag_below_the_threshold_succeeds(cell_nodes, ros_node):
 
 
 def test_a_stop_delivered_late_still_stops_on_the_planned_motion(cell_nodes, ros_node):
-    """Every message reaches both controllers 0.15 s late (inside stop_lead_s = 0.3 s, with room for
-    a loaded machine): the stop repeats the running plan up to its deceleration, so the arms never
-    leave the planned motion."""
+    """Every message reaches both controllers 0.15 s late (inside stop_lead_s, with room for a loaded
+    machine): the stop repeats the running plan up to its deceleration, so the arms never leave the
+    planned motion."""
     start, rec, plan_dir = cell_nodes
     plan_id = make_plan(plan_dir)
-    start(left={"latency_s": 0.15}, right={"latency_s": 0.15}, streamer={"lead_s": 0.4})
+    # a message taken up after its own lead (lead_s for a phase, stop_lead_s for the stop) jumps onto
+    # its trajectory, as a joint_trajectory_controller does: CI once saw a jump with 0.25 s and 0.15 s
+    # of room (lead_s 0.4, stop_lead_s 0.3), so both leave 0.45 s to the 2 loaded cores here
+    start(left={"latency_s": 0.15}, right={"latency_s": 0.15}, streamer={"lead_s": 0.6, "stop_lead_s": 0.6})
     result, _ = send_goal(ros_node, plan_id, cancel_after=0.3)
     assert not result.success
     assert "cancel" in result.reason and ON_PLAN_STOP in result.reason, result.reason

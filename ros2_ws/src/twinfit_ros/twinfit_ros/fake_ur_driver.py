@@ -126,6 +126,11 @@ class FakeURDriver(Node):
         if self.first_start is None:
             self.first_start = start
 
+    def _accept_due(self, t: float) -> None:
+        """Messages due by ``t`` take effect at ``t`` (the state is integrated up to ``t``)."""
+        while self.pending and self.pending[0][0] <= t:
+            self._accept(self.pending.pop(0)[1], t)
+
     def _scaling_target(self, now: float) -> float:
         if self.scaling_change >= 0 and self.first_start is not None and \
                 now - self.first_start >= self.scaling_change:
@@ -141,14 +146,18 @@ class FakeURDriver(Node):
 
     def _tick(self) -> None:
         now = self._now()
-        dt_total = max(now - self.last_step, 0.0)
+        t_begin = self.last_step
+        dt_total = max(now - t_begin, 0.0)
         self.last_step = now
         steps = max(int(round(dt_total * INTEGRATION_HZ)), 1)
         h = dt_total / steps
         stalled = self.stall_joint >= 0 and self.first_start is not None and \
             now - self.first_start >= self.stall_after
-        for _ in range(steps):
-            scaling = self._scaling_step(now, h)
+        for k in range(steps):
+            # a real-time controller takes a message up at its due time: a tick this process ran
+            # late (2 loaded cores) must not make it later, so it is accepted between the steps
+            self._accept_due(t_begin + k * h)
+            scaling = self._scaling_step(t_begin + (k + 1) * h, h)
             if self.spline is not None:
                 self.tau += h * scaling
                 p, v, a, _ = self.spline.evaluate(self.tau)
@@ -164,9 +173,7 @@ class FakeURDriver(Node):
             if stalled:
                 new[self.stall_joint] = self.actual[self.stall_joint]
             self.actual = new
-        # messages take effect now, from the state just integrated up to now
-        while self.pending and self.pending[0][0] <= now:
-            self._accept(self.pending.pop(0)[1], now)
+        self._accept_due(now)  # from the state just integrated up to now
         if self.stop_after >= 0 and self.first_start is not None and now - self.first_start >= self.stop_after:
             return
         msg = JointState()
