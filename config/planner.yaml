@@ -13,6 +13,12 @@ twinfit_planner:
     plan_dir: ""
     # Placement-search worker processes (1 = in the planner's worker thread).
     workers: 1
+    # Searches at once for /twinfit/plan_free_flying, each with its own seed; the path found in the
+    # fewest iterations that passes the exact check wins (twinfit_core.freeflying.parallel). The
+    # extra searches are processes that build the engine again from the disk cache (~1.5 s start-up
+    # on the built-in); worth it only with that many free cores (puzzle/abc_light, 5 seeds: 4 of 5
+    # within 60 s with 1, 5 of 5 with 2 on 2 cores).
+    free_flying_workers: 1
     # Placement region (documentation; not a node parameter -- twinfit_core.pathwise.placement):
     #   default (region_from_cell): the sampled part's centroid in a world box centred between the
     #   two bases 0.35 m up, half extents 0.1 m along the base line and 0.15 m across/up, rotations

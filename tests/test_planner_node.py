@@ -311,3 +311,55 @@ def test_request_meshes_inside_an_allowed_dir_are_planned(planner, ros_node):
     req.assembly.use_poses = False  # meshes by path need their poses
     resp = call_service(ros_node, PlanFreeFlying, "/twinfit/plan_free_flying", req, timeout=30)
     assert not resp.success and "need assembled_pose and goal_pose" in resp.message
+
+
+def _set_planner_parameter(ros_node, name: str, value: int) -> None:
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+
+    req = SetParameters.Request()
+    req.parameters = [Parameter(name=name, value=ParameterValue(type=ParameterType.PARAMETER_INTEGER,
+                                                                integer_value=value))]
+    resp = call_service(ros_node, SetParameters, "/twinfit_planner/set_parameters", req, timeout=15)
+    assert all(r.successful for r in resp.results), resp.results
+
+
+def test_plan_free_flying_with_two_searches_gives_the_winning_seeds_own_path(planner, ros_node):
+    """The node runs threads, so its extra search is a fresh process that builds the engine from the
+    disk cache; the answer is still exactly the winning seed's path alone (built-in seed 5: worker
+    1's seed needs 9 iterations, worker 0's 25), which the message names."""
+    import numpy as np
+    from twinfit_core.freeflying.builtin_assembly import builtin_assembly
+    from twinfit_core.freeflying.engine import TightFitEngine
+    from twinfit_core.freeflying.parallel import worker_seed
+    from twinfit_core.freeflying.planner import PlannerConfig, plan_free_flying
+    from twinfit_interfaces.srv import PlanFreeFlying
+    from twinfit_ros.plan_msgs import pose_from_msg
+
+    req = PlanFreeFlying.Request()
+    req.assembly.name = "builtin"
+    req.time_budget_s = 60.0
+    req.seed = 5
+    _set_planner_parameter(ros_node, "free_flying_workers", 2)
+    try:
+        resp = call_service(ros_node, PlanFreeFlying, "/twinfit/plan_free_flying", req, timeout=120,
+                            resend_after=None)
+    finally:
+        _set_planner_parameter(ros_node, "free_flying_workers", 1)
+    assert resp.success, resp.message
+    assert f"2 searches: worker 1's, seed {worker_seed(5, 1)}" in resp.message, resp.message
+    assert "forkserver" in resp.message or "spawn" in resp.message, resp.message
+    assembly = builtin_assembly()
+    alone = plan_free_flying(TightFitEngine(assembly.static, assembly.moving), assembly.q_start, assembly.q_goal,
+                             PlannerConfig(seed=worker_seed(5, 1), time_budget_s=60.0))
+    assert alone.success and resp.iterations == alone.iterations
+    got = np.array([pose_from_msg(p) for p in resp.relative_path.poses])
+    assert got.shape == alone.path.shape
+    np.testing.assert_allclose(got, alone.path, atol=1e-12)
+    req.seed = 1
+    _set_planner_parameter(ros_node, "free_flying_workers", 0)
+    try:
+        bad = call_service(ros_node, PlanFreeFlying, "/twinfit/plan_free_flying", req, timeout=30)
+    finally:
+        _set_planner_parameter(ros_node, "free_flying_workers", 1)
+    assert not bad.success and "workers must be a positive integer" in bad.message, bad.message

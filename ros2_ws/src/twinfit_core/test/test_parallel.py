@@ -1,12 +1,13 @@
 """Parallel seeds (:mod:`twinfit_core.freeflying.parallel`) on the built-in bayonet: the path is
 the winning seed's own, the winner is the seed that needs the fewest iterations (not the first
-in time), the workers are gone afterwards, and a process with other threads plans alone."""
+in time), the workers are gone afterwards, and a process with other threads starts them afresh."""
 
 from __future__ import annotations
 
 import dataclasses
 import json
 import multiprocessing as mp
+import pickle
 import subprocess
 import sys
 import threading
@@ -76,7 +77,7 @@ def test_an_iteration_limit_ends_the_search_as_outpaced(builtin) -> None:
 @pytest.mark.parametrize("seed", [0, 3])
 def test_the_winner_is_the_seed_needing_fewest_iterations_whatever_its_speed(builtin, seed) -> None:
     if threading.active_count() > 1:
-        pytest.skip("another test left a thread running: this process plans alone (tested below)")
+        pytest.skip("another test left a thread running: its workers would not be forked (tested below)")
     assembly, engine = builtin
     alone = [plan_free_flying(engine, assembly.q_start, assembly.q_goal,
                               PlannerConfig(seed=worker_seed(seed, k), postprocess=False)) for k in range(3)]
@@ -93,7 +94,7 @@ def test_the_winner_is_the_seed_needing_fewest_iterations_whatever_its_speed(bui
 
 
 def test_two_workers_give_exactly_the_path_of_the_seed_that_won(builtin, tmp_path) -> None:
-    # the CLI in a fresh process (this one may run other threads: then it would plan alone)
+    # the CLI in a fresh process (this one may run other threads: then its workers would not be forked)
     from twinfit_core.freeflying.path_io import read_path
 
     out = tmp_path / "path.npz"
@@ -115,7 +116,7 @@ def test_two_workers_give_exactly_the_path_of_the_seed_that_won(builtin, tmp_pat
 
 def test_two_workers_in_this_process_report_progress_and_leave_no_process(builtin) -> None:
     if threading.active_count() > 1:
-        pytest.skip("another test left a thread running: this process plans alone (tested below)")
+        pytest.skip("another test left a thread running: its workers would not be forked (tested below)")
     assembly, engine = builtin
     seen: list[dict] = []
     result = plan_free_flying(engine, assembly.q_start, assembly.q_goal,
@@ -128,7 +129,7 @@ def test_two_workers_in_this_process_report_progress_and_leave_no_process(builti
 
 def test_cancel_stops_every_worker(builtin) -> None:
     if threading.active_count() > 1:
-        pytest.skip("another test left a thread running: this process plans alone (tested below)")
+        pytest.skip("another test left a thread running: its workers would not be forked (tested below)")
     assembly, engine = builtin
     calls = []
 
@@ -143,20 +144,47 @@ def test_cancel_stops_every_worker(builtin) -> None:
     assert not mp.active_children()
 
 
-def test_a_process_with_other_threads_plans_alone(builtin) -> None:
+def test_a_process_with_other_threads_starts_its_workers_afresh_with_the_same_result(builtin) -> None:
+    """Forking a process with other threads (the planner node) is unsafe: its workers start from a
+    fresh interpreter and build the engine from its recipe, and the result is still exactly the
+    winning seed's own (built-in seed 5: worker 1's seed needs 9 iterations, worker 0's 25)."""
     assembly, engine = builtin
     release = threading.Event()
     other = threading.Thread(target=release.wait, daemon=True)
     other.start()
     try:
         result = plan_free_flying(engine, assembly.q_start, assembly.q_goal,
-                                  PlannerConfig(seed=2, time_budget_s=60.0, workers=2))
+                                  PlannerConfig(seed=5, time_budget_s=90.0, workers=2))
     finally:
         release.set()
         other.join()
     assert result.success, result.message
-    assert result.stats["workers"] == 1 and result.stats["worker_seed"] == 2
-    assert "other threads" in result.stats["worker_notes"]
+    assert result.stats["worker_start"] in ("forkserver", "spawn")
+    assert result.stats["workers"] == 2 and result.stats["worker"] == 1, result.stats
+    assert result.stats["worker_start_s"] > 0  # its own start-up and engine build, counted in planning_s
+    assert not mp.active_children()
+    alone = plan_free_flying(engine, assembly.q_start, assembly.q_goal,
+                             PlannerConfig(seed=worker_seed(5, 1), time_budget_s=90.0))
+    assert alone.iterations == result.iterations
+    np.testing.assert_array_equal(alone.path, result.path)
+
+
+def test_the_engine_recipe_builds_the_same_engine(builtin, tmp_path) -> None:
+    from twinfit_core.freeflying.engine import TightFitEngine
+
+    assembly, _ = builtin
+    first = TightFitEngine(assembly.static, assembly.moving, cache_dir=tmp_path, exact_depth="points")
+    again = pickle.loads(pickle.dumps(first.recipe)).build()  # as a spawned worker gets it
+    assert not any(first.loaded_from_cache.values()) and all(again.loaded_from_cache.values())
+    assert again.exact_depth == "points" and again.resolution == first.resolution
+    for name in ("samples_static", "samples_moving", "dense_static", "dense_moving"):
+        np.testing.assert_array_equal(getattr(first, name), getattr(again, name))
+    for field in ("sdf_static", "sdf_moving"):
+        np.testing.assert_array_equal(getattr(first, field).bricks, getattr(again, field).bricks)
+    rng = np.random.default_rng(0)
+    poses = np.repeat(assembly.q_start[None], 50, axis=0)
+    poses[:, :3, 3] += rng.normal(scale=0.002, size=(50, 3))
+    np.testing.assert_array_equal(first.signed_distance(poses), again.signed_distance(poses))
 
 
 def test_workers_must_be_a_positive_integer(builtin) -> None:
@@ -171,7 +199,7 @@ def test_a_first_path_that_fails_the_exact_check_does_not_stop_the_other_worker(
     # general/09301, seed 2: worker 1 reaches the goal in fewer iterations than worker 0, but
     # its post-processed path is too deep; worker 0's passes. The plan is worker 0's path.
     if threading.active_count() > 1:
-        pytest.skip("another test left a thread running: this process plans alone (tested above)")
+        pytest.skip("another test left a thread running: its workers would not be forked (tested above)")
     from twinfit_core.freeflying import datasets_root, load_dataset_assembly
     from twinfit_core.freeflying.engine import TightFitEngine
 
@@ -200,7 +228,7 @@ def test_a_winner_still_post_processing_after_the_deadline_is_waited_for(builtin
     # search, its post-processing ends after the deadline and after the short grace given to
     # stuck workers here: its path must still be the plan.
     if threading.active_count() > 1:
-        pytest.skip("another test left a thread running: this process plans alone (tested above)")
+        pytest.skip("another test left a thread running: its workers would not be forked (tested above)")
     from twinfit_core.freeflying import parallel
 
     assembly, engine = builtin

@@ -9,7 +9,9 @@ Latched (transient-local) topics: ``/twinfit/plan`` (Plan), ``/twinfit/markers``
 
 Heavy work (mesh loading, planning) runs on one worker thread; the services and the action wait for
 it in a reentrant callback group on a multi-threaded executor, so get_info, parameter requests and
-cancel requests are answered while a plan is computed. Bad requests never raise: the response says
+cancel requests are answered while a plan is computed. ``free_flying_workers`` > 1 adds search
+processes for plan_free_flying (started afresh, not forked: this process runs threads; see
+:mod:`twinfit_core.freeflying.parallel`). Bad requests never raise: the response says
 ``success: false`` with a one-line message. Plans are stored as ``<plan_dir>/<plan_id>.npz``
 (:meth:`twinfit_core.plan.AssemblyPlan.save`), which the trajectory streamer reads by id.
 
@@ -63,6 +65,14 @@ from twinfit_ros.plan_msgs import metrics_to_msg, plan_to_msg, pose_from_msg, po
 ALGORITHMS = ("single_cpw", "dual_cpw", "gpw")
 OBJECTIVES = ("minmax", "makespan")
 ASSEMBLY_CACHE_SIZE = 8
+
+
+def searches_note(stats: dict[str, Any]) -> str:
+    """Which of several parallel searches gave the result (its seed reproduces it alone)."""
+    if int(stats.get("workers", 1)) <= 1:
+        return ""
+    return (f" [{stats['workers']} searches: worker {stats.get('worker', 0)}'s, seed {stats.get('worker_seed')}; "
+            f"workers started by {stats.get('worker_start', '?')}]")
 
 
 def default_plan_dir() -> Path:
@@ -164,6 +174,7 @@ class PlannerNode(Node):
         self.declare_parameter("cell_config", "")
         self.declare_parameter("plan_dir", "")
         self.declare_parameter("workers", 1)
+        self.declare_parameter("free_flying_workers", 1)
         self.declare_parameter("max_time_budget_s", 600.0)
         self.declare_parameter("free_flying_budget_s", 120.0)
         self.declare_parameter("feedback_rate_hz", 4.0)
@@ -385,14 +396,15 @@ class PlannerNode(Node):
                 assembly = self._assembly(entry)
                 engine = self._engine(entry, assembly)
                 q_start, q_goal = relative_poses(assembly)
+                workers = self.get_parameter("free_flying_workers").value
                 return plan_free_flying(engine, q_start, q_goal,
-                                        PlannerConfig(seed=int(request.seed), time_budget_s=budget),
+                                        PlannerConfig(seed=int(request.seed), time_budget_s=budget, workers=workers),
                                         should_stop=self._should_stop())
 
             result = self._run(work)
             path = np.asarray(result.path, dtype=float)
             response.success = bool(result.success)
-            response.message = str(result.message)
+            response.message = str(result.message) + searches_note(result.stats or {})
             response.relative_path.header.frame_id = "twinfit_static_part"
             response.relative_path.poses = [pose_to_msg(T) for T in path]
             response.iterations = int(result.iterations)

@@ -357,6 +357,24 @@ def _as_poses(q: ArrayLike) -> FloatArray:
     return Q
 
 
+@dataclass(frozen=True)
+class EngineRecipe:
+    """What an engine was built from: :meth:`build` in another process gives the same engine
+    (the same fields, read from the disk cache the first build wrote, and the same seeded
+    samples), without pickling the fields or coal's meshes."""
+
+    static: Part
+    moving: Part
+    resolution: float | None
+    cache_dir: Path
+    surface_samples: int | None
+    exact_depth: str
+
+    def build(self) -> TightFitEngine:
+        return TightFitEngine(self.static, self.moving, resolution=self.resolution, cache_dir=self.cache_dir,
+                              surface_samples=self.surface_samples, exact_depth=self.exact_depth)
+
+
 class TightFitEngine:
     """Collision and distance queries between a static and a moving part (see module docstring)."""
 
@@ -365,6 +383,8 @@ class TightFitEngine:
                  exact_depth: str = "field") -> None:
         if exact_depth not in EXACT_DEPTHS:
             raise ValueError(f"exact_depth must be one of {', '.join(EXACT_DEPTHS)}, got {exact_depth!r}")
+        self._asked = (None if resolution is None else float(resolution),
+                       None if surface_samples is None else int(surface_samples))
         self.static = static
         self.moving = moving
         self.exact_depth = exact_depth  # how penetration_exact measures depth (see there)
@@ -403,6 +423,12 @@ class TightFitEngine:
         self._bvh_moving = bvh_mesh(moving.vertices, moving.faces)
         self._identity = coal.Transform3s()
         self._exact_distances: tuple[MeshDistance, MeshDistance] | None = None
+
+    @property
+    def recipe(self) -> EngineRecipe:
+        """How to build this engine again (in another process)."""
+        return EngineRecipe(self.static, self.moving, self._asked[0], self.cache_dir, self._asked[1],
+                            self.exact_depth)
 
     @property
     def slack(self) -> float:

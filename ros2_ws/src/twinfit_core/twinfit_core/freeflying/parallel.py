@@ -26,12 +26,16 @@ search. A worker's ``planning_s`` counts from the call (its start-up,
 ``stats["worker_start_s"]``, included). Progress is worker 0's.
 
 Forking is only safe while the calling process runs no other Python thread (rclpy's
-executors, for one: a forked child could wait forever on a lock such a thread held); then, and
-where ``fork`` does not exist, the plan runs in this process alone (``stats["worker_notes"]``
-says so). Spawned processes are not used: they re-import the caller's main module, which
-hangs an unguarded script. On this 2-core machine two searches at once run at 0.84-0.90x the
-speed of one alone (``puzzle/abc_light``, 300 iterations: 12.0 s alone, 13.3 and 14.4 s
-together).
+executors, for one: a forked child could wait forever on a lock such a thread held). A process
+with other threads (the planner node), or one without ``fork``, starts the workers from a
+fresh interpreter instead (``forkserver``, else ``spawn``, as the placement search does): each
+builds the engine again from :attr:`~twinfit_core.freeflying.engine.TightFitEngine.recipe`
+(the fields from the disk cache the caller's engine wrote, the same seeded samples), so its
+search is the same bit for bit, only its start-up (``stats["worker_start_s"]``) is longer;
+``stats["worker_start"]`` says how the workers were started. Such a start re-imports the
+caller's main module: a script must guard its code with ``if __name__ == "__main__":``.
+On this 2-core machine two searches at once run at 0.84-0.90x the speed of one alone
+(``puzzle/abc_light``, 300 iterations: 12.0 s alone, 13.3 and 14.4 s together).
 """
 
 from __future__ import annotations
@@ -137,7 +141,7 @@ class Record:
 
 def _worker(engine: Any, q_start: Any, q_goal: Any, config: Any, worker: int, t0: float, record: Record,
             results: Any) -> None:
-    """A forked worker: a search until ``t0 + config.time_budget_s`` (``time.monotonic``), a
+    """A worker: a search until ``t0 + config.time_budget_s`` (``time.monotonic``), a
     cancel or the record out of its reach, post-processing when it set the record; the result
     (or the error) goes to ``results``."""
     try:
@@ -166,6 +170,28 @@ def _worker(engine: Any, q_start: Any, q_goal: Any, config: Any, worker: int, t0
         results.put((worker, None, f"worker {worker} failed: {type(exc).__name__}: {exc}"))
 
 
+def _built_worker(recipe: Any, q_start: Any, q_goal: Any, config: Any, worker: int, t0: float, record: Record,
+                  results: Any) -> None:
+    """A worker started from a fresh interpreter: the engine built from ``recipe``, then
+    :func:`_worker`."""
+    try:
+        engine = recipe.build()
+    except BaseException as exc:  # reported like a search's failure
+        record.ended(worker)
+        results.put((worker, None, f"worker {worker} failed: {type(exc).__name__}: {exc}"))
+        return
+    _worker(engine, q_start, q_goal, config, worker, t0, record, results)
+
+
+def start_method() -> str:
+    """How workers start here: ``fork`` (sharing the engine) while this process runs no other
+    thread, else ``forkserver`` or ``spawn`` (each worker builds the engine again)."""
+    methods = mp.get_all_start_methods()
+    if threading.active_count() == 1 and "fork" in methods:
+        return "fork"
+    return "forkserver" if "forkserver" in methods else "spawn"
+
+
 def plan_in_parallel(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config: Any,
                      progress: Callable[[dict[str, Any]], None] | None = None,
                      should_stop: Callable[[], bool] | None = None) -> Any:
@@ -175,22 +201,19 @@ def plan_in_parallel(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
 
     n = int(config.workers)
     single = dataclasses.replace(config, workers=1)
-    if threading.active_count() > 1 or "fork" not in mp.get_all_start_methods():
-        result = plan_free_flying(engine, q_start, q_goal, single, progress=progress, should_stop=should_stop)
-        result.stats.update({"workers": 1, "worker": 0, "worker_seed": int(config.seed),
-                             "worker_notes": f"{n} workers asked for, 1 used: this process runs other threads "
-                                             "(forking it is unsafe)" if "fork" in mp.get_all_start_methods()
-                                             else f"{n} workers asked for, 1 used: no fork on this system"})
-        return result
     t0 = time.monotonic()
-    ctx = mp.get_context("fork")
+    method = start_method()
+    ctx = mp.get_context(method)
     record = Record(ctx, n)
     results = ctx.Queue()
     procs = []
+    # a forked worker shares the engine; a fresh interpreter gets its recipe (fields and meshes
+    # are not picklable, and the disk cache makes the rebuild cheap)
+    target, shared = (_worker, engine) if method == "fork" else (_built_worker, engine.recipe)
     for k in range(1, n):
         cfg = dataclasses.replace(single, seed=worker_seed(config.seed, k))
-        proc = ctx.Process(target=_worker, name=f"twinfit-plan-worker-{k}", daemon=True,
-                           args=(engine, np.asarray(q_start), np.asarray(q_goal), cfg, k, t0, record, results))
+        proc = ctx.Process(target=target, name=f"twinfit-plan-worker-{k}", daemon=True,
+                           args=(shared, np.asarray(q_start), np.asarray(q_goal), cfg, k, t0, record, results))
         proc.start()
         procs.append(proc)
 
@@ -213,7 +236,8 @@ def plan_in_parallel(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
     record.ended(0)
     chosen, won, notes = _collect(own, procs, record, results, t0 + float(config.time_budget_s),
                                   lambda: should_stop is not None and bool(should_stop()))
-    chosen.stats.update({"workers": n, "worker": max(won, 0), "worker_seed": worker_seed(config.seed, max(won, 0))})
+    chosen.stats.update({"workers": n, "worker": max(won, 0), "worker_seed": worker_seed(config.seed, max(won, 0)),
+                         "worker_start": method})
     if notes:
         chosen.stats["worker_notes"] = "; ".join(notes)
     if won > 0:
@@ -286,4 +310,4 @@ def _collect(own: Any, procs: list[Any], record: Record, results: Any, deadline:
     return chosen, won, notes
 
 
-__all__ = ["Record", "plan_in_parallel", "worker_seed"]
+__all__ = ["Record", "plan_in_parallel", "start_method", "worker_seed"]
