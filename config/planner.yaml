@@ -13,11 +13,12 @@ twinfit_planner:
     plan_dir: ""
     # Placement-search worker processes (1 = in the planner's worker thread).
     workers: 1
-    # Searches at once for /twinfit/plan_free_flying, each with its own seed; the path found in the
+    # Free-flying searches at once (/twinfit/plan_free_flying, and plan_assembly / search_placement
+    # when the assembly has no stored relative path), each with its own seed; the path found in the
     # fewest iterations that passes the exact check wins (twinfit_core.freeflying.parallel). The
     # extra searches are processes that build the engine again from the disk cache (~1.5 s start-up
-    # on the built-in); worth it only with that many free cores (puzzle/abc_light, 5 seeds: 4 of 5
-    # within 60 s with 1, 5 of 5 with 2 on 2 cores).
+    # on the built-in); worth it only with that many free cores (the registry's abc, seeds 0-4,
+    # 60 s: 4 of 5 found with 1, 5 of 5 with 2 on 2 cores; bench/service_workers.py).
     free_flying_workers: 1
     # Placement region (documentation; not a node parameter -- twinfit_core.pathwise.placement):
     #   default (region_from_cell): the sampled part's centroid in a world box centred between the

@@ -242,3 +242,22 @@ def test_a_winner_still_post_processing_after_the_deadline_is_waited_for(builtin
     assert result.success and result.stats["worker"] == 1, result.message
     np.testing.assert_array_equal(result.path, alone.path)
     assert not mp.active_children()
+
+
+def test_an_assemblys_free_flying_path_with_two_searches_is_cached_apart(builtin, tmp_path, monkeypatch) -> None:
+    """plan_assembly's free-flying stage with two searches: the winning seed's own path (built-in seed
+    5: worker 1's), cached under its own key (one search keeps the key paths were cached under before)."""
+    from twinfit_core import pipeline
+
+    monkeypatch.setenv("TWINFIT_CACHE", str(tmp_path))
+    monkeypatch.setattr(pipeline, "_PATH_CACHE", {})
+    assembly, engine = builtin
+    path = pipeline.free_flying_path(assembly, seed=5, time_budget_s=90.0, workers=2)
+    alone = plan_free_flying(engine, assembly.q_start, assembly.q_goal,
+                             PlannerConfig(seed=worker_seed(5, 1), time_budget_s=90.0))
+    np.testing.assert_array_equal(path, alone.assembly_path())
+    one, two = (pipeline._assembly_key(assembly, 5, 90.0, w) for w in (1, 2))
+    assert one == pipeline._assembly_key(assembly, 5, 90.0) and one != two
+    assert [p.stem for p in (tmp_path / "freeflying").iterdir()] == [two]
+    pipeline._PATH_CACHE.clear()  # read back from the file
+    np.testing.assert_array_equal(pipeline.free_flying_path(assembly, seed=5, time_budget_s=90.0, workers=2), path)

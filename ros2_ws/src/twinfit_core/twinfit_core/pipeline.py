@@ -373,7 +373,7 @@ def _part(part: Any) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(part.vertices, dtype=float), np.asarray(part.faces, dtype=np.int64)
 
 
-def _assembly_key(assembly: Any, seed: int, budget_s: float) -> str:
+def _assembly_key(assembly: Any, seed: int, budget_s: float, workers: int = 1) -> str:
     h = hashlib.sha256()
     for part in (assembly.static, assembly.moving):
         V, F = _part(part)
@@ -381,7 +381,8 @@ def _assembly_key(assembly: Any, seed: int, budget_s: float) -> str:
         h.update(np.ascontiguousarray(F).tobytes())
     for pose in (assembly.static_pose, assembly.assembled_pose, assembly.goal_pose):
         h.update(np.ascontiguousarray(pose, dtype=float).tobytes())
-    h.update(f"{seed}:{budget_s}".encode())
+    # one search keeps the keys of the paths cached before searches could run in parallel
+    h.update((f"{seed}:{budget_s}" if workers == 1 else f"{seed}:{budget_s}:{workers} searches").encode())
     return f"{assembly.name}-{h.hexdigest()[:16]}"
 
 
@@ -393,9 +394,10 @@ def cache_dir() -> Path:
 
 def free_flying_path(assembly: Any, *, seed: int = 0, time_budget_s: float = FREEFLYING_BUDGET_S,
                      use_cache: bool = True, progress: ProgressCallback | None = None,
-                     should_stop: Callable[[], bool] | None = None) -> np.ndarray:
-    """The assembly-direction relative path (disassembled -> assembled), planned or cached."""
-    key = _assembly_key(assembly, seed, time_budget_s)
+                     should_stop: Callable[[], bool] | None = None, workers: int = 1) -> np.ndarray:
+    """The assembly-direction relative path (disassembled -> assembled), planned or cached
+    (``workers``: searches at once, :mod:`twinfit_core.freeflying.parallel`)."""
+    key = _assembly_key(assembly, seed, time_budget_s, workers)
     if use_cache and key in _PATH_CACHE:
         return _PATH_CACHE[key]
     from twinfit_core.freeflying import path_io
@@ -413,7 +415,8 @@ def free_flying_path(assembly: Any, *, seed: int = 0, time_budget_s: float = FRE
 
     engine = TightFitEngine(assembly.static, assembly.moving)
     q_start, q_goal = relative_poses(assembly)
-    result = plan_free_flying(engine, q_start, q_goal, PlannerConfig(seed=seed, time_budget_s=time_budget_s),
+    result = plan_free_flying(engine, q_start, q_goal,
+                              PlannerConfig(seed=seed, time_budget_s=time_budget_s, workers=workers),
                               progress=progress, should_stop=should_stop)
     if not result.success:
         raise InputError(f"no free-flying path for assembly {assembly.name!r} within {time_budget_s:g} s "
@@ -441,8 +444,10 @@ def plan_assembly(assembly: Any, algorithm: str, *, objective: str | None = None
                   region: PlacementRegion | None = None, left_grasp: np.ndarray | None = None,
                   right_grasp: np.ndarray | None = None, max_trials: int | None = None,
                   freeflying_budget_s: float = FREEFLYING_BUDGET_S, check_execution: bool | None = None,
-                  operation: Any = None) -> tuple[AssemblyPlan | None, SearchResult]:
+                  operation: Any = None, freeflying_workers: int = 1) -> tuple[AssemblyPlan | None, SearchResult]:
     """Plan ``assembly`` with ``algorithm``; the plan of the best valid placement (None if none).
+    Without ``relative_path``, the free-flying planner gives it first (``freeflying_budget_s``,
+    ``freeflying_workers`` searches at once).
 
     ``check_execution`` (default: when the search checks collisions): skip valid placements the
     trajectory streamer would refuse (:func:`execution_problem` with ``operation``, an
@@ -464,7 +469,7 @@ def plan_assembly(assembly: Any, algorithm: str, *, objective: str | None = None
                 progress({"stage": "free_flying", **dict(info)})
 
         relative_path = free_flying_path(assembly, seed=seed, time_budget_s=freeflying_budget_s,
-                                         progress=ff_progress, should_stop=should_stop)
+                                         progress=ff_progress, should_stop=should_stop, workers=freeflying_workers)
     problem = build_problem(assembly, relative_path, cell, left_grasp, right_grasp)
     pathwise = replace(pathwise or PathwiseConfig(), objective=objective)
     config = SearchConfig(algorithm=algorithm, pathwise=pathwise, valid_target=int(valid_target),

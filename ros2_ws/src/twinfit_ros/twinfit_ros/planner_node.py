@@ -323,6 +323,7 @@ class PlannerNode(Node):
                 left_grasp=entry.left_grasp, right_grasp=entry.right_grasp, relative_path=relative_path,
                 pathwise=pathwise,
                 freeflying_budget_s=float(self.get_parameter("free_flying_budget_s").value),
+                freeflying_workers=self.get_parameter("free_flying_workers").value,
             )
             if plan is not None:
                 self.plans.save(plan)
