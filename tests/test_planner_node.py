@@ -348,6 +348,7 @@ def test_plan_free_flying_with_two_searches_gives_the_winning_seeds_own_path(pla
         _set_planner_parameter(ros_node, "free_flying_workers", 1)
     assert resp.success, resp.message
     assert f"2 searches: worker 1's, seed {worker_seed(5, 1)}" in resp.message, resp.message
+    assert resp.searches == 2 and resp.result_seed == worker_seed(5, 1)
     assert "forkserver" in resp.message or "spawn" in resp.message, resp.message
     assembly = builtin_assembly()
     alone = plan_free_flying(TightFitEngine(assembly.static, assembly.moving), assembly.q_start, assembly.q_goal,
@@ -363,3 +364,18 @@ def test_plan_free_flying_with_two_searches_gives_the_winning_seeds_own_path(pla
     finally:
         _set_planner_parameter(ros_node, "free_flying_workers", 1)
     assert not bad.success and "workers must be a positive integer" in bad.message, bad.message
+
+
+def test_plan_free_flying_stops_at_its_iteration_budget(planner, ros_node):
+    from twinfit_interfaces.srv import PlanFreeFlying
+
+    req = PlanFreeFlying.Request()
+    req.assembly.name = "builtin"
+    req.time_budget_s = 60.0
+    req.seed = 0
+    req.max_iterations = 3  # the built-in seed 0 needs 59
+    resp = call_service(ros_node, PlanFreeFlying, "/twinfit/plan_free_flying", req, timeout=120,
+                        resend_after=None)
+    assert not resp.success and resp.iterations == 3, (resp.iterations, resp.message)
+    assert "iteration limit" in resp.message, resp.message
+    assert resp.searches == 1 and resp.result_seed == 0

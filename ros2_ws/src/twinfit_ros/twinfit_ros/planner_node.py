@@ -10,8 +10,9 @@ Latched (transient-local) topics: ``/twinfit/plan`` (Plan), ``/twinfit/markers``
 Heavy work (mesh loading, planning) runs on one worker thread; the services and the action wait for
 it in a reentrant callback group on a multi-threaded executor, so get_info, parameter requests and
 cancel requests are answered while a plan is computed. ``free_flying_workers`` > 1 adds search
-processes for plan_free_flying (started afresh, not forked: this process runs threads; see
-:mod:`twinfit_core.freeflying.parallel`). Bad requests never raise: the response says
+processes to free-flying planning (plan_free_flying, and planning an assembly without a stored
+path), started afresh, not forked, as this process runs threads
+(:mod:`twinfit_core.freeflying.parallel`). Bad requests never raise: the response says
 ``success: false`` with a one-line message. Plans are stored as ``<plan_dir>/<plan_id>.npz``
 (:meth:`twinfit_core.plan.AssemblyPlan.save`), which the trajectory streamer reads by id.
 
@@ -397,21 +398,23 @@ class PlannerNode(Node):
                 assembly = self._assembly(entry)
                 engine = self._engine(entry, assembly)
                 q_start, q_goal = relative_poses(assembly)
-                workers = self.get_parameter("free_flying_workers").value
-                return plan_free_flying(engine, q_start, q_goal,
-                                        PlannerConfig(seed=int(request.seed), time_budget_s=budget, workers=workers),
-                                        should_stop=self._should_stop())
+                config = PlannerConfig(seed=int(request.seed), time_budget_s=budget,
+                                       workers=self.get_parameter("free_flying_workers").value,
+                                       max_iterations=int(request.max_iterations) or None)
+                return plan_free_flying(engine, q_start, q_goal, config, should_stop=self._should_stop())
 
             result = self._run(work)
             path = np.asarray(result.path, dtype=float)
             response.success = bool(result.success)
-            response.message = str(result.message) + searches_note(result.stats or {})
+            stats = dict(result.stats or {})
+            response.message = str(result.message) + searches_note(stats)
             response.relative_path.header.frame_id = "twinfit_static_part"
             response.relative_path.poses = [pose_to_msg(T) for T in path]
             response.iterations = int(result.iterations)
+            response.searches = int(stats.get("workers", 1))
+            response.result_seed = int(stats.get("worker_seed", request.seed))
             response.tree_size = int(result.tree_size)
             response.planning_s = float(result.planning_s)
-            stats = dict(result.stats or {})
             response.max_penetration_m = float(stats.get("max_penetration", stats.get("max_penetration_m", math.nan)))
             response.min_clearance_m = float(stats.get("min_clearance", stats.get("min_clearance_m", math.nan)))
             if len(path) > 1:
