@@ -12,6 +12,7 @@ node without the collision world.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import signal
 import time
@@ -324,6 +325,16 @@ def _set_planner_parameter(ros_node, name: str, value: int) -> None:
     assert all(r.successful for r in resp.results), resp.results
 
 
+@contextlib.contextmanager
+def _free_flying_workers(ros_node, value: int):
+    """The module's planner with ``free_flying_workers`` = ``value``, back to 1 afterwards."""
+    _set_planner_parameter(ros_node, "free_flying_workers", value)
+    try:
+        yield
+    finally:
+        _set_planner_parameter(ros_node, "free_flying_workers", 1)
+
+
 def test_plan_free_flying_with_two_searches_gives_the_winning_seeds_own_path(planner, ros_node):
     """The node runs threads, so its extra search is a fresh process that builds the engine from the
     disk cache; the answer is still exactly the winning seed's path alone (built-in seed 5: worker
@@ -340,12 +351,9 @@ def test_plan_free_flying_with_two_searches_gives_the_winning_seeds_own_path(pla
     req.assembly.name = "builtin"
     req.time_budget_s = 60.0
     req.seed = 5
-    _set_planner_parameter(ros_node, "free_flying_workers", 2)
-    try:
+    with _free_flying_workers(ros_node, 2):
         resp = call_service(ros_node, PlanFreeFlying, "/twinfit/plan_free_flying", req, timeout=120,
                             resend_after=None)
-    finally:
-        _set_planner_parameter(ros_node, "free_flying_workers", 1)
     assert resp.success, resp.message
     assert f"2 searches: worker 1's, seed {worker_seed(5, 1)}" in resp.message, resp.message
     assert resp.searches == 2 and resp.result_seed == worker_seed(5, 1)
@@ -358,11 +366,8 @@ def test_plan_free_flying_with_two_searches_gives_the_winning_seeds_own_path(pla
     assert got.shape == alone.path.shape
     np.testing.assert_allclose(got, alone.path, atol=1e-12)
     req.seed = 1
-    _set_planner_parameter(ros_node, "free_flying_workers", 0)
-    try:
+    with _free_flying_workers(ros_node, 0):
         bad = call_service(ros_node, PlanFreeFlying, "/twinfit/plan_free_flying", req, timeout=30)
-    finally:
-        _set_planner_parameter(ros_node, "free_flying_workers", 1)
     assert not bad.success and "workers must be a positive integer" in bad.message, bad.message
 
 

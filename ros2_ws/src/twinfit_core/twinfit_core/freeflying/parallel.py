@@ -143,10 +143,14 @@ def _worker(engine: Any, q_start: Any, q_goal: Any, config: Any, worker: int, t0
             results: Any) -> None:
     """A worker: a search until ``t0 + config.time_budget_s`` (``time.monotonic``), a
     cancel or the record out of its reach, post-processing when it set the record; the result
-    (or the error) goes to ``results``."""
+    (or the error) goes to ``results``. ``engine``: the caller's (forked) or its
+    :class:`~twinfit_core.freeflying.engine.EngineRecipe` (a fresh interpreter builds it first)."""
     try:
+        from twinfit_core.freeflying.engine import EngineRecipe
         from twinfit_core.freeflying.planner import plan_free_flying
 
+        if isinstance(engine, EngineRecipe):
+            engine = engine.build()
         start = time.monotonic()
         budget = t0 + float(config.time_budget_s) - start
         if budget <= 0 or record.cancelled:
@@ -168,19 +172,6 @@ def _worker(engine: Any, q_start: Any, q_goal: Any, config: Any, worker: int, t0
     except BaseException as exc:  # reported to the caller, which goes on with its own search
         record.ended(worker)
         results.put((worker, None, f"worker {worker} failed: {type(exc).__name__}: {exc}"))
-
-
-def _built_worker(recipe: Any, q_start: Any, q_goal: Any, config: Any, worker: int, t0: float, record: Record,
-                  results: Any) -> None:
-    """A worker started from a fresh interpreter: the engine built from ``recipe``, then
-    :func:`_worker`."""
-    try:
-        engine = recipe.build()
-    except BaseException as exc:  # reported like a search's failure
-        record.ended(worker)
-        results.put((worker, None, f"worker {worker} failed: {type(exc).__name__}: {exc}"))
-        return
-    _worker(engine, q_start, q_goal, config, worker, t0, record, results)
 
 
 def start_method() -> str:
@@ -209,10 +200,10 @@ def plan_in_parallel(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
     procs = []
     # a forked worker shares the engine; a fresh interpreter gets its recipe (fields and meshes
     # are not picklable, and the disk cache makes the rebuild cheap)
-    target, shared = (_worker, engine) if method == "fork" else (_built_worker, engine.recipe)
+    shared = engine if method == "fork" else engine.recipe
     for k in range(1, n):
         cfg = dataclasses.replace(single, seed=worker_seed(config.seed, k))
-        proc = ctx.Process(target=target, name=f"twinfit-plan-worker-{k}", daemon=True,
+        proc = ctx.Process(target=_worker, name=f"twinfit-plan-worker-{k}", daemon=True,
                            args=(shared, np.asarray(q_start), np.asarray(q_goal), cfg, k, t0, record, results))
         proc.start()
         procs.append(proc)
