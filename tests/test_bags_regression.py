@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import REPO, NodeProcess, call_service
+from conftest import REPO, NodeProcess, call_service, hermite
 from twinfit_core.bags import bag_info, read_messages
 
 JOINT_TOL = 1e-6  # rad: same request + seed = same plan
@@ -24,6 +24,8 @@ METRIC_TOL = 1e-9
 STATE_TOL = 0.005  # rad: executed arm joint states vs the recorded ones (after the best common time shift)
 GRIPPER_TOL = 0.05  # rad: gripper commands carry no stamp, so their start depends on delivery (1.6 rad/s)
 FINAL_TOL = 2e-3  # rad: where the arms end up
+RECORDED_GAP_S = 0.1  # s: the recording is interpolated across gaps up to this (its largest: 0.067 s)
+LIVE_COVERAGE = 0.5  # live samples compared, at least this fraction of the recorded ones
 # regression bags: bags/reference*/ (committed); demo runs (bags/demo-*) are not replayed
 BAGS = sorted(p.parent for p in (REPO / "bags").glob("reference*/**/metadata.yaml"))
 REPLAYED_SUFFIXES = ("/joint_trajectory", "/robotiq_gripper/command")
@@ -47,7 +49,9 @@ def _recorded(bag: Path) -> dict:
         elif topic == "/twinfit/plan":
             plans[msg.plan_id] = msg
         elif topic == "/joint_states":  # the stubs stamp a state with the instant it was integrated to
-            states.append((_stamp_ns(msg.header.stamp), list(msg.name), np.array(msg.position, dtype=float)))
+            velocity = np.array(msg.velocity, dtype=float) if len(msg.velocity) == len(msg.name) else None
+            states.append((_stamp_ns(msg.header.stamp), list(msg.name), np.array(msg.position, dtype=float),
+                           velocity))
         elif topic.endswith("/joint_trajectory") and first_traj_ns is None:
             first_traj_ns = _stamp_ns(msg.header.stamp)  # where the first motion starts
     return {"requests": requests, "plans": plans, "states": states, "first_traj_ns": first_traj_ns}
@@ -58,14 +62,21 @@ def _stamp_ns(stamp) -> int:
 
 
 def _series(states, t0_ns):
-    """{joint name: (times s since t0, positions)} from (t_ns, names, positions) samples."""
-    out: dict[str, tuple[list, list]] = {}
-    for t_ns, names, pos in states:
-        for name, p in zip(names, pos, strict=False):
-            ts, ps = out.setdefault(name, ([], []))
+    """{joint name: (times s since t0, positions, velocities or None)} from (t_ns, names, positions[, velocities])."""
+    out: dict[str, tuple[list, list, list]] = {}
+    for t_ns, names, pos, *rest in states:
+        vel = rest[0] if rest else None
+        for i, (name, p) in enumerate(zip(names, pos, strict=False)):
+            ts, ps, vs = out.setdefault(name, ([], [], []))
             ts.append((t_ns - t0_ns) * 1e-9)
             ps.append(p)
-    return {k: (np.array(t), np.array(p)) for k, (t, p) in out.items()}
+            vs.append(np.nan if vel is None else vel[i])
+    series = {}
+    for k, (t, p, v) in out.items():
+        order = np.argsort(t, kind="stable")
+        v_arr = np.array(v)[order]
+        series[k] = (np.array(t)[order], np.array(p)[order], None if np.isnan(v_arr).any() else v_arr)
+    return series
 
 
 def _plan_array(msg):
@@ -147,7 +158,7 @@ def test_replayed_trajectories_give_the_recorded_joint_states(bag, tmp_path, ros
                 _stamp_ns(m.header.stamp)), 10)
     try:
         deadline = time.monotonic() + 20
-        names_needed = {n for _, names, _ in rec["states"] for n in names}
+        names_needed = {n for _, names, *_ in rec["states"] for n in names}
         while time.monotonic() < deadline and not names_needed <= {n for _, names, _ in live for n in names}:
             rclpy.spin_once(ros_node, timeout_sec=0.05)
         replay = NodeProcess("twinfit_ros", "replay",
@@ -158,7 +169,7 @@ def test_replayed_trajectories_give_the_recorded_joint_states(bag, tmp_path, ros
             rclpy.spin_once(ros_node, timeout_sec=0.01)
         assert replay.stop() == 0, replay.output()
         # keep the stubs running until they have executed as long as the recorded run lasted
-        t_rec = max(t for t, _, _ in rec["states"]) - rec["first_traj_ns"]
+        t_rec = max(t for t, *_ in rec["states"]) - rec["first_traj_ns"]
         settle = time.monotonic() + info["duration_s"] + 10
         while time.monotonic() < settle and not (first_traj and live and live[-1][0] - min(first_traj) >= t_rec):
             rclpy.spin_once(ros_node, timeout_sec=0.01)
@@ -168,21 +179,31 @@ def test_replayed_trajectories_give_the_recorded_joint_states(bag, tmp_path, ros
     assert first_traj, "no trajectory was replayed"
     want = _series(rec["states"], rec["first_traj_ns"])
     got = _series(live, min(first_traj))
-    t_end = (max(t for t, _, _ in rec["states"]) - rec["first_traj_ns"]) * 1e-9
+    t_end = (max(t for t, *_ in rec["states"]) - rec["first_traj_ns"]) * 1e-9
     first_traj.sort()
     assert set(want) <= set(got), f"no live joint states for {sorted(set(want) - set(got))}"
 
-    def worst(shift: float) -> tuple[float, str, float, float]:
+    # Compared at the live samples (exact states of the stubs), against the committed recording
+    # between its samples. The other way round, a gap in the live series (a stub or this process
+    # stalled on a loaded machine) would be bridged by interpolation and read as an error; the
+    # recording's own gaps are fixed (at most RECORDED_GAP_S are used).
+    def worst(shift: float) -> tuple[float, str, float, float, int]:
         errors = []
-        for name, (tw, pw) in want.items():
-            tg, pg = got[name]
-            sel = (tw >= 0.0) & (tw <= min(t_end, tg[-1] - 0.1))
-            assert sel.sum() > 10, name
-            e = np.abs(np.interp(tw[sel] + shift, tg, pg) - pw[sel])
+        for name, (tw, pw, vw) in want.items():
+            tg, pg, _ = got[name]
+            sel = (tg >= max(tw[0], 0.0)) & (tg <= min(t_end, tw[-1]))
+            tq = tg[sel] - shift
+            k = np.clip(np.searchsorted(tw, tq, side="right"), 1, len(tw) - 1)
+            sel[sel] = (tw[k] - tw[k - 1]) <= RECORDED_GAP_S
+            want_n = int(np.count_nonzero((tw >= 0.0) & (tw <= t_end)))
+            assert sel.sum() >= LIVE_COVERAGE * want_n, (
+                f"{name}: only {sel.sum()} live samples to compare against {want_n} recorded ones")
+            e = np.abs(hermite(tg[sel] - shift, tw, pw, vw) - pg[sel])
             if "robotiq" in name:
                 e = e * (STATE_TOL / GRIPPER_TOL)  # compared on the arm scale
-            k = int(np.argmax(e))
-            errors.append((float(e[k]), name, float(tw[sel][k]), float(np.percentile(e, 95))))
+            j = int(np.argmax(e))
+            errors.append((float(e[j]), name, float(tg[sel][j]), float(np.percentile(e, 95)),
+                           int(sel.sum())))
         return max(errors)
 
     # both runs are aligned at the header stamp of their first trajectory (where the motion starts;
@@ -190,10 +211,13 @@ def test_replayed_trajectories_give_the_recorded_joint_states(bag, tmp_path, ros
     # when the stubs happened to receive the later trajectory chunks
     shifts = np.arange(-0.02, 0.0201, 0.001)
     results = [(worst(float(dt)), float(dt)) for dt in shifts]
-    (err, joint, at, p95), shift = min(results)
+    (err, joint, at, p95, n), shift = min(results)
+    tg = got[joint][0]
+    gap = float(np.max(np.diff(tg[(tg >= at - 0.5) & (tg <= at + 0.5)]), initial=0.0))
     assert err <= STATE_TOL, (f"executed joint states differ by up to {err:.4f} rad (gripper errors scaled by "
                               f"{STATE_TOL / GRIPPER_TOL:g}; {joint} at t = {at:.2f} s; 95th percentile "
-                              f"{p95:.4f}; best common shift {shift:+.4f} s)")
-    for name, (_, pw) in want.items():
+                              f"{p95:.4f} over {n} live samples, largest live gap within 0.5 s {gap:.3f} s; "
+                              f"best common shift {shift:+.4f} s)")
+    for name, (_, pw, _) in want.items():
         pg = got[name][1]
         assert abs(pg[-1] - pw[-1]) <= FINAL_TOL, f"{name}: ends at {pg[-1]:.4f}, recorded {pw[-1]:.4f}"

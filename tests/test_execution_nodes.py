@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import hermite
 
 pytest.importorskip("rclpy")
 
@@ -57,7 +58,7 @@ class Recorder:
         from trajectory_msgs.msg import JointTrajectory
 
         self.node = node
-        self.states: dict[str, list[tuple[float, list[float]]]] = {"left": [], "right": []}
+        self.states: dict[str, list[tuple[float, list[float], list[float]]]] = {"left": [], "right": []}
         self.controller_msgs = 0
         self.lock = threading.Lock()
         node.create_subscription(JointState, "/joint_states", self._on_state, 200)
@@ -71,7 +72,7 @@ class Recorder:
         arm = "left" if msg.name[0].startswith("left_") else "right"
         t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
         with self.lock:
-            self.states[arm].append((t, list(msg.position)))
+            self.states[arm].append((t, list(msg.position), list(msg.velocity)))
 
     def _on_traj(self, _msg) -> None:
         self.controller_msgs += 1
@@ -80,6 +81,12 @@ class Recorder:
         with self.lock:
             data = list(self.states[arm])
         return np.array([d[0] for d in data]), np.array([d[1] for d in data])
+
+    def velocities(self, arm: str) -> np.ndarray:
+        """The published joint velocities, one row per state of :meth:`arrays`."""
+        with self.lock:
+            data = list(self.states[arm])
+        return np.array([d[2] for d in data])
 
 
 @pytest.fixture
@@ -207,15 +214,23 @@ def test_plan_executes_synchronized_and_follows_the_plan(cell_nodes, ros_node):
         assert name in phases, (name, sorted(set(phases)))
     tl, ql = rec.arrays("left")
     tr, qr = rec.arrays("right")
+    vl, vr = rec.velocities("left"), rec.velocities("right")
+    # between samples the states are interpolated with their published velocities (cubic Hermite):
+    # a sample gap where a stub or this process stalled is bridged without a chord's error
+
+    def between(t_query: np.ndarray, t: np.ndarray, q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        return np.array([hermite(t_query, t, q[:, j], v[:, j]) for j in range(q.shape[1])]).T
+
     # both arms start together: the transfer is one phase-synchronized 12-joint line, so both
     # arms reach each fraction of their move at the same instant -- within one control period
     # (10 ms joint-state publishing, 2 ms integration)
     home, goal = np.array(HOME), np.array(Q_START)
-    for cols, t, q in ((slice(0, 6), tl, ql), (slice(6, 12), tr, qr)):
+    for cols, t, q, v in ((slice(0, 6), tl, ql, vl), (slice(6, 12), tr, qr, vr)):
         d = goal[cols] - home[cols]
-        f = (q - home[cols]) @ d / (d @ d)
-        moving = t < motion_start(t, q) + 3.0  # the first transfer only
-        crossings = [float(np.interp(x, np.maximum.accumulate(f[moving]), t[moving])) for x in (0.05, 0.5, 0.95)]
+        t_start = motion_start(t, q)
+        dense = np.arange(t[0], min(t_start + 3.0, t[-1]), 0.001)  # the first transfer only
+        f = (between(dense, t, q, v) - home[cols]) @ d / (d @ d)
+        crossings = [float(np.interp(x, np.maximum.accumulate(f), dense)) for x in (0.05, 0.5, 0.95)]
         if cols.start == 0:
             left_crossings = crossings
     assert np.max(np.abs(np.subtract(left_crossings, crossings))) <= 0.012, (left_crossings, crossings)
@@ -230,8 +245,7 @@ def test_plan_executes_synchronized_and_follows_the_plan(cell_nodes, ros_node):
         assert d.max() < 0.01, d.max()
     # left and right at the same instants are on the same planned 12-joint state (one time base)
     t_common = np.linspace(max(tl[0], tr[0]), min(tl[-1], tr[-1]), 400)
-    both = np.hstack([np.array([np.interp(t_common, tl, ql[:, j]) for j in range(6)]).T,
-                      np.array([np.interp(t_common, tr, qr[:, j]) for j in range(6)]).T])
+    both = np.hstack([between(t_common, tl, ql, vl), between(t_common, tr, qr, vr)])
     d12 = np.min(np.max(np.abs(both[:, None, :] - planned[None]), axis=2), axis=1)
     assert d12.max() < 0.02, d12.max()
 
