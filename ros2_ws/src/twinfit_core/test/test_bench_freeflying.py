@@ -55,3 +55,33 @@ def test_bench_iteration_budget_reaches_every_plan(monkeypatch) -> None:
     assert not row["goal_met"] and not row["goal_met_total"]
     with pytest.raises(InputError):
         freeflying.run(SimpleNamespace(assemblies=["builtin"], seeds=1, quick=False, max_iterations=0))
+
+
+def test_a_scaled_row_is_the_planner_nodes_registry_assembly() -> None:
+    # ``abc_light@0.1`` must plan exactly what the planner node plans for the registry's ``abc``:
+    # the same meshes and relative poses to the bit (a chaotic search turns any rounding into
+    # another tree)
+    from pathlib import Path
+
+    from twinfit_core.errors import InputError
+    from twinfit_core.pipeline import relative_poses
+    from twinfit_core.registry import build_assembly, load_registry
+
+    for bad in ("builtin@2", "abc_light@x", "abc_light@-1", "abc_light@0"):
+        with pytest.raises(InputError, match="@|scale"):
+            freeflying._load(bad)
+    scaled = freeflying._load("abc_light@0.1")
+    if scaled is None:
+        pytest.skip("dataset ../shared/datasets/tight-assemblies not found")
+    registry = load_registry(Path(__file__).resolve().parents[4] / "config" / "assemblies.yaml")
+    entry = registry.get("abc")
+    assert entry.scale == 0.1
+    node = build_assembly(entry)
+    for a, b in ((scaled.static, node.static), (scaled.moving, node.moving)):
+        assert np.array_equal(a.vertices, b.vertices) and np.array_equal(a.faces, b.faces)
+    q_start, q_goal = relative_poses(node)
+    assert np.array_equal(scaled.q_start, q_start) and np.array_equal(scaled.q_goal, q_goal)
+    # and it is the dataset-unit assembly scaled, not the same numbers
+    plain = freeflying._load("abc_light")
+    assert np.allclose(scaled.moving.vertices, 0.1 * plain.moving.vertices, rtol=0, atol=1e-12)
+    assert not np.array_equal(scaled.q_start, plain.q_start)

@@ -26,7 +26,10 @@ Assemblies: ``puzzle/az``, ``puzzle/abc_light``, ``general/16505``, ``general/06
 ``puzzle/alpha``, ``general/09301`` from ``$TWINFIT_DATASETS`` or
 ``../shared/datasets/tight-assemblies`` (skipped with a note when absent) and ``builtin``;
 ``args.assemblies`` (a list, when the caller provides it; ``16505`` stands for
-``general/16505``) or ``$TWINFIT_BENCH_ASSEMBLIES`` (comma-separated) selects some.
+``general/16505``; ``NAME@SCALE`` loads it at that scale, e.g. ``abc_light@0.1`` is the
+planner node's registry entry ``abc`` in metres, planned as the node plans it: post-processing
+allows its default 0.00025 L, while ``goal_met`` asks for the goal's 0.0005 scaled alike) or
+``$TWINFIT_BENCH_ASSEMBLIES`` (comma-separated) selects some.
 ``--seeds N`` (default 5, also for ``make bench``); ``--workers N``: each plan searches ``N``
 seeds at once, one process each (:mod:`twinfit_core.freeflying.parallel`; ``worker_seed`` is
 the seed of the path found, ``seed`` the plan's); ``--depth points``: the plans' exact check
@@ -73,11 +76,26 @@ def _selection(args: Any) -> list[str]:
 
 
 def _load(name: str) -> Any:
+    """The assembly of a row name: ``builtin``, a dataset folder (``general/16505`` or ``16505``),
+    the latter optionally with ``@SCALE`` (``abc_light@0.1`` is the registry's ``abc`` in metres,
+    as the planner node loads it); None when the dataset is absent."""
+    from twinfit_core.errors import InputError
     from twinfit_core.freeflying.assembly import datasets_root, load_dataset_assembly
 
+    name, _, scale_text = name.partition("@")
+    scale = None
+    if scale_text:
+        try:
+            scale = float(scale_text)
+        except ValueError:
+            raise InputError(f"assembly {name}@{scale_text}: the scale after '@' must be a number") from None
+        if not (np.isfinite(scale) and scale > 0):
+            raise InputError(f"assembly {name}@{scale_text}: the scale must be > 0")
     if name == "builtin":
         from twinfit_core.freeflying.builtin_assembly import builtin_assembly
 
+        if scale is not None:
+            raise InputError("the built-in assembly is made in metres: it takes no '@' scale")
         return builtin_assembly()
     root = datasets_root()
     if root is None:
@@ -87,7 +105,7 @@ def _load(name: str) -> Any:
         if not matches or not (root / matches[0]).is_dir():
             return None
         name = matches[0]
-    return load_dataset_assembly(root / name)
+    return load_dataset_assembly(root / name, scale)
 
 
 def _engine_rates(engine: Any, q_start: Any, count: int = 48) -> dict[str, float]:
@@ -150,11 +168,14 @@ def run(args: Any) -> dict[str, Any]:
         # the goal's 0.0005 is in dataset units (meshes about 2 wide, loaded at their own scale);
         # the built-in (metres) gets the same fraction of its size, 0.00025 L
         exact_tol = 0.00025 * engine.scale if name == "builtin" else 0.0005 * assembly.scale
+        # a scaled row plans as the planner node does: its post-processing allows the default
+        # 0.00025 L (09301, az, alpha: less than the goal's 0.0005 scaled); the goal judges it
+        plan_tol = None if "@" in name else exact_tol
         for seed in range(seeds):
             print(f"[bench freeflying] {name} seed {seed} (budget {budget:g} s)", file=sys.stderr, flush=True)
             t1 = time.perf_counter()
             result = plan_free_flying(engine, assembly.q_start, assembly.q_goal,
-                                      PlannerConfig(seed=seed, time_budget_s=budget, exact_tolerance=exact_tol,
+                                      PlannerConfig(seed=seed, time_budget_s=budget, exact_tolerance=plan_tol,
                                                     workers=workers, max_iterations=max_iterations))
             total_s = time.perf_counter() - t1
             st = result.stats
