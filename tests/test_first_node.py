@@ -20,3 +20,42 @@ def test_planner_node_serves_get_info_and_stops_on_sigint(start_node, ros_node):
     code = node.stop(signal.SIGINT)
     assert code == 0, f"planner_node exit code {code} on SIGINT; output:\n{node.output()}"
     assert "Traceback" not in node.output()
+
+
+def test_sigint_during_a_search_ends_the_goal_and_the_node_cleanly(start_node, ros_node):
+    # the executor spins on its own thread; on SIGINT the main thread winds down while it still
+    # runs, so the running goal ends with its status published before the node exits
+    import time
+
+    import rclpy
+    from action_msgs.msg import GoalStatus
+    from rclpy.action import ActionClient
+    from twinfit_interfaces.action import SearchPlacement
+
+    node = start_node("twinfit_ros", "planner_node")
+    client = ActionClient(ros_node, SearchPlacement, "/twinfit/search_placement")
+    assert client.wait_for_server(timeout_sec=30)
+    time.sleep(1.0)  # the server's response readers may match a little after (conftest.call_service)
+    goal = SearchPlacement.Goal()
+    goal.assembly.name = "builtin"
+    goal.algorithm = "gpw"
+    goal.valid_placements = 10_000  # never reached
+    goal.time_budget_s = 110.0
+    feedback: list = []
+    send = client.send_goal_async(goal, feedback_callback=feedback.append)
+    rclpy.spin_until_future_complete(ros_node, send, timeout_sec=20)
+    handle = send.result()
+    assert handle is not None and handle.accepted
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not feedback:
+        rclpy.spin_once(ros_node, timeout_sec=0.1)
+    assert feedback, "no feedback from the running search"
+    result_future = handle.get_result_async()
+    node.proc.send_signal(signal.SIGINT)
+    rclpy.spin_until_future_complete(ros_node, result_future, timeout_sec=15)
+    assert result_future.done(), f"no result after SIGINT; output:\n{node.output()}"
+    assert result_future.result().status in (GoalStatus.STATUS_ABORTED, GoalStatus.STATUS_CANCELED)
+    code = node.stop(signal.SIGINT, timeout=15)
+    assert code == 0, f"planner_node exit code {code} on SIGINT; output:\n{node.output()}"
+    assert "Traceback" not in node.output(), node.output()
+    client.destroy()
