@@ -8,6 +8,10 @@ interpreter and build the engine from the disk cache (:mod:`twinfit_core.freefly
 
     source ./env.sh
     python bench/service_workers.py --assembly abc --seeds 5 --json bench/records/service-abc.json
+
+With ``--max-iterations N`` every search does a fixed amount of work: the node's planning times
+then compare with ``twinfit bench freeflying --assemblies abc_light@0.1 --max-iterations N``
+(the same searches in a script; the registry's ``abc`` is the dataset's abc_light at 0.1).
 """
 
 from __future__ import annotations
@@ -62,6 +66,10 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--budget", type=float, default=60.0)
+    parser.add_argument("--max-iterations", type=int, default=0, metavar="N",
+                        help="also stop each search after N iterations (0: the budget only); with the same N, "
+                             "`twinfit bench freeflying --assemblies abc_light@0.1 --max-iterations N` runs "
+                             "the same searches outside ROS, so their times compare the node with a script")
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args()
     os.environ.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 100))
@@ -82,7 +90,7 @@ def main() -> None:
         for workers in args.workers:
             set_workers(node, workers)
             for seed in range(args.seeds):
-                req = PlanFreeFlying.Request(time_budget_s=args.budget, seed=seed)
+                req = PlanFreeFlying.Request(time_budget_s=args.budget, seed=seed, max_iterations=args.max_iterations)
                 req.assembly.name = args.assembly
                 t0 = time.monotonic()
                 resp = call(node, client, req, args.budget * 3 + 120)

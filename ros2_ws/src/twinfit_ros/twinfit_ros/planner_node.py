@@ -556,12 +556,15 @@ def _submit_async(fn: Callable[[], Any]) -> Future[Any]:
     return future
 
 
-def _spin(executor: MultiThreadedExecutor, stopped: threading.Event) -> None:
-    """Spins until the executor or the context shuts down, then tells the main thread."""
+def _spin(executor: MultiThreadedExecutor, stopped: threading.Event, errors: list[BaseException]) -> None:
+    """Spins until the executor or the context shuts down, then tells the main thread (an error
+    a callback raised goes to ``errors``: the main thread raises it after the wind-down)."""
     try:
         executor.spin()
     except (ExternalShutdownException, ShutdownException):
         pass
+    except BaseException as exc:  # noqa: BLE001 - handed to the main thread
+        errors.append(exc)
     finally:
         stopped.set()
 
@@ -579,11 +582,12 @@ def main(args: list[str] | None = None) -> None:
         raise SystemExit(2) from None
     executor = MultiThreadedExecutor(num_threads=6)
     executor.add_node(node)
-    # The executor blocks in its wait set on its own thread; the main thread only sleeps until a
-    # signal. Spinning here with a timeout (spin_once every 0.1 s, as before) made the planner's
-    # searches 1.2-1.4x slower on 2 cores: measured, the same 1,500 iterations of the registry's
-    # abc took 16.3-20.3 s against 13.7-14.6 s in a script (or with the node pinned to one core).
-    spinner = threading.Thread(target=_spin, args=(executor, stop), name="twinfit-executor", daemon=True)
+    # The executor blocks in its wait set on its own thread and the main thread sleeps until a
+    # signal: a main loop of spin_once(timeout_sec=0.1) made the planner's searches 1.2-1.4x
+    # slower on 2 cores (the same 1,500 iterations of the registry's abc: 16.3-20.3 s against
+    # 13.7-14.6 s in a script, or with the node pinned to one core).
+    errors: list[BaseException] = []
+    spinner = threading.Thread(target=_spin, args=(executor, stop, errors), name="twinfit-executor", daemon=True)
     spinner.start()
     try:
         while not stop.is_set():  # is_set takes no lock: safe against the signal handler's set()
@@ -600,6 +604,8 @@ def main(args: list[str] | None = None) -> None:
         spinner.join(timeout=5.0)
         node.destroy_node()
         rclpy.try_shutdown()
+    if errors:
+        raise errors[0]
 
 
 if __name__ == "__main__":
