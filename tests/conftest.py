@@ -16,7 +16,6 @@ import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
@@ -137,15 +136,3 @@ def call_service(node, srv_type, name: str, request, timeout: float = 30.0,
                 futures.append(client.call_async(request))
     finally:
         node.destroy_client(client)
-
-
-def hermite(tq: np.ndarray, t: np.ndarray, p: np.ndarray, v: np.ndarray | None) -> np.ndarray:
-    """Positions at ``tq`` between samples (t, p, v): cubic Hermite with the sampled velocities
-    (exact on the cubic pieces of a jerk-limited motion), linear where there are none."""
-    if v is None:
-        return np.interp(tq, t, p)
-    k = np.clip(np.searchsorted(t, tq, side="right") - 1, 0, len(t) - 2)
-    h = t[k + 1] - t[k]
-    s = np.clip((tq - t[k]) / np.where(h > 0, h, 1.0), 0.0, 1.0)
-    return ((2 * s**3 - 3 * s**2 + 1) * p[k] + (s**3 - 2 * s**2 + s) * h * v[k]
-            + (-2 * s**3 + 3 * s**2) * p[k + 1] + (s**3 - s**2) * h * v[k + 1])

@@ -16,8 +16,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import REPO, NodeProcess, call_service, hermite
+from conftest import REPO, NodeProcess, call_service
 from twinfit_core.bags import bag_info, read_messages
+from twinfit_core.execution.interpolation import controller_spline
 
 JOINT_TOL = 1e-6  # rad: same request + seed = same plan
 METRIC_TOL = 1e-9
@@ -186,19 +187,25 @@ def test_replayed_trajectories_give_the_recorded_joint_states(bag, tmp_path, ros
     # Compared at the live samples (exact states of the stubs), against the committed recording
     # between its samples. The other way round, a gap in the live series (a stub or this process
     # stalled on a loaded machine) would be bridged by interpolation and read as an error; the
-    # recording's own gaps are fixed (at most RECORDED_GAP_S are used).
+    # recording's own gaps are fixed (at most RECORDED_GAP_S are used). Between its samples the
+    # recording is the cubic Hermite spline of its positions and velocities (the controller's,
+    # exact on the cubic pieces of a jerk-limited motion); the grippers publish no velocities.
+    splines = {name: None if vw is None else controller_spline(tw, pw[:, None], vw[:, None])
+               for name, (tw, pw, vw) in want.items()}
+
     def worst(shift: float) -> tuple[float, str, float, float, int]:
         errors = []
-        for name, (tw, pw, vw) in want.items():
+        for name, (tw, pw, _) in want.items():
             tg, pg, _ = got[name]
             sel = (tg >= max(tw[0], 0.0)) & (tg <= min(t_end, tw[-1]))
-            tq = tg[sel] - shift
-            k = np.clip(np.searchsorted(tw, tq, side="right"), 1, len(tw) - 1)
+            k = np.clip(np.searchsorted(tw, tg[sel] - shift, side="right"), 1, len(tw) - 1)
             sel[sel] = (tw[k] - tw[k - 1]) <= RECORDED_GAP_S
             want_n = int(np.count_nonzero((tw >= 0.0) & (tw <= t_end)))
             assert sel.sum() >= LIVE_COVERAGE * want_n, (
                 f"{name}: only {sel.sum()} live samples to compare against {want_n} recorded ones")
-            e = np.abs(hermite(tg[sel] - shift, tw, pw, vw) - pg[sel])
+            tq = tg[sel] - shift
+            recorded = np.interp(tq, tw, pw) if splines[name] is None else splines[name].evaluate(tq)[0][:, 0]
+            e = np.abs(recorded - pg[sel])
             if "robotiq" in name:
                 e = e * (STATE_TOL / GRIPPER_TOL)  # compared on the arm scale
             j = int(np.argmax(e))

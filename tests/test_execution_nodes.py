@@ -9,7 +9,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import hermite
 
 pytest.importorskip("rclpy")
 
@@ -197,6 +196,7 @@ def velocity_profile(t: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 def test_plan_executes_synchronized_and_follows_the_plan(cell_nodes, ros_node):
     from twinfit_core.cell.config import default_cell_config
+    from twinfit_core.execution.interpolation import controller_spline
     from twinfit_core.execution.operation import OperationConfig, build_operation
     from twinfit_core.execution.timing import ur5e_limits
     from twinfit_core.plan import AssemblyPlan
@@ -214,22 +214,21 @@ def test_plan_executes_synchronized_and_follows_the_plan(cell_nodes, ros_node):
         assert name in phases, (name, sorted(set(phases)))
     tl, ql = rec.arrays("left")
     tr, qr = rec.arrays("right")
-    vl, vr = rec.velocities("left"), rec.velocities("right")
-    # between samples the states are interpolated with their published velocities (cubic Hermite):
-    # a sample gap where a stub or this process stalled is bridged without a chord's error
-
-    def between(t_query: np.ndarray, t: np.ndarray, q: np.ndarray, v: np.ndarray) -> np.ndarray:
-        return np.array([hermite(t_query, t, q[:, j], v[:, j]) for j in range(q.shape[1])]).T
+    # between samples the states are interpolated with their published velocities (the cubic
+    # Hermite spline a controller builds): a sample gap where a stub or this process stalled is
+    # bridged without a chord's error
+    spline_l = controller_spline(tl, ql, rec.velocities("left"))
+    spline_r = controller_spline(tr, qr, rec.velocities("right"))
 
     # both arms start together: the transfer is one phase-synchronized 12-joint line, so both
     # arms reach each fraction of their move at the same instant -- within one control period
     # (10 ms joint-state publishing, 2 ms integration)
     home, goal = np.array(HOME), np.array(Q_START)
-    for cols, t, q, v in ((slice(0, 6), tl, ql, vl), (slice(6, 12), tr, qr, vr)):
+    for cols, t, q, spline in ((slice(0, 6), tl, ql, spline_l), (slice(6, 12), tr, qr, spline_r)):
         d = goal[cols] - home[cols]
         t_start = motion_start(t, q)
         dense = np.arange(t[0], min(t_start + 3.0, t[-1]), 0.001)  # the first transfer only
-        f = (between(dense, t, q, v) - home[cols]) @ d / (d @ d)
+        f = (spline.evaluate(dense)[0] - home[cols]) @ d / (d @ d)
         crossings = [float(np.interp(x, np.maximum.accumulate(f), dense)) for x in (0.05, 0.5, 0.95)]
         if cols.start == 0:
             left_crossings = crossings
@@ -245,7 +244,7 @@ def test_plan_executes_synchronized_and_follows_the_plan(cell_nodes, ros_node):
         assert d.max() < 0.01, d.max()
     # left and right at the same instants are on the same planned 12-joint state (one time base)
     t_common = np.linspace(max(tl[0], tr[0]), min(tl[-1], tr[-1]), 400)
-    both = np.hstack([between(t_common, tl, ql, vl), between(t_common, tr, qr, vr)])
+    both = np.hstack([spline_l.evaluate(t_common)[0], spline_r.evaluate(t_common)[0]])
     d12 = np.min(np.max(np.abs(both[:, None, :] - planned[None]), axis=2), axis=1)
     assert d12.max() < 0.02, d12.max()
 
