@@ -158,6 +158,73 @@ def test_least_signed_is_the_all_triangles_minimum_even_with_sparse_candidates()
     np.testing.assert_allclose(fine.signed(pts), brute, atol=1e-12)
 
 
+def test_signed_gradient_is_the_exact_distance_direction_and_certified_inside() -> None:
+    """The gradient the exact clearance LP linearizes with is the exact distance's (finite
+    differences against every triangle), and the certified values inside the mesh are the
+    all-triangles values even where the candidate search picks a farther triangle."""
+    from twinfit_core.collision.bvh import bvh_mesh
+    from twinfit_core.freeflying.sdf import MeshDistance
+
+    plate = builtin_assembly().static
+    md = MeshDistance.build(plate.vertices, plate.faces, spacing=5e-3, bvh=bvh_mesh(plate.vertices, plate.faces))
+    rng = np.random.default_rng(11)
+    V = plate.vertices[rng.choice(len(plate.vertices), 400)]
+    pts = V + rng.normal(scale=0.6e-3, size=V.shape)
+    brute = md.signed_all_faces(pts)
+    d, g = md.signed_gradient(pts)
+    np.testing.assert_array_equal(d, md.signed(pts))
+    np.testing.assert_allclose(np.linalg.norm(g, axis=1), 1.0, atol=1e-12)
+    inside = brute < 0
+    wrong_inside = inside & (np.abs(d - brute) > 1e-9)
+    assert wrong_inside.sum() >= 3  # the sparse candidates do report points too deep here
+    assert np.all(d[inside] <= brute[inside] + 1e-15)
+    dc, gc = md.certified_signed_gradient(pts)
+    np.testing.assert_allclose(dc[inside], brute[inside], atol=1e-15)
+    np.testing.assert_array_equal(dc[~inside & (d >= 0)], d[~inside & (d >= 0)])
+    # central differences of the all-triangles distance along x, y, z
+    eps = 1e-7
+    fd = np.stack([(md.signed_all_faces(pts + eps * e) - md.signed_all_faces(pts - eps * e)) / (2 * eps)
+                   for e in np.eye(3)], axis=1)
+    right = (np.abs(dc - brute) < 1e-12) & (np.abs(brute) > 1e-5)
+    agree = np.linalg.norm(fd[right] - gc[right], axis=1) < 1e-4
+    assert agree.mean() > 0.95, agree.mean()  # the rest: points equidistant to two features
+    assert np.all(np.linalg.norm(fd[wrong_inside] - gc[wrong_inside], axis=1)[:] < 1e-4)
+    assert np.median(np.linalg.norm(fd[wrong_inside] - g[wrong_inside], axis=1)) > 1e-2  # the candidates' were off
+
+
+def test_dense_contacts_exact_are_each_samples_distance_to_the_other_part(bayonet) -> None:
+    """``dense_contacts(exact=True)``: every contact inside the other part has its sample's
+    signed distance to that part against all triangles, the others an upper bound of it, and
+    the normals that distance's gradient."""
+    from twinfit_core.freeflying.sdf import MeshDistance
+
+    a, e = bayonet
+    q = _shifted(a.q_start, [-(CLEARANCE + 0.15e-3), 0.05e-3, 0])
+    pts, nrm, dist = e.dense_contacts(q, 0.1e-3, exact=True)
+    R, t = q[:3, :3], q[:3, 3]
+    static = MeshDistance.build(a.static.vertices, a.static.faces, spacing=1e-3)
+    moving = MeshDistance.build(a.moving.vertices, a.moving.faces, spacing=1e-3)
+    to_static = static.signed_all_faces(pts)
+    local = (pts - t) @ R
+    to_moving = moving.signed_all_faces(local)
+    on_moving = np.abs(to_moving) < 1e-9  # a moving sample: its distance is to the static part
+    on_static = np.abs(to_static) < 1e-9
+    assert on_moving.sum() > 5 and on_static.sum() > 5 and not np.any(on_moving & on_static)
+    assert np.all(on_moving | on_static)
+    truth = np.where(on_moving, to_static, to_moving)
+    inside = truth < 0
+    assert inside.sum() > 5 and float(dist.min()) < -0.1e-3
+    np.testing.assert_allclose(dist[inside], truth[inside], atol=1e-12)  # certified inside
+    assert np.all(dist[~inside] >= truth[~inside] - 1e-15)  # out of the part: upper bounds
+    assert np.mean(np.abs(dist - truth) < 1e-9) > 0.9
+    # the normal: moving the MOVING part along it increases the distance at unit rate
+    eps = 1e-7
+    rate = np.where(on_moving, (static.signed_all_faces(pts + eps * nrm) - static.signed_all_faces(pts - eps * nrm)),
+                    (moving.signed_all_faces(local - eps * (nrm @ R)) - moving.signed_all_faces(local + eps * (nrm @ R))))
+    rate /= 2 * eps
+    assert np.mean(np.abs(rate[inside] - 1.0) < 1e-4) > 0.95
+
+
 def test_dense_contacts_exact_values_and_batched_queries(bayonet) -> None:
     a, e = bayonet
     q = _shifted(a.q_start, [-(CLEARANCE + 0.1e-3), 0, 0])

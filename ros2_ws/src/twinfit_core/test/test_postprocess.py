@@ -312,6 +312,40 @@ def test_dataset_06397_bend_is_passed_within_the_goal_tolerance() -> None:
     np.testing.assert_allclose(result.path[-1], raw[-1])
 
 
+def test_exact_clearance_lp_frees_a_09301_pose_its_uncertified_values_held_at_a_false_optimum() -> None:
+    """``data/09301_stalled_poses.npz``: poses 68-70 of 09301's post-processed path (seed 1,
+    depth by points), pose 69 0.00068 deep by exact point distances. With the candidate
+    search's values inside the part (one sample read -0.00275) and the fields' normals, the
+    exact clearance LP "converged" there without a step and the polish ended at 0.00068 > the
+    goal's 0.0005; with certified values and exact normals the same call frees it to the
+    target, its place along the path held."""
+    from pathlib import Path
+
+    from twinfit_core.freeflying import datasets_root, load_dataset_assembly
+    from twinfit_core.freeflying.engine import TightFitEngine
+    from twinfit_core.freeflying.planner import moving_twist_frame
+
+    root = datasets_root()
+    if root is None or not (root / "general" / "09301").is_dir():
+        pytest.skip("dataset ../shared/datasets/tight-assemblies not found")
+    a = load_dataset_assembly(root / "general" / "09301")
+    engine = TightFitEngine(a.static, a.moving, exact_depth="points")
+    frame = moving_twist_frame(engine)
+    with np.load(Path(__file__).parent / "data" / "09301_stalled_poses.npz") as z:
+        poses = z["path"]
+    depth = float(engine.penetration_exact(poses[1:2])[0])
+    assert 0.00065 < depth < 0.0007
+    tangent = path_tangent(poses, 1, frame)
+    target = -0.25 * 0.0005
+    opt = maximize_clearance(engine, poses[1], frame, fixed=tangent[None], target=target, iterations=30, exact=True)
+    assert opt.signed_distance >= target
+    assert float(engine.penetration_exact(opt.pose[None])[0]) <= -target + 1e-12
+    assert float(engine.sample_distance_exact(opt.pose[None])[0]) == pytest.approx(opt.signed_distance, abs=1e-15)
+    moved = frame.scale(twist_between(poses[1], opt.pose, frame))
+    assert abs(float(moved @ tangent)) < 1e-4 * float(np.linalg.norm(moved))  # no slide along the path (to first order)
+    assert float(np.linalg.norm(moved)) < 0.01 * engine.scale
+
+
 def test_row_generation_finds_the_optimum_of_all_rows() -> None:
     from scipy.optimize import linprog
     from twinfit_core.freeflying.postprocess import _solve_by_row_generation

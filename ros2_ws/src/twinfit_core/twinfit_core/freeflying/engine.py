@@ -545,10 +545,15 @@ class TightFitEngine:
         """:meth:`contacts` on the dense sample sets (same conventions: static-frame points,
         unit normals along which moving the MOVING part increases the distance, values).
 
-        ``exact``: the values are exact point-mesh signed distances (:meth:`sample_distance_exact`)
-        instead of the fields' (normals stay the fields' gradients); samples are culled by the
-        field with one resolution of slack, so none whose exact value is within ``threshold``
-        is missed while the fields' error stays below their resolution.
+        ``exact``: the values are exact point-mesh signed distances instead of the fields'
+        (:meth:`MeshDistance.certified_signed_gradient`: every sample inside by either estimate
+        measured against its nearest triangle), and the normals those distances' own gradients
+        (from the nearest triangle point), not the fields'. Before, inside samples carried the
+        candidate search's values, which can be far too deep, and the clearance LP stopped at
+        false optima (09301: a pose "converged" at 0.00068 deep, one sample's value -0.00275;
+        certified, the LP frees it in five iterations). Samples are culled by the field with
+        one resolution of slack, so none whose exact value is within ``threshold`` is missed
+        while the fields' error stays below their resolution.
         """
         Q = _as_poses(q)
         if len(Q) != 1:
@@ -560,8 +565,10 @@ class TightFitEngine:
         ys, yl, ds, gs = self.dense_tree_static.near(self.sdf_moving, R.T, -R.T @ t, cull, self._slack)
         if exact:
             exact_static, exact_moving = self._mesh_distances()
-            dm = exact_static.signed(xm) if len(xm) else dm
-            ds = exact_moving.signed(yl) if len(yl) else ds
+            if len(xm):
+                dm, gm = exact_static.certified_signed_gradient(xm, dm)
+            if len(yl):
+                ds, gs = exact_moving.certified_signed_gradient(yl, ds)
             km, ks = dm <= threshold, ds <= threshold
             xm, dm, gm, ys, ds, gs = xm[km], dm[km], gm[km], ys[ks], ds[ks], gs[ks]
         pts = np.concatenate([xm, ys])

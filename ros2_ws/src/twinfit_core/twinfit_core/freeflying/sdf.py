@@ -73,8 +73,17 @@ class MeshDistance:
         adjacent to the nearest one (random samples leave gaps on long thin faces); points
         farther than ``max_distance`` from every sample take a slower unbounded query.
         """
-        pts = np.asarray(points, dtype=np.float64)
+        return self.signed_gradient(points, k, chunk, max_distance)[0]
+
+    def signed_gradient(self, points: FloatArray, k: int = 3, chunk: int = 40_000,
+                        max_distance: float = np.inf) -> tuple[FloatArray, FloatArray]:
+        """:meth:`signed` and the distance's unit gradient ``(P, 3)`` at each point: the
+        direction from the nearest triangle point to the point, times the sign (the feature's
+        pseudo-normal where the point lies on the surface). A linearization on exact values
+        needs these: the distance fields' gradients, one cell wide, can point elsewhere."""
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         out = np.empty(len(pts))
+        grad = np.empty((len(pts), 3))
         k = min(k, len(self.samples))
         for s in range(0, len(pts), chunk):
             p = pts[s:s + chunk]
@@ -94,10 +103,9 @@ class MeshDistance:
             best = np.argmin(d2, axis=1)
             rows = np.arange(len(p)) * kk + best
             n = self.feature_normals[tri.ravel()[rows], feature[rows]]
-            side = np.einsum("ij,ij->i", p - closest[rows], n)
-            out[s:s + chunk] = np.where(side < 0.0, -1.0, 1.0) * np.sqrt(d2[np.arange(len(p)), best])
-        return out
-
+            out[s:s + chunk], grad[s:s + chunk] = _signed_and_gradient(p, closest[rows], n,
+                                                                       d2[np.arange(len(p)), best])
+        return out, grad
 
     def signed_all_faces(self, points: FloatArray, chunk: int = 2_000_000) -> FloatArray:
         """Signed distance of ``points (P, 3)`` against EVERY triangle (no candidate search:
@@ -125,6 +133,10 @@ class MeshDistance:
         (a point against the mesh: exact, ``O(log F)``, about 30 us a point against 18 ms
         for all 30,848 triangles of 09301's static part); the sign from that triangle's
         feature pseudo-normal. Needs :attr:`bvh`."""
+        return self.signed_gradient_nearest(points)[0]
+
+    def signed_gradient_nearest(self, points: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """:meth:`signed_nearest` and the distance's unit gradient (as :meth:`signed_gradient`)."""
         if self.bvh is None:
             raise ValueError("MeshDistance.signed_nearest needs the mesh's coal BVH (build(..., bvh=...))")
         pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
@@ -140,9 +152,27 @@ class MeshDistance:
             coal.distance(self.bvh, identity, point, at, request, result)
             tri[i] = result.b1
         d2, closest, feature = closest_point_on_triangles(pts, self.vertices, self.faces, tri)
-        n = self.feature_normals[tri, feature]
-        side = np.einsum("ij,ij->i", pts - closest, n)
-        return np.where(side < 0.0, -1.0, 1.0) * np.sqrt(d2)
+        return _signed_and_gradient(pts, closest, self.feature_normals[tri, feature], d2)
+
+    def certified_signed_gradient(self, points: FloatArray,
+                                  field_values: FloatArray | None = None) -> tuple[FloatArray, FloatArray]:
+        """:meth:`signed_gradient`, with every point that it or ``field_values`` puts inside the
+        mesh measured again by :meth:`signed_nearest` (exact; without a BVH by every triangle).
+        Inside, the candidate search can pick a farther triangle and report a point far deeper
+        than it is (09301: -0.00275 for a sample 0.00068 deep); out of the mesh its values are
+        upper bounds, which a step judged by exact values cannot be misled by."""
+        d, g = self.signed_gradient(points)
+        doubtful = d < 0.0
+        if field_values is not None:
+            doubtful |= np.asarray(field_values) < 0.0
+        idx = np.flatnonzero(doubtful)
+        if len(idx):
+            pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)[idx]
+            if self.bvh is not None:
+                d[idx], g[idx] = self.signed_gradient_nearest(pts)
+            else:
+                d[idx] = self.signed_all_faces(pts)  # rare (no BVH): the candidates' gradients stay
+        return d, g
 
     def _signed_exact(self, points: FloatArray) -> FloatArray:
         return self.signed_nearest(points) if self.bvh is not None else self.signed_all_faces(points)
@@ -179,6 +209,19 @@ class MeshDistance:
                 break
             best = min(best, float(np.min(self._signed_exact(pts[idx]))))
         return best
+
+
+def _signed_and_gradient(p: FloatArray, closest: FloatArray, normals: FloatArray,
+                         d2: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Signed distance (the sign from the nearest feature's pseudo-normal) and its unit
+    gradient: from the nearest point to ``p`` times the sign, the pseudo-normal on the surface."""
+    away = p - closest
+    sign = np.where(np.einsum("ij,ij->i", away, normals) < 0.0, -1.0, 1.0)
+    dist = np.sqrt(d2)
+    on_surface = dist <= 1e-12
+    g = sign[:, None] * away / np.where(on_surface, 1.0, dist)[:, None]
+    g[on_surface] = normals[on_surface]
+    return sign * dist, g / np.maximum(np.linalg.norm(g, axis=1), 1e-300)[:, None]
 
 
 def face_neighbors(F: IntArray) -> IntArray:
