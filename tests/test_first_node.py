@@ -59,3 +59,11 @@ def test_sigint_during_a_search_ends_the_goal_and_the_node_cleanly(start_node, r
     assert code == 0, f"planner_node exit code {code} on SIGINT; output:\n{node.output()}"
     assert "Traceback" not in node.output(), node.output()
     client.destroy()
+
+
+def test_a_bad_free_flying_depth_stops_the_planner_at_start_with_one_line(start_node):
+    node = start_node("twinfit_ros", "planner_node", "--ros-args", "-p", "free_flying_depth:=coal")
+    code = node.proc.wait(timeout=60)
+    assert code == 2, node.output()
+    assert "free_flying_depth must be one of field, points, got 'coal'" in node.output()
+    assert "Traceback" not in node.output()

@@ -314,13 +314,16 @@ def test_request_meshes_inside_an_allowed_dir_are_planned(planner, ros_node):
     assert not resp.success and "need assembled_pose and goal_pose" in resp.message
 
 
-def _set_planner_parameter(ros_node, name: str, value: int) -> None:
+def _set_planner_parameter(ros_node, name: str, value: int | str) -> None:
     from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
     from rcl_interfaces.srv import SetParameters
 
     req = SetParameters.Request()
-    req.parameters = [Parameter(name=name, value=ParameterValue(type=ParameterType.PARAMETER_INTEGER,
-                                                                integer_value=value))]
+    if isinstance(value, str):
+        as_value = ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value)
+    else:
+        as_value = ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=value)
+    req.parameters = [Parameter(name=name, value=as_value)]
     resp = call_service(ros_node, SetParameters, "/twinfit_planner/set_parameters", req, timeout=15)
     assert all(r.successful for r in resp.results), resp.results
 
@@ -359,7 +362,8 @@ def test_plan_free_flying_with_two_searches_gives_the_winning_seeds_own_path(pla
     assert resp.searches == 2 and resp.result_seed == worker_seed(5, 1)
     assert "forkserver" in resp.message or "spawn" in resp.message, resp.message
     assembly = builtin_assembly()
-    alone = plan_free_flying(TightFitEngine(assembly.static, assembly.moving), assembly.q_start, assembly.q_goal,
+    engine = TightFitEngine(assembly.static, assembly.moving, exact_depth="points")  # the node's default check
+    alone = plan_free_flying(engine, assembly.q_start, assembly.q_goal,
                              PlannerConfig(seed=worker_seed(5, 1), time_budget_s=60.0))
     assert alone.success and resp.iterations == alone.iterations
     got = np.array([pose_from_msg(p) for p in resp.relative_path.poses])
@@ -384,3 +388,49 @@ def test_plan_free_flying_stops_at_its_iteration_budget(planner, ros_node):
     assert not resp.success and resp.iterations == 3, (resp.iterations, resp.message)
     assert "iteration limit" in resp.message, resp.message
     assert resp.searches == 1 and resp.result_seed == 0
+
+
+def test_plan_free_flying_by_point_depths_checks_and_reports_exact_point_depths(planner, ros_node):
+    """``free_flying_depth: points`` (the default): the node's exact check measures depth by exact
+    point-mesh distances, so the answer is the path the core planner gives with such an engine,
+    with its depth (built-in seed 2 touches: 1.9e-5 m deep); ``field`` plans with the fields'
+    check; a bad value is a one-line error."""
+    import numpy as np
+    from twinfit_core.freeflying.builtin_assembly import builtin_assembly
+    from twinfit_core.freeflying.engine import TightFitEngine
+    from twinfit_core.freeflying.planner import PlannerConfig, plan_free_flying
+    from twinfit_interfaces.srv import PlanFreeFlying
+    from twinfit_ros.plan_msgs import pose_from_msg
+
+    req = PlanFreeFlying.Request()
+    req.assembly.name = "builtin"
+    req.time_budget_s = 60.0
+    req.seed = 2
+    resp = call_service(ros_node, PlanFreeFlying, "/twinfit/plan_free_flying", req, timeout=120,
+                        resend_after=None)
+    try:
+        _set_planner_parameter(ros_node, "free_flying_depth", "field")
+        by_field = call_service(ros_node, PlanFreeFlying, "/twinfit/plan_free_flying", req, timeout=120,
+                                resend_after=None)
+        _set_planner_parameter(ros_node, "free_flying_depth", "coal")
+        bad = call_service(ros_node, PlanFreeFlying, "/twinfit/plan_free_flying", req, timeout=30)
+    finally:
+        _set_planner_parameter(ros_node, "free_flying_depth", "points")
+    assert not bad.success and "free_flying_depth must be one of field, points, got 'coal'" in bad.message
+    assert resp.success, resp.message
+    assembly = builtin_assembly()
+    engine = TightFitEngine(assembly.static, assembly.moving, exact_depth="points")
+    alone = plan_free_flying(engine, assembly.q_start, assembly.q_goal, PlannerConfig(seed=2, time_budget_s=60.0))
+    assert alone.success and resp.iterations == alone.iterations
+    assert alone.stats["max_penetration"] > 0.0  # this seed's path touches: the measure matters
+    assert resp.max_penetration_m == alone.stats["max_penetration"]
+    got = np.array([pose_from_msg(p) for p in resp.relative_path.poses])
+    assert got.shape == alone.path.shape
+    np.testing.assert_allclose(got, alone.path, atol=1e-12)
+    by_points = engine.penetration_exact(got)
+    assert float(by_points[1:].max()) == pytest.approx(resp.max_penetration_m, abs=1e-8)
+    field_engine = TightFitEngine(assembly.static, assembly.moving)
+    alone_field = plan_free_flying(field_engine, assembly.q_start, assembly.q_goal,
+                                   PlannerConfig(seed=2, time_budget_s=60.0))
+    assert by_field.success and by_field.max_penetration_m == alone_field.stats["max_penetration"]
+    assert by_field.max_penetration_m != resp.max_penetration_m  # the two measures differ here

@@ -13,7 +13,7 @@ from twinfit_core.freeflying.builtin_assembly import builtin_assembly
 
 def test_bench_row_measures_depth_by_points_on_every_colliding_pose(monkeypatch) -> None:
     monkeypatch.setenv("TWINFIT_BENCH_BUDGET", "30")
-    out = freeflying.run(SimpleNamespace(assemblies=["builtin"], seeds=1, quick=False))
+    out = freeflying.run(SimpleNamespace(assemblies=["builtin"], seeds=1, quick=False, depth="field"))
     (row,) = out["rows"]
     assert set(freeflying.COLUMNS) <= set(row)
     assert row["workers"] == 1 and row["worker_seed"] == 0 and out["summary"]["depth"] == "field"
@@ -34,8 +34,8 @@ def test_bench_row_measures_depth_by_points_on_every_colliding_pose(monkeypatch)
 def test_bench_plans_with_depth_by_points_on_every_assembly(monkeypatch) -> None:
     # two assemblies: the second one's engine is built after the first one's rows
     monkeypatch.setenv("TWINFIT_BENCH_BUDGET", "30")
-    out = freeflying.run(SimpleNamespace(assemblies=["builtin", "builtin"], seeds=1, quick=False, depth="points"))
-    assert out["summary"]["depth"] == "points" and len(out["rows"]) == 2
+    out = freeflying.run(SimpleNamespace(assemblies=["builtin", "builtin"], seeds=1, quick=False))
+    assert out["summary"]["depth"] == "points" and len(out["rows"]) == 2  # the default
     for row in out["rows"]:
         assert row["success"], row["message"]
         # the plan's own exact check measured by points (plus coal's depth where only a sliver

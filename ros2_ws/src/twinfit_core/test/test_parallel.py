@@ -28,6 +28,15 @@ def builtin():
     return assembly, TightFitEngine(assembly.static, assembly.moving)
 
 
+@pytest.fixture(scope="module")
+def builtin_points(builtin):
+    """The same assembly with the engine the product's entry points use: depth by points."""
+    from twinfit_core.freeflying.engine import TightFitEngine
+
+    assembly, _ = builtin
+    return assembly, TightFitEngine(assembly.static, assembly.moving, exact_depth="points")
+
+
 def test_worker_seeds_are_the_plan_seed_then_distinct_31_bit_seeds() -> None:
     assert worker_seed(7, 0) == 7
     seeds = [worker_seed(7, k) for k in range(1, 5)]
@@ -93,7 +102,7 @@ def test_the_winner_is_the_seed_needing_fewest_iterations_whatever_its_speed(bui
         assert not mp.active_children()
 
 
-def test_two_workers_give_exactly_the_path_of_the_seed_that_won(builtin, tmp_path) -> None:
+def test_two_workers_give_exactly_the_path_of_the_seed_that_won(builtin_points, tmp_path) -> None:
     # the CLI in a fresh process (this one may run other threads: then its workers would not be forked)
     from twinfit_core.freeflying.path_io import read_path
 
@@ -106,8 +115,9 @@ def test_two_workers_give_exactly_the_path_of_the_seed_that_won(builtin, tmp_pat
     assert summary["success"] and summary["workers"] == 2
     assert summary["seed"] in (0, worker_seed(0, 1))
     path, _ = read_path(out)
-    # one worker with the winner's seed plans the same path, pose for pose
-    assembly, engine = builtin
+    # one worker with the winner's seed plans the same path, pose for pose (plan-free's default
+    # exact check: depth by points)
+    assembly, engine = builtin_points
     alone = plan_free_flying(engine, assembly.q_start, assembly.q_goal,
                              PlannerConfig(seed=summary["seed"], time_budget_s=90.0))
     assert alone.success and alone.iterations == summary["iterations"]
@@ -244,20 +254,25 @@ def test_a_winner_still_post_processing_after_the_deadline_is_waited_for(builtin
     assert not mp.active_children()
 
 
-def test_an_assemblys_free_flying_path_with_two_searches_is_cached_apart(builtin, tmp_path, monkeypatch) -> None:
+def test_an_assemblys_free_flying_path_with_two_searches_is_cached_apart(builtin_points, tmp_path,
+                                                                         monkeypatch) -> None:
     """plan_assembly's free-flying stage with two searches: the winning seed's own path (built-in seed
-    5: worker 1's), cached under its own key (one search keeps the key paths were cached under before)."""
+    5: worker 1's), cached under its own key (depth by points, the default; by the field, a path
+    keeps the key it was cached under before the depth could be chosen)."""
     from twinfit_core import pipeline
 
     monkeypatch.setenv("TWINFIT_CACHE", str(tmp_path))
     monkeypatch.setattr(pipeline, "_PATH_CACHE", {})
-    assembly, engine = builtin
+    assembly, engine = builtin_points
     path = pipeline.free_flying_path(assembly, seed=5, time_budget_s=90.0, workers=2)
     alone = plan_free_flying(engine, assembly.q_start, assembly.q_goal,
                              PlannerConfig(seed=worker_seed(5, 1), time_budget_s=90.0))
     np.testing.assert_array_equal(path, alone.assembly_path())
     one, two = (pipeline._assembly_key(assembly, 5, 90.0, w) for w in (1, 2))
     assert one == pipeline._assembly_key(assembly, 5, 90.0) and one != two
+    # the default checks depth by points; a path checked by the field is cached apart
+    assert pipeline._assembly_key(assembly, 5, 90.0, 1, "points") == one
+    assert pipeline._assembly_key(assembly, 5, 90.0, 1, "field") not in (one, two)
     assert [p.stem for p in (tmp_path / "freeflying").iterdir()] == [two]
     pipeline._PATH_CACHE.clear()  # read back from the file
     np.testing.assert_array_equal(pipeline.free_flying_path(assembly, seed=5, time_budget_s=90.0, workers=2), path)

@@ -50,6 +50,7 @@ import numpy as np
 
 from twinfit_core import se3
 from twinfit_core.errors import InputError
+from twinfit_core.exact_depth import DEFAULT_EXACT_DEPTH
 from twinfit_core.pathwise.placement import (
     ALGORITHM_NAMES,
     OBJECTIVES,
@@ -373,7 +374,8 @@ def _part(part: Any) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(part.vertices, dtype=float), np.asarray(part.faces, dtype=np.int64)
 
 
-def _assembly_key(assembly: Any, seed: int, budget_s: float, workers: int = 1) -> str:
+def _assembly_key(assembly: Any, seed: int, budget_s: float, workers: int = 1,
+                  depth: str = DEFAULT_EXACT_DEPTH) -> str:
     h = hashlib.sha256()
     for part in (assembly.static, assembly.moving):
         V, F = _part(part)
@@ -383,6 +385,8 @@ def _assembly_key(assembly: Any, seed: int, budget_s: float, workers: int = 1) -
         h.update(np.ascontiguousarray(pose, dtype=float).tobytes())
     # one search keeps the keys of the paths cached before searches could run in parallel
     h.update((f"{seed}:{budget_s}" if workers == 1 else f"{seed}:{budget_s}:{workers} searches").encode())
+    if depth != "field":  # paths checked by the field keep the keys they were cached under
+        h.update(f":depth {depth}".encode())
     return f"{assembly.name}-{h.hexdigest()[:16]}"
 
 
@@ -394,10 +398,12 @@ def cache_dir() -> Path:
 
 def free_flying_path(assembly: Any, *, seed: int = 0, time_budget_s: float = FREEFLYING_BUDGET_S,
                      use_cache: bool = True, progress: ProgressCallback | None = None,
-                     should_stop: Callable[[], bool] | None = None, workers: int = 1) -> np.ndarray:
+                     should_stop: Callable[[], bool] | None = None, workers: int = 1,
+                     depth: str = DEFAULT_EXACT_DEPTH) -> np.ndarray:
     """The assembly-direction relative path (disassembled -> assembled), planned or cached
-    (``workers``: searches at once, :mod:`twinfit_core.freeflying.parallel`)."""
-    key = _assembly_key(assembly, seed, time_budget_s, workers)
+    (``workers``: searches at once, :mod:`twinfit_core.freeflying.parallel`; ``depth``: how the
+    exact check measures a colliding pose's depth, :attr:`TightFitEngine.exact_depth`)."""
+    key = _assembly_key(assembly, seed, time_budget_s, workers, depth)
     if use_cache and key in _PATH_CACHE:
         return _PATH_CACHE[key]
     from twinfit_core.freeflying import path_io
@@ -413,7 +419,7 @@ def free_flying_path(assembly: Any, *, seed: int = 0, time_budget_s: float = FRE
     from twinfit_core.freeflying.engine import TightFitEngine
     from twinfit_core.freeflying.planner import PlannerConfig, plan_free_flying
 
-    engine = TightFitEngine(assembly.static, assembly.moving)
+    engine = TightFitEngine(assembly.static, assembly.moving, exact_depth=depth)
     q_start, q_goal = relative_poses(assembly)
     result = plan_free_flying(engine, q_start, q_goal,
                               PlannerConfig(seed=seed, time_budget_s=time_budget_s, workers=workers),
@@ -444,10 +450,12 @@ def plan_assembly(assembly: Any, algorithm: str, *, objective: str | None = None
                   region: PlacementRegion | None = None, left_grasp: np.ndarray | None = None,
                   right_grasp: np.ndarray | None = None, max_trials: int | None = None,
                   freeflying_budget_s: float = FREEFLYING_BUDGET_S, check_execution: bool | None = None,
-                  operation: Any = None, freeflying_workers: int = 1) -> tuple[AssemblyPlan | None, SearchResult]:
+                  operation: Any = None, freeflying_workers: int = 1,
+                  freeflying_depth: str = DEFAULT_EXACT_DEPTH) -> tuple[AssemblyPlan | None, SearchResult]:
     """Plan ``assembly`` with ``algorithm``; the plan of the best valid placement (None if none).
     Without ``relative_path``, the free-flying planner gives it first (``freeflying_budget_s``,
-    ``freeflying_workers`` searches at once).
+    ``freeflying_workers`` searches at once, its exact check measuring depth by
+    ``freeflying_depth``: "field" or "points").
 
     ``check_execution`` (default: when the search checks collisions): skip valid placements the
     trajectory streamer would refuse (:func:`execution_problem` with ``operation``, an
@@ -469,7 +477,8 @@ def plan_assembly(assembly: Any, algorithm: str, *, objective: str | None = None
                 progress({"stage": "free_flying", **dict(info)})
 
         relative_path = free_flying_path(assembly, seed=seed, time_budget_s=freeflying_budget_s,
-                                         progress=ff_progress, should_stop=should_stop, workers=freeflying_workers)
+                                         progress=ff_progress, should_stop=should_stop, workers=freeflying_workers,
+                                         depth=freeflying_depth)
     problem = build_problem(assembly, relative_path, cell, left_grasp, right_grasp)
     pathwise = replace(pathwise or PathwiseConfig(), objective=objective)
     config = SearchConfig(algorithm=algorithm, pathwise=pathwise, valid_target=int(valid_target),

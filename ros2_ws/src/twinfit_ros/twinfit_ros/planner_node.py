@@ -45,6 +45,7 @@ from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import String
 from twinfit_core import __version__, se3
 from twinfit_core.errors import InputError, TwinfitError
+from twinfit_core.exact_depth import DEFAULT_EXACT_DEPTH, check_exact_depth
 from twinfit_core.plan import AssemblyPlan
 from twinfit_core.registry import (
     POSE_FIELDS,
@@ -176,6 +177,7 @@ class PlannerNode(Node):
         self.declare_parameter("plan_dir", "")
         self.declare_parameter("workers", 1)
         self.declare_parameter("free_flying_workers", 1)
+        self.declare_parameter("free_flying_depth", DEFAULT_EXACT_DEPTH)
         self.declare_parameter("max_time_budget_s", 600.0)
         self.declare_parameter("free_flying_budget_s", 120.0)
         self.declare_parameter("feedback_rate_hz", 4.0)
@@ -184,6 +186,7 @@ class PlannerNode(Node):
         self.declare_parameter("publish_markers", True)
         self.declare_parameter("check_collisions", True)
 
+        self._free_flying_depth()  # a bad value stops the node at start, not at the first request
         self.registry = self._load_registry()
         self.cell = self._load_cell()
         plan_dir = str(self.get_parameter("plan_dir").value)
@@ -283,14 +286,19 @@ class PlannerNode(Node):
             self._assemblies[key] = path
         return path
 
+    def _free_flying_depth(self) -> str:
+        """How the free-flying planner's exact check measures depth (``free_flying_depth``)."""
+        return check_exact_depth(self.get_parameter("free_flying_depth").value, "parameter free_flying_depth")
+
     def _engine(self, entry: AssemblyEntry, assembly: Any) -> Any:
         from twinfit_core.freeflying.engine import TightFitEngine
 
-        key = entry.cache_key()
+        depth = self._free_flying_depth()
+        key = (*entry.cache_key(), depth)
         with self._cache_lock:
             if key in self._engines:
                 return self._engines[key]
-        engine = TightFitEngine(assembly.static, assembly.moving)
+        engine = TightFitEngine(assembly.static, assembly.moving, exact_depth=depth)
         with self._cache_lock:
             self._engines[key] = engine
             while len(self._engines) > ASSEMBLY_CACHE_SIZE:
@@ -325,6 +333,7 @@ class PlannerNode(Node):
                 pathwise=pathwise,
                 freeflying_budget_s=float(self.get_parameter("free_flying_budget_s").value),
                 freeflying_workers=self.get_parameter("free_flying_workers").value,
+                freeflying_depth=self._free_flying_depth(),
             )
             if plan is not None:
                 self.plans.save(plan)

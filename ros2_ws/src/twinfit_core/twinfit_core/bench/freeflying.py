@@ -32,8 +32,9 @@ allows its default 0.00025 L, while ``goal_met`` asks for the goal's 0.0005 scal
 ``$TWINFIT_BENCH_ASSEMBLIES`` (comma-separated) selects some.
 ``--seeds N`` (default 5, also for ``make bench``); ``--workers N``: each plan searches ``N``
 seeds at once, one process each (:mod:`twinfit_core.freeflying.parallel`; ``worker_seed`` is
-the seed of the path found, ``seed`` the plan's); ``--depth points``: the plans' exact check
-measures depth by points (``plan-free --depth``), so ``goal_met`` is judged by them too; ``--quick``: the built-in and
+the seed of the path found, ``seed`` the plan's); ``--depth`` (default points, as
+``plan-free --depth``): how the plans' exact check measures depth, so ``goal_met`` is judged by
+it (with ``field``, ``goal_met_points`` still re-measures by points); ``--quick``: the built-in and
 ``general/06397``, 1 seed, 20 s budget. ``$TWINFIT_BENCH_BUDGET`` overrides the 60 s budget;
 ``--max-iterations N`` also stops every search after ``N`` iterations (a work budget: the rows'
 paths are then the same on any machine, only their times differ; ``goal_met`` still asks for
@@ -49,6 +50,8 @@ import time
 from typing import Any
 
 import numpy as np
+
+from twinfit_core.exact_depth import DEFAULT_EXACT_DEPTH
 
 DATASET = ("puzzle/az", "puzzle/abc_light", "general/16505", "general/06397", "puzzle/alpha", "general/09301")
 COLUMNS = ["assembly", "seed", "worker_seed", "found", "success", "goal_met", "goal_met_total", "goal_met_points", "seconds", "total_s", "iterations",
@@ -149,7 +152,7 @@ def run(args: Any) -> dict[str, Any]:
     seeds = int(args.seeds) if getattr(args, "seeds", None) else (1 if quick else 5)
     budget = float(os.environ.get("TWINFIT_BENCH_BUDGET", 20.0 if quick else 60.0))
     workers = int(getattr(args, "workers", None) or 1)
-    depth = getattr(args, "depth", None) or "field"
+    depth = getattr(args, "depth", None) or DEFAULT_EXACT_DEPTH
     max_iterations = getattr(args, "max_iterations", None)
     if max_iterations is not None and int(max_iterations) < 1:
         raise InputError(f"--max-iterations must be at least 1, got {max_iterations}")

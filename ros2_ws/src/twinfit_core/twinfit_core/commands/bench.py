@@ -45,7 +45,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-iterations", type=int, default=None, metavar="N",
                         help="freeflying: also stop each search after N iterations (plan-free --max-iterations)")
     parser.add_argument("--depth", choices=("field", "points"), default=None,
-                        help="freeflying: how the plans' exact check measures depth (plan-free --depth; default field)")
+                        help="freeflying: how the plans' exact check measures depth (plan-free --depth; default points)")
     parser.add_argument("--assemblies", type=lambda v: [a for a in v.split(",") if a], default=None,
                         help="comma-separated assembly names where relevant (e.g. builtin,16505)")
 

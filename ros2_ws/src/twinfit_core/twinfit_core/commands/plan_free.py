@@ -29,6 +29,7 @@ import numpy as np
 from twinfit_core import se3
 from twinfit_core.commands._output import dumps
 from twinfit_core.errors import InputError
+from twinfit_core.exact_depth import DEFAULT_EXACT_DEPTH, EXACT_DEPTHS
 from twinfit_core.progress import StderrProgress
 
 
@@ -61,10 +62,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="searches with different seeds at once, one process (core) each; of the paths that pass "
                              "the exact check, the one found in the fewest iterations wins and the output "
                              "names its seed (default 1)")
-    parser.add_argument("--depth", choices=("field", "points"), default="field",
-                        help="how the exact check measures a colliding pose's depth: field (default: the "
-                             "distance fields at the dense samples, accurate to about their resolution) or "
-                             "points (exact point-mesh distances at the samples; slower post-processing)")
+    parser.add_argument("--depth", choices=EXACT_DEPTHS, default=DEFAULT_EXACT_DEPTH,
+                        help="how the exact check measures a colliding pose's depth: points (default: exact "
+                             "point-mesh distances at the dense samples) or field (the distance fields at the "
+                             "same samples: faster post-processing, but only accurate to about their "
+                             "resolution, which can exceed the tolerance)")
     parser.add_argument("--out", default=None, help="write the path here (.csv, .npz or .json)")
     parser.add_argument("--keep-partial", action="store_true",
                         help="with --out, also write the partial best path when none is found")

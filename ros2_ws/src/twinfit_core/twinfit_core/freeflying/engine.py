@@ -49,6 +49,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from twinfit_core import se3
 from twinfit_core.collision.bvh import bvh_mesh
+from twinfit_core.exact_depth import EXACT_DEPTHS
 from twinfit_core.freeflying.meshes import Part, mesh_digest
 from twinfit_core.freeflying.sdf import FORMAT_VERSION, MeshDistance, SparseSDF, build_sparse_sdf
 from twinfit_core.freeflying.sliding import TwistFrame, pose_distance
@@ -65,7 +66,6 @@ _CHUNK_POINTS = 400_000  # points per vectorized field lookup (bounds memory)
 LEAF = 8  # samples per culling leaf
 GROUP = 8  # leaves per culling group (two-level culling: groups, then leaves, then samples)
 _LIP = 1.25  # Lipschitz bound assumed for the interpolated fields (culling)
-EXACT_DEPTHS = ("field", "points")  # TightFitEngine.exact_depth: how penetration_exact measures depth
 
 
 def default_cache_dir() -> Path:
