@@ -717,7 +717,8 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
                 # the fields' rounds first (cheap), then exact point depths where still too deep
                 from twinfit_core.freeflying.postprocess import polish_by_points
 
-                by_field = postprocess_path(exact_engine, path, post_cfg, frame=frame, context=post_ctx, depth="field")
+                by_field = postprocess_path(exact_engine, path, post_cfg, frame=frame, context=post_ctx, depth="field",
+                                            clearance=False)
                 post = polish_by_points(exact_engine, by_field.path, post_cfg, frame=frame, context=post_ctx)
                 stats.update({f"{k}_field": v for k, v in by_field.stats.items()
                               if k in ("max_penetration", "allowed_penetration", "postprocess_s")})

@@ -355,9 +355,12 @@ def exact_clearance(engine: Any, path: FloatArray) -> tuple[FloatArray, FloatArr
 
 
 def postprocess_path(engine: Any, path: ArrayLike, config: PostprocessConfig, frame: Any = None,
-                     context: Any = None, depth: str | None = None) -> PostprocessResult:
+                     context: Any = None, depth: str | None = None, clearance: bool = True) -> PostprocessResult:
     """Runs the four stages (module doc) on a raw path ``q_0 .. q_N`` and checks it exactly;
-    ``depth`` ("field" or "points") overrides how the engine's exact check measures depth."""
+    ``depth`` ("field" or "points") overrides how the engine's exact check measures depth.
+    ``clearance=False`` skips the exact distances of the final poses (``min_clearance`` is then
+    the least of minus the depths and 0): for a result that another stage post-processes again
+    (1-2 s of coal distances on a path of 1,000 poses)."""
     from twinfit_core.freeflying.planner import SlidingContext, moving_twist_frame
 
     t0 = time.perf_counter()
@@ -487,7 +490,7 @@ def postprocess_path(engine: Any, path: ArrayLike, config: PostprocessConfig, fr
             progress = worst_by_round[-1] < worst_by_round[-2] or bad_by_round[-1] < bad_by_round[-2]
             stalled = 0 if progress else stalled + 1
     t = time.perf_counter()
-    dist = np.asarray(engine.distance_exact(dense), dtype=float)
+    dist = np.asarray(engine.distance_exact(dense), dtype=float) if clearance else np.zeros(len(dense))
     exact_s += time.perf_counter() - t
     interior = pen[1:]
     worst = float(np.max(interior)) if interior.size else 0.0
