@@ -276,3 +276,25 @@ def test_an_assemblys_free_flying_path_with_two_searches_is_cached_apart(builtin
     assert [p.stem for p in (tmp_path / "freeflying").iterdir()] == [two]
     pipeline._PATH_CACHE.clear()  # read back from the file
     np.testing.assert_array_equal(pipeline.free_flying_path(assembly, seed=5, time_budget_s=90.0, workers=2), path)
+
+
+def test_a_found_path_that_fails_the_exact_check_is_not_blamed_on_the_budget(builtin, tmp_path, monkeypatch) -> None:
+    """16505's path is found in seconds and fails the exact check at its bends whatever the budget:
+    the error says so (here the built-in's path judged with an allowance below zero and no repair
+    rounds, so it fails at once)."""
+    from dataclasses import replace
+
+    from twinfit_core import pipeline
+    from twinfit_core.errors import InputError
+    from twinfit_core.freeflying import planner
+
+    monkeypatch.setenv("TWINFIT_CACHE", str(tmp_path))
+    monkeypatch.setattr(pipeline, "_PATH_CACHE", {})
+    config_of = planner.postprocess_config
+    monkeypatch.setattr(planner, "postprocess_config",
+                        lambda *a, **k: replace(config_of(*a, **k), exact_tolerance=-1e-3, retract_rounds=0))
+    assembly, _ = builtin
+    with pytest.raises(InputError, match="was found but fails the exact check .*give a relative path file") as err:
+        pipeline.free_flying_path(assembly, seed=1, time_budget_s=60.0)
+    assert "budget" not in str(err.value)
+    assert not (tmp_path / "freeflying").exists() or not any((tmp_path / "freeflying").iterdir())

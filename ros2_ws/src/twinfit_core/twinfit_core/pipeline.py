@@ -424,6 +424,11 @@ def free_flying_path(assembly: Any, *, seed: int = 0, time_budget_s: float = FRE
     result = plan_free_flying(engine, q_start, q_goal,
                               PlannerConfig(seed=seed, time_budget_s=time_budget_s, workers=workers),
                               progress=progress, should_stop=should_stop)
+    if not result.success and result.stats.get("found"):
+        # a budget cannot help a path that was found: post-processing could not bring it within
+        # the tolerance (16505 at its bends)
+        raise InputError(f"the free-flying path of assembly {assembly.name!r} was found but fails the exact "
+                         f"check ({result.message}); give a relative path file instead")
     if not result.success:
         raise InputError(f"no free-flying path for assembly {assembly.name!r} within {time_budget_s:g} s "
                          f"({result.message}); give a path file or a larger free-flying budget")
