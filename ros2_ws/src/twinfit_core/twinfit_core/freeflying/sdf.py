@@ -73,7 +73,7 @@ class MeshDistance:
         adjacent to the nearest one (random samples leave gaps on long thin faces); points
         farther than ``max_distance`` from every sample take a slower unbounded query.
         """
-        return self.signed_gradient(points, k, chunk, max_distance)[0]
+        return self._candidates(points, k, chunk, max_distance, gradient=False)[0]
 
     def signed_gradient(self, points: FloatArray, k: int = 3, chunk: int = 40_000,
                         max_distance: float = np.inf) -> tuple[FloatArray, FloatArray]:
@@ -81,9 +81,13 @@ class MeshDistance:
         direction from the nearest triangle point to the point, times the sign (the feature's
         pseudo-normal where the point lies on the surface). A linearization on exact values
         needs these: the distance fields' gradients, one cell wide, can point elsewhere."""
+        return self._candidates(points, k, chunk, max_distance, gradient=True)
+
+    def _candidates(self, points: FloatArray, k: int, chunk: int, max_distance: float,
+                    gradient: bool) -> tuple[FloatArray, FloatArray]:
         pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         out = np.empty(len(pts))
-        grad = np.empty((len(pts), 3))
+        grad = np.empty((len(pts), 3) if gradient else (0, 3))
         k = min(k, len(self.samples))
         for s in range(0, len(pts), chunk):
             p = pts[s:s + chunk]
@@ -103,8 +107,10 @@ class MeshDistance:
             best = np.argmin(d2, axis=1)
             rows = np.arange(len(p)) * kk + best
             n = self.feature_normals[tri.ravel()[rows], feature[rows]]
-            out[s:s + chunk], grad[s:s + chunk] = _signed_and_gradient(p, closest[rows], n,
-                                                                       d2[np.arange(len(p)), best])
+            value, g = _signed_and_gradient(p, closest[rows], n, d2[np.arange(len(p)), best], gradient)
+            out[s:s + chunk] = value
+            if gradient:
+                grad[s:s + chunk] = g
         return out, grad
 
     def signed_all_faces(self, points: FloatArray, chunk: int = 2_000_000) -> FloatArray:
@@ -211,13 +217,16 @@ class MeshDistance:
         return best
 
 
-def _signed_and_gradient(p: FloatArray, closest: FloatArray, normals: FloatArray,
-                         d2: FloatArray) -> tuple[FloatArray, FloatArray]:
+def _signed_and_gradient(p: FloatArray, closest: FloatArray, normals: FloatArray, d2: FloatArray,
+                         gradient: bool = True) -> tuple[FloatArray, FloatArray]:
     """Signed distance (the sign from the nearest feature's pseudo-normal) and its unit
-    gradient: from the nearest point to ``p`` times the sign, the pseudo-normal on the surface."""
+    gradient: from the nearest point to ``p`` times the sign, the pseudo-normal on the surface
+    (``gradient=False``: an empty ``(0, 3)`` array instead)."""
     away = p - closest
     sign = np.where(np.einsum("ij,ij->i", away, normals) < 0.0, -1.0, 1.0)
     dist = np.sqrt(d2)
+    if not gradient:
+        return sign * dist, np.zeros((0, 3))
     on_surface = dist <= 1e-12
     g = sign[:, None] * away / np.where(on_surface, 1.0, dist)[:, None]
     g[on_surface] = normals[on_surface]
