@@ -77,15 +77,15 @@ class Recorder:
         self.controller_msgs += 1
 
     def arrays(self, arm: str) -> tuple[np.ndarray, np.ndarray]:
-        with self.lock:
-            data = list(self.states[arm])
-        return np.array([d[0] for d in data]), np.array([d[1] for d in data])
+        t, q, _ = self.series(arm)
+        return t, q
 
-    def velocities(self, arm: str) -> np.ndarray:
-        """The published joint velocities, one row per state of :meth:`arrays`."""
+    def series(self, arm: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Stamps, positions and published velocities of one snapshot: the recorder spins on its
+        own thread, so two calls can see different numbers of states (CI once did: 651 and 652)."""
         with self.lock:
             data = list(self.states[arm])
-        return np.array([d[2] for d in data])
+        return np.array([d[0] for d in data]), np.array([d[1] for d in data]), np.array([d[2] for d in data])
 
 
 @pytest.fixture
@@ -212,13 +212,13 @@ def test_plan_executes_synchronized_and_follows_the_plan(cell_nodes, ros_node):
     phases = [f.phase for f in feedback]
     for name in ("open", "transfer", "close", "assembly", "release", "retreat", "return"):
         assert name in phases, (name, sorted(set(phases)))
-    tl, ql = rec.arrays("left")
-    tr, qr = rec.arrays("right")
+    tl, ql, vl = rec.series("left")
+    tr, qr, vr = rec.series("right")
     # between samples the states are interpolated with their published velocities (the cubic
     # Hermite spline a controller builds): a sample gap where a stub or this process stalled is
     # bridged without a chord's error
-    spline_l = controller_spline(tl, ql, rec.velocities("left"))
-    spline_r = controller_spline(tr, qr, rec.velocities("right"))
+    spline_l = controller_spline(tl, ql, vl)
+    spline_r = controller_spline(tr, qr, vr)
 
     # both arms start together: the transfer is one phase-synchronized 12-joint line, so both
     # arms reach each fraction of their move at the same instant -- within one control period
