@@ -19,6 +19,7 @@ from pathlib import Path
 
 from twinfit_core.commands._output import dumps, format_table
 from twinfit_core.errors import InputError
+from twinfit_core.exact_depth import EXACT_DEPTHS
 from twinfit_core.fileio import atomic_write_text, to_jsonable
 
 BENCHMARKS = ("kinematics", "freeflying", "pathwise", "execution")
@@ -44,7 +45,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="processes per plan where relevant (freeflying: parallel seeds, default 1)")
     parser.add_argument("--max-iterations", type=int, default=None, metavar="N",
                         help="freeflying: also stop each search after N iterations (plan-free --max-iterations)")
-    parser.add_argument("--depth", choices=("field", "points"), default=None,
+    parser.add_argument("--depth", choices=EXACT_DEPTHS, default=None,
                         help="freeflying: how the plans' exact check measures depth (plan-free --depth; default points)")
     parser.add_argument("--assemblies", type=lambda v: [a for a in v.split(",") if a], default=None,
                         help="comma-separated assembly names where relevant (e.g. builtin,16505)")

@@ -49,7 +49,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from twinfit_core import se3
 from twinfit_core.collision.bvh import bvh_mesh
-from twinfit_core.exact_depth import EXACT_DEPTHS
+from twinfit_core.exact_depth import check_exact_depth
 from twinfit_core.freeflying.meshes import Part, mesh_digest
 from twinfit_core.freeflying.sdf import FORMAT_VERSION, MeshDistance, SparseSDF, build_sparse_sdf
 from twinfit_core.freeflying.sliding import TwistFrame, pose_distance
@@ -381,8 +381,7 @@ class TightFitEngine:
     def __init__(self, static: Part, moving: Part, *, resolution: float | None = None,
                  cache_dir: Path | None = None, surface_samples: int | None = None,
                  exact_depth: str = "field") -> None:
-        if exact_depth not in EXACT_DEPTHS:
-            raise ValueError(f"exact_depth must be one of {', '.join(EXACT_DEPTHS)}, got {exact_depth!r}")
+        check_exact_depth(exact_depth, "exact_depth")  # an InputError, a ValueError
         self._asked = (None if resolution is None else float(resolution),
                        None if surface_samples is None else int(surface_samples))
         self.static = static
@@ -662,9 +661,7 @@ class TightFitEngine:
         overlaps narrower than the sample spacing stay approximate.
         """
         Q = _as_poses(q)
-        measure = self.exact_depth if depth is None else depth
-        if measure not in EXACT_DEPTHS:
-            raise ValueError(f"depth must be one of {', '.join(EXACT_DEPTHS)}, got {measure!r}")
+        measure = check_exact_depth(self.exact_depth if depth is None else depth, "depth")
         hit = self.collide_exact(Q)
         out = np.zeros(len(Q))
         if not np.any(hit):
