@@ -1,6 +1,6 @@
 """Research prototype: linked wire loops ridden apart like hoops (az, alpha); not a planner of the product yet.
 
-Status (issue 4's thirteenth session): on az the first ride (the moving loop along the static
+Status (issue 4, fourteenth session): on az the first ride (the moving loop along the static
 wire, off its end 0) completes in ~25 s; the second (the static loop along the moving wire)
 does not: towards the moving wire's end 0 it threads the static wire back through the moving
 loop, towards its tail end it stops where the moving loop's end crosses over its body (M index
@@ -19,8 +19,8 @@ strand passes between the rail's end and its body. This planner searches the fam
 ride goes through:
 
 - A *section* at rail index ``k`` holds the poses whose hoop plane contains the rail's centre
-  point ``k``, the rail passing through the hoop there and nowhere else. (Their *label*, the hoop
-  part's centre line piercing the rail part's loop or not, is reported, not held: on az's second
+  point ``k``, the rail passing through the hoop there and nowhere else. (Their *label*, ``Ride.label``:
+  the hoop part's centre line piercing the rail part's loop or not, is not held: on az's second
   ride it has to change twice.)
 - The ride goes from section to section towards the rail's end and a few radii past it. To each
   next section it first *carries* its pose: the rail's rotation-minimizing frames move the hoop
