@@ -55,9 +55,8 @@ from twinfit_core.freeflying.postprocess import maximize_clearance, polish_by_po
 from twinfit_core.freeflying.sliding import TwistFrame
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from wire_loops import piercings  # noqa: E402
+from wire_loops import loop_ends, piercings  # noqa: E402
 
-LOOP_END = 313  # the loop's body index on both centre lines (bench/records/wire-loops-az.json)
 SECTIONS = (60, 40, 30, 24, 18, 10, 0)
 SAMPLES = 100_000
 TIP_EXTENSION = 0.15  # the loops' polygons continue this far past the centre lines' ends (mesh units)
@@ -72,14 +71,15 @@ class Hoop:
 
     def __init__(self, rail: Centerline, hoop: Centerline) -> None:
         self.rail, self.hoop = rail, hoop
+        body = next(b for end, b, _ in loop_ends(hoop) if end == 0)  # the moving loop: end 0 -> body 313
         frames = extend_straight(rail.frames, TIP_EXTENSION, rail.step)
         self.pad = (len(frames) - len(rail.frames)) // 2
         self.rail_points = frames[:, :3, 3]
         hoop_frames = extend_straight(hoop.frames, TIP_EXTENSION, hoop.step)
         self.hoop_pad = (len(hoop_frames) - len(hoop.frames)) // 2
-        self.hoop_loop = hoop_frames[: self.hoop_pad + LOOP_END + 1, :3, 3]  # its end's stretch and the loop
-        self.centre = hoop.points[: LOOP_END + 1].mean(axis=0)
-        _, _, vt = np.linalg.svd(hoop.points[: LOOP_END + 1] - self.centre)
+        self.hoop_loop = hoop_frames[: self.hoop_pad + body + 1, :3, 3]  # its end's stretch and the loop
+        self.centre = hoop.points[: body + 1].mean(axis=0)
+        _, _, vt = np.linalg.svd(hoop.points[: body + 1] - self.centre)
         self.basis = np.stack([vt[0], vt[1], vt[2]], axis=1)
 
     def threaded_at(self, q: np.ndarray) -> list[int]:

@@ -19,9 +19,9 @@ strand passes between the rail's end and its body. This planner searches the fam
 ride goes through:
 
 - A *section* at rail index ``k`` holds the poses whose hoop plane contains the rail's centre
-  point ``k``, the rail passing through the hoop there and nowhere else. (Their *label*, ``Ride.label``:
-  the hoop part's centre line piercing the rail part's loop or not, is not held: on az's second
-  ride it has to change twice.)
+  point ``k``, the rail passing through the hoop there and nowhere else. (Their class, whether
+  the hoop part's centre line also pierces the rail part's loop, is not held: on az's second ride
+  it has to change twice.)
 - The ride goes from section to section towards the rail's end and a few radii past it. To each
   next section it first *carries* its pose: the rail's rotation-minimizing frames move the hoop
   one index at a time, each step pushed out by the clearance LP held in the section
@@ -54,48 +54,24 @@ from twinfit_core.freeflying.centerline import Centerline, cached_centerline, ex
 from twinfit_core.freeflying.sliding import TwistFrame
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from wire_loops import piercings  # noqa: E402
+from wire_loops import loop_ends, piercings  # noqa: E402
 
 FloatArray = NDArray[np.float64]
-_DEBUG = False  # --verbose
-
-LOOP_RADII = 6.0  # an end closes a loop when it comes back this near (wire radii) to its own body
-AWAY_RADII = 10.0  # ... to a body point at least this far along the wire
 END_RADII = 3.0  # the centre line stops this many radii short of the wire's ends (centerline's trim)
 
 
 @dataclass(frozen=True)
 class WireLoop:
     """A loop of a centre line: its free end ``tip`` (0 or the last index) and the ``body``
-    index it comes back nearest to; ``gap`` is the distance between their centre points."""
+    index it comes back nearest to (``wire_loops.loop_ends``)."""
 
     tip: int
     body: int
-    gap: float
-
-    @property
-    def direction(self) -> int:
-        """The index step from the body towards the tip along the loop."""
-        return -1 if self.tip < self.body else 1
 
 
 def wire_loops(curve: Centerline) -> list[WireLoop]:
     """The loops the centre line's free ends close (none for a closed ring or an open wire)."""
-    if curve.closed:
-        return []
-    P = curve.points
-    k = len(P)
-    away = int(np.ceil(AWAY_RADII * curve.radius / curve.step))
-    out = []
-    for end in (0, k - 1):
-        d = np.linalg.norm(P - P[end], axis=1)
-        far = np.abs(np.arange(k) - end) > away
-        if not np.any(far):
-            continue
-        body = int(np.argmin(np.where(far, d, np.inf)))
-        if d[body] <= LOOP_RADII * curve.radius:
-            out.append(WireLoop(end, body, float(d[body])))
-    return out
+    return [] if curve.closed else [WireLoop(end, body) for end, body, _ in loop_ends(curve)]
 
 
 def extended_points(curve: Centerline, length: float | None = None) -> tuple[FloatArray, int]:
@@ -114,8 +90,6 @@ def loop_polygon(curve: Centerline, loop: WireLoop) -> FloatArray:
     return points[lo:hi + 1]
 
 
-
-
 @dataclass(frozen=True)
 class HoopConfig:
     """Settings of :func:`plan_hoop`; lengths in units of the parts' size ``L`` (``engine.scale``)."""
@@ -125,7 +99,7 @@ class HoopConfig:
     section_spacing: float = 0.05  # rail length between sections, in L
     past_end: float = 5.0  # the ride continues this many wire radii past the rail's centre-line end
     samples: int = 3000  # poses sampled in a section when the carried pose will not do
-    labelled: int = 60  # of which the best this many are checked for their piercings
+    checked: int = 60  # of which the best this many are checked for their piercings
     candidates: int = 2  # sampled poses pushed out by the LP per section
     carry_iterations: int = 8  # LP iterations per carried index
     lp_iterations: int = 20  # ... per sampled pose
@@ -136,6 +110,7 @@ class HoopConfig:
     bridges: int = 2  # longer joins per ride where the short ones fail
     bridge_iterations: int = 3000
     max_misses: int = 3  # sections in a row nothing joins (short of the rail's end): the ride is stuck
+    verbose: bool = False  # a line per section on stdout
 
 
 @dataclass
@@ -150,17 +125,15 @@ class Ride:
     """One ride: the ``hoop`` part's loop along the ``rail`` part's wire ("static" or "moving")
     to its end ``end`` (0 or the centre line's last index). Poses are relative (moving in static)."""
 
-    def __init__(self, rail_part: str, rail: Centerline, hoop: Centerline, hoop_loop: WireLoop,
-                 rail_loop: WireLoop | None, end: int, past_end: float) -> None:
+    def __init__(self, rail_part: str, rail: Centerline, hoop: Centerline, hoop_loop: WireLoop, end: int,
+                 past_end: float) -> None:
         self.rail_part = rail_part
-        self.rail, self.hoop = rail, hoop
+        self.rail = rail
         self.end = end
         self.direction = -1 if end == 0 else 1
         self.frames = extend_straight(rail.frames, past_end * rail.radius, rail.step)
         self.pad = (len(self.frames) - len(rail.frames)) // 2
-        self.rail_points, self.rail_pad = self.frames[:, :3, 3], self.pad  # the piercing test sees past the end too
-        self.hoop_points, _ = extended_points(hoop)
-        self.rail_polygon = None if rail_loop is None else loop_polygon(rail, rail_loop)
+        self.rail_points = self.frames[:, :3, 3]  # the piercing test sees past the end too
         self.hoop_polygon = loop_polygon(hoop, hoop_loop)
         self.centre = self.hoop_polygon.mean(axis=0)
         _, _, vt = np.linalg.svd(self.hoop_polygon - self.centre)
@@ -187,21 +160,15 @@ class Ride:
         X = self.to_rail(q)
         return piercings(se3.transform_points(X, self.hoop_polygon), self.rail_points)
 
-    def label(self, q: FloatArray) -> bool:
-        """Whether the hoop part's centre line pierces the rail part's loop at ``q``."""
-        if self.rail_polygon is None:
-            return False
-        return bool(piercings(self.rail_polygon, se3.transform_points(self.to_rail(q), self.hoop_points)))
-
     def past_end(self, k: int) -> bool:
         return (k - self.surface_end) * self.direction > 0
 
-    def on_section(self, q: FloatArray, k: int, label: bool | None = None, since: int | None = None) -> bool:
+    def on_section(self, q: FloatArray, k: int, since: int | None = None) -> bool:
         """Whether the rail passes through the hoop at ``q`` once, at ``k`` (past the rail's end:
         anywhere past it, the hoop is off; with ``since``: anywhere after index ``since``, for a
-        carried pose that lags behind its section), and (unless ``label`` is None) the label is ``label``."""
+        carried pose that lags behind its section)."""
         hits = self.threaded_at(q)
-        if len(hits) > 1 or (label is not None and self.label(q) != label):
+        if len(hits) > 1:
             return False
         if self.past_end(k):
             return not hits or self.past_end(hits[0])
@@ -282,7 +249,7 @@ def linked_rides(engine: Any, q_start: FloatArray, past_end: float) -> tuple[lis
         assert rail is not None and hoop is not None
         for hoop_loop in loops[hoop_part]:
             for end in (0, len(rail.points) - 1):
-                ride = Ride(rail_part, rail, hoop, hoop_loop, loops[rail_part][0], end, past_end)
+                ride = Ride(rail_part, rail, hoop, hoop_loop, end, past_end)
                 hits = ride.threaded_at(q_start)
                 inner = [h for h in hits if ride.pad <= h < ride.pad + len(rail.points)]
                 if len(hits) == 1 and inner:
@@ -344,7 +311,7 @@ class _Rider:
         sd_all = np.asarray(self.search.signed_distance(Q), dtype=float)
         self.sampled += len(Q)
         kept = 0
-        for i in np.argsort(-sd_all)[:cfg.labelled]:
+        for i in np.argsort(-sd_all)[:cfg.checked]:
             if kept >= cfg.candidates:
                 break
             if not ride.on_section(Q[i], k):
@@ -396,7 +363,7 @@ class _Rider:
                     bridges += 1
                     pose = sampled[0]
                     piece = self.join(q, pose, cfg.bridge_iterations)
-            if _DEBUG:
+            if cfg.verbose:
                 print("ride", ride.rail_part, "target", target - ride.pad, "from", k - ride.pad, "sampled only",
                       sampled_only, "joined", piece is not None, "%.1f" % (time.perf_counter() - self.t0), flush=True)
             sampled_only = False
@@ -481,8 +448,6 @@ def _stats(rider: _Rider, t0: float, tried: list[str]) -> dict[str, Any]:
             "rides": list(tried)}
 
 
-
-
 def main(argv: list[str]) -> int:
     import argparse
 
@@ -490,18 +455,16 @@ def main(argv: list[str]) -> int:
     from twinfit_core.freeflying.engine import TightFitEngine
     from twinfit_core.freeflying.planner import PlannerConfig, moving_twist_frame, search_engine
 
-    global _DEBUG
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("directory", help="a dataset assembly folder (0.obj, 1.obj, properties.json)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--budget", type=float, default=120.0, help="seconds")
     parser.add_argument("--verbose", action="store_true", help="a line per section")
     args = parser.parse_args(argv)
-    _DEBUG = args.verbose
     a = load_dataset_assembly(args.directory)
     engine = TightFitEngine(a.static, a.moving)
     found = plan_hoop(engine, a.q_start, a.q_goal, moving_twist_frame(engine),
-                      HoopConfig(seed=args.seed, time_budget_s=args.budget),
+                      HoopConfig(seed=args.seed, time_budget_s=args.budget, verbose=args.verbose),
                       search=search_engine(engine, PlannerConfig().search_samples))
     print(found.success, found.message)
     print(found.stats)

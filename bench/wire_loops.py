@@ -70,15 +70,12 @@ LOOP_RADII = 6.0  # an end closes a loop when it comes back this near (wire radi
 STRETCH_RADII = 6.0  # the gap is the narrowest between the stretches this long either side
 
 
-def loop_gaps(curve: Centerline, points: np.ndarray, owner: np.ndarray) -> list[dict[str, Any]]:
-    """For each end of the centre line that closes a loop: the body point it comes back nearest
-    to (more than ten radii along the wire away, within ``LOOP_RADII`` radii), the centre-line
-    distance and the narrowest surface gap between the two stretches (``STRETCH_RADII`` along
-    the wire either side: where the strands cross, as in alpha, the pinch is a few radii from
-    the end). ``owner``: :func:`owners` of ``points``."""
+def loop_ends(curve: Centerline) -> list[tuple[int, int, float]]:
+    """For each end of the centre line that closes a loop: ``(end, body, centre distance)``, the
+    body point it comes back nearest to (more than ten radii along the wire away) when that is
+    within ``LOOP_RADII`` radii."""
     k = len(curve.points)
     away = int(np.ceil(10.0 * curve.radius / curve.step))
-    half = int(np.ceil(STRETCH_RADII * curve.radius / curve.step))
     out = []
     for end in (0, k - 1):
         d = np.linalg.norm(curve.points - curve.points[end], axis=1)
@@ -86,12 +83,24 @@ def loop_gaps(curve: Centerline, points: np.ndarray, owner: np.ndarray) -> list[
         if not np.any(far):
             continue
         body = int(np.argmin(np.where(far, d, np.inf)))
-        if d[body] > LOOP_RADII * curve.radius:
-            continue  # this end does not come back to the wire: no loop
+        if d[body] <= LOOP_RADII * curve.radius:  # else this end does not come back to the wire: no loop
+            out.append((end, body, float(d[body])))
+    return out
+
+
+def loop_gaps(curve: Centerline, points: np.ndarray, owner: np.ndarray) -> list[dict[str, Any]]:
+    """For each end of the centre line that closes a loop (:func:`loop_ends`): the body point,
+    the centre-line distance and the narrowest surface gap between the two stretches
+    (``STRETCH_RADII`` along the wire either side: where the strands cross, as in alpha, the
+    pinch is a few radii from the end). ``owner``: :func:`owners` of ``points``."""
+    k = len(curve.points)
+    half = int(np.ceil(STRETCH_RADII * curve.radius / curve.step))
+    out = []
+    for end, body, centre_gap in loop_ends(curve):
         near_end = points[(owner < half) if end == 0 else (owner > k - 1 - half)]  # with the end's cap
         near_body = points[np.abs(owner - body) <= half]
         gap = float(cKDTree(near_end).query(near_body)[0].min()) if len(near_end) and len(near_body) else float("nan")
-        out.append({"end": end, "body": body, "centre_gap": float(d[body]), "surface_gap": gap})
+        out.append({"end": end, "body": body, "centre_gap": centre_gap, "surface_gap": gap})
     return out
 
 
