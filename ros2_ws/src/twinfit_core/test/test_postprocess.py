@@ -10,6 +10,7 @@ import pytest
 from twinfit_core import se3
 from twinfit_core.freeflying.postprocess import (
     PostprocessConfig,
+    greedy_shortcut,
     maximize_clearance,
     maximize_window_clearance,
     path_tangent,
@@ -121,6 +122,42 @@ def test_shortcut_never_takes_a_chord_through_the_plate(builtin) -> None:
     assert not np.any(engine.collide_exact(check))
 
 
+def test_greedy_shortcut_keeps_the_corners_of_a_detour_over_the_plate(builtin) -> None:
+    """Dense poses up, across over the plate and down (the detour above): the greedy pass
+    keeps a handful of waypoints, every jump certified, the chord through the plate not
+    taken, and it measures shorter than the dense path."""
+    assembly, engine, ctx = builtin
+    lo, hi = assembly.static.vertices.min(axis=0), assembly.static.vertices.max(axis=0)
+    radius = float(np.max(np.linalg.norm(assembly.moving.vertices[:, :2], axis=1)))
+    y_out = max(-lo[1], hi[1]) + radius + 0.003
+    side = se3.make(np.eye(3), [0.0, -y_out, 0.004])
+    far = se3.make(np.eye(3), [0.0, y_out, 0.004])
+    # the first leg bends and turns on the way up: a corner the pass cuts
+    legs = np.stack([side, _lifted(side, 0.01) @ se3.make(se3.rot_z(0.3), np.zeros(3)), _lifted(side, 0.02),
+                     _lifted(far, 0.02), far])
+    dense = reinterpolate(legs, 0.002, 0.02)
+    sd = ctx.signed_distance(dense)
+    floor = ctx.threshold
+    assert sd.min() > floor
+    outcomes: list[bool] = []
+
+    def certify(q0, q1, fl, sd0, sd1):
+        outcomes.append(ctx.certify_segment(q0, q1, fl, 0.002, 0.02, sd0=sd0, sd1=sd1)[0])
+        return outcomes[-1]
+
+    out, out_sd = greedy_shortcut(dense, sd, certify, floor)
+    assert np.array_equal(out[0], dense[0]) and np.array_equal(out[-1], dense[-1])
+    assert 3 <= len(out) <= 5  # 73 poses: the corners over the plate stay, the bend on the way up goes
+    assert not all(outcomes)  # it did try jumps that fail (through the plate)
+    np.testing.assert_allclose(out_sd, ctx.signed_distance(out))
+    check = reinterpolate(out, 0.002, 0.02)
+    assert ctx.signed_distance(check).min() >= floor - 1e-9  # the jumps stay out of contact
+    assert np.max(check[:, 2, 3]) > 0.004 + 0.01  # still over the plate
+    assert not np.any(engine.collide_exact(check))
+    (t_in, r_in), (t_out, r_out) = (tuple(step_sizes(p)[k].sum() for k in range(2)) for p in (dense, out))
+    assert t_out < t_in and r_out < r_in
+
+
 def test_postprocess_makes_a_slightly_penetrating_path_exactly_valid(builtin) -> None:
     assembly, engine, ctx = builtin
     waypoints = _pushed_disassembly(assembly)
@@ -207,7 +244,7 @@ def test_path_tangent_is_the_unit_scaled_twist_between_the_neighbours(builtin) -
 def test_postprocess_optimizer_rounds_alone_make_the_path_valid(builtin) -> None:
     assembly, engine, ctx = builtin
     waypoints = _pushed_disassembly(assembly)
-    cfg = _config(engine, ctx, shortcut_attempts=0, smooth_iterations=0, field_rounds=0)
+    cfg = _config(engine, ctx, greedy_shortcut=False, shortcut_attempts=0, smooth_iterations=0, field_rounds=0)
     result = postprocess_path(engine, waypoints, cfg, context=ctx)
     assert result.stats["max_penetration_before"] > 0.05e-3
     assert result.ok, result.message
@@ -373,7 +410,7 @@ def test_polish_by_points_repairs_what_exact_point_depths_find(builtin) -> None:
     from twinfit_core.freeflying.postprocess import polish_by_points
 
     assembly, engine, ctx = builtin
-    cfg = _config(engine, ctx, shortcut_attempts=0, smooth_iterations=0)
+    cfg = _config(engine, ctx, greedy_shortcut=False, shortcut_attempts=0, smooth_iterations=0)
     dense = reinterpolate(_pushed_disassembly(assembly), cfg.max_step_translation, cfg.max_step_rotation)
     before = engine.penetration_exact(dense, depth="points")
     tight = replace(cfg, exact_tolerance=0.2 * float(before.max()))
@@ -397,7 +434,7 @@ def test_rounds_stop_after_two_without_progress_but_not_while_poses_improve(buil
     # free poses judged against an allowance below zero: no round can lower either measure
     q = assembly.q_goal
     free = np.stack([q, _lifted(q, 0.004)])
-    hopeless = _config(engine, ctx, shortcut_attempts=0, smooth_iterations=0, field_rounds=0, exact_tolerance=-1e-3)
+    hopeless = _config(engine, ctx, greedy_shortcut=False, shortcut_attempts=0, smooth_iterations=0, field_rounds=0, exact_tolerance=-1e-3)
     every = postprocess_path(engine, free, hopeless, context=ctx)
     assert len(every.stats["worst_by_round"]) == hopeless.retract_rounds and not every.stats["stopped_stalled"]
     stopping = postprocess_path(engine, free, replace(hopeless, stall_rounds=2), context=ctx)
@@ -408,7 +445,7 @@ def test_rounds_stop_after_two_without_progress_but_not_while_poses_improve(buil
     assert POLISH_STALL_ROUNDS == 2 and polished.stats["stopped_stalled"]
     # rounds that free poses are not cut short: the pushed disassembly is repaired as without the rule
     pushed = _pushed_disassembly(assembly)
-    cfg = _config(engine, ctx, shortcut_attempts=0, smooth_iterations=0, field_rounds=0, stall_rounds=1)
+    cfg = _config(engine, ctx, greedy_shortcut=False, shortcut_attempts=0, smooth_iterations=0, field_rounds=0, stall_rounds=1)
     result = postprocess_path(engine, pushed, cfg, context=ctx)
     assert result.ok, result.message
     assert not result.stats["stopped_stalled"]

@@ -142,6 +142,7 @@ class PlannerConfig:
     max_step_translation: float | None = None  # final path step bound (default 0.005 L)
     max_step_rotation: float | None = None  # rad (default: max_step_translation / rho)
     exact_tolerance: float | None = None  # exact depth allowed beyond the start's (default 0.00025 L)
+    greedy_shortcut: bool = True  # post-processing's greedy pass of farthest certified jumps
     shortcut_attempts: int = 40
     smooth_iterations: int = 2
     # searches with different seeds at once, one process each: of the paths that pass the exact check, the one
@@ -632,7 +633,8 @@ def postprocess_config(config: PlannerConfig, L: float, frame: TwistFrame, clear
     max_r = config.max_step_rotation if config.max_step_rotation is not None else max_t / frame.rho
     exact_tol = config.exact_tolerance if config.exact_tolerance is not None else 0.00025 * L
     return PostprocessConfig(max_step_translation=max_t, max_step_rotation=max_r, exact_tolerance=exact_tol,
-                             clearance_floor=clearance_floor, shortcut_attempts=config.shortcut_attempts,
+                             clearance_floor=clearance_floor, greedy_shortcut=config.greedy_shortcut,
+                             shortcut_attempts=config.shortcut_attempts,
                              smooth_iterations=config.smooth_iterations, seed=config.seed)
 
 

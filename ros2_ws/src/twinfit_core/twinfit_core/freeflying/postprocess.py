@@ -3,10 +3,10 @@
 The search tolerates a small penetration; this stage makes the output satisfy the contract
 of a free-flying path, with the exact (coal) checks as the final word:
 
-1. *shortcut*: random pairs of waypoints are joined by their straight ``se3.interpolate``
-   segment when it is certified (conservative advancement on the signed distance) to stay no
-   closer than the least clearance of the waypoints it replaces (or ``clearance_floor``, i.e.
-   out of contact);
+1. *shortcut*: waypoints are joined by their straight ``se3.interpolate`` segment when it is
+   certified (conservative advancement on the signed distance) to stay no closer than the
+   least clearance of the waypoints it replaces (or ``clearance_floor``, i.e. out of contact):
+   first greedily (from each kept waypoint the farthest one it reaches), then random pairs;
 2. *smooth*: Laplacian passes on the waypoints, each moving halfway to the midpoint of its
    neighbours where that keeps its clearance and that of its new segments' midpoints;
 3. *re-interpolate*: consecutive poses differ by at most ``max_step_translation`` (frame
@@ -48,6 +48,7 @@ class PostprocessConfig:
     max_step_rotation: float
     exact_tolerance: float  # exact depth allowed beyond the start pose's own
     clearance_floor: float  # a change is always accepted while the path stays this far out
+    greedy_shortcut: bool = True  # first the farthest certified jumps from the start (greedy_shortcut)
     shortcut_attempts: int = 60
     smooth_iterations: int = 4
     retract_rounds: int = 8
@@ -122,6 +123,41 @@ def shortcut(path: FloatArray, sd: FloatArray, certify: Any, attempts: int, floo
         path = np.concatenate([path[: i + 1], path[j:]])
         sd = np.concatenate([sd[: i + 1], sd[j:]])
     return path, sd
+
+
+def greedy_shortcut(path: FloatArray, sd: FloatArray, certify: Any, floor: float,
+                    deepest: float = 0.0) -> tuple[FloatArray, FloatArray]:
+    """From each kept waypoint, the farthest later one its straight segment reaches (exponential,
+    then binary search over the index; ``certify`` as in :func:`shortcut`). A jump stays no
+    closer than ``min(floor, its two ends)`` and never deeper than ``deepest`` (<= 0), so jumps
+    join waypoints at most that deep: a long jump allowed down to the replaced waypoints'
+    least clearance (as the random shortcuts are) runs at the search's tolerated depth all
+    along, and the exact retract then has hundreds of poses to free (09301, seed 1: minutes of
+    clearance LPs). Random pairs rarely hit the long jumps on a path of thousands of sliding
+    steps; this pass finds them in O(kept · log jump) certifications."""
+    path, sd = np.asarray(path, dtype=float), np.asarray(sd, dtype=float)
+    n = path.shape[0]
+
+    def reaches(i: int, j: int) -> bool:
+        if sd[j] < deepest:
+            return False
+        return bool(certify(path[i], path[j], min(floor, float(sd[i]), float(sd[j])), float(sd[i]), float(sd[j])))
+
+    keep, i = [0], 0
+    while i < n - 1:
+        lo, hi, step = i + 1, None, 2
+        while lo < n - 1 and sd[i] >= deepest:  # lo is reachable (a path step); double until a jump fails
+            j = min(n - 1, i + step)
+            if not reaches(i, j):
+                hi = j
+                break
+            lo, step = j, 2 * step
+        while hi is not None and hi - lo > 1:
+            mid = (lo + hi) // 2
+            lo, hi = (mid, hi) if reaches(i, mid) else (lo, mid)
+        keep.append(lo)
+        i = lo
+    return path[keep], sd[keep]
 
 
 def smooth(path: FloatArray, sd: FloatArray, signed_distance: Any, iterations: int,
@@ -398,6 +434,9 @@ def postprocess_path(engine: Any, path: ArrayLike, config: PostprocessConfig, fr
     def certify(q0: FloatArray, q1: FloatArray, floor: float, sd0: float, sd1: float) -> bool:
         return ctx.certify_segment(q0, q1, floor, max_t, max_r, sd0=sd0, sd1=sd1)[0]
 
+    if config.greedy_shortcut:
+        # jumps no deeper than half the exact depth allowed (the fields' values are not exact)
+        waypoints, sd = greedy_shortcut(waypoints, sd, certify, config.clearance_floor, deepest=-0.5 * allowed)
     waypoints, sd = shortcut(waypoints, sd, certify, config.shortcut_attempts, config.clearance_floor, rng)
     waypoints, sd = smooth(waypoints, sd, ctx.signed_distance, config.smooth_iterations, config.clearance_floor)
     dense = reinterpolate(waypoints, max_t, max_r)
@@ -546,11 +585,11 @@ def polish_by_points(engine: Any, path: ArrayLike, config: PostprocessConfig, fr
     number of poses too deep."""
     from dataclasses import replace
 
-    polish = replace(config, shortcut_attempts=0, smooth_iterations=0, field_rounds=0,
+    polish = replace(config, greedy_shortcut=False, shortcut_attempts=0, smooth_iterations=0, field_rounds=0,
                      stall_rounds=max(config.stall_rounds, POLISH_STALL_ROUNDS))
     return postprocess_path(engine, path, polish, frame=frame, context=context, depth="points")
 
 
 __all__ = ["ClearanceOptimum", "PostprocessConfig", "PostprocessResult", "exact_clearance", "maximize_clearance",
-           "maximize_window_clearance", "path_lengths", "path_tangent", "polish_by_points", "postprocess_path", "reinterpolate", "shortcut",
+           "maximize_window_clearance", "path_lengths", "path_tangent", "greedy_shortcut", "polish_by_points", "postprocess_path", "reinterpolate", "shortcut",
            "smooth", "step_sizes"]
