@@ -4,7 +4,6 @@ in time), the workers are gone afterwards, and a process with other threads star
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import multiprocessing as mp
 import pickle
@@ -205,26 +204,32 @@ def test_workers_must_be_a_positive_integer(builtin) -> None:
         plan_free_flying(engine, assembly.q_start, assembly.q_goal, PlannerConfig(workers=0))
 
 
-def test_a_first_path_that_fails_the_exact_check_does_not_stop_the_other_worker() -> None:
-    # general/09301, seed 2: worker 1 reaches the goal in fewer iterations than worker 0, but
-    # its post-processed path is too deep; worker 0's passes. The plan is worker 0's path.
+def test_a_first_path_that_fails_the_exact_check_does_not_stop_the_other_worker(builtin, monkeypatch) -> None:
+    # Seed 3: worker 1 reaches the goal after 30 iterations, worker 0 after 57. Post-processing
+    # is made to fail worker 1's path (its seed; the forked workers inherit the patch): the
+    # plan is worker 0's path. (09301, seed 2 was such a case until post-processing started
+    # each pose from its neighbour's move: now both of its workers' paths pass.)
     if threading.active_count() > 1:
         pytest.skip("another test left a thread running: its workers would not be forked (tested above)")
-    from twinfit_core.freeflying import datasets_root, load_dataset_assembly
-    from twinfit_core.freeflying.engine import TightFitEngine
+    from twinfit_core.freeflying import postprocess
 
-    root = datasets_root()
-    if root is None or not (root / "general" / "09301").is_dir():
-        pytest.skip("dataset ../shared/datasets/tight-assemblies not found")
-    assembly = load_dataset_assembly(root / "general" / "09301")
-    engine = TightFitEngine(assembly.static, assembly.moving)
-    config = PlannerConfig(seed=2, exact_tolerance=0.0005 * assembly.scale)  # the benchmark's goal
-    alone = [plan_free_flying(engine, assembly.q_start, assembly.q_goal,
-                              dataclasses.replace(config, seed=worker_seed(2, k))) for k in range(2)]
+    assembly, engine = builtin
+    loser = worker_seed(3, 1)
+    real = postprocess.postprocess_path
+
+    def failing_for_the_loser(engine, path, config, *args, **kwargs):
+        result = real(engine, path, config, *args, **kwargs)
+        if config.seed == loser:
+            result.ok, result.message = False, "made to fail by the test"
+        return result
+
+    monkeypatch.setattr(postprocess, "postprocess_path", failing_for_the_loser)
+    alone = [plan_free_flying(engine, assembly.q_start, assembly.q_goal, PlannerConfig(seed=worker_seed(3, k)))
+             for k in range(2)]
     assert all(r.stats["found"] for r in alone)
     assert alone[1].iterations < alone[0].iterations and not alone[1].success and alone[0].success, \
         [(r.iterations, r.success, r.message) for r in alone]
-    result = plan_free_flying(engine, assembly.q_start, assembly.q_goal, dataclasses.replace(config, workers=2))
+    result = plan_free_flying(engine, assembly.q_start, assembly.q_goal, PlannerConfig(seed=3, workers=2))
     assert result.success and result.stats["worker"] == 0, result.message
     assert result.iterations == alone[0].iterations
     np.testing.assert_array_equal(result.path, alone[0].path)

@@ -306,8 +306,10 @@ def test_dataset_06397_bend_is_passed_within_the_goal_tolerance() -> None:
     """06397's threaded path (``data/06397_threaded_raw.npz``: the raw path of
     ``plan_free_flying`` with ``PlannerConfig(seed=0)``, 308 poses, before post-processing) with
     the planner's post-processing: one pose at its bend stayed 0.00107 deep when poses were freed
-    one at a time (their neighbours could not follow); bending windows of poses together gets the
-    whole path within the start's depth + 0.0005 (the issue's goal), checked exactly."""
+    one at a time, each from where it was (their neighbours could not follow; windows of poses
+    bent together fixed it); started from the previous pose's move, the run of poses along the
+    bend is freed without windows. The whole path within the start's depth + 0.0005 (the issue's
+    goal), checked exactly, and not much more rotation than the raw path."""
     from pathlib import Path
 
     from twinfit_core.freeflying import datasets_root, load_dataset_assembly
@@ -339,7 +341,11 @@ def test_dataset_06397_bend_is_passed_within_the_goal_tolerance() -> None:
     stats = result.stats
     assert stats["allowed_penetration"] == pytest.approx(stats["start_penetration"] + 0.0005)
     assert stats["max_penetration"] <= stats["allowed_penetration"]
-    assert stats["optimized_windows"] >= 1  # the bend needed a window
+    # freed one by one, the poses along the bend once turned against each other (15.1 rad for the
+    # raw path's 10.3); each now starts from its neighbour's move, and the LP does not turn
+    # them in free directions
+    raw_rotation = float(step_sizes(raw)[1].sum())
+    assert stats["path_length_rotation"] <= 1.25 * raw_rotation
     pen = engine.penetration_exact(result.path)
     assert float(np.max(pen[1:])) <= stats["allowed_penetration"]
     dt, dr = step_sizes(result.path)

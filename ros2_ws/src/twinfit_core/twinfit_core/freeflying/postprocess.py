@@ -14,7 +14,8 @@ of a free-flying path, with the exact (coal) checks as the final word:
 4. *retract + exact check*: every pose whose exact penetration exceeds the start pose's own
    plus ``exact_tolerance`` is pushed out (contact retract on the field with a growing target
    for ``field_rounds`` rounds; then :func:`maximize_clearance`, a sequential LP over all 6 DOF
-   on the dense contacts with the path tangent held, followed by :func:`exact_push`, random
+   on the dense contacts with the path tangent held (in a run of poses too deep, each starts
+   from its predecessor's move, so that neighbours move alike), followed by :func:`exact_push`, random
    twists judged by the exact check, and then :func:`maximize_window_clearance`, the same LP
    over the pose and ``window`` neighbours either way bending together, where that is not
    enough), the path is re-interpolated,
@@ -226,7 +227,8 @@ def maximize_clearance(engine: Any, q: ArrayLike, frame: Any, *, fixed: ArrayLik
     Each iteration linearizes every dense-sample contact near ``q`` (``engine.dense_contacts``:
     ``d_i + a_i . xi >= s`` with ``a_i`` its screw in the planner's scaled twist, see
     :mod:`~twinfit_core.freeflying.sliding`) and solves ``max s`` over the twist ``xi`` within a
-    box trust region (``scipy.optimize.linprog``, HiGHS); the step (or half, a quarter of it) is
+    box trust region (``scipy.optimize.linprog``, HiGHS; less ``MOVE_COST`` per unit of ``|xi|_1``,
+    so that directions that do not help stay still); the step (or half, a quarter of it) is
     kept when the dense signed distance (``engine.signed_distance_dense``) really improves, and
     the region grows after a full step, shrinks otherwise. ``fixed`` (``(K, 6)`` scaled-twist
     rows) are held at zero: e.g. the path tangent, so that a pose improves without sliding
@@ -258,6 +260,10 @@ def maximize_window_clearance(engine: Any, poses: ArrayLike, frame: Any, *, tang
     out, sd, done, converged = _maximize_least_clearance(
         engine, poses, frame, rows, float(continuity), target, iterations, radius, max_radius, exact)
     return ClearanceOptimum(out, sd, done, converged)
+
+
+# cost of a unit of scaled twist against a unit of clearance in the clearance LP (see there)
+MOVE_COST = 1e-3
 
 
 def _maximize_least_clearance(engine: Any, poses: FloatArray, frame: Any, fixed: list[FloatArray] | None,
@@ -293,6 +299,15 @@ def _maximize_least_clearance(engine: Any, poses: FloatArray, frame: Any, fixed:
     total = np.zeros(nv)
     cost = np.zeros(nv)
     cost[-1] = -1.0
+
+    # The LP is solved on x = x+ - x- (both in [0, r]) with a small cost on |x|: the max-min
+    # optimum is degenerate along free directions (a ring's roll about its wire), where the
+    # solver would otherwise step to a corner of the region, and neighbouring poses would turn
+    # apart (06397: post-processing added 4.8 rad of rotation to a 10.3 rad path).
+    def split(A: FloatArray) -> FloatArray:
+        return np.concatenate([A[..., :6 * n], -A[..., :6 * n], A[..., 6 * n:]], axis=-1)
+
+    split_cost = np.concatenate([np.full(12 * n, MOVE_COST), [0.0]])
     converged = False
     done = 0
     for _ in range(iterations):
@@ -313,15 +328,15 @@ def _maximize_least_clearance(engine: Any, poses: FloatArray, frame: Any, fixed:
             break
         moved = diff @ total
         res = _solve_by_row_generation(
-            cost, np.vstack(blocks), np.concatenate(dists), np.vstack([diff, -diff]),
-            np.concatenate([(continuity or 0.0) - moved, (continuity or 0.0) + moved]), A_eq, b_eq,
-            [(-r, r)] * (6 * n) + [(None, None)])
+            split(cost) + split_cost, split(np.vstack(blocks)), np.concatenate(dists), split(np.vstack([diff, -diff])),
+            np.concatenate([(continuity or 0.0) - moved, (continuity or 0.0) + moved]),
+            None if A_eq is None else split(A_eq), b_eq, [(0.0, r)] * (12 * n) + [(None, None)])
         if res.status != 0 or res.x is None:
             r *= 0.5
             if r < r_min:
                 break
             continue
-        x = np.asarray(res.x[:-1]).reshape(n, 6)
+        x = (np.asarray(res.x[:6 * n]) - np.asarray(res.x[6 * n:12 * n])).reshape(n, 6)
         if float(res.x[-1]) <= best_sd + 1e-7:
             if r <= 4.0 * r_min:
                 converged = True
@@ -496,13 +511,22 @@ def postprocess_path(engine: Any, path: ArrayLike, config: PostprocessConfig, fr
             # (sequential LP on the dense contacts, the path tangent held so poses keep their
             # place along the path) up to half the allowed depth, then random twists judged by
             # the exact check itself (they also see overlaps between the fields' samples).
+            carried: tuple[int, FloatArray] | None = None  # the last pose freed and its move (body frame)
             for k in bad:
                 if dense[k].tobytes() in settled:
                     continue  # tried: a local optimum that random twists did not improve either
                 p_k = float(pen[k])
                 converged = False
                 if config.optimize_iterations > 0:
-                    opt = maximize_clearance(engine, dense[k], ctx.frame, fixed=path_tangent(dense, k, ctx.frame)[None],
+                    before = dense[k].copy()
+                    start = before
+                    if carried is not None and carried[0] == k - 1:
+                        # a run of poses too deep: start from the previous pose's move, so neighbours
+                        # move alike (optimized apart, they turn against each other)
+                        warm = before @ carried[1]
+                        if float(ctx.signed_distance(warm[None])[0]) >= float(ctx.signed_distance(before[None])[0]):
+                            start = warm
+                    opt = maximize_clearance(engine, start, ctx.frame, fixed=path_tangent(dense, k, ctx.frame)[None],
                                              target=-0.5 * allowed, iterations=config.optimize_iterations,
                                              exact=optimize_exact)
                     converged = opt.converged
@@ -510,6 +534,7 @@ def postprocess_path(engine: Any, path: ArrayLike, config: PostprocessConfig, fr
                         dense[k] = opt.pose
                         optimized += 1
                         p_k = float(exact_pen(dense[k:k + 1])[0])
+                        carried = (k, se3.inverse(before) @ dense[k])
                 if p_k > allowed:
                     t = time.perf_counter()
                     dense[k], p_k = exact_push(engine, dense[k], p_k, allowed, ctx.frame, rng, depth=depth)
