@@ -158,6 +158,33 @@ def test_greedy_shortcut_keeps_the_corners_of_a_detour_over_the_plate(builtin) -
     assert t_out < t_in and r_out < r_in
 
 
+def test_greedy_shortcut_jumps_only_between_waypoints_no_deeper_than_allowed() -> None:
+    """A stub certificate that accepts every jump of at most 5 steps: a waypoint deeper than
+    ``deepest`` is neither left nor reached by a jump (the start keeps its first path step; the
+    jump from 1 stops at 5 instead of 6), and each jump is asked for ``min(floor, its ends)``."""
+    path = se3.make(np.eye(3), np.stack([np.linspace(0.0, 0.9, 10), np.zeros(10), np.zeros(10)], axis=1))
+    asked: list[tuple[float, float, float]] = []
+
+    def certify(q0, q1, floor, sd0, sd1):
+        asked.append((floor, sd0, sd1))
+        return abs(q1[0, 3] - q0[0, 3]) <= 0.5 + 1e-9
+
+    def kept(sd: np.ndarray) -> list[int]:
+        out, out_sd = greedy_shortcut(path, sd, certify, 0.002, deepest=-0.0005)
+        idx = [int(round(q[0, 3] / 0.1)) for q in out]
+        np.testing.assert_array_equal(out_sd, sd[idx])
+        return idx
+
+    sd = np.full(10, 0.01)
+    sd[0] = -0.001  # the start touches, deeper than a jump may be
+    sd[3] = 0.0005
+    assert kept(sd) == [0, 1, 6, 9]
+    assert all(floor == min(0.002, a, b) and min(a, b) >= -0.0005 for floor, a, b in asked)
+    assert any(floor == 0.0005 for floor, _, _ in asked)  # the jump 1 -> 3 was asked for waypoint 3's clearance
+    sd[6] = -0.001
+    assert kept(sd) == [0, 1, 5, 9]
+
+
 def test_postprocess_makes_a_slightly_penetrating_path_exactly_valid(builtin) -> None:
     assembly, engine, ctx = builtin
     waypoints = _pushed_disassembly(assembly)
