@@ -4,9 +4,10 @@ The search tolerates a small penetration; this stage makes the output satisfy th
 of a free-flying path, with the exact (coal) checks as the final word:
 
 1. *shortcut*: waypoints are joined by their straight ``se3.interpolate`` segment when it is
-   certified (conservative advancement on the signed distance) to stay no closer than the
-   least clearance of the waypoints it replaces (or ``clearance_floor``, i.e. out of contact):
-   first greedily (from each kept waypoint the farthest one it reaches), then random pairs;
+   certified (conservative advancement on the signed distance) to stay out of contact
+   (``clearance_floor``) or no closer than: first greedily, from each kept waypoint the
+   farthest one it reaches, its two ends (:func:`greedy_shortcut`); then random pairs, the
+   least clearance of the waypoints it replaces;
 2. *smooth*: Laplacian passes on the waypoints, each moving halfway to the midpoint of its
    neighbours where that keeps its clearance and that of its new segments' midpoints;
 3. *re-interpolate*: consecutive poses differ by at most ``max_step_translation`` (frame
