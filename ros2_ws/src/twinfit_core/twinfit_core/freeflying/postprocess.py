@@ -525,7 +525,8 @@ def postprocess_path(engine: Any, path: ArrayLike, config: PostprocessConfig, fr
                         # a run of poses too deep: start from the previous pose's move, so neighbours
                         # move alike (optimized apart, they turn against each other)
                         warm = before @ carried[1]
-                        if float(ctx.signed_distance(warm[None])[0]) >= float(ctx.signed_distance(before[None])[0]):
+                        sd_warm, sd_before = (float(v) for v in ctx.signed_distance(np.stack([warm, before])))
+                        if sd_warm >= sd_before:
                             start = warm
                     opt = maximize_clearance(engine, start, ctx.frame, fixed=path_tangent(dense, k, ctx.frame)[None],
                                              target=-0.5 * allowed, iterations=config.optimize_iterations,
