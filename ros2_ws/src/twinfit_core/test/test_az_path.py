@@ -32,6 +32,7 @@ def test_the_az_path_takes_the_linked_loops_apart_without_a_collision(az) -> Non
     import coal
     from twinfit_core.collision.bvh import bvh_mesh
     from twinfit_core.freeflying.engine import default_cache_dir
+    from twinfit_core.freeflying.planner import moving_twist_frame
 
     assembly, path = az
     assert se3.is_rigid(path).all()
@@ -49,9 +50,8 @@ def test_the_az_path_takes_the_linked_loops_apart_without_a_collision(az) -> Non
             hits.append(i)
     assert not hits, f"{len(hits)} poses collide (first {hits[:5]})"
     # the post-processing's steps (PlannerConfig's defaults: 0.005 L, and that over rho in rad)
-    L = float(max(np.max(assembly.static.extent), np.max(assembly.moving.extent)))
-    V = assembly.moving.vertices
-    rho = float(np.max(np.linalg.norm(V - 0.5 * (V.min(axis=0) + V.max(axis=0)), axis=1)))  # the planner's
+    L = float(max(np.max(assembly.static.extent), np.max(assembly.moving.extent)))  # TightFitEngine.scale
+    rho = moving_twist_frame(assembly).rho  # the planner's, from the moving part's vertices
     dt, dr = se3.distance(path[:-1], path[1:])
     assert dt.max() <= 0.005 * L * (1 + 1e-6) and dr.max() <= 0.005 * L / rho * (1 + 1e-6)
     # linked where assembled (each loop pierced by the other wire), apart where disassembled
