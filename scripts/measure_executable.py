@@ -7,7 +7,7 @@ one's joint path exactly as the streamer does (start at home, default cell, coll
 every transfer/approach against ``CellCollisionWorld``, the release pose, retreat and return with R1
 holding the assembled pair, ``pipeline.after_release_world``) and counts the refusals by reason;
 ``--without-parts`` checks the retreat and return without the parts (the check before that).
-It also reports what :func:`twinfit_core.pipeline.executable_problem` (the planner's own
+It also reports what :func:`twinfit_core.pipeline.execution_problem` (the planner's own
 executability check) says about each, so planner and execution can be compared one to one.
 
     PYTHONPATH=ros2_ws/src/twinfit_core .venv/bin/python scripts/measure_executable.py --valid 60

@@ -94,6 +94,7 @@ def test_cli_experiment_json_on_a_tiny_real_run(tmp_path, box_dataset, capsys, a
         assert set(out[key]) >= {"best", "median", "mean"}
     assert out["assembly"] == "boxes" and out["algorithm"] == algorithm and out["waypoints"] == 12
     assert rc == 0 and out["valid"] == 2 and out["stopped_reason"] == "target"
+    assert out["not_executable"] == "" and out["best_plan_id"]
     assert out["success_rate"] == pytest.approx(2 / out["trials"])
     assert out["seconds_per_valid"] == pytest.approx(out["seconds"] / 2)
     assert 0 < out["makespan_deg"]["best"] <= out["makespan_deg"]["median"] <= max(out["values"]["makespan_deg"])
@@ -101,6 +102,31 @@ def test_cli_experiment_json_on_a_tiny_real_run(tmp_path, box_dataset, capsys, a
     runs = json.loads((out_dir / "runs.json").read_text())
     assert [(r["assembly"], r["algorithm"]) for r in runs] == [("boxes", algorithm)]
     assert (out_dir / "table.md").is_file() and (out_dir / "results.csv").is_file()
+
+
+def test_cli_experiment_says_when_no_placement_can_be_executed(capsys):
+    """06397's static part (0.5 m at the reference scale) held by R1 at home reaches into the
+    table: the search still gives the published metric, and the record says why no plan is made."""
+    from pathlib import Path
+
+    from twinfit_core.cli import main
+    from twinfit_core.freeflying import datasets_root
+
+    root = datasets_root()
+    if root is None or not (root / "general" / "06397").is_dir():
+        pytest.skip("dataset ../shared/datasets/tight-assemblies not found")
+    path_file = Path(__file__).resolve().parents[4] / "bench" / "paths" / "06397.npy"
+    rc = main(["experiment", "--assembly", "06397", "--path", str(path_file), "--algorithm", "dual_cpw",
+               "--valid", "1", "--max-trials", "150", "--workers", "1", "--json", "--quiet", "--no-report"])
+    out = json.loads(capsys.readouterr().out)
+    assert out["trials"] == 150 and out["stopped_reason"] == "max_trials"
+    assert rc == (0 if out["valid"] else 1)
+    assert out["not_executable"].startswith("no plan of '06397' can be executed: the home configuration with R1 "
+                                            "holding the assembled pair is in collision (B1+B2 with table)")
+    assert out["best_plan_id"] == ""
+    # planning it says the same at once, as a one-line error
+    assert main(["plan", "--assembly", "06397", "--path", str(path_file), "--quiet"]) == 2
+    assert "no plan of '06397' can be executed" in capsys.readouterr().err
 
 
 def test_cli_experiment_bad_input(capsys):

@@ -13,7 +13,7 @@ import time
 import numpy as np
 import pytest
 from twinfit_core import se3
-from twinfit_core.errors import TwinfitError
+from twinfit_core.errors import InputError, TwinfitError
 from twinfit_core.pathwise.placement import (
     PlacementRegion,
     PlacementSearch,
@@ -114,6 +114,25 @@ def test_determinism_across_worker_counts_and_stop_at_target(tiny_problem):
     spans = [v.result.metrics["makespan_deg"] for v in mk.placements]
     assert spans == sorted(spans)
     assert sorted(v.trial for v in mk.placements) == sorted(v.trial for v in one.placements)
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_search_continued_from_its_next_trial_is_the_longer_search(tiny_problem, workers):
+    """3 valid, then 4 more from the next trial on, joined: the same trials, valid placements and
+    ranking as one search for 7 (what the planner does when no valid placement is executable)."""
+    whole = _search(tiny_problem, valid_target=7, workers=workers).run()
+    first = _search(tiny_problem, valid_target=3, workers=workers).run()
+    later = _search(tiny_problem, valid_target=4, first_trial=first.trials, workers=workers).run()
+    assert min(v.trial for v in later.placements) >= first.trials  # it did not run trial 0.. again
+    joined = first.followed_by(later, "minmax")
+    assert joined.trials == whole.trials and joined.valid == whole.valid == 7
+    assert _signature(joined) == _signature(whole)
+    assert joined.failures == whole.failures and joined.success_rate == pytest.approx(whole.success_rate)
+    assert joined.stopped_reason == "target"
+    with pytest.raises(InputError, match="first_trial"):
+        SearchConfig(algorithm="dual_cpw", pathwise=PathwiseConfig(), first_trial=-1)
+    with pytest.raises(InputError, match="must exceed first_trial"):
+        SearchConfig(algorithm="dual_cpw", pathwise=PathwiseConfig(), first_trial=20, max_trials=20)
 
 
 def test_max_trials_and_another_seed(tiny_problem):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 
 import numpy as np
 import pytest
@@ -277,49 +278,125 @@ def test_the_planner_returns_the_best_placement_the_streamer_will_execute():
     assert execution_problem(plan.joint_path, cell, after_release=held) == ""
 
 
-def test_no_plan_when_no_valid_placement_is_executable():
-    """A home inside the table: no operation can start, so every valid placement is skipped."""
+def test_no_search_when_home_itself_is_in_collision():
+    """A home inside the table: no operation can start there, whatever the placement; the planner
+    says so at once (one line, the pair that collides) instead of searching placements it would
+    all refuse."""
     from twinfit_core.cell.config import default_cell_config
     from twinfit_core.execution.operation import OperationConfig
-    from twinfit_core.pipeline import execution_problem, plan_assembly
+    from twinfit_core.pipeline import NotExecutableError, execution_problem, home_problem, plan_assembly
 
     asm = _box_assembly()
     cell = default_cell_config()
     in_table = OperationConfig(home=(0.3, -1.2, 1.5, -1.9, -1.57, 0.2, -0.3, -1.3, 1.6, -1.8, -1.57, -0.1))
-    plan, search = plan_assembly(asm, "gpw", valid_target=2, time_budget_s=30.0, seed=2, workers=1,
-                                 relative_path=_box_path(asm), cell=cell, operation=in_table)
-    # none of 2, then (searching on) 4, then 8 valid placements is executable
-    assert plan is None and search.valid == 8
-    assert search.failures["not executable"] == 8
-    assert "none of the 8 valid placements is executable" in search.stopped_reason
-    assert "collides" in search.stopped_reason
-    assert "collides" in execution_problem(search.placements[0].result.joint_path, cell, operation=in_table)
-    # without the check (or without collision checks) the search's best placement is the plan
+    assert "with open, empty grippers is in collision" in home_problem(cell, in_table)
+    assert home_problem(cell) == ""  # the default home is free
+    t0 = time.monotonic()
+    with pytest.raises(NotExecutableError, match=r"no plan of 'boxes' can be executed: the home configuration "
+                                                 r"with open, empty grippers is in collision \(.+ with .+\)"):
+        plan_assembly(asm, "gpw", valid_target=2, time_budget_s=30.0, seed=2, workers=1,
+                      relative_path=_box_path(asm), cell=cell, operation=in_table)
+    assert time.monotonic() - t0 < 25.0  # refused before the search, not after its budget
+    # without the check (or without collision checks) the search's best placement is the plan,
+    # and the streamer's own check refuses it for the same reason
     plan, _ = plan_assembly(asm, "gpw", valid_target=2, time_budget_s=30.0, seed=2, workers=1,
                             relative_path=_box_path(asm), cell=cell, operation=in_table, check_execution=False)
     assert plan is not None and "skipped_not_executable" not in plan.metrics
+    assert "collides" in execution_problem(plan.joint_path, cell, operation=in_table)
 
 
-def test_the_planner_skips_placements_whose_return_puts_the_held_pair_into_the_table():
+def test_no_search_when_the_held_pair_would_return_home_into_the_table():
     """R1's home 4 cm above the table (TCP, tool down): free for the open, empty gripper, but the
-    assembled pair R1 carries home sticks out further: every placement is refused by the streamer's
-    check with the parts, while without the parts (today's check) the same home is fine."""
+    assembled pair R1 carries home sticks out further: every placement would be refused by the
+    streamer's check with the parts, so the planner refuses before searching; without the parts
+    (the check before R1 held the pair) the same home is fine."""
     from twinfit_core.cell.config import default_cell_config
     from twinfit_core.execution.operation import DEFAULT_HOME, OperationConfig
-    from twinfit_core.pipeline import execution_problem, plan_after_release_world, plan_assembly
+    from twinfit_core.pipeline import (
+        NotExecutableError,
+        execution_problem,
+        home_problem,
+        plan_after_release_world,
+        plan_assembly,
+    )
 
     asm = _box_assembly()
     cell = default_cell_config()
     low = OperationConfig(home=(0.0, -2.07, 2.72, -2.21, -1.5708, 0.0) + DEFAULT_HOME)
+    assert home_problem(cell, low) == ""
+    with pytest.raises(NotExecutableError, match=r"with R1 holding the assembled pair is in collision "
+                                                 r"\(B1\+B2 with table\)"):
+        plan_assembly(asm, "gpw", valid_target=1, time_budget_s=30.0, seed=2, workers=1,
+                      relative_path=_box_path(asm), cell=cell, operation=low)
     plan, search = plan_assembly(asm, "gpw", valid_target=1, time_budget_s=30.0, seed=2, workers=1,
-                                 relative_path=_box_path(asm), cell=cell, operation=low)
-    assert plan is None and search.valid == 4  # 1, then 2, then 4 valid placements: none executable
-    assert search.failures["not executable"] == 4
-    assert "the return motion collides" in search.stopped_reason
+                                 relative_path=_box_path(asm), cell=cell, operation=low, check_execution=False)
     vp = search.placements[0]
     assert execution_problem(vp.result.joint_path, cell, operation=low) == ""
-    plan, _ = plan_assembly(asm, "gpw", valid_target=1, time_budget_s=30.0, seed=2, workers=1,
-                            relative_path=_box_path(asm), cell=cell, operation=low, check_execution=False)
     held = plan_after_release_world(plan, asm, cell)
+    assert home_problem(cell, low, held).startswith("the home configuration with R1 holding the assembled pair")
     assert "the return motion collides" in execution_problem(plan.joint_path, cell, operation=low,
                                                              after_release=held)
+
+
+def _refusing(monkeypatch, refuse: int | None) -> list[int]:
+    """``pipeline.execution_problem`` refusing its first ``refuse`` calls (all when None), then
+    the real check; the list grows by one per call."""
+    from twinfit_core import pipeline
+
+    real = pipeline.execution_problem
+    asked: list[int] = []
+
+    def refuse_first(joint_path, *args, **kwargs):
+        asked.append(len(asked))
+        if refuse is None or len(asked) <= refuse:
+            return "refused for the test"
+        return real(joint_path, *args, **kwargs)
+
+    monkeypatch.setattr(pipeline, "execution_problem", refuse_first)
+    return asked
+
+
+def test_when_no_valid_placement_is_executable_the_search_continues_from_its_next_trial(monkeypatch):
+    """The first three valid placements refused: the planner searches on from the next trial (for
+    1 more valid placement, then 2 more) and ends with the trials and valid placements of one
+    search for four (none run twice); its plan is the best of the last round."""
+    from twinfit_core.cell.config import default_cell_config
+    from twinfit_core.pipeline import plan_assembly
+
+    asm = _box_assembly()
+    cell = default_cell_config()
+    args = dict(time_budget_s=60.0, seed=2, workers=1, relative_path=_box_path(asm), cell=cell)
+    _, whole = plan_assembly(asm, "gpw", valid_target=4, check_execution=False, **args)
+    by_trial = sorted(whole.placements, key=lambda v: v.trial)
+    asked = _refusing(monkeypatch, 3)
+    plan, search = plan_assembly(asm, "gpw", valid_target=1, **args)
+    assert len(asked) == 4
+    assert search.trials == whole.trials and search.valid == 4
+    assert sorted(v.trial for v in search.placements) == [v.trial for v in by_trial]
+    assert search.failures["not executable"] == 3
+    # rounds of 1, 1 and 2 valid placements, each checked best first (by makespan): the last
+    # round's better one is the third refused, so the plan is the other; "skipped" counts the
+    # refused placements ranked above the plan
+    last_two = sorted(by_trial[2:], key=lambda v: v.result.metrics["makespan_deg"])
+    assert plan is not None and plan.metrics["trial"] == last_two[1].trial
+    skipped = int(plan.metrics["skipped_not_executable"])
+    assert search.placements[skipped].trial == last_two[1].trial
+
+
+def test_searching_on_for_an_executable_placement_stays_within_the_budget(monkeypatch):
+    """Every valid placement refused and no limit on the extensions: the searches and checks
+    together stop at the one time budget (plus at most a trial and a check)."""
+    from twinfit_core import pipeline
+    from twinfit_core.cell.config import default_cell_config
+
+    asm = _box_assembly()
+    _refusing(monkeypatch, None)
+    monkeypatch.setattr(pipeline, "MAX_SEARCH_EXTENSIONS", 1000)
+    t0 = time.monotonic()
+    plan, search = pipeline.plan_assembly(asm, "gpw", valid_target=1, time_budget_s=6.0, seed=2, workers=1,
+                                          relative_path=_box_path(asm), cell=default_cell_config())
+    wall = time.monotonic() - t0
+    assert plan is None and search.valid >= 2  # it did search on
+    assert search.failures["not executable"] == search.valid
+    assert search.stopped_reason.startswith("budget; none of the")
+    assert search.seconds <= 6.0 + 2.0 and wall < 6.0 + 10.0

@@ -7,6 +7,9 @@ and returns one JSON-ready *record*: ``trials``, ``valid``, ``success_rate``, ``
 ``seconds_per_valid``, ``trials_per_s`` and for ``makespan_deg``, ``makespan_s``, ``path_error_m``
 and ``path_error_bound_m`` an object ``{best, median, mean, n}`` over the valid placements, plus
 the raw per-placement values (for the box plots) and the published numbers to compare with.
+``not_executable`` is '' or why no placement can be executed in the cell
+(:class:`~twinfit_core.pipeline.NotExecutableError`): the search still runs, the published metric
+being path-wise IK's, but no plan is made (``best_plan_id`` '').
 :mod:`twinfit_core.experiment_report` turns records into JSON/CSV, a markdown table and plots.
 
 Dataset scales (mesh units -> metres) default to the reference work's: 16505 0.09, 06397 0.25,
@@ -165,16 +168,23 @@ def run_experiment(assembly: str | Any, algorithm: str, *, valid: int = 100, tim
 
         problem = pipeline.build_problem(asm, relative_path, default_cell_config())
         placement_region = toward_moving_arm_region(problem, algorithm, math.radians(90.0))
-    plan, search = pipeline.plan_assembly(asm, algorithm, objective=objective, valid_target=valid,
-                                          time_budget_s=time_budget_s, seed=seed, workers=workers,
-                                          relative_path=relative_path, progress=progress,
-                                          should_stop=should_stop, max_trials=max_trials, pathwise=pathwise,
-                                          region=placement_region)
+    search_args = dict(objective=objective, valid_target=valid, time_budget_s=time_budget_s, seed=seed,
+                       workers=workers, relative_path=relative_path, progress=progress, should_stop=should_stop,
+                       max_trials=max_trials, pathwise=pathwise, region=placement_region)
+    not_executable = ""
+    try:
+        plan, search = pipeline.plan_assembly(asm, algorithm, **search_args)
+    except pipeline.NotExecutableError as exc:
+        # the published metric is path-wise IK's: search anyway, and say that no plan can run
+        not_executable = str(exc)
+        _, search = pipeline.plan_assembly(asm, algorithm, check_execution=False, **search_args)
+        plan = None
     record = make_record(name, algorithm, search, waypoints=int(len(relative_path)), seed=seed,
                          objective=objective or pipeline.default_objective(algorithm), path_source=source,
                          path_s=path_s, plan_id=plan.plan_id if plan else "")
     record["collisions"] = bool(getattr(pathwise, "check_collisions", True)) if pathwise is not None else True
     record["region"] = region
+    record["not_executable"] = not_executable
     return record
 
 

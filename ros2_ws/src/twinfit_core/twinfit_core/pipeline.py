@@ -17,9 +17,13 @@
    arrives at its start with the grippers open, where open fingers may hit the other arm: such
    placements are skipped (``metrics["skipped_not_executable"]``, ``search.failures["not
    executable"]``) so that the planner never returns a plan the streamer refuses; when none of the
-   ``valid_target`` placements is executable, the search goes on for twice as many (the same trials
-   first, so the result stays deterministic; at most ``MAX_SEARCH_EXTENSIONS`` times). The search's
-   own statistics (valid, success rate) stay those of path-wise IK.
+   ``valid_target`` placements is executable, the search continues from its next trial for as many
+   again (at most ``MAX_SEARCH_EXTENSIONS`` times, deterministic: the trials are those of one longer
+   search), all within the one ``time_budget_s``. What no placement can change is checked before
+   the search (:func:`home_problem`: the home configuration, free with open empty grippers and
+   with R1 holding the assembled pair): when it fails, :class:`NotExecutableError` says why at
+   once instead of a search whose every placement would be refused. The search's own statistics
+   (valid, success rate) stay those of path-wise IK.
 
 Grasps (``left_grasp`` = B1 in the left TCP frame, ``right_grasp`` = B2 in the right TCP frame):
 given by the caller, else the assembly's own (``metadata["grasps"]`` as the built-in bayonet has,
@@ -49,7 +53,7 @@ from typing import Any
 import numpy as np
 
 from twinfit_core import se3
-from twinfit_core.errors import InputError
+from twinfit_core.errors import InputError, TwinfitError
 from twinfit_core.exact_depth import DEFAULT_EXACT_DEPTH
 from twinfit_core.pathwise.placement import (
     ALGORITHM_NAMES,
@@ -69,7 +73,14 @@ GRASP_DEPTH_M = 0.02
 FREEFLYING_BUDGET_S = 120.0
 """Default time budget of the free-flying planner (not part of the search budget)."""
 MAX_SEARCH_EXTENSIONS = 2
-"""When none of the valid placements is executable, search on for twice as many (at most this often)."""
+"""When none of the valid placements is executable, search on for as many again (at most this often)."""
+MIN_EXTENSION_S = 1.0
+"""A search extension needs at least this much of the budget left to start."""
+
+
+class NotExecutableError(TwinfitError):
+    """No placement of this assembly can be executed in this cell with this operation: something
+    every plan passes through (the home configuration) collides. The message says what."""
 
 _PATH_CACHE: dict[str, np.ndarray] = {}
 
@@ -491,15 +502,22 @@ def plan_assembly(assembly: Any, algorithm: str, *, objective: str | None = None
                           workers=int(workers or default_workers()), max_trials=max_trials, region=region,
                           objective=objective)
     world_factory = fitted_world if pathwise.check_collisions else None
-    search = PlacementSearch(problem, config, world_factory=world_factory).run(progress=progress,
-                                                                              should_stop=should_stop)
     check = check_execution if check_execution is not None else pathwise.check_collisions
-    checked: dict[int, str] = {}  # trial -> why the streamer would refuse it ('' = executable)
-    chosen = 0
     after_release = None
     if check and problem.static_part is not None and problem.moving_part is not None:
         after_release = after_release_world(cell, problem.static_part, problem.moving_part, problem.left_grasp,
                                             problem.relative_path[-1])
+    if check:
+        why = home_problem(cell, operation, after_release)
+        if why:
+            raise NotExecutableError(f"no plan of {getattr(assembly, 'name', 'this assembly')!r} can be executed: "
+                                     f"{why}, and every operation passes through home (another home or "
+                                     f"another grasp of the parts is needed)")
+    search_t0 = time.monotonic()
+    search = PlacementSearch(problem, config, world_factory=world_factory).run(progress=progress,
+                                                                              should_stop=should_stop)
+    checked: dict[int, str] = {}  # trial -> why the streamer would refuse it ('' = executable)
+    chosen = 0
     for extension in range(MAX_SEARCH_EXTENSIONS + 1):
         if not search.placements or not check:
             break
@@ -512,15 +530,21 @@ def plan_assembly(assembly: Any, algorithm: str, *, objective: str | None = None
                 chosen = i
                 break
         stopped_early = search.stopped_reason != "target" or (should_stop is not None and should_stop())
+        left_s = float(time_budget_s) - (time.monotonic() - search_t0)
         if chosen >= 0 or stopped_early or extension == MAX_SEARCH_EXTENSIONS:
             break
-        # none of the valid placements is executable: search on (the same trials first, deterministic)
-        config = replace(config, valid_target=2 * config.valid_target)
+        if left_s < MIN_EXTENSION_S:  # the budget bounds the searches and checks together
+            search.stopped_reason = "budget"
+            break
+        # none of the valid placements is executable: as many again, from the next trial on
+        config = replace(config, valid_target=search.valid, first_trial=search.trials,
+                         time_budget_s=left_s)
         if progress is not None:
-            progress({"stage": "execution_check", "extending_to": config.valid_target,
+            progress({"stage": "execution_check", "extending_to": 2 * search.valid,
                       "reason": next(iter(checked.values()))})
-        search = PlacementSearch(problem, config, world_factory=world_factory).run(progress=progress,
-                                                                                  should_stop=should_stop)
+        later = PlacementSearch(problem, config, world_factory=world_factory).run(progress=progress,
+                                                                                 should_stop=should_stop)
+        search = search.followed_by(later, config.ranking)
     if not search.placements:
         return None, search
     refused = [why for why in checked.values() if why]
@@ -534,6 +558,27 @@ def plan_assembly(assembly: Any, algorithm: str, *, objective: str | None = None
     if check:
         plan.metrics["skipped_not_executable"] = float(chosen)
     return plan, search
+
+
+def home_problem(cell: Any, operation: Any = None, after_release: Any = None) -> str:
+    """Why no operation can pass through home ('' if one can): every operation starts at home with
+    open, empty grippers and returns there with R1 holding the assembled pair (``after_release``,
+    :func:`after_release_world`; not checked without it). ``operation``: an ``OperationConfig``
+    (default: its default home)."""
+    from twinfit_core.collision.world import CellCollisionWorld
+    from twinfit_core.execution.operation import OperationConfig
+
+    home = np.asarray((operation or OperationConfig()).home, dtype=float)
+    for world, when in ((CellCollisionWorld(cell), "with open, empty grippers"),
+                        (after_release, "with R1 holding the assembled pair")):
+        if world is None:
+            continue
+        result = world.check(home, report_pairs=True)
+        if bool(result.colliding[0]):
+            pair = result.pairs[0] if result.pairs else None
+            what = f" ({pair[0]} with {pair[1]})" if pair else ""
+            return f"the home configuration {when} is in collision{what}"
+    return ""
 
 
 def execution_problem(joint_path: np.ndarray, cell: Any, limits: Any = None, operation: Any = None,

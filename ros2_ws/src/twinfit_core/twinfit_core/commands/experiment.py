@@ -66,6 +66,8 @@ def run(args: argparse.Namespace) -> int:
                "makespan_median": record["makespan_deg"]["median"],
                "path_error_mm": record["path_error_m"]["median"] * 1e3, "stop": record["stopped_reason"]}
         print(format_table([row]))
+        if record.get("not_executable"):
+            print(f"not executable: {record['not_executable']}", file=sys.stderr)
         if files:
             print(f"report: {files.get('markdown')}", file=sys.stderr)
     return 0 if record["valid"] else 1

@@ -25,8 +25,11 @@ build their collision world once); the search stops at the first index ``i`` for
 ``0..i`` hold ``valid_target`` valid ones and reports exactly those, so ``trials``, ``valid`` and the
 list of valid placements are the same for any number of workers; ``max_trials`` stops after exactly
 trials ``0..max_trials-1`` (also deterministic). A time budget or a cancel (``should_stop``) ends the
-search early with every trial completed so far (then the set depends on timing). Valid placements are returned best first by the objective: ``makespan`` ->
-``makespan_deg``, ``minmax`` -> ``path_error_m`` (ties: the other metric, then the trial index).
+search early with every trial completed so far (then the set depends on timing). A search may
+start at trial ``first_trial`` instead of 0 to continue an earlier one: joined by
+:meth:`SearchResult.followed_by`, the two give what one longer search would have. Valid placements
+are returned best first by the objective: ``makespan`` -> ``makespan_deg``, ``minmax`` ->
+``path_error_m`` (ties: the other metric, then the trial index).
 
 A trial that has started is not interrupted: the budget and a cancel take effect between trials, so
 either may be exceeded by at most one trial's duration (workers finish their current trial in the
@@ -158,6 +161,9 @@ class SearchConfig:
     region: PlacementRegion | None = None
     objective: str | None = None
     """Ranking of valid placements; None = ``pathwise.objective`` (or ``minmax``)."""
+    first_trial: int = 0
+    """Index of the first trial: a search from trial ``n`` continues one that ended after ``n``
+    trials (:meth:`SearchResult.followed_by` joins the two; trial ``i`` is the same in both)."""
 
     def __post_init__(self) -> None:
         if self.algorithm not in ALGORITHM_NAMES:
@@ -172,6 +178,10 @@ class SearchConfig:
             raise InputError("max_trials must be >= 1 (or None)")
         if int(self.seed) < 0:
             raise InputError("seed must be >= 0")
+        if int(self.first_trial) < 0:
+            raise InputError("first_trial must be >= 0")
+        if self.max_trials is not None and int(self.max_trials) <= int(self.first_trial):
+            raise InputError(f"max_trials ({self.max_trials}) must exceed first_trial ({self.first_trial})")
         if self.ranking not in OBJECTIVES:
             raise InputError(f"unknown objective {self.ranking!r}; expected one of {', '.join(OBJECTIVES)}")
 
@@ -221,6 +231,22 @@ class SearchResult:
     @property
     def trials_per_s(self) -> float:
         return self.trials / self.seconds if self.seconds > 0 else math.nan
+
+    def followed_by(self, later: SearchResult, ranking: str) -> SearchResult:
+        """This search and ``later``, which continued it from its next trial
+        (``SearchConfig.first_trial = self.trials``), as one search; valid placements best first
+        by ``ranking`` and the stop reason the later one's."""
+        failures = dict(self.failures)
+        for kind, n in later.failures.items():
+            failures[kind] = failures.get(kind, 0) + n
+        trials = self.trials + later.trials
+        placements = sorted(self.placements + later.placements, key=lambda v: _rank_key(v, ranking))
+        return SearchResult(trials=trials, valid=len(placements),
+                            success_rate=len(placements) / trials if trials else 0.0,
+                            seconds=self.seconds + later.seconds, placements=placements,
+                            stopped_reason=later.stopped_reason,
+                            trial_seconds=self.trial_seconds + later.trial_seconds, failures=failures,
+                            workers=later.workers)
 
     def summary(self) -> dict[str, Any]:
         best = self.best.metrics if self.best else {}
@@ -416,7 +442,7 @@ class PlacementSearch:
 
     def _run_inline(self, state: _SearchState) -> None:
         runner = _TrialRunner(*self._runner_args())
-        index = 0
+        index = int(self.config.first_trial)
         while not state.check_stop():
             state.add([runner.run(index)])
             index += 1
@@ -427,7 +453,7 @@ class PlacementSearch:
         executor = ProcessPoolExecutor(max_workers=c.workers, mp_context=_pool_context(),
                                        initializer=_init_worker, initargs=self._runner_args())
         pending: dict[Future[list[TrialOutcome]], range] = {}
-        next_index = 0
+        next_index = int(c.first_trial)
         try:
             while not state.check_stop():
                 while len(pending) < 2 * c.workers and (c.max_trials is None or next_index < c.max_trials):
@@ -464,7 +490,7 @@ class _SearchState:
         self.progress = progress
         self.should_stop = should_stop
         self.outcomes: dict[int, TrialOutcome] = {}
-        self.prefix = 0           # trials 0..prefix-1 are all complete
+        self.prefix = int(config.first_trial)  # trials first_trial..prefix-1 are all complete
         self.prefix_valid: list[int] = []
         self.valid_count = 0
         self.best_makespan = math.nan
@@ -522,11 +548,12 @@ class _SearchState:
 
     def finish(self) -> SearchResult:
         c = self.config
+        first = int(c.first_trial)
         if self.stopped_reason == "target":
             last = self.prefix_valid[c.valid_target - 1]
-            used = [self.outcomes[i] for i in range(last + 1)]
+            used = [self.outcomes[i] for i in range(first, last + 1)]
         elif self.stopped_reason == "max_trials":
-            used = [self.outcomes[i] for i in range(c.max_trials or 0)]
+            used = [self.outcomes[i] for i in range(first, c.max_trials or 0)]
         else:  # budget / cancel: everything completed (may have gaps)
             used = [self.outcomes[i] for i in sorted(self.outcomes)]
         valid = [ValidPlacement(o.index, o.placement, o.result, o.seconds) for o in used if o.result.success]
