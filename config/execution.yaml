@@ -41,7 +41,9 @@ trajectory_streamer:
     # --- the operation: home -> open -> transfer [-> approach] -> close -> assembly -> release
     # (R2 opens) -> retreat (R2 back along its tool z) -> return (home)
     # home: both arms folded back and up on their own side, tool down (>= 0.43 m between the arms,
-    # >= 0.10 m above the table); = OperationConfig().home (twinfit_core/execution/operation.py)
+    # >= 0.10 m above the table); = OperationConfig().home (twinfit_core/execution/operation.py).
+    # The planner reads home, pick and the approach/retreat distances from this file too (its
+    # execution_params) and returns only plans this operation can execute.
     home: [0.0, -2.3, 2.3, -1.5708, -1.5708, 0.0, 0.0, -2.3, 2.3, -1.5708, -1.5708, 0.0]
     pick: "handover"                  # "handover": parts handed over at the start of the assembly
                                       # motion; "approach": both TCPs come in along tool z, open

@@ -9,6 +9,11 @@ twinfit_planner:
     allowed_mesh_dirs: [""]
     # Cell description (twinfit_core.cell.config.load_cell_config); "" = the built-in cell.
     cell_config: ""
+    # The trajectory streamer's parameter file: plans are checked against the operation it runs
+    # (its home, pick step, approach/retreat distances: what every plan passes through) and only
+    # executable ones are returned; "" = the default operation. The cell launch file sets it to
+    # the file it gives the streamer.
+    execution_params: config/execution.yaml
     # Where plans are stored as <plan_id>.npz; "" = $TWINFIT_PLAN_DIR or ~/.cache/twinfit/plans.
     plan_dir: ""
     # Placement-search worker processes (1 = in the planner's worker thread).

@@ -89,6 +89,7 @@ def _planner(tmp_path: Path, check_collisions: bool) -> NodeProcess:
     return NodeProcess("twinfit_ros", "planner_node",
                        ["--ros-args", "--params-file", str(REPO / "config" / "planner.yaml"),
                         "-p", f"registry_path:={REPO / 'config' / 'assemblies.yaml'}",
+                        "-p", f"execution_params:={REPO / 'config' / 'execution.yaml'}",
                         "-p", f"plan_dir:={tmp_path / 'plans'}", "-p", "publish_markers:=false",
                         "-p", f"check_collisions:={str(check_collisions).lower()}"], tmp_path)
 

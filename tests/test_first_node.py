@@ -67,3 +67,44 @@ def test_a_bad_free_flying_depth_stops_the_planner_at_start_with_one_line(start_
     assert code == 2, node.output()
     assert "free_flying_depth must be one of field, points, got 'coal'" in node.output()
     assert "Traceback" not in node.output()
+
+
+def test_a_missing_execution_params_file_stops_the_planner_at_start_with_one_line(start_node, tmp_path):
+    node = start_node("twinfit_ros", "planner_node", "--ros-args", "-p",
+                      f"execution_params:={tmp_path / 'no-such.yaml'}")
+    code = node.proc.wait(timeout=60)
+    assert code == 2, node.output()
+    assert "cannot read the execution parameters" in node.output() and "no-such.yaml" in node.output()
+    assert "Traceback" not in node.output()
+
+
+def test_plans_are_checked_against_the_operation_in_the_streamers_file(start_node, ros_node, tmp_path):
+    """The planner reads the streamer's parameter file (``execution_params``): with R1's home there
+    4 cm above the table, the pair R1 carries home after the release would go into the table, so
+    the planner refuses at once with the reason, stores nothing and keeps serving."""
+    from conftest import REPO
+    from twinfit_interfaces.srv import PlanAssembly
+
+    text = (REPO / "config" / "execution.yaml").read_text()
+    home = "home: [0.0, -2.3, 2.3, -1.5708, -1.5708, 0.0, 0.0, -2.3, 2.3, -1.5708, -1.5708, 0.0]"
+    low = text.replace(home, "home: [0.0, -2.07, 2.72, -2.21, -1.5708, 0.0, 0.0, -2.3, 2.3, -1.5708, -1.5708, 0.0]")
+    assert low != text
+    (tmp_path / "execution.yaml").write_text(low)
+    plans = tmp_path / "plans"
+    node = start_node("twinfit_ros", "planner_node", "--ros-args", "--params-file", str(REPO / "config" / "planner.yaml"),
+                      "-p", f"registry_path:={REPO / 'config' / 'assemblies.yaml'}",
+                      "-p", f"execution_params:={tmp_path / 'execution.yaml'}", "-p", f"plan_dir:={plans}",
+                      "-p", "publish_markers:=false")
+    req = PlanAssembly.Request()
+    req.assembly.name = "builtin"
+    req.algorithm = "gpw"
+    req.time_budget_s = 30.0
+    req.valid_placements = 1
+    resp = call_service(ros_node, PlanAssembly, "/twinfit/plan_assembly", req, timeout=120, resend_after=None)
+    assert not resp.success
+    assert ("no plan of 'builtin' can be executed: the home configuration with R1 holding the assembled pair "
+            "is in collision (B1+B2 with table)") in resp.message, resp.message
+    assert not list(plans.glob("*.npz"))
+    assert node.alive()
+    code = node.stop(signal.SIGINT)
+    assert code == 0 and "Traceback" not in node.output(), node.output()

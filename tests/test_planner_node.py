@@ -37,7 +37,8 @@ def planner(tmp_path_factory) -> NodeProcess:
     node = NodeProcess(
         "twinfit_ros", "planner_node",
         ["--ros-args", "--params-file", str(REPO / "config" / "planner.yaml"),
-         "-p", f"registry_path:={REPO / 'config' / 'assemblies.yaml'}", "-p", f"plan_dir:={plan_dir}",
+         "-p", f"registry_path:={REPO / 'config' / 'assemblies.yaml'}",
+         "-p", f"execution_params:={REPO / 'config' / 'execution.yaml'}", "-p", f"plan_dir:={plan_dir}",
          "-p", "max_time_budget_s:=120.0", "-p", f"check_collisions:={str(CHECK_COLLISIONS).lower()}",
          "-p", f"allowed_mesh_dirs:=[{meshes}]"],
         logs,

@@ -100,8 +100,10 @@ def generate_launch_description() -> LaunchDescription:
             description=f"calibration of the {arm} arm (ur_calibration output)",
         ))
     twinfit = [
+        # the planner checks plans against the operation the streamer runs: the streamer's file
         Node(package="twinfit_ros", executable="planner_node", name="twinfit_planner", output="screen",
-             parameters=[LaunchConfiguration("planner_params")]),
+             parameters=[LaunchConfiguration("planner_params"),
+                         {"execution_params": LaunchConfiguration("streamer_params")}]),
         Node(package="twinfit_ros", executable="trajectory_streamer", output="screen",
              parameters=[LaunchConfiguration("streamer_params")]),
         Node(package="twinfit_ros", executable="recorder", name="twinfit_recorder", output="screen",

@@ -34,6 +34,8 @@ def generate_launch_description() -> LaunchDescription:
         params: list = []
         if proc.get("params_file"):
             params.append(_config(os.path.basename(proc["params_file"])))
+        if proc["executable"] == "planner_node":  # plans checked against the streamer's operation
+            params.append({"execution_params": _config("execution.yaml")})
         is_recorder = proc.get("role") == "recorder"
         if is_recorder:
             params.append({"output": LaunchConfiguration("bag")})

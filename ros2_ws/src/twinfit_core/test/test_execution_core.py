@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from twinfit_core.cell.config import default_cell_config
-from twinfit_core.errors import TwinfitError
+from twinfit_core.errors import InputError, TwinfitError
 from twinfit_core.execution.monitor import MonitorConfig, TrajectoryClock, assess
 from twinfit_core.execution.operation import (
     OperationConfig,
@@ -258,3 +258,34 @@ def test_assembly_path_is_shifted_by_whole_turns_into_homes_representation(cell)
     op = build_operation(path, ur5e_limits(), config=OperationConfig(home=HOME), cell=cell)
     np.testing.assert_allclose(op.phase("assembly").trajectory.positions[0], shifted[0], atol=1e-9)
     assert any("whole turns" in n for n in op.notes)
+
+
+def test_the_operation_is_read_from_the_streamers_parameter_file(tmp_path):
+    """What the planner checks plans against: the repository's execution.yaml is the default
+    operation; a changed home and pick step are read; a wildcard section counts under the node's
+    own; missing files, sections and bad values are one-line InputErrors."""
+    from pathlib import Path
+
+    from twinfit_core.execution.operation import load_operation_config
+
+    repo = Path(__file__).resolve().parents[4]
+    assert load_operation_config(repo / "config" / "execution.yaml") == OperationConfig()
+    home = [0.1, -2.0, 2.0, -1.5, -1.5, 0.0, 0.0, -2.3, 2.3, -1.5708, -1.5708, 0.0]
+    f = tmp_path / "exec.yaml"
+    f.write_text(f"/**:\n  ros__parameters:\n    pick: approach\n"
+                 f"trajectory_streamer:\n  ros__parameters:\n    home: {home}\n    retreat_distance_m: 0.08\n"
+                 f"    stale_s: 0.2\n")
+    op = load_operation_config(f)
+    assert op.home == tuple(home) and op.pick == "approach" and op.retreat_distance_m == 0.08
+    assert op.approach_distance_m == OperationConfig().approach_distance_m
+    with pytest.raises(InputError, match="cannot read the execution parameters"):
+        load_operation_config(tmp_path / "missing.yaml")
+    f.write_text("fake_ur_left:\n  ros__parameters:\n    arm: left\n")
+    with pytest.raises(InputError, match="no 'trajectory_streamer: ros__parameters:' section"):
+        load_operation_config(f)
+    f.write_text("trajectory_streamer:\n  ros__parameters:\n    home: [0.0, 1.0]\n")
+    with pytest.raises(InputError, match="home needs 12 joint values"):
+        load_operation_config(f)
+    f.write_text("trajectory_streamer:\n  ros__parameters:\n    retreat_distance_m: far\n")
+    with pytest.raises(InputError, match="operation parameter 'retreat_distance_m'"):
+        load_operation_config(f)

@@ -174,6 +174,7 @@ class PlannerNode(Node):
         self.declare_parameter("registry_path", str(default_registry) if default_registry else "")
         self.declare_parameter("allowed_mesh_dirs", [""])
         self.declare_parameter("cell_config", "")
+        self.declare_parameter("execution_params", "")
         self.declare_parameter("plan_dir", "")
         self.declare_parameter("workers", 1)
         self.declare_parameter("free_flying_workers", 1)
@@ -189,6 +190,7 @@ class PlannerNode(Node):
         self._free_flying_depth()  # a bad value stops the node at start, not at the first request
         self.registry = self._load_registry()
         self.cell = self._load_cell()
+        self.operation = self._load_operation()
         plan_dir = str(self.get_parameter("plan_dir").value)
         self.plans = PlanStore(Path(plan_dir).expanduser() if plan_dir else default_plan_dir())
         self._assemblies: OrderedDict[tuple[Any, ...], Any] = OrderedDict()
@@ -240,6 +242,14 @@ class PlannerNode(Node):
 
         path = str(self.get_parameter("cell_config").value)
         return load_cell_config(path) if path else default_cell_config()
+
+    def _load_operation(self) -> Any:
+        """The operation the streamer runs (its parameter file, ``execution_params``), which
+        plan_assembly checks each plan against; "" = the default operation (built-in home)."""
+        from twinfit_core.execution.operation import OperationConfig, load_operation_config
+
+        path = str(self.get_parameter("execution_params").value)
+        return load_operation_config(path) if path else OperationConfig()
 
     @property
     def velocity_limit(self) -> float:
@@ -330,7 +340,7 @@ class PlannerNode(Node):
                 time_budget_s=budget, seed=int(seed), workers=int(self.get_parameter("workers").value),
                 cell=self.cell, progress=progress, should_stop=self._should_stop(should_stop),
                 left_grasp=entry.left_grasp, right_grasp=entry.right_grasp, relative_path=relative_path,
-                pathwise=pathwise,
+                pathwise=pathwise, operation=self.operation,
                 freeflying_budget_s=float(self.get_parameter("free_flying_budget_s").value),
                 freeflying_workers=self.get_parameter("free_flying_workers").value,
                 freeflying_depth=self._free_flying_depth(),

@@ -52,7 +52,13 @@ from twinfit_core.cell.config import default_cell_config, load_cell_config
 from twinfit_core.collision.world import CellCollisionWorld
 from twinfit_core.errors import TwinfitError
 from twinfit_core.execution.monitor import MonitorConfig, TrajectoryClock, assess, tracking_error
-from twinfit_core.execution.operation import OperationConfig, Phase, build_operation
+from twinfit_core.execution.operation import (
+    OPERATION_PARAMETERS,
+    OperationConfig,
+    Phase,
+    build_operation,
+    operation_config_from_parameters,
+)
 from twinfit_core.execution.preflight import joint_range_problem, preflight
 from twinfit_core.execution.stop import StopPlan, stop_along_path
 from twinfit_core.execution.timing import Limits, TimedTrajectory, TimingConfig
@@ -114,11 +120,11 @@ class TrajectoryStreamer(Node):
         self.start_tolerance = float(p("start_tolerance_rad", 0.02).value)
         plan_dir = str(p("plan_dir", "").value)  # "" = $TWINFIT_PLAN_DIR or ~/.cache/twinfit/plans
         self.plan_dir = Path(plan_dir).expanduser() if plan_dir else default_plan_dir()
-        home = list(p("home", list(OperationConfig().home)).value)
-        self.op_config = OperationConfig(home=tuple(home), pick=p("pick", "handover").value,
-                                         approach_distance_m=float(p("approach_distance_m", 0.05).value),
-                                         retreat_distance_m=float(p("retreat_distance_m", 0.05).value),
-                                         gripper_wait_s=float(p("gripper_wait_s", 1.0).value))
+        # the planner checks the same operation (its execution_params: this node's parameter file)
+        default_op = OperationConfig()
+        self.op_config = operation_config_from_parameters(
+            {name: p(name, list(v) if isinstance(v, tuple) else v).value
+             for name in OPERATION_PARAMETERS for v in (getattr(default_op, name),)})
         self.use_cell = bool(p("use_cell_config", True).value)
         self.cell_config = str(p("cell_config", "").value)  # "" = the built-in default cell
         self.check_collisions = bool(p("check_collisions", True).value)

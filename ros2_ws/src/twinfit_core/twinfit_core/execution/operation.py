@@ -26,8 +26,10 @@ phases follow each other, the next starting where the previous one ends.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -113,6 +115,55 @@ class OperationConfig:
             raise InputError(f"pick step must be 'handover' or 'approach', got {self.pick!r}")
         if len(self.home) != 12:
             raise InputError("home needs 12 joint values [left 6 | right 6]")
+
+
+OPERATION_PARAMETERS = ("home", "pick", "approach_distance_m", "retreat_distance_m", "gripper_wait_s")
+"""The trajectory streamer's parameters that make its :class:`OperationConfig` (same names)."""
+STREAMER_NODE = "trajectory_streamer"
+
+
+def operation_config_from_parameters(values: Mapping[str, Any]) -> OperationConfig:
+    """The :class:`OperationConfig` of the streamer's parameter values (:data:`OPERATION_PARAMETERS`;
+    a missing one keeps its default). InputError with one line for a bad value."""
+    fields: dict[str, Any] = {}
+    try:
+        for name in OPERATION_PARAMETERS:
+            if name not in values:
+                continue
+            value = values[name]
+            if name == "home":
+                fields[name] = tuple(float(v) for v in value)
+            elif name == "pick":
+                fields[name] = str(value)
+            else:
+                fields[name] = float(value)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"operation parameter {name!r}: {exc}") from None
+    return OperationConfig(**fields)
+
+
+def load_operation_config(path: str | Path, node: str = STREAMER_NODE) -> OperationConfig:
+    """The operation of a ROS 2 parameter file (``config/execution.yaml``): the ``node`` section's
+    ``ros__parameters`` (over those of ``/**``), so the planner checks the operation the streamer
+    will run. InputError with one line when the file or its section cannot be read."""
+    import yaml
+
+    file = Path(path).expanduser()
+    try:
+        data = yaml.safe_load(file.read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise InputError(f"cannot read the execution parameters {file}: {exc}") from None
+    values: dict[str, Any] = {}
+    found = False
+    for key in ("/**", node, f"/{node}"):
+        section = data.get(key) if isinstance(data, dict) else None
+        params = section.get("ros__parameters") if isinstance(section, dict) else None
+        if isinstance(params, dict):
+            values.update(params)
+            found = True
+    if not found:
+        raise InputError(f"the execution parameters {file} have no '{node}: ros__parameters:' section")
+    return operation_config_from_parameters(values)
 
 
 def build_operation(joint_path: np.ndarray, limits: Limits, *, start: np.ndarray | None = None,
