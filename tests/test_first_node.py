@@ -89,6 +89,10 @@ def test_plans_are_checked_against_the_operation_in_the_streamers_file(start_nod
     home = "home: [0.0, -2.3, 2.3, -1.5708, -1.5708, 0.0, 0.0, -2.3, 2.3, -1.5708, -1.5708, 0.0]"
     low = text.replace(home, "home: [0.0, -2.07, 2.72, -2.21, -1.5708, 0.0, 0.0, -2.3, 2.3, -1.5708, -1.5708, 0.0]")
     assert low != text
+    # and the streamer in a cell file of its own: the planner (built-in cell) warns at start
+    cell = 'cell_config: ""                   # "" = built-in default cell; else e.g. config/cell.yaml'
+    assert cell in low
+    low = low.replace(cell, f"cell_config: {REPO / 'config' / 'cell.yaml'}")
     (tmp_path / "execution.yaml").write_text(low)
     plans = tmp_path / "plans"
     node = start_node("twinfit_ros", "planner_node", "--ros-args", "--params-file", str(REPO / "config" / "planner.yaml"),
@@ -105,6 +109,7 @@ def test_plans_are_checked_against_the_operation_in_the_streamers_file(start_nod
     assert ("no plan of 'builtin' can be executed: the home configuration with R1 holding the assembled pair "
             "is in collision (B1+B2 with table)") in resp.message, resp.message
     assert not list(plans.glob("*.npz"))
+    assert "plans are checked in another cell than they run in" in node.output()
     assert node.alive()
     code = node.stop(signal.SIGINT)
     assert code == 0 and "Traceback" not in node.output(), node.output()

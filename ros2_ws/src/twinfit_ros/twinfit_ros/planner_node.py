@@ -90,6 +90,11 @@ def default_registry_path() -> Path | None:
     return next((c for c in candidates if c.is_file()), None)
 
 
+def _resolved(path: str) -> str:
+    """A config path as compared between nodes ('' = the built-in default)."""
+    return str(Path(path).expanduser().resolve()) if path else ""
+
+
 def request_json(request: PlanAssembly.Request, plan_id: str, check_collisions: bool = True) -> str:
     """The request that produced ``plan_id`` as JSON (published on /twinfit/plan_request, so a bag
     holds what is needed to plan again: the regression test re-sends it), with the planner's
@@ -245,11 +250,25 @@ class PlannerNode(Node):
 
     def _load_operation(self) -> Any:
         """The operation the streamer runs (its parameter file, ``execution_params``), which
-        plan_assembly checks each plan against; "" = the default operation (built-in home)."""
-        from twinfit_core.execution.operation import OperationConfig, load_operation_config
+        plan_assembly checks each plan against; "" = the default operation (built-in home).
+        Warns when the streamer's file names another cell than this node plans in."""
+        from twinfit_core.execution.operation import (
+            OperationConfig,
+            load_node_parameters,
+            operation_config_from_parameters,
+        )
 
         path = str(self.get_parameter("execution_params").value)
-        return load_operation_config(path) if path else OperationConfig()
+        if not path:
+            return OperationConfig()
+        params = load_node_parameters(path)
+        ours = str(self.get_parameter("cell_config").value)
+        theirs = str(params.get("cell_config", "")) if params.get("use_cell_config", True) else ours
+        if _resolved(theirs) != _resolved(ours):
+            self.get_logger().warning(
+                f"the trajectory streamer's cell_config ({theirs or 'the built-in cell'}, in {path}) is not this "
+                f"planner's ({ours or 'the built-in cell'}): plans are checked in another cell than they run in")
+        return operation_config_from_parameters(params)
 
     @property
     def velocity_limit(self) -> float:

@@ -142,10 +142,9 @@ def operation_config_from_parameters(values: Mapping[str, Any]) -> OperationConf
     return OperationConfig(**fields)
 
 
-def load_operation_config(path: str | Path, node: str = STREAMER_NODE) -> OperationConfig:
-    """The operation of a ROS 2 parameter file (``config/execution.yaml``): the ``node`` section's
-    ``ros__parameters`` (over those of ``/**``), so the planner checks the operation the streamer
-    will run. InputError with one line when the file or its section cannot be read."""
+def load_node_parameters(path: str | Path, node: str = STREAMER_NODE) -> dict[str, Any]:
+    """The ``ros__parameters`` of ``node`` in a ROS 2 parameter file (over those of ``/**``).
+    InputError with one line when the file or the section cannot be read."""
     import yaml
 
     file = Path(path).expanduser()
@@ -163,7 +162,13 @@ def load_operation_config(path: str | Path, node: str = STREAMER_NODE) -> Operat
             found = True
     if not found:
         raise InputError(f"the execution parameters {file} have no '{node}: ros__parameters:' section")
-    return operation_config_from_parameters(values)
+    return values
+
+
+def load_operation_config(path: str | Path, node: str = STREAMER_NODE) -> OperationConfig:
+    """The operation of a ROS 2 parameter file (``config/execution.yaml``), so the planner checks
+    the operation the streamer will run (:func:`load_node_parameters`)."""
+    return operation_config_from_parameters(load_node_parameters(path, node))
 
 
 def build_operation(joint_path: np.ndarray, limits: Limits, *, start: np.ndarray | None = None,
