@@ -369,8 +369,14 @@ def test_when_no_valid_placement_is_executable_the_search_continues_from_its_nex
     _, whole = plan_assembly(asm, "gpw", valid_target=4, check_execution=False, **args)
     by_trial = sorted(whole.placements, key=lambda v: v.trial)
     asked = _refusing(monkeypatch, 3)
-    plan, search = plan_assembly(asm, "gpw", valid_target=1, **args)
+    reports: list[dict] = []
+    plan, search = plan_assembly(asm, "gpw", valid_target=1, progress=reports.append, **args)
     assert len(asked) == 4
+    # progress counts over the whole search, not from 0 again in each round
+    counts = [(r["trials"], r["valid"]) for r in reports if "trials" in r]
+    assert counts == sorted(counts) and counts[-1] == (search.trials, search.valid)
+    assert [r["extending_to"] for r in reports if r.get("stage") == "execution_check"] == [2, 4]
+    assert reports[-1]["best_makespan_deg"] == min(v.result.metrics["makespan_deg"] for v in search.placements)
     assert search.trials == whole.trials and search.valid == 4
     assert sorted(v.trial for v in search.placements) == [v.trial for v in by_trial]
     assert search.failures["not executable"] == 3
