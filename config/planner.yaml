@@ -23,7 +23,8 @@ twinfit_planner:
     # fewest iterations that passes the exact check wins (twinfit_core.freeflying.parallel). The
     # extra searches are processes that build the engine again from the disk cache (~1.5 s start-up
     # on the built-in); worth it only with that many free cores (the registry's abc, seeds 0-4,
-    # 60 s: 4 of 5 found with 1, 5 of 5 with 2 on 2 cores; bench/service_workers.py).
+    # 60 s: 4 of 5 found with 1, 5 of 5 with 2 on 2 cores; bench/service_workers.py; measured before
+    # the goal fade of the sliding search, which makes the slow seeds rarer: PlannerConfig).
     free_flying_workers: 1
     # How the free-flying planner's final exact check measures a colliding pose's depth (the same
     # for plan_assembly / search_placement when they plan the path): "points" (exact point-mesh
@@ -31,7 +32,7 @@ twinfit_planner:
     # or "field" (the distance fields at the same samples: faster, but only accurate to about their
     # resolution, which on the dataset's parts is several times the tolerance). Registry entries
     # by points, seeds 0-4, one search (bench/records/freeflying-registry-scales-points-1worker.json):
-    # abc 4/5 in 21.8-47.2 s, 06397 5/5 in 17.8-20.3 s, 09301 5/5 in 32.4-39.9 s (search and
+    # abc 4/5 in 21.8-47.2 s (before the goal fade), 06397 5/5 in 17.8-20.3 s, 09301 5/5 in 32.4-39.9 s (search and
     # post-processing); 16505 0/5 (its bend needs ~0.00007 m, the tolerance allows 0.000045 m).
     free_flying_depth: points
     # Placement region (documentation; not a node parameter -- twinfit_core.pathwise.placement):

@@ -273,3 +273,37 @@ def test_plan_free_iteration_budget_stops_the_search_after_that_many_iterations(
         assert json.loads(capsys.readouterr().out)["success"]
         paths.append(read_path(csv)[0])
     np.testing.assert_array_equal(paths[0], paths[1])
+
+
+def test_goal_fade_is_one_until_the_stall_then_falls_to_its_floor() -> None:
+    from twinfit_core.freeflying.planner import goal_fade
+
+    assert goal_fade(0, 500, 0.2) == goal_fade(500, 500, 0.2) == 1.0
+    assert goal_fade(1000, 500, 0.2) == 0.5
+    assert goal_fade(2500, 500, 0.2) == goal_fade(10**6, 500, 0.2) == 0.2
+    assert goal_fade(10**6, 0, 0.2) == 1.0  # 0 iterations: no fade
+
+
+def test_abc_light_maze_way_out_is_found_once_the_dead_end_nearest_the_goal_stops_drawing_extensions() -> None:
+    """abc_light's nodes nearest the goal sit in a dead end (the corner towards the goal) while
+    the way out is elsewhere: with the goal bias and frontier rate fading after 500 stalled
+    iterations, seed 1's search finds the way out in 1,698 iterations; without the fade
+    (``goal_stall_iterations=0``) it needs 8,678 (measured; not run here: 90 s)."""
+    from twinfit_core.commands.plan_free import relative_problem
+    from twinfit_core.freeflying import datasets_root, load_dataset_assembly
+    from twinfit_core.freeflying.engine import TightFitEngine
+    from twinfit_core.freeflying.planner import PlannerConfig, plan_free_flying
+
+    root = datasets_root()
+    if root is None or not (root / "puzzle" / "abc_light").is_dir():
+        pytest.skip("dataset ../shared/datasets/tight-assemblies not found")
+    assembly = load_dataset_assembly(root / "puzzle" / "abc_light")
+    q_start, q_goal = relative_problem(assembly)
+    engine = TightFitEngine(assembly.static, assembly.moving)
+    result = plan_free_flying(engine, q_start, q_goal,
+                              PlannerConfig(seed=1, time_budget_s=600.0, max_iterations=2500, postprocess=False))
+    assert result.success, result.message
+    assert result.iterations < 2500
+    # the goal had not come closer for long when the way out was found: the fade was on
+    stalled = result.stats["goal_stalled_iterations"]
+    assert stalled > 500 and result.stats["goal_fade"] == pytest.approx(max(0.2, 500 / stalled))

@@ -1,8 +1,9 @@
 """Several seeds searched at once, one process each: the path found in the fewest iterations wins.
 
-How long a search takes to reach the goal depends a lot on its seed (``puzzle/abc_light``:
-1,148-3,070 iterations for seeds 0, 2, 3 and 4, 8,678 for seed 1), so on a machine with ``N``
-free cores ``N`` searches with different seeds find a path sooner than one.
+How long a search takes to reach the goal depends a lot on its seed (``puzzle/abc_light``,
+seeds 0-24: 621-7,195 iterations, median 1,774; ``bench/records/abc-goal-fade-iterations.json``),
+so on a machine with ``N`` free cores ``N`` searches with different seeds find a path sooner
+than one.
 
 Worker 0 is the calling process with ``config.seed``; worker ``k >= 1`` is a forked process
 (sharing the engine, no start-up) that searches with :func:`worker_seed` ``(config.seed, k)``.

@@ -14,7 +14,11 @@ The TR-RRT anchor and what differs (all lengths default to fractions of ``engine
   ``frontier_size`` nodes nearest to the goal, either the whole twist or two phases: turn to the
   goal orientation, then translate, the way bayonets and keys come apart), frontier
   re-orientations (``frontier_rate``) and decoupled extensions (``1 - coupled_rate`` of them move
-  only the translation or only the rotation towards the target).
+  only the translation or only the rotation towards the target). The goal bias and frontier
+  rate fade (:func:`goal_fade`) once ``goal_stall_iterations`` pass without a node closer to the
+  goal: in a maze such as ``puzzle/abc_light`` the nodes nearest the goal sit in a dead end
+  (there: the corner nearest the goal, 0.96 / 0.0 / 0.42, while the way out is at 0.1 / 0.5 /
+  -0.4), and extensions from them are spent for the rest of the search.
 - Sliding: at most ``max_slide_steps`` steps, ``max_slide_steps * eta`` long in all. In contact
   (signed distance <= ``contact_factor * eta``) a step is ``eta`` long and projected off the
   contact constraints (Gram–Schmidt, :func:`~twinfit_core.freeflying.sliding.project_twist`);
@@ -85,6 +89,7 @@ FloatArray = NDArray[np.float64]
 CONTACT_MODELS = ("gradient", "hybrid", "sampled")
 ALGORITHMS = ("auto", "connect", "sliding", "threading")
 AUTO_FOLLOW_RATE = 0.5
+GOAL_PROGRESS = 0.001  # L: a node at least this much closer to the goal is progress (goal_fade)
 THREADING_SHARE = 0.5  # of the budget for threading under "auto" (it ends early when it applies)
 THREADING_MAX_S = 30.0  # and at most this: where threading works it takes 3-21 s (16505, 06397);
 # a longer budget goes to the search that follows (abc_light: 150 s of a 300 s budget were threading)
@@ -104,6 +109,11 @@ class PlannerConfig:
     random_direction_rate: float = 0.1
     frontier_rate: float = 0.1  # rotations of nodes nearest to the goal (see plan_free_flying)
     frontier_size: int = 20
+    # the goal bias and frontier rate fade when they stop paying: after this many iterations
+    # without a node closer to the goal they are scaled by goal_stall_iterations / stalled
+    # iterations, down to stalled_goal_scale (0 iterations: never)
+    goal_stall_iterations: int = 500
+    stalled_goal_scale: float = 0.2
     # "sliding" (the TR-RRT-style RRT), "connect" (bidirectional RRT-Connect with exact checks,
     # :mod:`twinfit_core.freeflying.connect`), "threading" (:mod:`twinfit_core.freeflying.threading`)
     # or "auto" (threading where a part is a wire and the assembled pose is less than
@@ -624,6 +634,15 @@ def _thread_then_connect(exact_engine: Any, engine: Any, ctx: SlidingContext, q_
             f"{threaded.message}, then RRT-Connect to the goal ({found.seconds:.1f} s)")
 
 
+def goal_fade(stalled: int, stall_iterations: int, floor: float) -> float:
+    """Scale of the goal bias and frontier rate after ``stalled`` iterations without a node closer
+    to the goal: 1 up to ``stall_iterations``, then ``stall_iterations / stalled``, at least
+    ``floor`` (``stall_iterations`` 0: always 1)."""
+    if stall_iterations <= 0 or stalled <= stall_iterations:
+        return 1.0
+    return max(float(floor), stall_iterations / stalled)
+
+
 def postprocess_config(config: PlannerConfig, L: float, frame: TwistFrame, clearance_floor: float) -> Any:
     """The :class:`~twinfit_core.freeflying.postprocess.PostprocessConfig` the planner uses for a
     path of parts of size ``L`` (``None`` step bounds and tolerance derive from ``L``)."""
@@ -668,6 +687,9 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
     config = config or PlannerConfig()
     if not (isinstance(config.workers, int) and config.workers >= 1):
         raise InputError(f"workers must be a positive integer, got {config.workers!r}")
+    if config.goal_stall_iterations < 0 or not 0.0 <= config.stalled_goal_scale <= 1.0:
+        raise InputError(f"goal_stall_iterations must be >= 0 and stalled_goal_scale in [0, 1], got "
+                         f"{config.goal_stall_iterations!r} and {config.stalled_goal_scale!r}")
     if config.workers > 1:
         from twinfit_core.freeflying.parallel import plan_in_parallel
 
@@ -831,18 +853,25 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
         return parent, q, sd_q
 
     full, translation, rotation = slice(0, 6), slice(0, 3), slice(3, 6)
+    closest_d, closer_at = best_d, 0  # progress towards the goal, for goal_fade
     while True:
         stopped = stop_reason(t0, config.time_budget_s, iterations, config.max_iterations, should_stop,
                               iteration_limit)
         if stopped is not None:
             break
         iterations += 1
+        if best_d < closest_d - GOAL_PROGRESS * L:
+            closest_d, closer_at = best_d, iterations
+        # in a maze the nodes nearest the goal sit in a dead end: stop feeding it
+        fade = goal_fade(iterations - closer_at, config.goal_stall_iterations, config.stalled_goal_scale)
+        goal_bias, frontier_rate = config.goal_bias * fade, config.frontier_rate * fade
+        stats["goal_fade"], stats["goal_stalled_iterations"] = fade, iterations - closer_at
         r = rng.random()
         # Decoupled variants: narrow passages often need a rotation held while translating.
         v = rng.random()
         keep = full if v < config.coupled_rate else (translation if v < 0.5 * (1.0 + config.coupled_rate)
                                                      else rotation)
-        if r < config.goal_bias:
+        if r < goal_bias:
             # Goal: slide towards it with the whole twist, or in two phases (first turn to the
             # goal's orientation, then translate), the way bayonets and keys come apart.
             near = _pick_near_goal(tree, q_goal, frame, config.frontier_size, rng, translation_only=False)
@@ -851,14 +880,14 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
             else:
                 last, q, sd_q = extend(near, q_goal, rotation, None)
                 last, q, sd_q = extend(last, q_goal, translation, None)
-        elif r < config.goal_bias + config.frontier_rate:
+        elif r < goal_bias + frontier_rate:
             # Frontier: re-orient one of the nodes nearest the goal (in translation) towards a
             # random rotation, so that held alignments can later be pulled through a passage.
             near = _pick_near_goal(tree, q_goal, frame, config.frontier_size, rng, translation_only=True)
             target = se3.make(_random_rotation(rng), np.zeros(3))
             target[:3, 3] = frame.world_center(tree.poses[near]) - target[:3, :3] @ frame.center
             last, q, sd_q = extend(near, target, rotation, None)
-        elif r < config.goal_bias + config.frontier_rate + follow_rate:
+        elif r < goal_bias + frontier_rate + follow_rate:
             # Channel following: continue a node's own motion (the twist from its parent) and
             # let the contacts bend it, for long parts threaded on a curved channel or wire.
             u = rng.random()
@@ -870,7 +899,7 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
                 near = int(rng.integers(tree.size))
             direction = _momentum(tree, near, frame, rng)
             last, q, sd_q = extend(near, None, full, direction, follow=True)
-        elif r < config.goal_bias + config.frontier_rate + follow_rate + config.random_direction_rate:
+        elif r < goal_bias + frontier_rate + follow_rate + config.random_direction_rate:
             # random direction from a uniformly chosen node: nearest-neighbour (Voronoi) bias
             # keeps extending the outermost, often wedged, node of a tight passage
             near = int(rng.integers(tree.size))
