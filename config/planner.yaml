@@ -32,7 +32,8 @@ twinfit_planner:
     # or "field" (the distance fields at the same samples: faster, but only accurate to about their
     # resolution, which on the dataset's parts is several times the tolerance). Registry entries
     # by points, seeds 0-4, one search (bench/records/freeflying-registry-scales-points-1worker.json):
-    # abc 4/5 in 21.8-47.2 s (before the goal fade), 06397 5/5 in 17.8-20.3 s, 09301 5/5 in 32.4-39.9 s (search and
+    # abc 4/5 in 21.8-47.2 s (3/5 with the goal fade: other seeds are slow now; over 25 seeds it makes
+    # searches above 6,000 iterations rarer, 4 -> 1), 06397 5/5 in 17.8-20.3 s, 09301 5/5 in 32.4-39.9 s (search and
     # post-processing); 16505 0/5 (its bend needs ~0.00007 m, the tolerance allows 0.000045 m).
     free_flying_depth: points
     # Placement region (documentation; not a node parameter -- twinfit_core.pathwise.placement):
