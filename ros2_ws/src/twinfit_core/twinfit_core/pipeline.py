@@ -543,7 +543,7 @@ def plan_assembly(assembly: Any, algorithm: str, *, objective: str | None = None
             progress({"stage": "execution_check", "extending_to": 2 * search.valid,
                       "reason": next(iter(checked.values()))})
         later = PlacementSearch(problem, config, world_factory=world_factory).run(
-            progress=_continued_progress(progress, search), should_stop=should_stop)
+            progress=progress, should_stop=should_stop, continuing=search)
         search = search.followed_by(later, config.ranking)
     if not search.placements:
         return None, search
@@ -558,26 +558,6 @@ def plan_assembly(assembly: Any, algorithm: str, *, objective: str | None = None
     if check:
         plan.metrics["skipped_not_executable"] = float(chosen)
     return plan, search
-
-
-def _continued_progress(progress: ProgressCallback | None, before: SearchResult) -> ProgressCallback | None:
-    """Progress of a search that continues ``before``: its counts and bests over both."""
-    if progress is None:
-        return None
-    best_makespan = min((v.result.metrics.get("makespan_deg", math.inf) for v in before.placements), default=math.inf)
-    best_error = min((v.result.metrics.get("path_error_m", math.inf) for v in before.placements), default=math.inf)
-
-    def report(info: Any) -> None:
-        info = dict(info)
-        info["trials"] = int(info.get("trials", 0)) + before.trials
-        info["valid"] = int(info.get("valid", 0)) + before.valid
-        for key, best in (("best_makespan_deg", best_makespan), ("best_path_error_m", best_error)):
-            later = float(info.get(key, math.nan))
-            both = min(best, later) if math.isfinite(later) else best
-            info[key] = both if math.isfinite(both) else math.nan
-        progress(info)
-
-    return report
 
 
 def home_problem(cell: Any, operation: Any = None, after_release: Any = None) -> str:

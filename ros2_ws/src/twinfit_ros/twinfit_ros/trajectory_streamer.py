@@ -121,10 +121,11 @@ class TrajectoryStreamer(Node):
         plan_dir = str(p("plan_dir", "").value)  # "" = $TWINFIT_PLAN_DIR or ~/.cache/twinfit/plans
         self.plan_dir = Path(plan_dir).expanduser() if plan_dir else default_plan_dir()
         # the planner checks the same operation (its execution_params: this node's parameter file)
-        default_op = OperationConfig()
-        self.op_config = operation_config_from_parameters(
-            {name: p(name, list(v) if isinstance(v, tuple) else v).value
-             for name in OPERATION_PARAMETERS for v in (getattr(default_op, name),)})
+        values = {}
+        for name in OPERATION_PARAMETERS:
+            default = getattr(OperationConfig(), name)
+            values[name] = p(name, list(default) if isinstance(default, tuple) else default).value
+        self.op_config = operation_config_from_parameters(values)
         self.use_cell = bool(p("use_cell_config", True).value)
         self.cell_config = str(p("cell_config", "").value)  # "" = the built-in default cell
         self.check_collisions = bool(p("check_collisions", True).value)

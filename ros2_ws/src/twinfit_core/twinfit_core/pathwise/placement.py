@@ -431,9 +431,13 @@ class PlacementSearch:
                 self.world_factory)
 
     def run(self, progress: ProgressCallback | None = None,
-            should_stop: Callable[[], bool] | None = None) -> SearchResult:
+            should_stop: Callable[[], bool] | None = None, continuing: SearchResult | None = None) -> SearchResult:
+        """``continuing``: the search this one continues (``config.first_trial`` its trials), so
+        that progress counts over both."""
         t0 = time.monotonic()
         state = _SearchState(self.config, t0, progress, should_stop)
+        if continuing is not None:
+            state.count_before(continuing)
         if self.config.workers == 1:
             self._run_inline(state)
         else:
@@ -499,6 +503,15 @@ class _SearchState:
         self.truncated = False
         self._last_report = -math.inf
         self._trial_time = 0.0
+        self._trials_before = 0
+
+    def count_before(self, before: SearchResult) -> None:
+        """Progress counts the trials, valid placements and bests of ``before`` too."""
+        self._trials_before = before.trials
+        self.valid_count += before.valid
+        for v in before.placements:
+            self.best_makespan = _nanmin(self.best_makespan, v.result.metrics.get("makespan_deg", math.nan))
+            self.best_error = _nanmin(self.best_error, v.result.metrics.get("path_error_m", math.nan))
 
     def add(self, outcomes: Sequence[TrialOutcome]) -> None:
         for o in outcomes:
@@ -542,7 +555,7 @@ class _SearchState:
         if not force and now - self._last_report < PROGRESS_PERIOD_S:
             return
         self._last_report = now
-        self.progress({"trials": len(self.outcomes), "valid": self.valid_count,
+        self.progress({"trials": self._trials_before + len(self.outcomes), "valid": self.valid_count,
                        "best_makespan_deg": self.best_makespan, "best_path_error_m": self.best_error,
                        "elapsed_s": now - self.t0})
 
