@@ -112,3 +112,112 @@ def test_non_finite_points_stay_in_the_tables(fields) -> None:
     val, grad = field.query(pts, gradient=True)
     assert np.isnan(val[0]) and val[1] == np.inf and val[2] == np.inf
     assert np.isfinite(val[3]) and np.all(np.isfinite(grad[3]))
+
+
+def _random_pose(rng: np.random.Generator) -> np.ndarray:
+    from twinfit_core import se3
+
+    q = rng.normal(size=4)
+    return se3.make(se3.quat_to_matrix(q / np.linalg.norm(q)), rng.normal(size=3))
+
+
+def test_one_pose_steps_compiled_give_the_numpy_bits(monkeypatch) -> None:
+    """The search's one-pose moves (a scaled twist applied, the weighted distance of two poses, a
+    step projected off contact rows) by the compiled loops and by numpy: equal bit for bit, on
+    twists from 1e-10 to 1 (tiny rotations take Rodrigues' series), near and far pose pairs, and
+    one to eight rows (numpy's gemv sums two rows or more another way than one)."""
+    from twinfit_core.freeflying.sliding import TwistFrame, apply_scaled_twist, pose_distance, project_twist
+
+    rng = np.random.default_rng(11)
+    frame = TwistFrame(center=rng.normal(size=3) * 0.3, rho=0.7)
+    cases = []
+    for n in range(4000):
+        q = _random_pose(rng)
+        xs = rng.normal(size=6) * 10.0 ** rng.uniform(-10, 0)
+        near = apply_scaled_twist(q, rng.normal(size=6) * 10.0 ** rng.uniform(-8, 0), frame)
+        rows = rng.normal(size=(int(rng.integers(1, 9)), 6))
+        if n % 5 == 0:
+            rows = np.concatenate([rows, rows[:1]])  # a repeated row: ties go the same way
+        cases.append((q, xs, near if n % 2 else _random_pose(rng), rows, rng.normal(size=6)))
+
+    def run() -> list[tuple[np.ndarray, np.float64, np.ndarray]]:
+        return [(apply_scaled_twist(q, xs, frame), pose_distance(q, q1, frame), project_twist(d, rows))
+                for q, xs, q1, rows, d in cases]
+
+    compiled = run()
+    monkeypatch.setattr(kernels, "_compiled", {"done": True})
+    assert not kernels.available()
+    reference = run()
+    monkeypatch.undo()
+    for (a, d, p), (ra, rd, rp) in zip(compiled, reference, strict=True):
+        np.testing.assert_array_equal(a, ra)
+        assert d == rd
+        np.testing.assert_array_equal(p, rp)
+    assert sum(float(np.linalg.norm(p)) > 0 for _, _, p in reference) > 1000  # not a test of zeros
+
+
+def test_nearby_lookup_compiled_gives_the_numpy_bits(monkeypatch) -> None:
+    """``NearbyLookup``'s query on its kept samples by the compiled loop: the value, gradient and
+    every sample's value of the numpy code, with the minimum on either part, and one-sample and
+    empty sample sets."""
+    from twinfit_core.freeflying.engine import NearbyLookup
+
+    a = builtin_assembly()
+    engine = TightFitEngine(a.static, a.moving, resolution=2e-4)
+    lookup = NearbyLookup(engine, margin=1e-3, reach=5e-3)
+    rng = np.random.default_rng(4)
+    moving_all = engine.tree_moving.leaves[engine.tree_moving.real]
+    static_all = engine.tree_static.leaves[engine.tree_static.real]
+    cases = []
+    for n in range(300):
+        q = a.q_start.copy()
+        q[:3, 3] += rng.normal(size=3) * 1e-3
+        m = [1, 0, 40, 200][n % 4]
+        s = [40, 200, 1, 0][(n // 4) % 4]
+        cases.append((q, moving_all[rng.choice(len(moving_all), m)], static_all[rng.choice(len(static_all), s)]))
+
+    def run() -> list[tuple[float, np.ndarray, np.ndarray, np.ndarray]]:
+        return [lookup._query(q, mv, st) for q, mv, st in cases]
+
+    compiled = run()
+    monkeypatch.setattr(kernels, "_compiled", {"done": True})
+    reference = run()
+    monkeypatch.undo()
+    sides = set()
+    for (v, g, vm, vs), (rv, rg, rvm, rvs) in zip(compiled, reference, strict=True):
+        assert v == rv
+        np.testing.assert_array_equal(g, rg)
+        np.testing.assert_array_equal(vm, rvm)
+        np.testing.assert_array_equal(vs, rvs)
+        if len(rvm) and len(rvs):
+            sides.add(bool(np.min(rvm) <= np.min(rvs)))
+    assert sides == {True, False}  # the minimum was on each part in some case
+
+
+def test_a_search_is_the_same_with_and_without_the_compiled_loops() -> None:
+    """The sliding search on the built-in assembly (contacts from the start, so the gradient
+    contact model, the nearby lookup and the projections all run) in two processes, one with
+    ``TWINFIT_KERNELS=numpy``: the same tree, pose for pose."""
+    code = ("import hashlib; from twinfit_core.freeflying import builtin_assembly, TightFitEngine, kernels;"
+            "from twinfit_core.freeflying import planner as P;"
+            "trees = [];"
+            "T = P.PoseTree\n"
+            "class Rec(T):\n"
+            "    def __init__(self, *a, **k):\n"
+            "        super().__init__(*a, **k); trees.append(self)\n"
+            "P.PoseTree = Rec\n"
+            "a = builtin_assembly(); e = TightFitEngine(a.static, a.moving, resolution=2e-4)\n"
+            "r = P.plan_free_flying(e, a.q_start, a.q_goal, P.PlannerConfig(seed=3, algorithm='sliding', "
+            "max_iterations=40, postprocess=False))\n"
+            "t = trees[-1]\n"
+            "print(kernels.available(), r.iterations, t.size, r.stats['engine_calls'], "
+            "hashlib.sha1(t.poses[:t.size].tobytes()).hexdigest())")
+    out = {}
+    for mode in ("numpy", "numba"):
+        env = dict(os.environ, TWINFIT_KERNELS=mode)
+        run = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=600)
+        assert run.returncode == 0, run.stderr
+        out[mode] = run.stdout.split()
+    assert out["numpy"][0] == "False" and out["numba"][0] == "True"
+    assert int(out["numba"][2]) > 100  # a real tree
+    assert out["numpy"][1:] == out["numba"][1:]

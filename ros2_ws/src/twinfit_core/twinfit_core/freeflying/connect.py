@@ -52,6 +52,7 @@ from twinfit_core import se3
 from twinfit_core.freeflying.budget import stop_reason
 from twinfit_core.freeflying.sliding import (
     TwistFrame,
+    apply_scaled_twist,
     apply_twist,
     pose_distance,
     project_twist,
@@ -289,7 +290,7 @@ def plan_connect(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, frame: Twis
             n = float(np.linalg.norm(xs))
             if n < 0.5 * resolution:
                 break
-            sub = apply_twist(q, frame.unscale(xs * (min(step, remaining, n) / n)), frame)
+            sub = apply_scaled_twist(q, xs * (min(step, remaining, n) / n), frame)
             d_sub = float(pose_distance(q, sub, frame))
             s_sub, _, grid = mover.advance(q, sub, math.inf)
             if s_sub * d_sub < 0.5 * resolution:

@@ -42,6 +42,7 @@ import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import coal
 import numpy as np
@@ -50,6 +51,7 @@ from numpy.typing import ArrayLike, NDArray
 from twinfit_core import se3
 from twinfit_core.collision.bvh import bvh_mesh
 from twinfit_core.exact_depth import check_exact_depth
+from twinfit_core.freeflying import kernels
 from twinfit_core.freeflying.meshes import Part, mesh_digest
 from twinfit_core.freeflying.sdf import FORMAT_VERSION, MeshDistance, SparseSDF, build_sparse_sdf
 from twinfit_core.freeflying.sliding import TwistFrame, pose_distance
@@ -267,6 +269,7 @@ class NearbyLookup:
         self._bound = -np.inf
         self._moving = np.zeros((0, 3))
         self._static = np.zeros((0, 3))
+        self._fields: tuple[tuple[Any, ...], tuple[Any, ...]] | None = None  # the compiled loop's field tables
 
     def signed_distance_grad(self, q: FloatArray) -> tuple[float, FloatArray]:
         """Signed distance and body-twist gradient ``(6,)`` at one pose ``(4, 4)`` (the
@@ -303,6 +306,25 @@ class NearbyLookup:
         self._anchor = q.copy()
         return value, grad
 
+    def _query_compiled(self, q: FloatArray, moving: FloatArray,
+                        static: FloatArray) -> tuple[float, FloatArray, FloatArray, FloatArray]:
+        """:meth:`_query` by the compiled loop (the same bits: ``test_engine``)."""
+        e = self.engine
+        if self._fields is None:
+            self._fields = (e.sdf_static.kernel_args(), e.sdf_moving.kernel_args())
+        R, t = q[:3, :3], q[:3, 3]
+        n, m = len(moving), len(static)
+        v_m, g_m, v_s, g_s = np.empty(n), np.empty((n, 3)), np.empty(m), np.empty((m, 3))
+        grad = np.zeros(6)
+        side, i = kernels.nearby_query_into(np.ascontiguousarray(moving), np.ascontiguousarray(static), q, R.T @ t,
+                                            self._fields[0], self._fields[1], v_m, g_m, v_s, g_s, grad)
+        if side < 0:
+            return math.inf, grad, v_m, v_s
+        if side == 0:
+            return float(v_m[i]), grad, v_m, v_s
+        y = self._same_bits_point(q, static[i])
+        return float(v_s[i]), np.concatenate([-g_s[i], -se3.cross3(y, g_s[i])]), v_m, v_s
+
     @staticmethod
     def _same_bits_point(q: FloatArray, y: FloatArray) -> FloatArray:
         """Static sample ``y`` in the moving frame computed exactly as :meth:`TightFitEngine._lookup`
@@ -319,6 +341,8 @@ class NearbyLookup:
         """Min over the given samples: value, body-twist gradient and every sample's value."""
         e = self.engine
         R, t = q[:3, :3], q[:3, 3]
+        if len(moving) != 1 and kernels.available():  # numpy multiplies one sample another way
+            return self._query_compiled(q, moving, static)
         vm = vs = math.inf
         v_m, g_m = e.sdf_static.query(moving @ R.T + t, True)
         v_s, g_s = e.sdf_moving.query(static @ R - R.T @ t, True)

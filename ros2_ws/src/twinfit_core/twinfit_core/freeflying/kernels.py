@@ -1,4 +1,4 @@
-"""Compiled loops of the sliding search's two hottest small calls (numba, when installed).
+"""Compiled loops of the sliding search's hottest small calls (numba, when installed).
 
 - :func:`sdf_query_into`: :meth:`SparseSDF.query <twinfit_core.freeflying.sdf.SparseSDF.query>`
   as one loop over the points. The numpy version spends most of a small query (the search asks
@@ -10,6 +10,17 @@
   rows. The 6-term dot products are fused multiply-adds in sequence, as numpy's (OpenBLAS)
   ``a @ x`` computes them on x86-64 CPUs with FMA (this machine, CI): the same bits there; on
   a CPU without FMA the two differ by rounding only.
+- The one-pose moves of every slide step: :func:`apply_scaled_twist_into` (a scaled twist applied),
+  :func:`pose_distance_parts` (the weighted distance of two poses, up to numpy's arctan, which the
+  caller keeps: its rounding differs from libm's), :func:`project_into` (a step projected off
+  contact rows) and :func:`nearby_query_into` (the nearby lookup's query on its kept samples).
+  Their Python forms spend most of their time in the fixed cost of a few dozen tiny numpy
+  calls; here each is one call. Products and sums are rounded as numpy's are on x86-64 with
+  FMA: OpenBLAS's 3x3 matrix products and dot products as fused chains, its gemv of six columns
+  as ``(p0 + p2) + (p1 + p3) + fma(a4, x4, p5)``, ``einsum`` over three terms as
+  ``(p0 + p2) + p1`` (or in order, as each call site sums): the same bits, so a seed gives the
+  same search either way (``test_kernels``: the functions on random inputs, a whole search in two
+  processes).
 
 ``available()`` tells whether the compiled loops are used; ``TWINFIT_KERNELS=numpy`` in the
 environment turns them off (to compare, or where numba misbehaves). Without numba the numpy
@@ -24,7 +35,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["available", "sdf_query_into", "separating_twist_into"]
+__all__ = ["apply_scaled_twist_into", "available", "pose_distance_parts", "project_into", "sdf_query_into",
+           "separating_twist_into"]
 
 
 def _query_loop(p, origin, inv_H, H, hi, cell_flat, s1, s2, B, bricks_flat, far_flat, fs1, fs2,
@@ -132,12 +144,219 @@ def _separating_loop(a, b, sq, iterations, xi):  # pragma: no cover - compiled
             break
 
 
+def _matmul3_into(A, B, out):  # pragma: no cover - compiled
+    """``A @ B`` of 3x3 blocks as numpy's (OpenBLAS) product rounds it: a fused chain per entry."""
+    for i in range(3):
+        for j in range(3):
+            s = A[i, 0] * B[0, j]
+            s = _fma(A[i, 1], B[1, j], s)
+            out[i, j] = _fma(A[i, 2], B[2, j], s)
+
+
+def _matvec3(A, v, i):  # pragma: no cover - compiled
+    """Entry ``i`` of ``np.einsum("ij,j->i", A, v)`` for a 3x3 ``A``: numpy sums it (p0 + p2) + p1."""
+    return (A[i, 0] * v[0] + A[i, 2] * v[2]) + A[i, 1] * v[1]
+
+
+def _apply_scaled_twist_loop(q, xs, center, rho, out):  # pragma: no cover - compiled
+    """``apply_twist(q, frame.unscale(xs), frame)`` of one pose (sliding.py), operation for operation."""
+    x = xs[3] / rho
+    y = xs[4] / rho
+    z = xs[5] / rho
+    theta = math.sqrt(x * x + y * y + z * z)
+    K = np.zeros((3, 3))
+    K[0, 1], K[0, 2] = -z, y
+    K[1, 0], K[1, 2] = z, -x
+    K[2, 0], K[2, 1] = -y, x
+    if theta < 1e-8:
+        a, b = 1.0 - theta * theta / 6.0, 0.5 - theta * theta / 24.0
+    else:
+        a = math.sin(theta) / theta
+        b = (1.0 - math.cos(theta)) / (theta * theta)
+    KK = np.empty((3, 3))
+    _matmul3_into(K, K, KK)
+    Rw = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            Rw[i, j] = ((1.0 if i == j else 0.0) + a * K[i, j]) + b * KK[i, j]
+    R = q[:3, :3]
+    cw = np.empty(3)
+    d = np.empty(3)
+    for i in range(3):
+        cw[i] = _matvec3(R, center, i) + q[i, 3]
+    for i in range(3):
+        d[i] = q[i, 3] - cw[i]
+    _matmul3_into(Rw, R, out)
+    for i in range(3):
+        out[i, 3] = (_matvec3(Rw, d, i) + cw[i]) + xs[i]
+        out[3, i] = 0.0
+    out[3, 3] = 1.0
+
+
+def _pose_distance_parts(q0, q1, center, out):  # pragma: no cover - compiled
+    """``pose_distance`` of two poses (sliding.py) up to the arctan: ``out`` = (centre distance,
+    |vector part|, |w|) of the relative rotation's quaternion; NaN when its norm is degenerate."""
+    c = np.empty(3)
+    for i in range(3):
+        c[i] = (_matvec3(q1, center, i) + q1[i, 3]) - (_matvec3(q0, center, i) + q0[i, 3])
+    out[0] = math.sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2])
+    m = np.empty((3, 3))
+    for i in range(3):  # q0[:3, :3].T @ q1[:3, :3]
+        for j in range(3):
+            s = q0[0, i] * q1[0, j]
+            s = _fma(q0[1, i], q1[1, j], s)
+            m[i, j] = _fma(q0[2, i], q1[2, j], s)
+    t = m[0, 0] + m[1, 1] + m[2, 2]
+    k, best = 0, m[0, 0]
+    if m[1, 1] > best:
+        k, best = 1, m[1, 1]
+    if m[2, 2] > best:
+        k, best = 2, m[2, 2]
+    if t > best:
+        k = 3
+    if k == 0:
+        s = math.sqrt(max(1 + m[0, 0] - m[1, 1] - m[2, 2], 1e-12)) * 2
+        qx, qy, qz, qw = 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s
+    elif k == 1:
+        s = math.sqrt(max(1 + m[1, 1] - m[0, 0] - m[2, 2], 1e-12)) * 2
+        qx, qy, qz, qw = (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s
+    elif k == 2:
+        s = math.sqrt(max(1 + m[2, 2] - m[0, 0] - m[1, 1], 1e-12)) * 2
+        qx, qy, qz, qw = (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s
+    else:
+        s = math.sqrt(max(1 + t, 1e-12)) * 2
+        qx, qy, qz, qw = (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s
+    n = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+    if not n >= 1e-12 or not math.isfinite(n):
+        out[1] = out[2] = math.nan
+        return
+    qx, qy, qz, qw = qx / n, qy / n, qz / n, qw / n
+    out[1] = math.sqrt(qx * qx + qy * qy + qz * qz)
+    out[2] = abs(qw)
+
+
+def _dot(a, b):  # pragma: no cover - compiled
+    """``a @ b`` of two vectors as numpy's (OpenBLAS ddot) rounds it: a fused chain."""
+    s = 0.0
+    for j in range(a.shape[0]):
+        s = _fma(a[j], b[j], s)
+    return s
+
+
+def _gemv6(a, x):  # pragma: no cover - compiled
+    """One entry of numpy's ``a @ x`` for ``a (m >= 2, 6)``: OpenBLAS's transposed gemv on x86-64
+    with FMA sums the first four products in pairs, ``(p0 + p2) + (p1 + p3)``, and adds
+    ``fma(a4, x4, p5)`` (checked entry by entry on this machine's CPU; ``test_kernels``)."""
+    head = (a[0] * x[0] + a[2] * x[2]) + (a[1] * x[1] + a[3] * x[3])
+    return head + _fma(a[4], x[4], a[5] * x[5])
+
+
+def _project_loop(d, a, tol, out):  # pragma: no cover - compiled
+    """:func:`~twinfit_core.freeflying.sliding.project_twist` (Gram-Schmidt on the violated rows);
+    ``out`` holds the projected step. The violations are summed as numpy's ``a @ x`` sums them
+    (:func:`_gemv6`; one row: a dot product), so equal rows tie the same way."""
+    m, k = a.shape
+    basis = np.zeros((k, k))
+    nb = 0
+    active = np.zeros(m, dtype=np.bool_)
+    limit = -tol * max(1.0, math.sqrt(_dot(d, d)))
+    for j in range(k):
+        out[j] = d[j]
+    for _ in range(min(m, k)):
+        i_best, v_best = -1, math.inf
+        for i in range(m):
+            if not active[i]:
+                v = _gemv6(a[i], out) if m >= 2 and k == 6 else _dot(a[i], out)
+                if v < v_best:
+                    i_best, v_best = i, v
+        if i_best < 0 or v_best >= limit:
+            break
+        active[i_best] = True
+        e = a[i_best].copy()
+        for r in range(nb):
+            s = _dot(e, basis[r])
+            for j in range(k):
+                e[j] = e[j] - s * basis[r, j]
+        ne = math.sqrt(_dot(e, e))
+        if ne > 1e-9:
+            for j in range(k):
+                basis[nb, j] = e[j] / ne
+            nb += 1
+        for j in range(k):
+            out[j] = d[j]
+        for r in range(nb):
+            s = _dot(out, basis[r])
+            for j in range(k):
+                out[j] = out[j] - s * basis[r, j]
+        if nb >= k:
+            for j in range(k):
+                out[j] = 0.0
+            return
+
+
+def _nearby_loop(moving, static, q, rtt, fs, fm, v_m, g_m, v_s, g_s, grad):  # pragma: no cover - compiled
+    """``NearbyLookup._query`` (engine.py) on given samples: the moving samples ``R p + t`` in the
+    static part's field ``fs``, the static ones ``R^T y - R^T t`` (``rtt``) in the moving part's
+    ``fm`` (each a field's :func:`sdf_query_into` arguments); fills every sample's value and
+    gradient; returns the side of the minimum (0 moving, 1 static, -1 none) and its index, and for
+    the moving side its body-twist gradient in ``grad``. Points as numpy's matrix products round
+    them (fused chains over the three coordinates; the caller keeps one-sample batches, which
+    numpy multiplies another way)."""
+    n, m = moving.shape[0], static.shape[0]
+    x = np.empty((n, 3))
+    for r in range(n):
+        for i in range(3):
+            s = moving[r, 0] * q[i, 0]
+            s = _fma(moving[r, 1], q[i, 1], s)
+            x[r, i] = _fma(moving[r, 2], q[i, 2], s) + q[i, 3]
+    y = np.empty((m, 3))
+    for r in range(m):
+        for i in range(3):
+            s = static[r, 0] * q[0, i]
+            s = _fma(static[r, 1], q[1, i], s)
+            y[r, i] = _fma(static[r, 2], q[2, i], s) - rtt[i]
+    _query_loop(x, fs[0], fs[1], fs[2], fs[3], fs[4], fs[5], fs[6], fs[7], fs[8], fs[9], fs[10], fs[11], fs[12],
+                True, v_m, g_m)
+    _query_loop(y, fm[0], fm[1], fm[2], fm[3], fm[4], fm[5], fm[6], fm[7], fm[8], fm[9], fm[10], fm[11], fm[12],
+                True, v_s, g_s)
+    i_m, vm = _first_min(v_m)
+    i_s, vs = _first_min(v_s)
+    if i_m < 0 and i_s < 0:
+        return -1, -1
+    if i_m >= 0 and (i_s < 0 or vm <= vs):
+        for a in range(3):  # np.einsum("ji,j->i", R, g): summed in order
+            grad[a] = (q[0, a] * g_m[i_m, 0] + q[1, a] * g_m[i_m, 1]) + q[2, a] * g_m[i_m, 2]
+        p0, p1, p2 = moving[i_m, 0], moving[i_m, 1], moving[i_m, 2]
+        b0, b1, b2 = grad[0], grad[1], grad[2]
+        grad[3] = p1 * b2 - p2 * b1
+        grad[4] = p2 * b0 - p0 * b2
+        grad[5] = p0 * b1 - p1 * b0
+        return 0, i_m
+    return 1, i_s
+
+
+def _first_min(v):  # pragma: no cover - compiled
+    """``np.argmin``'s index (the first minimum; the first NaN if any) and value; -1 when the
+    minimum is +inf or there is none (the caller's ``math.inf`` for an empty side)."""
+    best, i_best = math.inf, -1
+    for i in range(v.shape[0]):
+        if v[i] != v[i]:
+            return i, v[i]
+        if v[i] < best or i_best < 0:
+            best, i_best = v[i], i
+    if i_best >= 0 and best == math.inf:
+        return -1, best
+    return i_best, best
+
+
 _fma: Any = None  # the fma intrinsic, once numba is imported (see _compile)
 _compiled: dict[str, Any] = {}  # filled once, on first use: numba's import alone takes ~0.4 s
 
 
 def _compile() -> None:
     """Imports numba and wraps the loops (compiled at their first call, cached on disk)."""
+    # the loops' callees are module globals: numba looks them up when it compiles a caller
+    global _fma, _matmul3_into, _matvec3, _dot, _gemv6, _query_loop, _first_min
     _compiled["done"] = True
     if os.environ.get("TWINFIT_KERNELS", "numba") == "numpy":
         return
@@ -161,12 +380,21 @@ def _compile() -> None:
 
         return sig, codegen
 
-    global _fma
     _fma = fma  # _separating_loop's callee, looked up when numba compiles it
     # cache=True: compiled once per installation into __pycache__ (or NUMBA_CACHE_DIR), not per process
-    jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+    njit = numba.njit(cache=True, nogil=True, error_model="numpy")
+
+    def jit(f: Any) -> Any:  # a second _compile (tests clear _compiled) finds the callees compiled
+        return njit(getattr(f, "py_func", f))
+
     _compiled["query"] = jit(_query_loop)
     _compiled["separating"] = jit(_separating_loop)
+    _matmul3_into, _matvec3, _dot, _gemv6 = jit(_matmul3_into), jit(_matvec3), jit(_dot), jit(_gemv6)  # callees
+    _compiled["apply_twist"] = jit(_apply_scaled_twist_loop)
+    _compiled["pose_distance"] = jit(_pose_distance_parts)
+    _compiled["project"] = jit(_project_loop)
+    _query_loop, _first_min = _compiled["query"], jit(_first_min)
+    _compiled["nearby"] = jit(_nearby_loop)
 
 
 def available() -> bool:
@@ -191,3 +419,26 @@ def sdf_query_into(p: np.ndarray, origin: np.ndarray, H: float, hi: np.ndarray, 
     (float64, C-contiguous); the arguments are the field's own (flattened) tables (see SparseSDF)."""
     _compiled["query"](p, origin, 1.0 / H, H, hi, cell_flat, cells[1], cells[2], B, bricks_flat, far_flat,
                        far_shape[1], far_shape[2], 1.0 / h, gradient, out_val, out_grad)
+
+
+def apply_scaled_twist_into(q: np.ndarray, xs: np.ndarray, center: np.ndarray, rho: float, out: np.ndarray) -> None:
+    """One pose ``q (4, 4)`` moved by the scaled twist ``xs (6,)`` about ``center`` (``rho``): ``out (4, 4)``."""
+    _compiled["apply_twist"](q, xs, center, rho, out)
+
+
+def pose_distance_parts(q0: np.ndarray, q1: np.ndarray, center: np.ndarray, out: np.ndarray) -> None:
+    """``out (3,)``: centre distance, |vector part| and |w| of the relative rotation (NaN: degenerate)."""
+    _compiled["pose_distance"](q0, q1, center, out)
+
+
+def project_into(d: np.ndarray, a: np.ndarray, tol: float, out: np.ndarray) -> None:
+    """:func:`~twinfit_core.freeflying.sliding.project_twist` of ``d (k,)`` off rows ``a (m, k)`` into ``out``."""
+    _compiled["project"](d, a, tol, out)
+
+
+def nearby_query_into(moving: np.ndarray, static: np.ndarray, q: np.ndarray, rtt: np.ndarray, fs: tuple,
+                      fm: tuple, v_m: np.ndarray, g_m: np.ndarray, v_s: np.ndarray, g_s: np.ndarray,
+                      grad: np.ndarray) -> tuple[int, int]:
+    """:func:`_nearby_loop`: ``(side, index)`` of the least sample (side 0 moving, 1 static, -1 none)."""
+    side, index = _compiled["nearby"](moving, static, q, rtt, fs, fm, v_m, g_m, v_s, g_s, grad)
+    return int(side), int(index)

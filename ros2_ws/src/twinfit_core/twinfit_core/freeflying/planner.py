@@ -73,6 +73,7 @@ from twinfit_core.errors import InputError
 from twinfit_core.freeflying.budget import stop_reason
 from twinfit_core.freeflying.sliding import (
     TwistFrame,
+    apply_scaled_twist,
     apply_twist,
     cluster_constraints,
     contact_screws,
@@ -355,7 +356,7 @@ class SlidingContext:
                 break
             if n > self.eta:
                 xs *= self.eta / n
-            cand = apply_twist(best_q, self.frame.unscale(xs), self.frame)
+            cand = apply_scaled_twist(best_q, xs, self.frame)
             cand_sd, cand_row = self.sd_grad(cand)
             self._remember(best_row)
             if cand_sd <= best_sd:
@@ -374,13 +375,14 @@ class SlidingContext:
         return max(0.0, usable / (math.sqrt(2.0) * self.lipschitz))
 
     def slide_step(self, q: FloatArray, sd: float, direction: FloatArray,
-                   remaining: float) -> tuple[FloatArray, float] | None:
+                   remaining: float) -> tuple[FloatArray, float, float] | None:
         """One step along the unit scaled twist ``direction`` (at most ``remaining`` long).
 
         Out of contact the step is as long as :meth:`free_length` allows (at least ``eta``,
         at most ``max_free_step``); within ``threshold`` of contact it is ``eta`` long and
         projected off the clustered contacts. Every step ends with a retract. Returns the new
-        pose and its signed distance, or None when blocked (no progress or too deep).
+        pose, its signed distance and its :func:`pose_distance` from ``q`` (what the step
+        made), or None when blocked (no progress or too deep).
         """
         length = min(remaining, max(self.eta, min(self.free_length(sd), self.max_free_step)))
         step = direction * length
@@ -392,15 +394,16 @@ class SlidingContext:
                 step = project_twist(step, rows)
         if float(np.linalg.norm(step)) < 0.1 * min(self.eta, length):
             return None
-        cand = apply_twist(q, self.frame.unscale(step), self.frame)
+        cand = apply_scaled_twist(q, step, self.frame)
         cand_sd = float(self.signed_distance(cand)[0])
         if cand_sd < self.target:
             cand, cand_sd = self.retract(cand, cand_sd)
         if cand_sd < -self.tolerance:
             return None
-        if float(pose_distance(q, cand, self.frame)) < 0.05 * min(self.eta, length):
+        made = float(pose_distance(q, cand, self.frame))
+        if made < 0.05 * min(self.eta, length):
             return None  # the retract undid the step: stuck
-        return cand, cand_sd
+        return cand, cand_sd, made
 
     def feel_step(self, q: FloatArray, direction: FloatArray, length: float,
                   feelers: int) -> tuple[FloatArray, float] | None:
@@ -424,12 +427,12 @@ class SlidingContext:
         return poses[i], float(vals[i])
 
     def _slide_step_gradient(self, q: FloatArray, sd: float, step: FloatArray,
-                             length: float) -> tuple[FloatArray, float] | None:
+                             length: float) -> tuple[FloatArray, float, float] | None:
         if sd <= self.threshold and self.memory:
             step = project_twist(step, np.array(self.memory))
         if float(np.linalg.norm(step)) < 0.1 * min(self.eta, length):
             return None
-        cand = apply_twist(q, self.frame.unscale(step), self.frame)
+        cand = apply_scaled_twist(q, step, self.frame)
         cand_sd, row = self.sd_grad(cand)
         if cand_sd < self.target:
             cand, cand_sd = self.retract_grad(cand, cand_sd, row)
@@ -437,9 +440,10 @@ class SlidingContext:
             self._remember(row)
         if cand_sd < -self.tolerance:
             return None
-        if float(pose_distance(q, cand, self.frame)) < 0.05 * min(self.eta, length):
+        made = float(pose_distance(q, cand, self.frame))
+        if made < 0.05 * min(self.eta, length):
             return None
-        return cand, cand_sd
+        return cand, cand_sd, made
 
     def certify_segment(self, q0: FloatArray, q1: FloatArray, floor: float, max_t: float, max_r: float,
                         sd0: float | None = None, sd1: float | None = None,
@@ -811,6 +815,14 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
             progress({"iterations": iterations, "tree_size": tree.size,
                       "best_distance_to_goal": best_d, "elapsed_s": now - t0})
 
+    c_goal_world, R_goal = frame.world_center(q_goal), q_goal[:3, :3]
+
+    def goal_distance(i: int) -> float:
+        """``pose_distance(tree.poses[i], q_goal)`` from the tree's stored centre (the same bits)."""
+        x, y, z = (float(v) for v in c_goal_world - tree.centers[i])
+        angle = float(se3.rotation_angle(tree.poses[i][:3, :3].T @ R_goal))
+        return math.sqrt(x * x + y * y + z * z) + frame.rho * angle
+
     def extend(near: int, target: FloatArray | None, keep: slice,
                direction: FloatArray | None, follow: bool = False) -> tuple[int, FloatArray, float]:
         """Slides from node ``near`` towards ``target`` (components ``keep`` of the twist) or
@@ -835,17 +847,19 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
                 unit, remaining = xs / n, min(n, budget_left)
             moved = None
             if follow and config.follow_feelers > 0 and sd_q <= ctx.threshold:  # in contact
-                moved = ctx.feel_step(q, unit, min(eta, remaining), config.follow_feelers)
+                felt = ctx.feel_step(q, unit, min(eta, remaining), config.follow_feelers)
+                if felt is not None:
+                    moved = (*felt, float(pose_distance(q, felt[0], frame)))
             if moved is None:
                 moved = ctx.slide_step(q, sd_q, unit, remaining)
             if moved is None:
                 break
-            budget_left -= float(pose_distance(q, moved[0], frame))
+            budget_left -= moved[2]
             if follow and direction is not None:
                 direction = follow_direction(q, moved[0], direction, frame, config.follow_inertia)
-            q, sd_q = moved
+            q, sd_q, _ = moved
             parent = tree.add(q, parent, sd=sd_q)
-            d = float(pose_distance(q, q_goal, frame))
+            d = goal_distance(parent)
             if d < best_d:
                 best_i, best_d = parent, d
             if budget_left <= 0.5 * eta or time.perf_counter() - t0 >= config.time_budget_s:

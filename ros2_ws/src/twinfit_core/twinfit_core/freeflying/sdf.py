@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import coal
 import numpy as np
@@ -428,6 +429,14 @@ class SparseSDF:
             if gradient:
                 out_grad[outside] = vec / np.maximum(dist, 1e-300)[:, None]
         return out_val.reshape(shape), (out_grad.reshape(shape + (3,)) if gradient else None)
+
+    def kernel_args(self) -> tuple[Any, ...]:
+        """The compiled loop's view of this field (:func:`~twinfit_core.freeflying.kernels.nearby_query_into`):
+        the arguments :meth:`_query_compiled` passes, computed the same way."""
+        H = self.h * self.brick
+        cells, far = self.cell_index.shape, self.far.shape
+        return (self.origin, 1.0 / H, H, self._cell_bounds[1], self._cell_flat, int(cells[1]), int(cells[2]),
+                int(self.brick), self._bricks_flat, self._far_flat, int(far[1]), int(far[2]), 1.0 / self.h)
 
     def _query_compiled(self, p: FloatArray, shape: tuple[int, ...], H: float, hi: NDArray[np.float32],
                         gradient: bool) -> tuple[FloatArray, FloatArray | None]:

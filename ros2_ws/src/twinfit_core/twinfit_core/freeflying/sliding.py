@@ -37,6 +37,9 @@ class TwistFrame:
     center: FloatArray  # (3,)
     rho: float  # characteristic radius (length per radian)
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "center", np.asarray(self.center, dtype=float).reshape(3))
+
     def world_center(self, q: ArrayLike) -> FloatArray:
         q = np.asarray(q, dtype=float)
         return np.einsum("...ij,j->...i", q[..., :3, :3], self.center) + q[..., :3, 3]
@@ -57,12 +60,27 @@ def apply_twist(q: ArrayLike, xi: ArrayLike, frame: TwistFrame) -> FloatArray:
     """Moves poses ``q (..., 4, 4)`` by physical twists ``xi (..., 6)`` (see module doc)."""
     q = np.asarray(q, dtype=float)
     xi = np.asarray(xi, dtype=float)
+    if q.shape == (4, 4) and xi.shape == (6,) and kernels.available():
+        return apply_scaled_twist(q, xi, frame, rho=1.0)  # dividing by 1 is exact: the same pose
     Rw = se3.exp_so3(xi[..., 3:])
     R = q[..., :3, :3]
     cw = frame.world_center(q)
     rot = Rw @ R
     trans = np.einsum("...ij,...j->...i", Rw, q[..., :3, 3] - cw) + cw + xi[..., :3]
     return se3.make(rot, trans)
+
+
+def apply_scaled_twist(q: FloatArray, xs: FloatArray, frame: TwistFrame, rho: float | None = None) -> FloatArray:
+    """``apply_twist(q, frame.unscale(xs), frame)`` of one pose ``(4, 4)`` and scaled twist ``(6,)``:
+    the search's step, by the compiled loop when there is one (the same bits)."""
+    rho = frame.rho if rho is None else rho
+    if kernels.available():
+        out = np.empty((4, 4))
+        kernels.apply_scaled_twist_into(q, np.asarray(xs, dtype=float), frame.center, float(rho), out)
+        return out
+    xi = np.array(xs, dtype=float)
+    xi[3:] /= rho
+    return apply_twist(q, xi, frame)
 
 
 def twist_between(q0: ArrayLike, q1: ArrayLike, frame: TwistFrame) -> FloatArray:
@@ -87,7 +105,14 @@ def pose_distance(q0: ArrayLike, q1: ArrayLike, frame: TwistFrame) -> FloatArray
 
 def _pose_distance_one(q0: FloatArray, q1: FloatArray, frame: TwistFrame) -> np.float64:
     """:func:`pose_distance` of two poses: the same operations, the norm and sums on floats
-    (the same bits), without the batch handling (the search asks ~100 of these per iteration)."""
+    (the same bits), without the batch handling (the search asks ~100 of these per iteration);
+    by the compiled loop up to numpy's arctan when there is one."""
+    if kernels.available():
+        parts = np.empty(3)
+        kernels.pose_distance_parts(q0, q1, frame.center, parts)
+        if parts[1] == parts[1]:  # not NaN (a degenerate rotation raises below, as it did)
+            angle = float(np.float64(2.0 * np.arctan2(float(parts[1]), float(parts[2]))))
+            return np.float64(float(parts[0]) + frame.rho * angle)
     x, y, z = (float(v) for v in frame.world_center(q1) - frame.world_center(q0))
     dc = math.sqrt(x * x + y * y + z * z)
     return np.float64(dc + frame.rho * float(se3.rotation_angle(q0[:3, :3].T @ q1[:3, :3])))
@@ -145,6 +170,10 @@ def project_twist(step: ArrayLike, rows: ArrayLike, tol: float = 1e-12) -> Float
     """
     d = np.asarray(step, dtype=float).copy()
     a = np.asarray(rows, dtype=float).reshape(-1, d.shape[0])
+    if d.shape == (6,) and kernels.available():
+        out = np.empty_like(d)
+        kernels.project_into(d, np.ascontiguousarray(a), float(tol), out)
+        return out
     basis: list[FloatArray] = []
     active: set[int] = set()
     x = d
