@@ -122,11 +122,19 @@ def _random_pose(rng: np.random.Generator) -> np.ndarray:
 
 
 def test_one_pose_steps_compiled_give_the_numpy_bits(monkeypatch) -> None:
-    """The search's one-pose moves (a scaled twist applied, the weighted distance of two poses, a
-    step projected off contact rows) by the compiled loops and by numpy: equal bit for bit, on
+    """The search's one-pose moves (a scaled twist applied, the weighted distance and the twist
+    between two poses, a step projected off contact rows, a tree node's keys) by the compiled
+    loops and by numpy: equal bit for bit, on
     twists from 1e-10 to 1 (tiny rotations take Rodrigues' series), near and far pose pairs, and
     one to eight rows (numpy's gemv sums two rows or more another way than one)."""
-    from twinfit_core.freeflying.sliding import TwistFrame, apply_scaled_twist, pose_distance, project_twist
+    from twinfit_core.freeflying.sliding import (
+        TwistFrame,
+        apply_scaled_twist,
+        pose_distance,
+        project_twist,
+        twist_between,
+    )
+    from twinfit_core.freeflying.tree import PoseTree
 
     rng = np.random.default_rng(11)
     frame = TwistFrame(center=rng.normal(size=3) * 0.3, rho=0.7)
@@ -140,20 +148,27 @@ def test_one_pose_steps_compiled_give_the_numpy_bits(monkeypatch) -> None:
             rows = np.concatenate([rows, rows[:1]])  # a repeated row: ties go the same way
         cases.append((q, xs, near if n % 2 else _random_pose(rng), rows, rng.normal(size=6)))
 
-    def run() -> list[tuple[np.ndarray, np.float64, np.ndarray]]:
-        return [(apply_scaled_twist(q, xs, frame), pose_distance(q, q1, frame), project_twist(d, rows))
-                for q, xs, q1, rows, d in cases]
+    def run() -> tuple[list[tuple[np.ndarray, np.float64, np.ndarray, np.ndarray]], PoseTree]:
+        tree = PoseTree(cases[0][0], frame)
+        for *_, q1, _, _ in cases[1:]:
+            tree.add(q1, 0)
+        return [(apply_scaled_twist(q, xs, frame), pose_distance(q, q1, frame), project_twist(d, rows),
+                 twist_between(q, q1, frame)) for q, xs, q1, rows, d in cases], tree
 
-    compiled = run()
+    compiled, tree = run()
     monkeypatch.setattr(kernels, "_compiled", {"done": True})
     assert not kernels.available()
-    reference = run()
+    reference, ref_tree = run()
     monkeypatch.undo()
-    for (a, d, p), (ra, rd, rp) in zip(compiled, reference, strict=True):
+    for (a, d, p, w), (ra, rd, rp, rw) in zip(compiled, reference, strict=True):
         np.testing.assert_array_equal(a, ra)
         assert d == rd
         np.testing.assert_array_equal(p, rp)
-    assert sum(float(np.linalg.norm(p)) > 0 for _, _, p in reference) > 1000  # not a test of zeros
+        np.testing.assert_array_equal(w, rw)
+    # the tree's keys of the nearest-node search (centres, quaternions)
+    np.testing.assert_array_equal(tree.centers[: tree.size], ref_tree.centers[: ref_tree.size])
+    np.testing.assert_array_equal(tree.quats[: tree.size], ref_tree.quats[: ref_tree.size])
+    assert sum(float(np.linalg.norm(p)) > 0 for _, _, p, _ in reference) > 1000  # not a test of zeros
 
 
 def test_nearby_lookup_compiled_gives_the_numpy_bits(monkeypatch) -> None:

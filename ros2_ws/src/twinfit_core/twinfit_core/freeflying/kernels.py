@@ -35,8 +35,8 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["apply_scaled_twist_into", "available", "pose_distance_parts", "project_into", "sdf_query_into",
-           "separating_twist_into"]
+__all__ = ["apply_scaled_twist_into", "available", "center_quat_into", "nearby_query_into", "pose_distance_parts",
+           "project_into", "sdf_query_into", "separating_twist_into", "twist_parts"]
 
 
 def _query_loop(p, origin, inv_H, H, hi, cell_flat, s1, s2, B, bricks_flat, far_flat, fs1, fs2,
@@ -193,19 +193,9 @@ def _apply_scaled_twist_loop(q, xs, center, rho, out):  # pragma: no cover - com
     out[3, 3] = 1.0
 
 
-def _pose_distance_parts(q0, q1, center, out):  # pragma: no cover - compiled
-    """``pose_distance`` of two poses (sliding.py) up to the arctan: ``out`` = (centre distance,
-    |vector part|, |w|) of the relative rotation's quaternion; NaN when its norm is degenerate."""
-    c = np.empty(3)
-    for i in range(3):
-        c[i] = (_matvec3(q1, center, i) + q1[i, 3]) - (_matvec3(q0, center, i) + q0[i, 3])
-    out[0] = math.sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2])
-    m = np.empty((3, 3))
-    for i in range(3):  # q0[:3, :3].T @ q1[:3, :3]
-        for j in range(3):
-            s = q0[0, i] * q1[0, j]
-            s = _fma(q0[1, i], q1[1, j], s)
-            m[i, j] = _fma(q0[2, i], q1[2, j], s)
+def _quat_of(m):  # pragma: no cover - compiled
+    """``se3._matrix_to_quat_one`` (Shepperd, normalized, ``w >= 0``) of a 3x3 block, operation for
+    operation; NaNs when the norm is degenerate (where it raises)."""
     t = m[0, 0] + m[1, 1] + m[2, 2]
     k, best = 0, m[0, 0]
     if m[1, 1] > best:
@@ -228,11 +218,61 @@ def _pose_distance_parts(q0, q1, center, out):  # pragma: no cover - compiled
         qx, qy, qz, qw = (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s
     n = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
     if not n >= 1e-12 or not math.isfinite(n):
-        out[1] = out[2] = math.nan
-        return
+        return math.nan, math.nan, math.nan, math.nan
     qx, qy, qz, qw = qx / n, qy / n, qz / n, qw / n
+    if qw < 0.0:
+        return -qx, -qy, -qz, -qw
+    return qx, qy, qz, qw
+
+
+def _pose_distance_parts(q0, q1, center, out):  # pragma: no cover - compiled
+    """``pose_distance`` of two poses (sliding.py) up to the arctan: ``out`` = (centre distance,
+    |vector part|, |w|) of the relative rotation's quaternion; NaN when its norm is degenerate."""
+    c = np.empty(3)
+    for i in range(3):
+        c[i] = (_matvec3(q1, center, i) + q1[i, 3]) - (_matvec3(q0, center, i) + q0[i, 3])
+    out[0] = math.sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2])
+    m = np.empty((3, 3))
+    for i in range(3):  # q0[:3, :3].T @ q1[:3, :3]
+        for j in range(3):
+            s = q0[0, i] * q1[0, j]
+            s = _fma(q0[1, i], q1[1, j], s)
+            m[i, j] = _fma(q0[2, i], q1[2, j], s)
+    qx, qy, qz, qw = _quat_of(m)
     out[1] = math.sqrt(qx * qx + qy * qy + qz * qz)
     out[2] = abs(qw)
+
+
+def _twist_parts(q0, q1, center, out):  # pragma: no cover - compiled
+    """``twist_between`` of two poses (sliding.py) up to the arctan: ``out`` = (centre displacement
+    (3), the relative rotation's quaternion normalized again as ``se3._quat_to_rotvec_one`` does (4),
+    its vector part's length); NaN where a norm is degenerate."""
+    for i in range(3):
+        out[i] = (_matvec3(q1, center, i) + q1[i, 3]) - (_matvec3(q0, center, i) + q0[i, 3])
+    m = np.empty((3, 3))
+    for i in range(3):  # q1[:3, :3] @ q0[:3, :3].T
+        for j in range(3):
+            s = q1[i, 0] * q0[j, 0]
+            s = _fma(q1[i, 1], q0[j, 1], s)
+            m[i, j] = _fma(q1[i, 2], q0[j, 2], s)
+    x, y, z, w = _quat_of(m)
+    n = math.sqrt(x * x + y * y + z * z + w * w)
+    if not n >= 1e-12 or not math.isfinite(n):
+        for i in range(3, 8):
+            out[i] = math.nan
+        return
+    x, y, z, w = x / n, y / n, z / n, w / n
+    if w < 0.0:
+        x, y, z, w = -x, -y, -z, -w
+    out[3], out[4], out[5], out[6] = x, y, z, w
+    out[7] = math.sqrt(x * x + y * y + z * z)
+
+
+def _center_quat(q, center, out):  # pragma: no cover - compiled
+    """A tree node's keys (tree.py): ``world_center(q)`` (3) and ``matrix_to_quat(q[:3, :3])`` (4)."""
+    for i in range(3):
+        out[i] = _matvec3(q, center, i) + q[i, 3]
+    out[3], out[4], out[5], out[6] = _quat_of(q)
 
 
 def _dot(a, b):  # pragma: no cover - compiled
@@ -356,7 +396,7 @@ _compiled: dict[str, Any] = {}  # filled once, on first use: numba's import alon
 def _compile() -> None:
     """Imports numba and wraps the loops (compiled at their first call, cached on disk)."""
     # the loops' callees are module globals: numba looks them up when it compiles a caller
-    global _fma, _matmul3_into, _matvec3, _dot, _gemv6, _query_loop, _first_min
+    global _fma, _matmul3_into, _matvec3, _dot, _gemv6, _query_loop, _first_min, _quat_of
     _compiled["done"] = True
     if os.environ.get("TWINFIT_KERNELS", "numba") == "numpy":
         return
@@ -391,7 +431,10 @@ def _compile() -> None:
     _compiled["separating"] = jit(_separating_loop)
     _matmul3_into, _matvec3, _dot, _gemv6 = jit(_matmul3_into), jit(_matvec3), jit(_dot), jit(_gemv6)  # callees
     _compiled["apply_twist"] = jit(_apply_scaled_twist_loop)
+    _quat_of = jit(_quat_of)
     _compiled["pose_distance"] = jit(_pose_distance_parts)
+    _compiled["twist"] = jit(_twist_parts)
+    _compiled["center_quat"] = jit(_center_quat)
     _compiled["project"] = jit(_project_loop)
     _query_loop, _first_min = _compiled["query"], jit(_first_min)
     _compiled["nearby"] = jit(_nearby_loop)
@@ -442,3 +485,14 @@ def nearby_query_into(moving: np.ndarray, static: np.ndarray, q: np.ndarray, rtt
     """:func:`_nearby_loop`: ``(side, index)`` of the least sample (side 0 moving, 1 static, -1 none)."""
     side, index = _compiled["nearby"](moving, static, q, rtt, fs, fm, v_m, g_m, v_s, g_s, grad)
     return int(side), int(index)
+
+
+def twist_parts(q0: np.ndarray, q1: np.ndarray, center: np.ndarray, out: np.ndarray) -> None:
+    """``out (8,)``: centre displacement, the relative rotation's unit quaternion and its vector
+    part's length (NaN: degenerate) of ``twist_between``."""
+    _compiled["twist"](q0, q1, center, out)
+
+
+def center_quat_into(q: np.ndarray, center: np.ndarray, out: np.ndarray) -> None:
+    """``out (7,)``: the pose's world centre and its rotation's quaternion (NaN: degenerate)."""
+    _compiled["center_quat"](q, center, out)

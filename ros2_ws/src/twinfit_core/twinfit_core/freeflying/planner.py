@@ -815,14 +815,6 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
             progress({"iterations": iterations, "tree_size": tree.size,
                       "best_distance_to_goal": best_d, "elapsed_s": now - t0})
 
-    c_goal_world, R_goal = frame.world_center(q_goal), q_goal[:3, :3]
-
-    def goal_distance(i: int) -> float:
-        """``pose_distance(tree.poses[i], q_goal)`` from the tree's stored centre (the same bits)."""
-        x, y, z = (float(v) for v in c_goal_world - tree.centers[i])
-        angle = float(se3.rotation_angle(tree.poses[i][:3, :3].T @ R_goal))
-        return math.sqrt(x * x + y * y + z * z) + frame.rho * angle
-
     def extend(near: int, target: FloatArray | None, keep: slice,
                direction: FloatArray | None, follow: bool = False) -> tuple[int, FloatArray, float]:
         """Slides from node ``near`` towards ``target`` (components ``keep`` of the twist) or
@@ -859,7 +851,7 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
                 direction = follow_direction(q, moved[0], direction, frame, config.follow_inertia)
             q, sd_q, _ = moved
             parent = tree.add(q, parent, sd=sd_q)
-            d = goal_distance(parent)
+            d = float(pose_distance(q, q_goal, frame))
             if d < best_d:
                 best_i, best_d = parent, d
             if budget_left <= 0.5 * eta or time.perf_counter() - t0 >= config.time_budget_s:

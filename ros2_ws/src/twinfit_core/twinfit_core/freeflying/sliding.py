@@ -87,6 +87,15 @@ def twist_between(q0: ArrayLike, q1: ArrayLike, frame: TwistFrame) -> FloatArray
     """The physical twist with ``apply_twist(q0, xi) == q1``: centre displacement and rotation vector."""
     q0 = np.asarray(q0, dtype=float)
     q1 = np.asarray(q1, dtype=float)
+    if q0.shape == q1.shape == (4, 4) and kernels.available():
+        parts = np.empty(8)
+        kernels.twist_parts(q0, q1, frame.center, parts)
+        if parts[7] == parts[7]:  # else degenerate: the numpy form raises as it did
+            x, y, z, w, s = (float(v) for v in parts[3:])
+            # se3._quat_to_rotvec_one from here on: numpy's arctan kept
+            angle = 2.0 * float(np.arctan2(np.float64(s), np.float64(w)))
+            scale = 2.0 if s < 1e-12 else angle / s
+            return np.array([parts[0], parts[1], parts[2], x * scale, y * scale, z * scale])
     w = se3.log_so3(q1[..., :3, :3] @ np.swapaxes(q0[..., :3, :3], -1, -2))
     v = frame.world_center(q1) - frame.world_center(q0)
     return np.concatenate([v, w], axis=-1)

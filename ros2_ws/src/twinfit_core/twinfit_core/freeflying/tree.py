@@ -7,9 +7,21 @@ import numpy as np
 from numpy.typing import NDArray
 
 from twinfit_core import se3
+from twinfit_core.freeflying import kernels
 from twinfit_core.freeflying.sliding import TwistFrame
 
 FloatArray = NDArray[np.float64]
+
+
+def _node_keys(pose: FloatArray, frame: TwistFrame) -> tuple[FloatArray, FloatArray]:
+    """A node's centre and quaternion (``frame.world_center``, ``se3.matrix_to_quat``), by the
+    compiled loop when there is one (the same bits)."""
+    if kernels.available():
+        keys = np.empty(7)
+        kernels.center_quat_into(pose, frame.center, keys)
+        if keys[6] == keys[6]:  # NaN: a degenerate rotation, which matrix_to_quat rejects
+            return keys[:3], keys[3:]
+    return frame.world_center(pose), se3.matrix_to_quat(pose[:3, :3])
 
 
 class PoseTree:
@@ -38,8 +50,7 @@ class PoseTree:
             self.subdivisions = np.concatenate([self.subdivisions, np.ones(n, dtype=np.int64)])
         i = self.size
         self.poses[i] = pose
-        self.centers[i] = self.frame.world_center(pose)
-        self.quats[i] = se3.matrix_to_quat(pose[:3, :3])
+        self.centers[i], self.quats[i] = _node_keys(self.poses[i], self.frame)
         self.parents[i] = parent
         self.sd[i] = sd
         self.subdivisions[i] = subdivisions
