@@ -174,7 +174,7 @@ def test_one_pose_steps_compiled_give_the_numpy_bits(monkeypatch) -> None:
 def test_nearby_lookup_compiled_gives_the_numpy_bits(monkeypatch) -> None:
     """``NearbyLookup``'s query on its kept samples by the compiled loop: the value, gradient and
     every sample's value of the numpy code, with the minimum on either part, and one-sample and
-    empty sample sets."""
+    empty sample sets; and at an anchor the same samples kept."""
     from twinfit_core.freeflying.engine import NearbyLookup
 
     a = builtin_assembly()
@@ -207,6 +207,27 @@ def test_nearby_lookup_compiled_gives_the_numpy_bits(monkeypatch) -> None:
         if len(rvm) and len(rvs):
             sides.add(bool(np.min(rvm) <= np.min(rvs)))
     assert sides == {True, False}  # the minimum was on each part in some case
+
+    # an anchor: the samples kept, the value and gradient
+    anchors = [c[0] for c in cases[:60]]
+
+    def anchor_run() -> list[tuple[float, np.ndarray, np.ndarray, np.ndarray]]:
+        out = []
+        for q in anchors:
+            v, g = lookup._set_anchor(q)
+            out.append((v, g, lookup._moving.copy(), lookup._static.copy()))
+        return out
+
+    compiled_anchors = anchor_run()
+    monkeypatch.setattr(kernels, "_compiled", {"done": True})
+    reference_anchors = anchor_run()
+    monkeypatch.undo()
+    for (v, g, km, ks), (rv, rg, rkm, rks) in zip(compiled_anchors, reference_anchors, strict=True):
+        assert v == rv
+        np.testing.assert_array_equal(g, rg)
+        np.testing.assert_array_equal(km, rkm)
+        np.testing.assert_array_equal(ks, rks)
+    assert sum(len(km) + len(ks) for _, _, km, ks in reference_anchors) > 60  # samples were kept
 
 
 def test_a_search_is_the_same_with_and_without_the_compiled_loops() -> None:

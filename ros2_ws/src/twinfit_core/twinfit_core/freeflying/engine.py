@@ -287,6 +287,8 @@ class NearbyLookup:
         self.anchors += 1
         R, t = q[:3, :3], q[:3, 3]
         tm, ts = e.tree_moving, e.tree_static
+        if kernels.available() and len(tm.centers) > 1 and len(ts.centers) > 1:
+            return self._set_anchor_compiled(q)
         vm, _ = e.sdf_static.query(tm.centers @ R.T + t, False)
         vs, _ = e.sdf_moving.query(ts.centers @ R - R.T @ t, False)
         upper = min(float(np.min(vm + _LIP * tm.radii)), float(np.min(vs + _LIP * ts.radii)))
@@ -298,6 +300,23 @@ class NearbyLookup:
         keep_s = np.nonzero(vs - _LIP * ts.radii - e.slack <= cut)[0]
         moving = tm.leaves[keep_m][tm.real[keep_m]]
         static = ts.leaves[keep_s][ts.real[keep_s]]
+        return self._keep(q, moving, static)
+
+    def _set_anchor_compiled(self, q: FloatArray) -> tuple[float, FloatArray]:
+        """:meth:`_set_anchor` with the leaves bounded and gathered by the compiled loop (the same
+        samples: the same products, sums and comparisons; ``test_kernels``)."""
+        e = self.engine
+        if self._fields is None:
+            self._fields = (e.sdf_static.kernel_args(), e.sdf_moving.kernel_args())
+        moving, static = kernels.anchor_samples(q, q[:3, :3].T @ q[:3, 3], e.tree_moving, e.tree_static,
+                                                self._fields[0], self._fields[1], _LIP, e.slack,
+                                                2.0 * _LIP * self.margin)
+        return self._keep(q, moving, static)
+
+    def _keep(self, q: FloatArray, moving: FloatArray, static: FloatArray) -> tuple[float, FloatArray]:
+        """The anchor's own lookup on the samples that may hold the minimum within the margin;
+        keeps those that may still become it."""
+        e = self.engine
         value, grad, v_m, v_s = self._query(q, moving, static)
         cut = value + 2.0 * _LIP * self.margin + e.slack  # the same rule, sample by sample
         self._moving = moving[v_m <= cut]

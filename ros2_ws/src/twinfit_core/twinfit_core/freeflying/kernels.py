@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["apply_scaled_twist_into", "available", "center_quat_into", "nearby_query_into", "pose_distance_parts",
+__all__ = ["anchor_samples", "apply_scaled_twist_into", "available", "center_quat_into", "nearby_query_into", "pose_distance_parts",
            "project_into", "sdf_query_into", "separating_twist_into", "twist_parts"]
 
 
@@ -375,6 +375,59 @@ def _nearby_loop(moving, static, q, rtt, fs, fm, v_m, g_m, v_s, g_s, grad):  # p
     return 1, i_s
 
 
+def _anchor_samples(q, rtt, c_m, r_m, leaves_m, real_m, c_s, r_s, leaves_s, real_s, fs, fm, lip, slack,
+                    two_lip_margin):  # pragma: no cover - compiled
+    """The samples ``NearbyLookup._set_anchor`` (engine.py) looks up at an anchor: every leaf of
+    both sample trees bounded at its centre (moving leaves in the static part's field ``fs``,
+    static ones in ``fm``), the leaves that may hold the minimum within the margin kept, their
+    real samples in order. Returns ``(moving samples, static samples)``."""
+    nm, ns = c_m.shape[0], c_s.shape[0]
+    x = np.empty((nm, 3))
+    for r in range(nm):
+        for i in range(3):
+            s = c_m[r, 0] * q[i, 0]
+            s = _fma(c_m[r, 1], q[i, 1], s)
+            x[r, i] = _fma(c_m[r, 2], q[i, 2], s) + q[i, 3]
+    y = np.empty((ns, 3))
+    for r in range(ns):
+        for i in range(3):
+            s = c_s[r, 0] * q[0, i]
+            s = _fma(c_s[r, 1], q[1, i], s)
+            y[r, i] = _fma(c_s[r, 2], q[2, i], s) - rtt[i]
+    vm, vs = np.empty(nm), np.empty(ns)
+    none = np.empty((0, 3))
+    _query_loop(x, fs[0], fs[1], fs[2], fs[3], fs[4], fs[5], fs[6], fs[7], fs[8], fs[9], fs[10], fs[11], fs[12],
+                False, vm, none)
+    _query_loop(y, fm[0], fm[1], fm[2], fm[3], fm[4], fm[5], fm[6], fm[7], fm[8], fm[9], fm[10], fm[11], fm[12],
+                False, vs, none)
+    up_m, up_s = math.inf, math.inf
+    for r in range(nm):
+        up_m = min(up_m, vm[r] + lip * r_m[r])
+    for r in range(ns):
+        up_s = min(up_s, vs[r] + lip * r_s[r])
+    cut = min(up_m, up_s) + two_lip_margin
+    return (_gather(vm, r_m, leaves_m, real_m, lip, slack, cut),
+            _gather(vs, r_s, leaves_s, real_s, lip, slack, cut))
+
+
+def _gather(v, radii, leaves, real, lip, slack, cut):  # pragma: no cover - compiled
+    """``leaves[keep][real[keep]]`` for the leaves with ``v - lip * radii - slack <= cut``."""
+    n = 0
+    for r in range(v.shape[0]):
+        if v[r] - lip * radii[r] - slack <= cut:
+            for k in range(leaves.shape[1]):
+                n += real[r, k]
+    out = np.empty((n, 3))
+    n = 0
+    for r in range(v.shape[0]):
+        if v[r] - lip * radii[r] - slack <= cut:
+            for k in range(leaves.shape[1]):
+                if real[r, k]:
+                    out[n, 0], out[n, 1], out[n, 2] = leaves[r, k, 0], leaves[r, k, 1], leaves[r, k, 2]
+                    n += 1
+    return out
+
+
 def _first_min(v):  # pragma: no cover - compiled
     """``np.argmin``'s index (the first minimum; the first NaN if any) and value; -1 when the
     minimum is +inf or there is none (the caller's ``math.inf`` for an empty side)."""
@@ -396,7 +449,7 @@ _compiled: dict[str, Any] = {}  # filled once, on first use: numba's import alon
 def _compile() -> None:
     """Imports numba and wraps the loops (compiled at their first call, cached on disk)."""
     # the loops' callees are module globals: numba looks them up when it compiles a caller
-    global _fma, _matmul3_into, _matvec3, _dot, _gemv6, _query_loop, _first_min, _quat_of
+    global _fma, _matmul3_into, _matvec3, _dot, _gemv6, _query_loop, _first_min, _quat_of, _gather
     _compiled["done"] = True
     if os.environ.get("TWINFIT_KERNELS", "numba") == "numpy":
         return
@@ -436,8 +489,9 @@ def _compile() -> None:
     _compiled["twist"] = jit(_twist_parts)
     _compiled["center_quat"] = jit(_center_quat)
     _compiled["project"] = jit(_project_loop)
-    _query_loop, _first_min = _compiled["query"], jit(_first_min)
+    _query_loop, _first_min, _gather = _compiled["query"], jit(_first_min), jit(_gather)
     _compiled["nearby"] = jit(_nearby_loop)
+    _compiled["anchor"] = jit(_anchor_samples)
 
 
 def available() -> bool:
@@ -496,3 +550,11 @@ def twist_parts(q0: np.ndarray, q1: np.ndarray, center: np.ndarray, out: np.ndar
 def center_quat_into(q: np.ndarray, center: np.ndarray, out: np.ndarray) -> None:
     """``out (7,)``: the pose's world centre and its rotation's quaternion (NaN: degenerate)."""
     _compiled["center_quat"](q, center, out)
+
+
+def anchor_samples(q: np.ndarray, rtt: np.ndarray, moving_tree: Any, static_tree: Any, fs: tuple, fm: tuple,
+                   lip: float, slack: float, two_lip_margin: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_anchor_samples` on two ``SampleTree``s: the moving and static samples kept at an anchor."""
+    m, s = moving_tree, static_tree
+    return _compiled["anchor"](q, rtt, m.centers, m.radii, m.leaves, m.real, s.centers, s.radii, s.leaves, s.real,
+                               fs, fm, lip, slack, two_lip_margin)
