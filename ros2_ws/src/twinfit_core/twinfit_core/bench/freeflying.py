@@ -124,6 +124,7 @@ def _engine_rates(engine: Any, q_start: Any, count: int = 48) -> dict[str, float
     out: dict[str, float] = {}
     for key, call in (("sd", search.signed_distance), ("sd_grad", search.signed_distance_grad),
                       ("penetration_exact", engine.penetration_exact)):
+        call(Q[:2])  # warm-up: the compiled loops load at their first call (the first assembly's rates)
         c = time.process_time()
         for q in Q:
             call(q[None])
@@ -135,6 +136,7 @@ def _engine_rates(engine: Any, q_start: Any, count: int = 48) -> dict[str, float
         out[f"{key}_batched_per_cpu_s"] = count / max(batched, 1e-9)
     # the sliding search's one-pose calls: the nearby lookup on the same poses (all within a
     # few thousandths of L of each other, as the steps of a slide are)
+    search.nearby_lookup().signed_distance_grad(Q[0])  # warm-up, as above
     nearby = search.nearby_lookup()
     c = time.process_time()
     for q in Q:
