@@ -257,3 +257,33 @@ def test_a_search_is_the_same_with_and_without_the_compiled_loops() -> None:
     assert out["numpy"][0] == "False" and out["numba"][0] == "True"
     assert int(out["numba"][2]) > 100  # a real tree
     assert out["numpy"][1:] == out["numba"][1:]
+
+
+def test_full_lookup_compiled_gives_the_numpy_bits(monkeypatch) -> None:
+    """``TightFitEngine.signed_distance`` (the three culling levels) by the compiled loop: numpy's
+    values bit for bit on poses from grazing to deep and far, in batches and one at a time, on
+    the search's coarser samples and the dense ones."""
+    from twinfit_core import se3
+    from twinfit_core.freeflying.planner import search_engine
+
+    a = builtin_assembly()
+    engine = TightFitEngine(a.static, a.moving, resolution=2e-4)
+    coarse = search_engine(engine, 512)
+    rng = np.random.default_rng(8)
+    poses = []
+    for scale in (0.001, 0.01, 0.1, 1.0):
+        xi = rng.normal(size=(60, 6)) * np.r_[[scale * engine.scale] * 3, [3 * scale] * 3]
+        poses.append(np.asarray(a.q_start) @ se3.make(se3.exp_so3(xi[:, 3:]), xi[:, :3]))
+    Q = np.concatenate(poses)
+
+    def run() -> list[np.ndarray]:
+        return [engine.signed_distance(Q), coarse.signed_distance(Q), engine.signed_distance_dense(Q),
+                np.array([float(engine.signed_distance(q[None])[0]) for q in Q[:40]])]
+
+    compiled = run()
+    monkeypatch.setattr(kernels, "_compiled", {"done": True})
+    reference = run()
+    monkeypatch.undo()
+    for c, r in zip(compiled, reference, strict=True):
+        np.testing.assert_array_equal(c, r)
+    assert np.any(reference[0] < 0) and np.any(reference[0] > 0)  # touching, deep and free poses

@@ -183,6 +183,12 @@ class SampleTree:
         return p[sel], x[sel], v[sel], g[sel]
 
 
+def _compiled_shapes(tree: SampleTree) -> bool:
+    """Whether the compiled lookup rounds this tree's points as numpy does: products of two rows or
+    more at every level (numpy multiplies a single row another way)."""
+    return len(tree.group_centers) > 1 and tree.group_size > 1 and tree.leaves.shape[1] > 1
+
+
 def _group_values(field: SparseSDF, tree: SampleTree, R: FloatArray, t: FloatArray) -> FloatArray:
     """Field values at the group centres ``(N, G)``; points are ``R p + t``."""
     return field.query(np.matmul(tree.group_centers, np.swapaxes(R, 1, 2)) + t[:, None], False)[0]
@@ -511,6 +517,11 @@ class TightFitEngine:
         tm = self.dense_tree_moving if dense else self.tree_moving
         ts = self.dense_tree_static if dense else self.tree_static
         N = len(Q)
+        if not gradient and kernels.available() and _compiled_shapes(tm) and _compiled_shapes(ts):
+            vals = np.empty(N)
+            kernels.lookup_values_into(np.ascontiguousarray(Q, dtype=float), self.sdf_static.kernel_args(),
+                                       self.sdf_moving.kernel_args(), tm, ts, _LIP, self._slack, vals)
+            return vals, None
         vals = np.empty(N)
         grads = np.empty((N, 6)) if gradient else None
         per_pose = tm.leaves.size // 3 + ts.leaves.size // 3

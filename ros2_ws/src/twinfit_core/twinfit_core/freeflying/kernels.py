@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["anchor_samples", "apply_scaled_twist_into", "available", "center_quat_into", "nearby_query_into", "pose_distance_parts",
+__all__ = ["anchor_samples", "apply_scaled_twist_into", "available", "center_quat_into", "lookup_values_into", "nearby_query_into", "pose_distance_parts",
            "project_into", "sdf_query_into", "separating_twist_into", "twist_parts"]
 
 
@@ -428,6 +428,107 @@ def _gather(v, radii, leaves, real, lip, slack, cut):  # pragma: no cover - comp
     return out
 
 
+def _points_rt(P, R, t, out):  # pragma: no cover - compiled
+    """``P @ R.T + t`` for ``P (n >= 2, 3)`` as numpy's matrix product rounds it (fused chains)."""
+    for r in range(P.shape[0]):
+        for i in range(3):
+            s = P[r, 0] * R[i, 0]
+            s = _fma(P[r, 1], R[i, 1], s)
+            out[r, i] = _fma(P[r, 2], R[i, 2], s) + t[i]
+
+
+def _points_r(P, R, t, out):  # pragma: no cover - compiled
+    """``P @ R + t`` for ``P (n >= 2, 3)`` (numpy's ``P @ swapaxes(R.T)``), fused chains."""
+    for r in range(P.shape[0]):
+        for i in range(3):
+            s = P[r, 0] * R[0, i]
+            s = _fma(P[r, 1], R[1, i], s)
+            out[r, i] = _fma(P[r, 2], R[2, i], s) + t[i]
+
+
+def _lookup_values(Q, fs, fm, tm_gc, tm_gr, tm_c, tm_r, tm_l, ts_gc, ts_gr, ts_c, ts_r, ts_l, lip, slack,
+                   out):  # pragma: no cover - compiled
+    """``TightFitEngine._lookup(Q, gradient=False)`` (engine.py) pose by pose: the least field value
+    over both sample trees, culled in the same three levels with the same bounds, points rounded
+    as numpy's products round them, the first least sample in numpy's order."""
+    Gm, Gs = tm_gc.shape[0], ts_gc.shape[0]
+    gsm, gss = tm_c.shape[0] // Gm, ts_c.shape[0] // Gs
+    Lm, Ls = tm_l.shape[1], ts_l.shape[1]
+    none = np.empty((0, 3))
+    xg_m, xg_s = np.empty((Gm, 3)), np.empty((Gs, 3))
+    vg_m, vg_s = np.empty(Gm), np.empty(Gs)
+    xl_m, xl_s = np.empty((gsm, 3)), np.empty((gss, 3))
+    vl_m, vl_s = np.empty(tm_c.shape[0]), np.empty(ts_c.shape[0])
+    tmp_m, tmp_s = np.empty(gsm), np.empty(gss)
+    xp_m, xp_s = np.empty((Lm, 3)), np.empty((Ls, 3))
+    vp_m, vp_s = np.empty(Lm), np.empty(Ls)
+    ti = np.empty(3)
+    for n in range(Q.shape[0]):
+        R = Q[n, :3, :3]
+        t = Q[n, :3, 3]
+        for i in range(3):  # -np.einsum("nij,nj->ni", R^T, t): summed in order
+            ti[i] = -((R[0, i] * t[0] + R[1, i] * t[1]) + R[2, i] * t[2])
+        # groups: moving samples in the static part's field (R p + t), static ones in the moving part's
+        _points_rt(tm_gc, R, t, xg_m)
+        _points_r(ts_gc, R, ti, xg_s)
+        _query_loop(xg_m, fs[0], fs[1], fs[2], fs[3], fs[4], fs[5], fs[6], fs[7], fs[8], fs[9], fs[10], fs[11],
+                    fs[12], False, vg_m, none)
+        _query_loop(xg_s, fm[0], fm[1], fm[2], fm[3], fm[4], fm[5], fm[6], fm[7], fm[8], fm[9], fm[10], fm[11],
+                    fm[12], False, vg_s, none)
+        up_m, up_s = math.inf, math.inf
+        for g in range(Gm):
+            up_m = min(up_m, vg_m[g] + lip * tm_gr[g])
+        for g in range(Gs):
+            up_s = min(up_s, vg_s[g] + lip * ts_gr[g])
+        upper = min(up_m, up_s)
+        # leaves of the groups that may hold the minimum (both sides bound the pose first)
+        leaf_up = upper
+        for g in range(Gm):
+            if vg_m[g] - lip * tm_gr[g] - slack <= upper:
+                _points_rt(tm_c[g * gsm:(g + 1) * gsm], R, t, xl_m)
+                _query_loop(xl_m, fs[0], fs[1], fs[2], fs[3], fs[4], fs[5], fs[6], fs[7], fs[8], fs[9], fs[10],
+                            fs[11], fs[12], False, tmp_m, none)
+                for k in range(gsm):
+                    vl_m[g * gsm + k] = tmp_m[k]
+                    leaf_up = min(leaf_up, tmp_m[k] + lip * tm_r[g * gsm + k])
+            else:
+                for k in range(gsm):
+                    vl_m[g * gsm + k] = math.nan
+        for g in range(Gs):
+            if vg_s[g] - lip * ts_gr[g] - slack <= upper:
+                _points_r(ts_c[g * gss:(g + 1) * gss], R, ti, xl_s)
+                _query_loop(xl_s, fm[0], fm[1], fm[2], fm[3], fm[4], fm[5], fm[6], fm[7], fm[8], fm[9], fm[10],
+                            fm[11], fm[12], False, tmp_s, none)
+                for k in range(gss):
+                    vl_s[g * gss + k] = tmp_s[k]
+                    leaf_up = min(leaf_up, tmp_s[k] + lip * ts_r[g * gss + k])
+            else:
+                for k in range(gss):
+                    vl_s[g * gss + k] = math.nan
+        # samples of the leaves that may hold it: the first least value in leaf order
+        best_m = math.inf
+        for c in range(tm_c.shape[0]):
+            v = vl_m[c]
+            if v == v and v - lip * tm_r[c] - slack <= leaf_up:
+                _points_rt(tm_l[c], R, t, xp_m)
+                _query_loop(xp_m, fs[0], fs[1], fs[2], fs[3], fs[4], fs[5], fs[6], fs[7], fs[8], fs[9], fs[10],
+                            fs[11], fs[12], False, vp_m, none)
+                i, vmin = _first_min(vp_m)
+                if i >= 0 and vmin < best_m:
+                    best_m = vmin
+        best_s = math.inf
+        for c in range(ts_c.shape[0]):
+            v = vl_s[c]
+            if v == v and v - lip * ts_r[c] - slack <= leaf_up:
+                _points_r(ts_l[c], R, ti, xp_s)
+                _query_loop(xp_s, fm[0], fm[1], fm[2], fm[3], fm[4], fm[5], fm[6], fm[7], fm[8], fm[9], fm[10],
+                            fm[11], fm[12], False, vp_s, none)
+                i, vmin = _first_min(vp_s)
+                if i >= 0 and vmin < best_s:
+                    best_s = vmin
+        out[n] = min(best_m, best_s)
+
+
 def _first_min(v):  # pragma: no cover - compiled
     """``np.argmin``'s index (the first minimum; the first NaN if any) and value; -1 when the
     minimum is +inf or there is none (the caller's ``math.inf`` for an empty side)."""
@@ -449,7 +550,7 @@ _compiled: dict[str, Any] = {}  # filled once, on first use: numba's import alon
 def _compile() -> None:
     """Imports numba and wraps the loops (compiled at their first call, cached on disk)."""
     # the loops' callees are module globals: numba looks them up when it compiles a caller
-    global _fma, _matmul3_into, _matvec3, _dot, _gemv6, _query_loop, _first_min, _quat_of, _gather
+    global _fma, _matmul3_into, _matvec3, _dot, _gemv6, _query_loop, _first_min, _quat_of, _gather, _points_rt, _points_r
     _compiled["done"] = True
     if os.environ.get("TWINFIT_KERNELS", "numba") == "numpy":
         return
@@ -492,6 +593,8 @@ def _compile() -> None:
     _query_loop, _first_min, _gather = _compiled["query"], jit(_first_min), jit(_gather)
     _compiled["nearby"] = jit(_nearby_loop)
     _compiled["anchor"] = jit(_anchor_samples)
+    _points_rt, _points_r = jit(_points_rt), jit(_points_r)
+    _compiled["lookup"] = jit(_lookup_values)
 
 
 def available() -> bool:
@@ -558,3 +661,11 @@ def anchor_samples(q: np.ndarray, rtt: np.ndarray, moving_tree: Any, static_tree
     m, s = moving_tree, static_tree
     return _compiled["anchor"](q, rtt, m.centers, m.radii, m.leaves, m.real, s.centers, s.radii, s.leaves, s.real,
                                fs, fm, lip, slack, two_lip_margin)
+
+
+def lookup_values_into(Q: np.ndarray, fs: tuple, fm: tuple, moving_tree: Any, static_tree: Any, lip: float,
+                       slack: float, out: np.ndarray) -> None:
+    """:func:`_lookup_values`: ``out (N,)`` the least signed distance at each pose ``Q (N, 4, 4)``."""
+    m, s = moving_tree, static_tree
+    _compiled["lookup"](Q, fs, fm, m.group_centers, m.group_radii, m.centers, m.radii, m.leaves,
+                        s.group_centers, s.group_radii, s.centers, s.radii, s.leaves, lip, slack, out)
