@@ -13,7 +13,10 @@
 - The one-pose moves of every slide step: :func:`apply_scaled_twist_into` (a scaled twist applied),
   :func:`pose_distance_parts` (the weighted distance of two poses, up to numpy's arctan, which the
   caller keeps: its rounding differs from libm's), :func:`project_into` (a step projected off
-  contact rows) and :func:`nearby_query_into` (the nearby lookup's query on its kept samples).
+  contact rows), :func:`twist_parts` and :func:`center_quat_into` (the twist between two poses, a
+  tree node's keys), :func:`nearby_query_into` and :func:`anchor_samples` (the nearby lookup's
+  query on its kept samples and its anchor), :func:`lookup_values_into` (the engine's three-level
+  lookup of signed distances, pose by pose).
   Their Python forms spend most of their time in the fixed cost of a few dozen tiny numpy
   calls; here each is one call. Products and sums are rounded as numpy's are on x86-64 with
   FMA: OpenBLAS's 3x3 matrix products and dot products as fused chains, its gemv of six columns
