@@ -136,7 +136,9 @@ def _engine_rates(engine: Any, q_start: Any, count: int = 48) -> dict[str, float
         out[f"{key}_batched_per_cpu_s"] = count / max(batched, 1e-9)
     # the sliding search's one-pose calls: the nearby lookup on the same poses (all within a
     # few thousandths of L of each other, as the steps of a slide are)
-    search.nearby_lookup().signed_distance_grad(Q[0])  # warm-up, as above
+    warm = search.nearby_lookup()  # warm-up, as above: an anchor, then a query near it
+    warm.signed_distance_grad(Q[0])
+    warm.signed_distance_grad(Q[1])
     nearby = search.nearby_lookup()
     c = time.process_time()
     for q in Q:
