@@ -42,7 +42,6 @@ import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import coal
 import numpy as np
@@ -275,7 +274,6 @@ class NearbyLookup:
         self._bound = -np.inf
         self._moving = np.zeros((0, 3))
         self._static = np.zeros((0, 3))
-        self._fields: tuple[tuple[Any, ...], tuple[Any, ...]] | None = None  # the compiled loop's field tables
 
     def signed_distance_grad(self, q: FloatArray) -> tuple[float, FloatArray]:
         """Signed distance and body-twist gradient ``(6,)`` at one pose ``(4, 4)`` (the
@@ -312,10 +310,8 @@ class NearbyLookup:
         """:meth:`_set_anchor` with the leaves bounded and gathered by the compiled loop (the same
         samples: the same products, sums and comparisons; ``test_kernels``)."""
         e = self.engine
-        if self._fields is None:
-            self._fields = (e.sdf_static.kernel_args(), e.sdf_moving.kernel_args())
         moving, static = kernels.anchor_samples(q, q[:3, :3].T @ q[:3, 3], e.tree_moving, e.tree_static,
-                                                self._fields[0], self._fields[1], _LIP, e.slack,
+                                                e.sdf_static.kernel_args(), e.sdf_moving.kernel_args(), _LIP, e.slack,
                                                 2.0 * _LIP * self.margin)
         return self._keep(q, moving, static)
 
@@ -335,14 +331,13 @@ class NearbyLookup:
                         static: FloatArray) -> tuple[float, FloatArray, FloatArray, FloatArray]:
         """:meth:`_query` by the compiled loop (the same bits: ``test_engine``)."""
         e = self.engine
-        if self._fields is None:
-            self._fields = (e.sdf_static.kernel_args(), e.sdf_moving.kernel_args())
         R, t = q[:3, :3], q[:3, 3]
         n, m = len(moving), len(static)
         v_m, g_m, v_s, g_s = np.empty(n), np.empty((n, 3)), np.empty(m), np.empty((m, 3))
         grad = np.zeros(6)
         side, i = kernels.nearby_query_into(np.ascontiguousarray(moving), np.ascontiguousarray(static), q, R.T @ t,
-                                            self._fields[0], self._fields[1], v_m, g_m, v_s, g_s, grad)
+                                            e.sdf_static.kernel_args(), e.sdf_moving.kernel_args(), v_m, g_m, v_s,
+                                            g_s, grad)
         if side < 0:
             return math.inf, grad, v_m, v_s
         if side == 0:

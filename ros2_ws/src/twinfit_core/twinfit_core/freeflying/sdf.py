@@ -431,12 +431,9 @@ class SparseSDF:
         return out_val.reshape(shape), (out_grad.reshape(shape + (3,)) if gradient else None)
 
     def kernel_args(self) -> tuple[Any, ...]:
-        """The compiled loop's view of this field (:func:`~twinfit_core.freeflying.kernels.nearby_query_into`):
-        the arguments :meth:`_query_compiled` passes, computed the same way."""
-        H = self.h * self.brick
-        cells, far = self.cell_index.shape, self.far.shape
-        return (self.origin, 1.0 / H, H, self._cell_bounds[1], self._cell_flat, int(cells[1]), int(cells[2]),
-                int(self.brick), self._bricks_flat, self._far_flat, int(far[1]), int(far[2]), 1.0 / self.h)
+        """The compiled loops' view of this field (:mod:`~twinfit_core.freeflying.kernels`): the
+        arguments :meth:`_query_compiled` passes, computed the same way (once)."""
+        return self._kernel_args  # type: ignore[attr-defined]
 
     def _query_compiled(self, p: FloatArray, shape: tuple[int, ...], H: float, hi: NDArray[np.float32],
                         gradient: bool) -> tuple[FloatArray, FloatArray | None]:
@@ -458,6 +455,11 @@ class SparseSDF:
         object.__setattr__(self, "_brick_offsets", _corner_offsets((n1 * n1, n1, 1)))
         fs = self.far.shape
         object.__setattr__(self, "_far_offsets", _corner_offsets((fs[1] * fs[2], fs[2], 1)))
+        H = self.h * self.brick
+        cs = self.cell_index.shape
+        object.__setattr__(self, "_kernel_args", (
+            self.origin, 1.0 / H, H, self._cell_bounds[1], self._cell_flat, int(cs[1]), int(cs[2]), int(self.brick),
+            self._bricks_flat, self._far_flat, int(fs[1]), int(fs[2]), 1.0 / self.h))
 
     # ----------------------------------------------------------------- persistence
     def save(self, path: Path) -> None:
