@@ -4,14 +4,19 @@ process with ``TWINFIT_KERNELS=numpy`` runs the numpy code."""
 
 from __future__ import annotations
 
+import functools
 import os
 import subprocess
 import sys
+from collections.abc import Callable
+from typing import TypeVar
 
 import numpy as np
 import pytest
 from twinfit_core.freeflying import TightFitEngine, builtin_assembly, kernels
 from twinfit_core.freeflying.sliding import separating_twist
+
+T = TypeVar("T")
 
 pytestmark = pytest.mark.skipif(not kernels.available(), reason="numba is not installed (or TWINFIT_KERNELS=numpy): "
                                 "the compiled loops are optional, the numpy code is tested everywhere else")
@@ -42,17 +47,16 @@ def _probe_points(field, seed: int) -> np.ndarray:
     return np.concatenate([inside, beyond, nodes])
 
 
+def _queries(field, pts: np.ndarray) -> tuple[list, tuple]:
+    """A field's values and gradients at ``pts``, and at seven of them shaped ``(7, 1, 3)``."""
+    return [field.query(pts, gradient=g) for g in (False, True)], field.query(pts[:7].reshape(7, 1, 3), gradient=True)
+
+
 def test_sdf_query_compiled_gives_the_numpy_bits(fields, monkeypatch) -> None:
     for k, field in enumerate(fields):
         pts = _probe_points(field, k)
-        compiled = [field.query(pts, gradient=g) for g in (False, True)]
-        compiled_small = field.query(pts[:7].reshape(7, 1, 3), gradient=True)
-        monkeypatch.setattr(kernels, "_compiled", {"done": True})
-        assert not kernels.available()
-        reference = [field.query(pts, gradient=g) for g in (False, True)]
-        reference_small = field.query(pts[:7].reshape(7, 1, 3), gradient=True)
-        monkeypatch.undo()
-        assert kernels.available()
+        (compiled, compiled_small), (reference, reference_small) = _compiled_and_numpy(
+            functools.partial(_queries, field, pts), monkeypatch)
         (v0, none0), (v1, g1) = compiled
         (r0, rnone), (r1, rg1) = reference
         assert none0 is None and rnone is None
@@ -114,6 +118,18 @@ def test_non_finite_points_stay_in_the_tables(fields) -> None:
     assert np.isfinite(val[3]) and np.all(np.isfinite(grad[3]))
 
 
+def _compiled_and_numpy(run: Callable[[], T], monkeypatch: pytest.MonkeyPatch) -> tuple[T, T]:
+    """``run()`` with the compiled loops, then with the numpy code (the loops taken out meanwhile)."""
+    assert kernels.available()
+    compiled = run()
+    monkeypatch.setattr(kernels, "_compiled", {"done": True})
+    assert not kernels.available()
+    reference = run()
+    monkeypatch.undo()
+    assert kernels.available()
+    return compiled, reference
+
+
 def _random_pose(rng: np.random.Generator) -> np.ndarray:
     from twinfit_core import se3
 
@@ -155,11 +171,7 @@ def test_one_pose_steps_compiled_give_the_numpy_bits(monkeypatch) -> None:
         return [(apply_scaled_twist(q, xs, frame), pose_distance(q, q1, frame), project_twist(d, rows),
                  twist_between(q, q1, frame)) for q, xs, q1, rows, d in cases], tree
 
-    compiled, tree = run()
-    monkeypatch.setattr(kernels, "_compiled", {"done": True})
-    assert not kernels.available()
-    reference, ref_tree = run()
-    monkeypatch.undo()
+    (compiled, tree), (reference, ref_tree) = _compiled_and_numpy(run, monkeypatch)
     for (a, d, p, w), (ra, rd, rp, rw) in zip(compiled, reference, strict=True):
         np.testing.assert_array_equal(a, ra)
         assert d == rd
@@ -194,10 +206,7 @@ def test_nearby_lookup_compiled_gives_the_numpy_bits(monkeypatch) -> None:
     def run() -> list[tuple[float, np.ndarray, np.ndarray, np.ndarray]]:
         return [lookup._query(q, mv, st) for q, mv, st in cases]
 
-    compiled = run()
-    monkeypatch.setattr(kernels, "_compiled", {"done": True})
-    reference = run()
-    monkeypatch.undo()
+    compiled, reference = _compiled_and_numpy(run, monkeypatch)
     sides = set()
     for (v, g, vm, vs), (rv, rg, rvm, rvs) in zip(compiled, reference, strict=True):
         assert v == rv
@@ -218,10 +227,7 @@ def test_nearby_lookup_compiled_gives_the_numpy_bits(monkeypatch) -> None:
             out.append((v, g, lookup._moving.copy(), lookup._static.copy()))
         return out
 
-    compiled_anchors = anchor_run()
-    monkeypatch.setattr(kernels, "_compiled", {"done": True})
-    reference_anchors = anchor_run()
-    monkeypatch.undo()
+    compiled_anchors, reference_anchors = _compiled_and_numpy(anchor_run, monkeypatch)
     for (v, g, km, ks), (rv, rg, rkm, rks) in zip(compiled_anchors, reference_anchors, strict=True):
         assert v == rv
         np.testing.assert_array_equal(g, rg)
@@ -280,10 +286,7 @@ def test_full_lookup_compiled_gives_the_numpy_bits(monkeypatch) -> None:
         return [engine.signed_distance(Q), coarse.signed_distance(Q), engine.signed_distance_dense(Q),
                 np.array([float(engine.signed_distance(q[None])[0]) for q in Q[:40]])]
 
-    compiled = run()
-    monkeypatch.setattr(kernels, "_compiled", {"done": True})
-    reference = run()
-    monkeypatch.undo()
+    compiled, reference = _compiled_and_numpy(run, monkeypatch)
     for c, r in zip(compiled, reference, strict=True):
         np.testing.assert_array_equal(c, r)
     assert np.any(reference[0] < 0) and np.any(reference[0] > 0)  # touching, deep and free poses

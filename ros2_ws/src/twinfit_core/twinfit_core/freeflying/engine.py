@@ -289,10 +289,10 @@ class NearbyLookup:
     def _set_anchor(self, q: FloatArray) -> tuple[float, FloatArray]:
         e = self.engine
         self.anchors += 1
-        R, t = q[:3, :3], q[:3, 3]
         tm, ts = e.tree_moving, e.tree_static
         if kernels.available() and len(tm.centers) > 1 and len(ts.centers) > 1:
             return self._set_anchor_compiled(q)
+        R, t = q[:3, :3], q[:3, 3]
         vm, _ = e.sdf_static.query(tm.centers @ R.T + t, False)
         vs, _ = e.sdf_moving.query(ts.centers @ R - R.T @ t, False)
         upper = min(float(np.min(vm + _LIP * tm.radii)), float(np.min(vs + _LIP * ts.radii)))
@@ -310,7 +310,7 @@ class NearbyLookup:
         """:meth:`_set_anchor` with the leaves bounded and gathered by the compiled loop (the same
         samples: the same products, sums and comparisons; ``test_kernels``)."""
         e = self.engine
-        moving, static = kernels.anchor_samples(q, q[:3, :3].T @ q[:3, 3], e.tree_moving, e.tree_static,
+        moving, static = kernels.anchor_samples(q, -(q[:3, :3].T @ q[:3, 3]), e.tree_moving, e.tree_static,
                                                 e.sdf_static.kernel_args(), e.sdf_moving.kernel_args(), _LIP, e.slack,
                                                 2.0 * _LIP * self.margin)
         return self._keep(q, moving, static)
@@ -335,7 +335,8 @@ class NearbyLookup:
         n, m = len(moving), len(static)
         v_m, g_m, v_s, g_s = np.empty(n), np.empty((n, 3)), np.empty(m), np.empty((m, 3))
         grad = np.zeros(6)
-        side, i = kernels.nearby_query_into(np.ascontiguousarray(moving), np.ascontiguousarray(static), q, R.T @ t,
+        # static samples: static @ R - R.T @ t as _query computes them (a - b is a + (-b), exactly)
+        side, i = kernels.nearby_query_into(np.ascontiguousarray(moving), np.ascontiguousarray(static), q, -(R.T @ t),
                                             e.sdf_static.kernel_args(), e.sdf_moving.kernel_args(), v_m, g_m, v_s,
                                             g_s, grad)
         if side < 0:

@@ -236,11 +236,7 @@ def _pose_distance_parts(q0, q1, center, out):  # pragma: no cover - compiled
         c[i] = (_matvec3(q1, center, i) + q1[i, 3]) - (_matvec3(q0, center, i) + q0[i, 3])
     out[0] = math.sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2])
     m = np.empty((3, 3))
-    for i in range(3):  # q0[:3, :3].T @ q1[:3, :3]
-        for j in range(3):
-            s = q0[0, i] * q1[0, j]
-            s = _fma(q0[1, i], q1[1, j], s)
-            m[i, j] = _fma(q0[2, i], q1[2, j], s)
+    _matmul3_into(q0[:3, :3].T, q1[:3, :3], m)
     qx, qy, qz, qw = _quat_of(m)
     out[1] = math.sqrt(qx * qx + qy * qy + qz * qz)
     out[2] = abs(qw)
@@ -253,11 +249,7 @@ def _twist_parts(q0, q1, center, out):  # pragma: no cover - compiled
     for i in range(3):
         out[i] = (_matvec3(q1, center, i) + q1[i, 3]) - (_matvec3(q0, center, i) + q0[i, 3])
     m = np.empty((3, 3))
-    for i in range(3):  # q1[:3, :3] @ q0[:3, :3].T
-        for j in range(3):
-            s = q1[i, 0] * q0[j, 0]
-            s = _fma(q1[i, 1], q0[j, 1], s)
-            m[i, j] = _fma(q1[i, 2], q0[j, 2], s)
+    _matmul3_into(q1[:3, :3], q0[:3, :3].T, m)
     x, y, z, w = _quat_of(m)
     n = math.sqrt(x * x + y * y + z * z + w * w)
     if not n >= 1e-12 or not math.isfinite(n):
@@ -337,31 +329,53 @@ def _project_loop(d, a, tol, out):  # pragma: no cover - compiled
             return
 
 
-def _nearby_loop(moving, static, q, rtt, fs, fm, v_m, g_m, v_s, g_s, grad):  # pragma: no cover - compiled
+def _field_query(x, f, gradient, out_val, out_grad):  # pragma: no cover - compiled
+    """:func:`_query_loop` on a field given as its argument tuple (``SparseSDF.kernel_args``)."""
+    _query_loop(x, f[0], f[1], f[2], f[3], f[4], f[5], f[6], f[7], f[8], f[9], f[10], f[11], f[12], gradient,
+                out_val, out_grad)
+
+
+def _points_rt(P, R, t, out):  # pragma: no cover - compiled
+    """``P @ R.T + t`` as numpy's matrix product rounds it for ``P (n >= 2, 3)`` (fused chains)."""
+    for r in range(P.shape[0]):
+        for i in range(3):
+            s = P[r, 0] * R[i, 0]
+            s = _fma(P[r, 1], R[i, 1], s)
+            out[r, i] = _fma(P[r, 2], R[i, 2], s) + t[i]
+
+
+def _points_r(P, R, t, out):  # pragma: no cover - compiled
+    """``P @ R + t`` (numpy's ``P @ swapaxes(R.T)``), rounded the same way."""
+    for r in range(P.shape[0]):
+        for i in range(3):
+            s = P[r, 0] * R[0, i]
+            s = _fma(P[r, 1], R[1, i], s)
+            out[r, i] = _fma(P[r, 2], R[2, i], s) + t[i]
+
+
+def _points(P, R, t, static_side, out):  # pragma: no cover - compiled
+    """A side's samples in the other part's frame: moving ``R p + t``, static ``R^T y + t`` (``t`` then
+    the moving frame's ``-R^T t``)."""
+    if static_side:
+        _points_r(P, R, t, out)
+    else:
+        _points_rt(P, R, t, out)
+
+
+def _nearby_loop(moving, static, q, ti, fs, fm, v_m, g_m, v_s, g_s, grad):  # pragma: no cover - compiled
     """``NearbyLookup._query`` (engine.py) on given samples: the moving samples ``R p + t`` in the
-    static part's field ``fs``, the static ones ``R^T y - R^T t`` (``rtt``) in the moving part's
-    ``fm`` (each a field's :func:`sdf_query_into` arguments); fills every sample's value and
-    gradient; returns the side of the minimum (0 moving, 1 static, -1 none) and its index, and for
-    the moving side its body-twist gradient in ``grad``. Points as numpy's matrix products round
-    them (fused chains over the three coordinates; the caller keeps one-sample batches, which
-    numpy multiplies another way)."""
-    n, m = moving.shape[0], static.shape[0]
-    x = np.empty((n, 3))
-    for r in range(n):
-        for i in range(3):
-            s = moving[r, 0] * q[i, 0]
-            s = _fma(moving[r, 1], q[i, 1], s)
-            x[r, i] = _fma(moving[r, 2], q[i, 2], s) + q[i, 3]
-    y = np.empty((m, 3))
-    for r in range(m):
-        for i in range(3):
-            s = static[r, 0] * q[0, i]
-            s = _fma(static[r, 1], q[1, i], s)
-            y[r, i] = _fma(static[r, 2], q[2, i], s) - rtt[i]
-    _query_loop(x, fs[0], fs[1], fs[2], fs[3], fs[4], fs[5], fs[6], fs[7], fs[8], fs[9], fs[10], fs[11], fs[12],
-                True, v_m, g_m)
-    _query_loop(y, fm[0], fm[1], fm[2], fm[3], fm[4], fm[5], fm[6], fm[7], fm[8], fm[9], fm[10], fm[11], fm[12],
-                True, v_s, g_s)
+    static part's field ``fs``, the static ones ``R^T y + ti`` (``ti = -R^T t``) in the moving part's
+    ``fm`` (each a field's ``SparseSDF.kernel_args``); fills every sample's value and gradient;
+    returns the side of the minimum (0 moving, 1 static, -1 none) and its index, and for the moving
+    side its body-twist gradient in ``grad``. Points as numpy's matrix products round them (the
+    caller keeps one-sample batches of moving samples, which numpy multiplies another way)."""
+    R, t = q[:3, :3], q[:3, 3]
+    x = np.empty((moving.shape[0], 3))
+    y = np.empty((static.shape[0], 3))
+    _points_rt(moving, R, t, x)
+    _points_r(static, R, ti, y)
+    _field_query(x, fs, True, v_m, g_m)
+    _field_query(y, fm, True, v_s, g_s)
     i_m, vm = _first_min(v_m)
     i_s, vs = _first_min(v_s)
     if i_m < 0 and i_s < 0:
@@ -378,39 +392,32 @@ def _nearby_loop(moving, static, q, rtt, fs, fm, v_m, g_m, v_s, g_s, grad):  # p
     return 1, i_s
 
 
-def _anchor_samples(q, rtt, c_m, r_m, leaves_m, real_m, c_s, r_s, leaves_s, real_s, fs, fm, lip, slack,
+def _anchor_samples(q, ti, c_m, r_m, leaves_m, real_m, c_s, r_s, leaves_s, real_s, fs, fm, lip, slack,
                     two_lip_margin):  # pragma: no cover - compiled
     """The samples ``NearbyLookup._set_anchor`` (engine.py) looks up at an anchor: every leaf of
     both sample trees bounded at its centre (moving leaves in the static part's field ``fs``,
     static ones in ``fm``), the leaves that may hold the minimum within the margin kept, their
     real samples in order. Returns ``(moving samples, static samples)``."""
-    nm, ns = c_m.shape[0], c_s.shape[0]
-    x = np.empty((nm, 3))
-    for r in range(nm):
-        for i in range(3):
-            s = c_m[r, 0] * q[i, 0]
-            s = _fma(c_m[r, 1], q[i, 1], s)
-            x[r, i] = _fma(c_m[r, 2], q[i, 2], s) + q[i, 3]
-    y = np.empty((ns, 3))
-    for r in range(ns):
-        for i in range(3):
-            s = c_s[r, 0] * q[0, i]
-            s = _fma(c_s[r, 1], q[1, i], s)
-            y[r, i] = _fma(c_s[r, 2], q[2, i], s) - rtt[i]
-    vm, vs = np.empty(nm), np.empty(ns)
+    R, t = q[:3, :3], q[:3, 3]
+    x = np.empty((c_m.shape[0], 3))
+    y = np.empty((c_s.shape[0], 3))
+    _points_rt(c_m, R, t, x)
+    _points_r(c_s, R, ti, y)
+    vm, vs = np.empty(c_m.shape[0]), np.empty(c_s.shape[0])
     none = np.empty((0, 3))
-    _query_loop(x, fs[0], fs[1], fs[2], fs[3], fs[4], fs[5], fs[6], fs[7], fs[8], fs[9], fs[10], fs[11], fs[12],
-                False, vm, none)
-    _query_loop(y, fm[0], fm[1], fm[2], fm[3], fm[4], fm[5], fm[6], fm[7], fm[8], fm[9], fm[10], fm[11], fm[12],
-                False, vs, none)
-    up_m, up_s = math.inf, math.inf
-    for r in range(nm):
-        up_m = min(up_m, vm[r] + lip * r_m[r])
-    for r in range(ns):
-        up_s = min(up_s, vs[r] + lip * r_s[r])
-    cut = min(up_m, up_s) + two_lip_margin
+    _field_query(x, fs, False, vm, none)
+    _field_query(y, fm, False, vs, none)
+    cut = min(_least_bound(vm, r_m, lip), _least_bound(vs, r_s, lip)) + two_lip_margin
     return (_gather(vm, r_m, leaves_m, real_m, lip, slack, cut),
             _gather(vs, r_s, leaves_s, real_s, lip, slack, cut))
+
+
+def _least_bound(v, radii, lip):  # pragma: no cover - compiled
+    """``min(v + lip * radii)`` (an upper bound of the least distance), +inf when empty."""
+    up = math.inf
+    for r in range(v.shape[0]):
+        up = min(up, v[r] + lip * radii[r])
+    return up
 
 
 def _gather(v, radii, leaves, real, lip, slack, cut):  # pragma: no cover - compiled
@@ -431,22 +438,44 @@ def _gather(v, radii, leaves, real, lip, slack, cut):  # pragma: no cover - comp
     return out
 
 
-def _points_rt(P, R, t, out):  # pragma: no cover - compiled
-    """``P @ R.T + t`` for ``P (n >= 2, 3)`` as numpy's matrix product rounds it (fused chains)."""
-    for r in range(P.shape[0]):
-        for i in range(3):
-            s = P[r, 0] * R[i, 0]
-            s = _fma(P[r, 1], R[i, 1], s)
-            out[r, i] = _fma(P[r, 2], R[i, 2], s) + t[i]
+def _side_leaves(f, gr, c, r, R, t, static_side, vg, upper, lip, slack, keep, vl,
+                 leaf_up):  # pragma: no cover - compiled
+    """Level two of ``engine._lookup`` on one side: the groups whose bound reaches below ``upper``
+    (``keep``), their leaves' centre values (``vl``); returns ``leaf_up`` lowered by their bounds."""
+    gs = c.shape[0] // gr.shape[0]
+    xl = np.empty((gs, 3))
+    vals = np.empty(gs)
+    none = np.empty((0, 3))
+    for g in range(gr.shape[0]):
+        keep[g] = vg[g] - lip * gr[g] - slack <= upper
+        if keep[g]:
+            _points(c[g * gs:(g + 1) * gs], R, t, static_side, xl)
+            _field_query(xl, f, False, vals, none)
+            for k in range(gs):
+                vl[g * gs + k] = vals[k]
+                leaf_up = min(leaf_up, vals[k] + lip * r[g * gs + k])
+    return leaf_up
 
 
-def _points_r(P, R, t, out):  # pragma: no cover - compiled
-    """``P @ R + t`` for ``P (n >= 2, 3)`` (numpy's ``P @ swapaxes(R.T)``), fused chains."""
-    for r in range(P.shape[0]):
-        for i in range(3):
-            s = P[r, 0] * R[0, i]
-            s = _fma(P[r, 1], R[1, i], s)
-            out[r, i] = _fma(P[r, 2], R[2, i], s) + t[i]
+def _side_min(f, r, leaves, R, t, static_side, keep, vl, leaf_up, lip, slack):  # pragma: no cover - compiled
+    """Level three on one side: the least sample value of the kept groups' leaves whose bound
+    reaches below ``leaf_up``, the first least in leaf order (numpy's ``_refine``)."""
+    gs = leaves.shape[0] // keep.shape[0]
+    xp = np.empty((leaves.shape[1], 3))
+    vp = np.empty(leaves.shape[1])
+    none = np.empty((0, 3))
+    best = math.inf
+    for g in range(keep.shape[0]):
+        if not keep[g]:
+            continue
+        for c in range(g * gs, (g + 1) * gs):
+            if vl[c] - lip * r[c] - slack <= leaf_up:
+                _points(leaves[c], R, t, static_side, xp)
+                _field_query(xp, f, False, vp, none)
+                i, vmin = _first_min(vp)
+                if i >= 0 and vmin < best:
+                    best = vmin
+    return best
 
 
 def _lookup_values(Q, fs, fm, tm_gc, tm_gr, tm_c, tm_r, tm_l, ts_gc, ts_gr, ts_c, ts_r, ts_l, lip, slack,
@@ -454,17 +483,11 @@ def _lookup_values(Q, fs, fm, tm_gc, tm_gr, tm_c, tm_r, tm_l, ts_gc, ts_gr, ts_c
     """``TightFitEngine._lookup(Q, gradient=False)`` (engine.py) pose by pose: the least field value
     over both sample trees, culled in the same three levels with the same bounds, points rounded
     as numpy's products round them, the first least sample in numpy's order."""
-    Gm, Gs = tm_gc.shape[0], ts_gc.shape[0]
-    gsm, gss = tm_c.shape[0] // Gm, ts_c.shape[0] // Gs
-    Lm, Ls = tm_l.shape[1], ts_l.shape[1]
     none = np.empty((0, 3))
-    xg_m, xg_s = np.empty((Gm, 3)), np.empty((Gs, 3))
-    vg_m, vg_s = np.empty(Gm), np.empty(Gs)
-    xl_m, xl_s = np.empty((gsm, 3)), np.empty((gss, 3))
+    xg_m, xg_s = np.empty((tm_gc.shape[0], 3)), np.empty((ts_gc.shape[0], 3))
+    vg_m, vg_s = np.empty(tm_gc.shape[0]), np.empty(ts_gc.shape[0])
     vl_m, vl_s = np.empty(tm_c.shape[0]), np.empty(ts_c.shape[0])
-    tmp_m, tmp_s = np.empty(gsm), np.empty(gss)
-    xp_m, xp_s = np.empty((Lm, 3)), np.empty((Ls, 3))
-    vp_m, vp_s = np.empty(Lm), np.empty(Ls)
+    keep_m, keep_s = np.empty(tm_gc.shape[0], dtype=np.bool_), np.empty(ts_gc.shape[0], dtype=np.bool_)
     ti = np.empty(3)
     for n in range(Q.shape[0]):
         R = Q[n, :3, :3]
@@ -474,62 +497,14 @@ def _lookup_values(Q, fs, fm, tm_gc, tm_gr, tm_c, tm_r, tm_l, ts_gc, ts_gr, ts_c
         # groups: moving samples in the static part's field (R p + t), static ones in the moving part's
         _points_rt(tm_gc, R, t, xg_m)
         _points_r(ts_gc, R, ti, xg_s)
-        _query_loop(xg_m, fs[0], fs[1], fs[2], fs[3], fs[4], fs[5], fs[6], fs[7], fs[8], fs[9], fs[10], fs[11],
-                    fs[12], False, vg_m, none)
-        _query_loop(xg_s, fm[0], fm[1], fm[2], fm[3], fm[4], fm[5], fm[6], fm[7], fm[8], fm[9], fm[10], fm[11],
-                    fm[12], False, vg_s, none)
-        up_m, up_s = math.inf, math.inf
-        for g in range(Gm):
-            up_m = min(up_m, vg_m[g] + lip * tm_gr[g])
-        for g in range(Gs):
-            up_s = min(up_s, vg_s[g] + lip * ts_gr[g])
-        upper = min(up_m, up_s)
-        # leaves of the groups that may hold the minimum (both sides bound the pose first)
-        leaf_up = upper
-        for g in range(Gm):
-            if vg_m[g] - lip * tm_gr[g] - slack <= upper:
-                _points_rt(tm_c[g * gsm:(g + 1) * gsm], R, t, xl_m)
-                _query_loop(xl_m, fs[0], fs[1], fs[2], fs[3], fs[4], fs[5], fs[6], fs[7], fs[8], fs[9], fs[10],
-                            fs[11], fs[12], False, tmp_m, none)
-                for k in range(gsm):
-                    vl_m[g * gsm + k] = tmp_m[k]
-                    leaf_up = min(leaf_up, tmp_m[k] + lip * tm_r[g * gsm + k])
-            else:
-                for k in range(gsm):
-                    vl_m[g * gsm + k] = math.nan
-        for g in range(Gs):
-            if vg_s[g] - lip * ts_gr[g] - slack <= upper:
-                _points_r(ts_c[g * gss:(g + 1) * gss], R, ti, xl_s)
-                _query_loop(xl_s, fm[0], fm[1], fm[2], fm[3], fm[4], fm[5], fm[6], fm[7], fm[8], fm[9], fm[10],
-                            fm[11], fm[12], False, tmp_s, none)
-                for k in range(gss):
-                    vl_s[g * gss + k] = tmp_s[k]
-                    leaf_up = min(leaf_up, tmp_s[k] + lip * ts_r[g * gss + k])
-            else:
-                for k in range(gss):
-                    vl_s[g * gss + k] = math.nan
-        # samples of the leaves that may hold it: the first least value in leaf order
-        best_m = math.inf
-        for c in range(tm_c.shape[0]):
-            v = vl_m[c]
-            if v == v and v - lip * tm_r[c] - slack <= leaf_up:
-                _points_rt(tm_l[c], R, t, xp_m)
-                _query_loop(xp_m, fs[0], fs[1], fs[2], fs[3], fs[4], fs[5], fs[6], fs[7], fs[8], fs[9], fs[10],
-                            fs[11], fs[12], False, vp_m, none)
-                i, vmin = _first_min(vp_m)
-                if i >= 0 and vmin < best_m:
-                    best_m = vmin
-        best_s = math.inf
-        for c in range(ts_c.shape[0]):
-            v = vl_s[c]
-            if v == v and v - lip * ts_r[c] - slack <= leaf_up:
-                _points_r(ts_l[c], R, ti, xp_s)
-                _query_loop(xp_s, fm[0], fm[1], fm[2], fm[3], fm[4], fm[5], fm[6], fm[7], fm[8], fm[9], fm[10],
-                            fm[11], fm[12], False, vp_s, none)
-                i, vmin = _first_min(vp_s)
-                if i >= 0 and vmin < best_s:
-                    best_s = vmin
-        out[n] = min(best_m, best_s)
+        _field_query(xg_m, fs, False, vg_m, none)
+        _field_query(xg_s, fm, False, vg_s, none)
+        upper = min(_least_bound(vg_m, tm_gr, lip), _least_bound(vg_s, ts_gr, lip))
+        # both sides' leaves bound the pose before either side's samples are looked up
+        leaf_up = _side_leaves(fs, tm_gr, tm_c, tm_r, R, t, False, vg_m, upper, lip, slack, keep_m, vl_m, upper)
+        leaf_up = _side_leaves(fm, ts_gr, ts_c, ts_r, R, ti, True, vg_s, upper, lip, slack, keep_s, vl_s, leaf_up)
+        out[n] = min(_side_min(fs, tm_r, tm_l, R, t, False, keep_m, vl_m, leaf_up, lip, slack),
+                     _side_min(fm, ts_r, ts_l, R, ti, True, keep_s, vl_s, leaf_up, lip, slack))
 
 
 def _first_min(v):  # pragma: no cover - compiled
@@ -553,7 +528,8 @@ _compiled: dict[str, Any] = {}  # filled once, on first use: numba's import alon
 def _compile() -> None:
     """Imports numba and wraps the loops (compiled at their first call, cached on disk)."""
     # the loops' callees are module globals: numba looks them up when it compiles a caller
-    global _fma, _matmul3_into, _matvec3, _dot, _gemv6, _query_loop, _first_min, _quat_of, _gather, _points_rt, _points_r
+    global _fma, _matmul3_into, _matvec3, _dot, _gemv6, _query_loop, _first_min, _quat_of, _gather, _points_rt
+    global _points_r, _points, _field_query, _least_bound, _side_leaves, _side_min
     _compiled["done"] = True
     if os.environ.get("TWINFIT_KERNELS", "numba") == "numpy":
         return
@@ -584,21 +560,24 @@ def _compile() -> None:
     def jit(f: Any) -> Any:  # a second _compile (tests clear _compiled) finds the callees compiled
         return njit(getattr(f, "py_func", f))
 
-    _compiled["query"] = jit(_query_loop)
+    _compiled["query"] = _query_loop = jit(_query_loop)
     _compiled["separating"] = jit(_separating_loop)
-    _matmul3_into, _matvec3, _dot, _gemv6 = jit(_matmul3_into), jit(_matvec3), jit(_dot), jit(_gemv6)  # callees
+    # callees first (a caller is compiled against the dispatchers these names hold)
+    _matmul3_into, _matvec3, _dot, _gemv6, _quat_of = (jit(f) for f in (_matmul3_into, _matvec3, _dot, _gemv6,
+                                                                        _quat_of))
+    _first_min, _gather, _least_bound, _field_query = (jit(f) for f in (_first_min, _gather, _least_bound,
+                                                                        _field_query))
+    _points_rt, _points_r = jit(_points_rt), jit(_points_r)
+    _points = jit(_points)
+    _side_leaves, _side_min = jit(_side_leaves), jit(_side_min)
     _compiled["apply_twist"] = jit(_apply_scaled_twist_loop)
-    _quat_of = jit(_quat_of)
     _compiled["pose_distance"] = jit(_pose_distance_parts)
     _compiled["twist"] = jit(_twist_parts)
     _compiled["center_quat"] = jit(_center_quat)
     _compiled["project"] = jit(_project_loop)
-    _query_loop, _first_min, _gather = _compiled["query"], jit(_first_min), jit(_gather)
     _compiled["nearby"] = jit(_nearby_loop)
     _compiled["anchor"] = jit(_anchor_samples)
-    _points_rt, _points_r = jit(_points_rt), jit(_points_r)
     _compiled["lookup"] = jit(_lookup_values)
-
 
 def available() -> bool:
     """Whether the compiled loops are used (numba installed and not turned off)."""
@@ -614,14 +593,11 @@ def separating_twist_into(a: np.ndarray, b: np.ndarray, sq: np.ndarray, iteratio
     _compiled["separating"](a, b, sq, int(iterations), xi)
 
 
-def sdf_query_into(p: np.ndarray, origin: np.ndarray, H: float, hi: np.ndarray, cell_flat: np.ndarray,
-                   cells: tuple[int, int, int], B: int, bricks_flat: np.ndarray, far_flat: np.ndarray,
-                   far_shape: tuple[int, int, int], h: float, gradient: bool, out_val: np.ndarray,
-                   out_grad: np.ndarray) -> None:
+def sdf_query_into(p: np.ndarray, field: tuple, gradient: bool, out_val: np.ndarray, out_grad: np.ndarray) -> None:
     """Fills ``out_val (n,)`` and, if ``gradient``, ``out_grad (n, 3)`` for points ``p (n, 3)``
-    (float64, C-contiguous); the arguments are the field's own (flattened) tables (see SparseSDF)."""
-    _compiled["query"](p, origin, 1.0 / H, H, hi, cell_flat, cells[1], cells[2], B, bricks_flat, far_flat,
-                       far_shape[1], far_shape[2], 1.0 / h, gradient, out_val, out_grad)
+    (float64, C-contiguous); ``field`` is the field's own (flattened) tables,
+    ``SparseSDF.kernel_args()``."""
+    _compiled["query"](p, *field, gradient, out_val, out_grad)
 
 
 def apply_scaled_twist_into(q: np.ndarray, xs: np.ndarray, center: np.ndarray, rho: float, out: np.ndarray) -> None:
@@ -639,11 +615,11 @@ def project_into(d: np.ndarray, a: np.ndarray, tol: float, out: np.ndarray) -> N
     _compiled["project"](d, a, tol, out)
 
 
-def nearby_query_into(moving: np.ndarray, static: np.ndarray, q: np.ndarray, rtt: np.ndarray, fs: tuple,
+def nearby_query_into(moving: np.ndarray, static: np.ndarray, q: np.ndarray, ti: np.ndarray, fs: tuple,
                       fm: tuple, v_m: np.ndarray, g_m: np.ndarray, v_s: np.ndarray, g_s: np.ndarray,
                       grad: np.ndarray) -> tuple[int, int]:
     """:func:`_nearby_loop`: ``(side, index)`` of the least sample (side 0 moving, 1 static, -1 none)."""
-    side, index = _compiled["nearby"](moving, static, q, rtt, fs, fm, v_m, g_m, v_s, g_s, grad)
+    side, index = _compiled["nearby"](moving, static, q, ti, fs, fm, v_m, g_m, v_s, g_s, grad)
     return int(side), int(index)
 
 
@@ -658,11 +634,11 @@ def center_quat_into(q: np.ndarray, center: np.ndarray, out: np.ndarray) -> None
     _compiled["center_quat"](q, center, out)
 
 
-def anchor_samples(q: np.ndarray, rtt: np.ndarray, moving_tree: Any, static_tree: Any, fs: tuple, fm: tuple,
+def anchor_samples(q: np.ndarray, ti: np.ndarray, moving_tree: Any, static_tree: Any, fs: tuple, fm: tuple,
                    lip: float, slack: float, two_lip_margin: float) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_anchor_samples` on two ``SampleTree``s: the moving and static samples kept at an anchor."""
     m, s = moving_tree, static_tree
-    return _compiled["anchor"](q, rtt, m.centers, m.radii, m.leaves, m.real, s.centers, s.radii, s.leaves, s.real,
+    return _compiled["anchor"](q, ti, m.centers, m.radii, m.leaves, m.real, s.centers, s.radii, s.leaves, s.real,
                                fs, fm, lip, slack, two_lip_margin)
 
 

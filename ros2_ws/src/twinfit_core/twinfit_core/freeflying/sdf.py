@@ -388,7 +388,7 @@ class SparseSDF:
         H = self.h * B
         lo, hi = self._cell_bounds
         if kernels.available():
-            return self._query_compiled(p, shape, H, hi, gradient)
+            return self._query_compiled(p, shape, gradient)
         u = ((p - self.origin) * (1.0 / H)).astype(np.float32)
         uc = np.clip(u, 0.0, hi)
         outside = (u[:, 0] != uc[:, 0]) | (u[:, 1] != uc[:, 1]) | (u[:, 2] != uc[:, 2])
@@ -431,18 +431,18 @@ class SparseSDF:
         return out_val.reshape(shape), (out_grad.reshape(shape + (3,)) if gradient else None)
 
     def kernel_args(self) -> tuple[Any, ...]:
-        """The compiled loops' view of this field (:mod:`~twinfit_core.freeflying.kernels`): the
-        arguments :meth:`_query_compiled` passes, computed the same way (once)."""
+        """The compiled loops' view of this field (:mod:`~twinfit_core.freeflying.kernels`): origin,
+        ``1 / H``, ``H`` (a cell's edge), the cells' upper bounds, the flattened tables and their
+        strides, ``1 / h``; computed once, with the field."""
         return self._kernel_args  # type: ignore[attr-defined]
 
-    def _query_compiled(self, p: FloatArray, shape: tuple[int, ...], H: float, hi: NDArray[np.float32],
+    def _query_compiled(self, p: FloatArray, shape: tuple[int, ...],
                         gradient: bool) -> tuple[FloatArray, FloatArray | None]:
         """:meth:`query` by the compiled loop of :mod:`.kernels` (the same bits)."""
         p = np.ascontiguousarray(p, dtype=np.float64)
         val = np.empty(len(p))
         grad = np.empty((len(p), 3)) if gradient else np.empty((0, 3))
-        kernels.sdf_query_into(p, self.origin, H, hi, self._cell_flat, self.cell_index.shape, self.brick,
-                               self._bricks_flat, self._far_flat, self.far.shape, self.h, gradient, val, grad)
+        kernels.sdf_query_into(p, self.kernel_args(), gradient, val, grad)
         return val.reshape(shape), (grad.reshape(shape + (3,)) if gradient else None)
 
     def __post_init__(self) -> None:
