@@ -45,6 +45,7 @@ from twinfit_core.freeflying.assembly import load_dataset_assembly
 from twinfit_core.freeflying.centerline import Centerline, cached_centerline, extend_straight
 from twinfit_core.freeflying.connect import ConnectConfig, plan_connect
 from twinfit_core.freeflying.engine import TightFitEngine
+from twinfit_core.freeflying.loops import piercings, wire_loops
 from twinfit_core.freeflying.planner import (
     PlannerConfig,
     SlidingContext,
@@ -53,9 +54,6 @@ from twinfit_core.freeflying.planner import (
 )
 from twinfit_core.freeflying.postprocess import maximize_clearance, polish_by_points, postprocess_path
 from twinfit_core.freeflying.sliding import TwistFrame
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from wire_loops import loop_ends, piercings  # noqa: E402
 
 SECTIONS = (60, 40, 30, 24, 18, 10, 0)
 SAMPLES = 100_000
@@ -71,7 +69,7 @@ class Hoop:
 
     def __init__(self, rail: Centerline, hoop: Centerline) -> None:
         self.rail, self.hoop = rail, hoop
-        body = next(b for end, b, _ in loop_ends(hoop) if end == 0)  # the moving loop: end 0 -> body 313
+        body = next(loop.body for loop in wire_loops(hoop) if loop.tip == 0)  # the moving loop: end 0 -> body 313
         frames = extend_straight(rail.frames, TIP_EXTENSION, rail.step)
         self.pad = (len(frames) - len(rail.frames)) // 2
         self.rail_points = frames[:, :3, 3]

@@ -26,6 +26,8 @@ import trimesh
 from scipy.spatial import cKDTree
 from twinfit_core import se3
 from twinfit_core.freeflying.centerline import Centerline, cached_centerline, extend_straight
+from twinfit_core.freeflying.loops import piercings
+from twinfit_core.freeflying.loops import wire_loops as find_loops
 from twinfit_core.freeflying.meshes import Part
 
 SURFACE_SAMPLES = 200_000
@@ -66,65 +68,24 @@ def wire_diameter(curve: Centerline, points: np.ndarray, owner: np.ndarray) -> f
     return float(np.median(least[full] + most[full]))
 
 
-LOOP_RADII = 6.0  # an end closes a loop when it comes back this near (wire radii) to its own body
 STRETCH_RADII = 6.0  # the gap is the narrowest between the stretches this long either side
 
 
-def loop_ends(curve: Centerline) -> list[tuple[int, int, float]]:
-    """For each end of the centre line that closes a loop: ``(end, body, centre distance)``, the
-    body point it comes back nearest to (more than ten radii along the wire away) when that is
-    within ``LOOP_RADII`` radii."""
-    k = len(curve.points)
-    away = int(np.ceil(10.0 * curve.radius / curve.step))
-    out = []
-    for end in (0, k - 1):
-        d = np.linalg.norm(curve.points - curve.points[end], axis=1)
-        far = np.abs(np.arange(k) - end) > away
-        if not np.any(far):
-            continue
-        body = int(np.argmin(np.where(far, d, np.inf)))
-        if d[body] <= LOOP_RADII * curve.radius:  # else this end does not come back to the wire: no loop
-            out.append((end, body, float(d[body])))
-    return out
-
-
 def loop_gaps(curve: Centerline, points: np.ndarray, owner: np.ndarray) -> list[dict[str, Any]]:
-    """For each end of the centre line that closes a loop (:func:`loop_ends`): the body point,
+    """For each end of the centre line that closes a loop (``twinfit_core.freeflying.loops.wire_loops``): the body point,
     the centre-line distance and the narrowest surface gap between the two stretches
     (``STRETCH_RADII`` along the wire either side: where the strands cross, as in alpha, the
     pinch is a few radii from the end). ``owner``: :func:`owners` of ``points``."""
     k = len(curve.points)
     half = int(np.ceil(STRETCH_RADII * curve.radius / curve.step))
     out = []
-    for end, body, centre_gap in loop_ends(curve):
+    for loop in find_loops(curve):
+        end, body, centre_gap = loop.tip, loop.body, loop.centre_gap
         near_end = points[(owner < half) if end == 0 else (owner > k - 1 - half)]  # with the end's cap
         near_body = points[np.abs(owner - body) <= half]
         gap = float(cKDTree(near_end).query(near_body)[0].min()) if len(near_end) and len(near_body) else float("nan")
         out.append({"end": end, "body": body, "centre_gap": centre_gap, "surface_gap": gap})
     return out
-
-
-def piercings(loop: np.ndarray, curve: np.ndarray) -> list[int]:
-    """Indices of the segments ``curve[i] -> curve[i + 1]`` that cross the fan of triangles
-    from the centroid of the closed polygon ``loop`` (Moller-Trumbore, both sides)."""
-    c = loop.mean(axis=0)
-    p0, p1 = curve[:-1], curve[1:]
-    d = p1 - p0
-    hits: set[int] = set()
-    for a, b in zip(loop, np.roll(loop, -1, axis=0), strict=True):
-        e1, e2 = a - c, b - c
-        h = np.cross(d, e2)
-        det = h @ e1
-        ok = np.abs(det) > 1e-12
-        f = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
-        s = p0 - c
-        u = f * np.einsum("ij,ij->i", s, h)
-        qv = np.cross(s, e1)
-        v = f * np.einsum("ij,ij->i", d, qv)
-        t = f * (qv @ e2)
-        hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t >= 0) & (t <= 1)
-        hits.update(int(i) for i in np.flatnonzero(hit))
-    return sorted(hits)
 
 
 def measure(static: Part, moving: Part, q_rel: np.ndarray, cache_dir: Path | None) -> dict[str, Any]:

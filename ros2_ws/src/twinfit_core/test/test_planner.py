@@ -186,6 +186,7 @@ def test_time_budget_gives_a_clean_not_found_with_the_partial_best(builtin) -> N
     result = plan_free_flying(engine, assembly.q_start, assembly.q_goal, cfg)
     assert not result.success
     assert "no path found" in result.message and "0.3 s" in result.message
+    assert "linked" not in result.message and "linked_loops" not in result.stats  # a bayonet: no wire loops
     assert result.planning_s < 0.3 + 3.0  # one slide step may run past the budget
     np.testing.assert_allclose(result.path[0], assembly.q_start)
     # the partial path ends at the node closest to the goal

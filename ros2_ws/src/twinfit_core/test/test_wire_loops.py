@@ -47,9 +47,3 @@ def test_linked_key_rings_too_tight_for_the_other_wire(wire_loops, tmp_path) -> 
     far = se3.make(se3.rot_x(math.pi / 2), [4 * R, 0.0, 0.0])
     apart = wire_loops.measure(ring, ring, far, tmp_path)
     assert all(not loop["pierced_by"] for role in ("static", "moving") for loop in apart[role]["loops"])
-
-
-def test_piercings_count_the_segments_through_a_loop(wire_loops) -> None:
-    square = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], dtype=float)
-    through = np.array([[0.5, 0.5, -1.0], [0.5, 0.5, 1.0], [2.0, 2.0, 1.0], [2.0, 2.0, -1.0]])
-    assert wire_loops.piercings(square, through) == [0]  # the last segment passes outside

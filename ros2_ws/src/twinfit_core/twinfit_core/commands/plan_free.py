@@ -149,6 +149,7 @@ def summary(result: Any, assembly: Any, seconds: float) -> dict[str, Any]:
         "best_distance_to_goal": result.best_distance_to_goal,
         "engine_build_s": st.get("engine_build_s"),
         "workers": st.get("workers", 1),
+        "linked_loops": st.get("linked_loops"),  # why a search failed: the parts are linked wire loops
     }
 
 

@@ -40,8 +40,10 @@ The TR-RRT anchor and what differs (all lengths default to fractions of ``engine
   only when all sink deeper does it fall back to the projected slide step.
 - ``algorithm``: "sliding" (this RRT), "connect" (a bidirectional RRT-Connect with exact
   collision checks, :mod:`twinfit_core.freeflying.connect`), "threading" (a ring slid off a
-  wire along the wire's centre line, :mod:`twinfit_core.freeflying.threading`) or "auto" (the
-  default): threading first when either part is a wire with free ends and the assembled pose
+  wire along the wire's centre line, :mod:`twinfit_core.freeflying.threading`), "linked" (the
+  coupled ride of linked wire loops, :mod:`twinfit_core.freeflying.linked`) or "auto" (the
+  default): the coupled ride first when the parts are linked wire loops
+  (:func:`~twinfit_core.freeflying.loops.assembly_linked_loops`), then threading when either part is a wire with free ends and the assembled pose
   is less than ``threading_clearance`` L clear (up to ``THREADING_SHARE`` of the budget, at
   most ``THREADING_MAX_S``; it needs seconds where it applies and ends at once where no part is
   a wire), then connect when the assembled pose has ``connect_clearance`` L of clearance, else
@@ -88,7 +90,7 @@ from twinfit_core.progress import ProgressCallback
 FloatArray = NDArray[np.float64]
 
 CONTACT_MODELS = ("gradient", "hybrid", "sampled")
-ALGORITHMS = ("auto", "connect", "sliding", "threading")
+ALGORITHMS = ("auto", "connect", "linked", "sliding", "threading")
 AUTO_FOLLOW_RATE = 0.5
 GOAL_PROGRESS = 0.001  # L: a node at least this much closer to the goal is progress (goal_fade)
 THREADING_SHARE = 0.5  # of the budget for threading under "auto" (it ends early when it applies)
@@ -116,8 +118,9 @@ class PlannerConfig:
     goal_stall_iterations: int = 500
     stalled_goal_scale: float = 0.2
     # "sliding" (the TR-RRT-style RRT), "connect" (bidirectional RRT-Connect with exact checks,
-    # :mod:`twinfit_core.freeflying.connect`), "threading" (:mod:`twinfit_core.freeflying.threading`)
-    # or "auto" (threading where a part is a wire and the assembled pose is less than
+    # :mod:`twinfit_core.freeflying.connect`), "threading" (:mod:`twinfit_core.freeflying.threading`),
+    # "linked" (:mod:`twinfit_core.freeflying.linked`) or "auto" (linked where the parts are linked
+    # wire loops, then threading where a part is a wire and the assembled pose is less than
     # ``threading_clearance`` L clear, then connect when it has at least ``connect_clearance`` L
     # of clearance, sliding otherwise)
     algorithm: str = "auto"
@@ -638,6 +641,26 @@ def _thread_then_connect(exact_engine: Any, engine: Any, ctx: SlidingContext, q_
             f"{threaded.message}, then RRT-Connect to the goal ({found.seconds:.1f} s)")
 
 
+def _linked_plan(exact_engine: Any, engine: Any, q_start: FloatArray, q_goal: FloatArray, frame: TwistFrame,
+                 config: PlannerConfig, t0: float, tol: float, should_stop: Callable[[], bool] | None,
+                 progress: ProgressCallback | None, stats: dict[str, Any]) -> tuple[FloatArray, str] | None:
+    """The coupled ride of :mod:`twinfit_core.freeflying.linked` when the parts are linked wire
+    loops: the path and a message, or None (not linked loops: nothing is tried)."""
+    from twinfit_core.freeflying.linked import LinkedConfig, plan_linked
+    from twinfit_core.freeflying.loops import assembly_linked_loops
+
+    loops = assembly_linked_loops(exact_engine, q_start)
+    if loops is None:
+        stats["linked_message"] = "the parts are not linked wire loops"
+        return None
+    budget = max(0.0, config.time_budget_s - (time.perf_counter() - t0))
+    found = plan_linked(exact_engine, q_start, q_goal, frame, LinkedConfig(seed=config.seed, time_budget_s=budget),
+                        search=engine, tolerance=tol, linked=loops, should_stop=should_stop, progress=progress)
+    stats.update({f"linked_{k}": v for k, v in found.stats.items() if k != "algorithm"})
+    stats["linked_message"] = found.message
+    return (found.path, found.message) if found.success else None
+
+
 def goal_fade(stalled: int, stall_iterations: int, floor: float) -> float:
     """Scale of the goal bias and frontier rate after ``stalled`` iterations without a node closer
     to the goal: 1 up to ``stall_iterations``, then ``stall_iterations / stalled``, at least
@@ -659,6 +682,19 @@ def postprocess_config(config: PlannerConfig, L: float, frame: TwistFrame, clear
                              clearance_floor=clearance_floor, greedy_shortcut=config.greedy_shortcut,
                              shortcut_attempts=config.shortcut_attempts,
                              smooth_iterations=config.smooth_iterations, seed=config.seed)
+
+
+def _linked_loops(engine: Any, q_start: FloatArray) -> str | None:
+    """Why a search failed, when the parts are linked wire loops
+    (:func:`~twinfit_core.freeflying.loops.assembly_linked_loops`): its description, else None.
+    Best effort: centre lines come from the cache (a second or two the first time)."""
+    from twinfit_core.freeflying.loops import assembly_linked_loops
+
+    try:
+        linked = assembly_linked_loops(engine, q_start)
+    except Exception:  # noqa: BLE001 - a diagnosis must not turn "not found" into an error
+        return None
+    return None if linked is None else linked.describe()
 
 
 def _check_pose(name: str, q: ArrayLike) -> FloatArray:
@@ -726,6 +762,15 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
                nodes: int | None = None) -> FreeFlyingResult:
         stats["engine_calls"] = ctx.engine_calls
         stats["found"] = success  # the search found a path (before the exact check of post-processing)
+        if not success:
+            linked = _linked_loops(exact_engine, q_start)
+            if linked is not None:
+                stats["linked_loops"] = linked
+                if "linked_message" in stats:
+                    why = f"the coupled ride, the search for linked loops, found no way ({stats['linked_message']})"
+                else:
+                    why = "only the coupled ride (algorithm auto or linked) takes linked loops apart"
+                message = f"{message}. {linked[0].upper()}{linked[1:]}: {why}"
         result = FreeFlyingResult(success, message, path, iterations, tree.size if nodes is None else nodes,
                                   time.perf_counter() - t0, best_d if not success else 0.0, stats,
                                   raw_path=path.copy())
@@ -775,6 +820,15 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
         return finish(True, "straight segment from the assembled pose to the goal", seg, 0)
 
     algorithm = resolve_algorithm(config, sd_start, L)
+    if config.algorithm in ("auto", "linked"):
+        # linked wire loops (az) come apart only by the coupled ride: try it first
+        linked = _linked_plan(exact_engine, engine, q_start, q_goal, frame, config, t0, tol, should_stop, progress,
+                              stats)
+        if linked is not None:
+            stats["algorithm"] = "linked"
+            return finish(True, linked[1], linked[0], 0)
+        if config.algorithm == "linked":
+            return finish(False, f"no path found: {stats['linked_message']}", tree.path_to(0), 0)
     if threads_first(config, sd_start, L):
         # a ring tight on a wire comes off like a bead: try that first (a few seconds when it applies)
         threaded = _thread_then_connect(exact_engine, engine, ctx, q_start, q_goal, sd_goal, frame, config, t0,

@@ -1,0 +1,116 @@
+"""Wire loops and whether two wires' loops are linked (twinfit_core.freeflying.loops), on two key
+rings made here (1.3 turns of wire coiled so that each end lies over the body: a loop at each
+end), on the dataset's wire puzzles, and in the planner's "not found" message."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from test_threading import tube_mesh
+from twinfit_core import se3
+from twinfit_core.freeflying.loops import assembly_linked_loops, piercings
+from twinfit_core.freeflying.meshes import part_from_arrays
+
+R, r = 0.05, 0.004  # ring radius and wire radius (metres)
+PITCH = 3.0 * r  # the coil rises this much a turn: its layers 1 r apart where they overlap
+DATASET = Path(__file__).resolve().parents[4].parent / "shared" / "datasets" / "tight-assemblies"
+
+
+def key_ring(turns: float = 1.3):
+    a = np.linspace(0.0, turns * 2.0 * math.pi, 600)
+    curve = np.stack([R * np.cos(a), R * np.sin(a), PITCH * a / (2 * math.pi)], axis=1)
+    mesh = tube_mesh(curve, r, sections=20)
+    return part_from_arrays(mesh.vertices, mesh.faces, "key ring")
+
+
+LINKED = se3.make(se3.rot_x(math.pi / 2), [R, 0.0, 0.0])  # the second ring upright on the first one's wire
+APART = se3.make(se3.rot_x(math.pi / 2), [4 * R, 0.0, 0.0])
+
+
+def test_piercings_count_the_segments_through_a_loop() -> None:
+    square = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], dtype=float)
+    through = np.array([[0.5, 0.5, -1.0], [0.5, 0.5, 1.0], [2.0, 2.0, 1.0], [2.0, 2.0, -1.0]])
+    assert piercings(square, through) == [0]  # the last segment passes outside
+    assert piercings(square, through[::-1]) == [2]
+    assert piercings(square, through + [0.0, 0.0, 5.0]) == []  # above the square: no crossing
+
+
+def test_key_rings_are_linked_loops_only_where_each_passes_through_the_other(tmp_path) -> None:
+    ring = key_ring()
+    parts = SimpleNamespace(static=ring, moving=ring, cache_dir=tmp_path)
+    linked = assembly_linked_loops(parts, LINKED)
+    assert linked is not None
+    for loop in (linked.static_loop, linked.moving_loop):
+        assert loop.centre_gap == pytest.approx(PITCH, rel=0.1)  # the end lies one pitch over the body
+    assert linked.static_pierced_by and linked.moving_pierced_by
+    assert "linked wire loops" in linked.describe()
+    assert assembly_linked_loops(parts, APART) is None
+    # half a turn of wire has no loop: nothing to link
+    arc = key_ring(turns=0.5)
+    assert assembly_linked_loops(SimpleNamespace(static=arc, moving=ring, cache_dir=tmp_path), LINKED) is None
+    # parts without meshes (an engine stand-in): no diagnosis, no error
+    assert assembly_linked_loops(SimpleNamespace(), LINKED) is None
+
+
+def test_a_failed_plan_of_linked_key_rings_says_they_are_linked(tmp_path) -> None:
+    from twinfit_core.freeflying.engine import TightFitEngine
+    from twinfit_core.freeflying.planner import PlannerConfig, plan_free_flying
+
+    ring = key_ring()
+    engine = TightFitEngine(ring, ring, cache_dir=tmp_path)
+    goal = se3.make(se3.rot_x(math.pi / 2), [R, 0.0, 0.5])
+    cfg = PlannerConfig(seed=0, max_iterations=30, postprocess=False, algorithm="connect")
+    result = plan_free_flying(engine, LINKED, goal, cfg)
+    assert not result.success
+    assert "no path found" in result.message and "linked wire loops" in result.message
+    assert "only the coupled ride (algorithm auto or linked) takes linked loops apart" in result.message
+    assert "linked wire loops" in result.stats["linked_loops"]
+    # the coupled ride asked for where the parts are not linked (apart; linking them is no straight move): fails at once
+    not_linked = plan_free_flying(engine, APART, LINKED, PlannerConfig(seed=0, algorithm="linked", postprocess=False))
+    assert not not_linked.success and "not linked wire loops" in not_linked.message
+    assert not_linked.planning_s < 10.0
+
+
+def test_the_planner_takes_az_apart_by_the_coupled_ride() -> None:
+    """The dataset's az (linked hooks): the coupled ride, past its crux, the second ride and the goal;
+    post-processed and checked by exact point depths."""
+    if not (DATASET / "puzzle/az").is_dir():
+        pytest.skip(f"the dataset is not at {DATASET} (../shared beside the repository)")
+    from twinfit_core.freeflying.assembly import load_dataset_assembly
+    from twinfit_core.freeflying.engine import TightFitEngine
+    from twinfit_core.freeflying.planner import PlannerConfig, plan_free_flying
+
+    a = load_dataset_assembly(DATASET / "puzzle/az")
+    engine = TightFitEngine(a.static, a.moving, exact_depth="points")
+    phases = []
+    result = plan_free_flying(engine, a.q_start, a.q_goal, PlannerConfig(seed=0, time_budget_s=240.0),
+                              progress=lambda p: phases.append(p.get("phase", "")))
+    assert result.success, result.message
+    assert result.stats["algorithm"] == "linked" and "slid apart together" in result.message
+    crux = result.stats["linked_crux"]  # the moving loop at the static loop's end, the static loop at the moving loop's
+    assert abs(crux["static_index"]) <= 20 and abs(crux["moving_index"] - 313) <= 20
+    assert any("coupled ride" in p for p in phases) and any("to the goal" in p for p in phases)
+    np.testing.assert_allclose(result.path[0], a.q_start)
+    np.testing.assert_allclose(result.path[-1], a.q_goal)
+    assert result.stats["max_penetration"] <= result.stats["allowed_penetration"]
+    # checked again here: exact point depths of every pose of the final path
+    assert float(np.max(engine.penetration_exact(result.path))) <= result.stats["allowed_penetration"] + 1e-12
+
+
+@pytest.mark.parametrize("name, linked", [("puzzle/az", True), ("puzzle/alpha", True), ("puzzle/abc_light", False),
+                                          ("general/09301", False)])
+def test_the_datasets_linked_puzzles_are_az_and_alpha(name: str, linked: bool) -> None:
+    if not (DATASET / name).is_dir():
+        pytest.skip(f"the dataset is not at {DATASET} (../shared beside the repository)")
+    from twinfit_core.freeflying.assembly import load_dataset_assembly
+    from twinfit_core.freeflying.engine import default_cache_dir
+
+    a = load_dataset_assembly(DATASET / name)
+    parts = SimpleNamespace(static=a.static, moving=a.moving, cache_dir=default_cache_dir())
+    found = assembly_linked_loops(parts, a.q_start)
+    assert (found is not None) == linked
+    assert assembly_linked_loops(parts, a.q_goal) is None  # taken apart
