@@ -27,8 +27,10 @@ end lies beside its body; ``bench/hoop_rides.py``). They come undone together:
 The poses of step 1 are not joined pose to pose (consecutive ones are one index and an LP step
 apart): the planner's post-processing re-interpolates the path and checks it exactly.
 Deterministic (no random draws outside the seeded joins; iteration caps), within the budget.
-Measured on ``puzzle/az``: ``bench/records/`` (the README has the figures); on ``puzzle/alpha``
-the coupled ride reaches its crux (static index 362, moving 105) and no join past it is found.
+Measured (``bench/records/freeflying-linked-1worker-*.json``): ``puzzle/az`` planned and checked
+exactly in 34-52 s in all (the crux at static index -7, moving 323), the registry's az in metres
+in 50-61 s; on ``puzzle/alpha`` the coupled ride reaches its crux (static 362, moving 105) and no
+join past it is found.
 """
 
 from __future__ import annotations
@@ -382,7 +384,7 @@ class LinkedConfig:
     lp_iterations: int = 8  # clearance LP iterations per coupled step
     max_steps: int = 2000  # coupled steps at most
     past: tuple[tuple[int, int], ...] = PAST
-    past_iterations: int = 600  # RRT-Connect iterations of a join past the crux
+    past_iterations: int = 2000  # RRT-Connect iterations of a join past the crux (az in metres: ~1,000)
     goal_iterations: int = 2000  # ... from the second ride's end to the goal
     rides: RideConfig = field(default_factory=RideConfig)
 
