@@ -437,7 +437,7 @@ def coupled_ride(search: Any, frame: TwistFrame, q_start: FloatArray, first: tup
         sa, ma = _nearest_hit(r1, q, s), _nearest_hit(r2, q, m)
         ds = 0 if s == r1.last else 1
         dm = 1
-        if sa is not None and ma is not None:
+        if sa is not None and ma is not None and sw != s0:
             want = m0 + (sa - s0) / (sw - s0) * (mw - m0)  # the second index on the line to the waypoint
             ahead = (ma - want) * r2.direction
             dm = 0 if ahead > 2 else (2 if ahead < -2 else 1)
@@ -467,7 +467,10 @@ def past_the_crux(rider: Rider, q_goal: FloatArray, first: tuple[Ride, int], sec
     from twinfit_core.freeflying.postprocess import maximize_clearance
 
     (r1, _), (r2, _) = first, second
-    s, m = min(r1.threaded_at(q0)), min(r2.threaded_at(q0))
+    hits1, hits2 = r1.threaded_at(q0), r2.threaded_at(q0)
+    if not hits1 or not hits2:
+        return None  # not at a crux of the two rides
+    s, m = min(hits1), min(hits2)
     for ds, dm in config.past:
         if rider.stopped():
             return None
@@ -529,7 +532,8 @@ def plan_linked(engine: Any, q_start: FloatArray, q_goal: FloatArray, frame: Twi
                                 config.max_steps, rider.stopped)
     sd = np.asarray(search.signed_distance(poses), dtype=float)
     # the last pose clear by half the tolerance with the static wire through the moving loop at most once
-    clear = max(i for i in range(len(poses)) if sd[i] >= 0.5 * tol and len(first[0].threaded_at(poses[i])) <= 1)
+    clear = max((i for i in range(len(poses)) if sd[i] >= 0.5 * tol and len(first[0].threaded_at(poses[i])) <= 1),
+                default=0)
     q_clear = poses[clear]
     stats.update({"coupled_steps": len(poses) - 1, "coupled_ended": ended, "coupled_s": time.perf_counter() - t0,
                   "crux": {"static_index": _nearest_hit(first[0], q_clear, first[1]),
