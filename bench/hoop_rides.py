@@ -13,7 +13,7 @@ rail part's loop, :meth:`Ride.other_linked`) to its end, :meth:`_Rider.ride_back
 from the goal in the goal's class and joins the two rides. On az the ride back gets from past
 the static wire's end to index 30 in ~8 s, on alpha from past the end 374 to 335 (the forward
 ride reached 365: they overlap, in different classes); no join of the two was found (RRT-Connect,
-0 of 30 tries of 1,500-8,000 iterations, nearest pairs, whole rides seeding the trees). Why:
+0 of 35 tries of 1,500-8,000 iterations, nearest pairs, whole rides seeding the trees). Why:
 the first ride leaves the other link where it was, and the two links must come undone together:
 the coupled ride of :mod:`twinfit_core.freeflying.linked` (the planner's ``linked`` search; this
 script's rides are its :class:`~twinfit_core.freeflying.linked.Rider`'s) takes az apart that way.
@@ -48,7 +48,6 @@ slices; the overall budget can end it early).
 
 from __future__ import annotations
 
-import math
 import sys
 import time
 from collections.abc import Callable
@@ -106,11 +105,7 @@ class _Rider(Rider):
             piece, pose = None, None
             if chain:
                 k, q, _ = chain[-1]
-                carried, sd = q, math.inf
-                for j in range(k, target, -ride.direction):
-                    carried = ride.carry(carried, j, j - ride.direction)
-                    carried, sd = self.push_out(ride, carried, j - ride.direction, cfg.carry_iterations)
-                    self.carried += 1
+                carried, sd = self.carry_to(ride, q, k, target)
                 if (sd >= -self.tolerance and ride.on_section(carried, target)
                         and not ride.other_linked(carried)):
                     piece, pose = self.join(carried, q, cfg.hop_iterations), carried

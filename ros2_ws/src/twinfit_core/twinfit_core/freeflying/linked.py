@@ -278,6 +278,18 @@ class Rider:
                                  iterations=iterations)
         return opt.pose, float(opt.signed_distance)
 
+    def carry_to(self, ride: Ride, q: FloatArray, k: int, target: int) -> tuple[FloatArray, float]:
+        """``q`` (threaded at ``k``) carried index by index to ``target`` (either way along the
+        rail), each step pushed out in its section; the pose and its signed distance (inf when
+        ``target == k``)."""
+        step = 1 if target > k else -1
+        carried, sd = q, math.inf
+        for j in range(k, target, step):
+            carried = ride.carry(carried, j, j + step)
+            carried, sd = self.push_out(ride, carried, j + step, self.config.carry_iterations)
+            self.carried += 1
+        return carried, sd
+
     def sampled_poses(self, ride: Ride, k: int, unlinked: bool = False) -> list[FloatArray]:
         """Poses sampled in section ``k``, the best pushed out by the LP (clearest first);
         ``unlinked``: only those where the hoop part's wire is out of the rail part's loops."""
@@ -321,11 +333,7 @@ class Rider:
             self.report(ride.describe(), target - ride.pad)
             piece, pose = None, q
             if not sampled_only:  # carried index by index, each step pushed out in its section
-                carried, sd = q, math.inf
-                for j in range(k, target, ride.direction):
-                    carried = ride.carry(carried, j, j + ride.direction)
-                    carried, sd = self.push_out(ride, carried, j + ride.direction, cfg.carry_iterations)
-                    self.carried += 1
+                carried, sd = self.carry_to(ride, q, k, target)
                 if sd >= -self.tolerance and ride.on_section(carried, target, since=k):
                     piece, pose = self.join(q, carried, cfg.hop_iterations), carried
                 if cfg.verbose and piece is None:
@@ -397,26 +405,31 @@ class LinkedResult:
     stats: dict[str, Any] = field(default_factory=dict)
 
 
-def _nearest_hit(ride: Ride, q: FloatArray, k: int) -> int | None:
-    hits = ride.threaded_at(q)
+def _nearest(hits: list[int], k: int) -> int | None:
     return min(hits, key=lambda h: abs(h - k)) if hits else None
+
+
+def _nearest_hit(ride: Ride, q: FloatArray, k: int) -> int | None:
+    return _nearest(ride.threaded_at(q), k)
 
 
 def coupled_ride(search: Any, frame: TwistFrame, q_start: FloatArray, first: tuple[Ride, int],
                  second: tuple[Ride, int], waypoint: tuple[int, int], tolerance: float, lp_iterations: int = 8,
-                 max_steps: int = 2000, stopped: Callable[[], bool] | None = None) -> tuple[FloatArray, str]:
+                 max_steps: int = 2000,
+                 stopped: Callable[[], bool] | None = None) -> tuple[FloatArray, list[list[int]], str]:
     """The poses of the coupled ride (module doc, step 1) from ``q_start``, threaded at the two
-    rides' first indices, and why it ended. ``waypoint``: (first rail's index, second rail's
-    index), centre-line indices."""
+    rides' first indices, where the first rail pierces the hoop at each of them
+    (:meth:`Ride.threaded_at`), and why it ended. ``waypoint``: (first rail's index, second
+    rail's index), centre-line indices."""
     from twinfit_core.freeflying.postprocess import maximize_clearance
 
     (r1, s), (r2, m) = first, second
     s0, m0 = s, m
     sw, mw = waypoint[0] + r1.pad, waypoint[1] + r2.pad
     q = np.asarray(q_start, dtype=float)
-    poses = [q]
+    poses, hits = [q], [r1.threaded_at(q)]
 
-    def step_by(ds: int, dm: int) -> tuple[bool, float, FloatArray, int, int]:
+    def step_by(ds: int, dm: int) -> tuple[bool, float, FloatArray, int, int, list[int]]:
         s1 = s + r1.direction * ds
         m1 = m + r2.direction * dm
         m1 = min(m1, r2.last) if r2.direction > 0 else max(m1, r2.last)
@@ -427,14 +440,15 @@ def coupled_ride(search: Any, frame: TwistFrame, q_start: FloatArray, first: tup
             p = r2.carry(p, m, m1)
         rows = [r.section_row(p, k, frame) for r, k in ((r1, s1), (r2, m1)) if not r.past_end(k)]
         opt = maximize_clearance(search, p, frame, fixed=np.array(rows) if rows else None, iterations=lp_iterations)
-        return len(r1.threaded_at(opt.pose)) <= 1, float(opt.signed_distance), opt.pose, s1, m1
+        pierced = r1.threaded_at(opt.pose)
+        return len(pierced) <= 1, float(opt.signed_distance), opt.pose, s1, m1, pierced
 
     for _ in range(max_steps):
         if s == r1.last and m == r2.last:
-            return np.array(poses), "both rides past their ends"
+            return np.array(poses), hits, "both rides past their ends"
         if stopped is not None and stopped():
-            return np.array(poses), "time budget"
-        sa, ma = _nearest_hit(r1, q, s), _nearest_hit(r2, q, m)
+            return np.array(poses), hits, "time budget"
+        sa, ma = _nearest(hits[-1], s), _nearest_hit(r2, q, m)
         ds = 0 if s == r1.last else 1
         dm = 1
         if sa is not None and ma is not None and sw != s0:
@@ -450,11 +464,12 @@ def coupled_ride(search: Any, frame: TwistFrame, q_start: FloatArray, first: tup
             if best is None or (tried[0], tried[1]) > (best[0], best[1]):
                 best = tried
         assert best is not None
-        _, sd, q, s, m = best
+        _, sd, q, s, m, pierced = best
         poses.append(q)
+        hits.append(pierced)
         if sd < -tolerance:
-            return np.array(poses), f"the crux: a step penetrates {-sd:.3g} (tolerance {tolerance:.3g})"
-    return np.array(poses), f"{max_steps} steps"
+            return np.array(poses), hits, f"the crux: a step penetrates {-sd:.3g} (tolerance {tolerance:.3g})"
+    return np.array(poses), hits, f"{max_steps} steps"
 
 
 def past_the_crux(rider: Rider, q_goal: FloatArray, first: tuple[Ride, int], second: tuple[Ride, int],
@@ -528,15 +543,14 @@ def plan_linked(engine: Any, q_start: FloatArray, q_goal: FloatArray, frame: Twi
     rider = Rider(engine, search, frame, config.rides, tol, t0 + config.time_budget_s, should_stop, progress, t0)
     rider.report("coupled ride", first[1] - first[0].pad)
     waypoint = (linked.static_loop.tip, linked.moving_loop.body)
-    poses, ended = coupled_ride(search, frame, q_start, first, second, waypoint, tol, config.lp_iterations,
-                                config.max_steps, rider.stopped)
+    poses, pierced, ended = coupled_ride(search, frame, q_start, first, second, waypoint, tol, config.lp_iterations,
+                                         config.max_steps, rider.stopped)
     sd = np.asarray(search.signed_distance(poses), dtype=float)
     # the last pose clear by half the tolerance with the static wire through the moving loop at most once
-    clear = max((i for i in range(len(poses)) if sd[i] >= 0.5 * tol and len(first[0].threaded_at(poses[i])) <= 1),
-                default=0)
+    clear = max((i for i in range(len(poses)) if sd[i] >= 0.5 * tol and len(pierced[i]) <= 1), default=0)
     q_clear = poses[clear]
     stats.update({"coupled_steps": len(poses) - 1, "coupled_ended": ended, "coupled_s": time.perf_counter() - t0,
-                  "crux": {"static_index": _nearest_hit(first[0], q_clear, first[1]),
+                  "crux": {"static_index": _nearest(pierced[clear], first[1]),
                            "moving_index": _nearest_hit(second[0], q_clear, second[1])}})
     for key, ride in (("static_index", first[0]), ("moving_index", second[0])):
         if stats["crux"][key] is not None:

@@ -61,6 +61,7 @@ time budget or ``should_stop`` can cut a run short).
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections.abc import Callable
@@ -641,18 +642,14 @@ def _thread_then_connect(exact_engine: Any, engine: Any, ctx: SlidingContext, q_
             f"{threaded.message}, then RRT-Connect to the goal ({found.seconds:.1f} s)")
 
 
-def _linked_plan(exact_engine: Any, engine: Any, q_start: FloatArray, q_goal: FloatArray, frame: TwistFrame,
-                 config: PlannerConfig, t0: float, tol: float, should_stop: Callable[[], bool] | None,
-                 progress: ProgressCallback | None, stats: dict[str, Any]) -> tuple[FloatArray, str] | None:
-    """The coupled ride of :mod:`twinfit_core.freeflying.linked` when the parts are linked wire
-    loops: the path and a message, or None (not linked loops: nothing is tried)."""
+def _linked_plan(exact_engine: Any, engine: Any, loops: Any, q_start: FloatArray, q_goal: FloatArray,
+                 frame: TwistFrame, config: PlannerConfig, t0: float, tol: float,
+                 should_stop: Callable[[], bool] | None, progress: ProgressCallback | None,
+                 stats: dict[str, Any]) -> tuple[FloatArray, str] | None:
+    """The coupled ride of :mod:`twinfit_core.freeflying.linked` on the linked wire loops
+    ``loops``: the path and a message, or None."""
     from twinfit_core.freeflying.linked import LinkedConfig, plan_linked
-    from twinfit_core.freeflying.loops import assembly_linked_loops
 
-    loops = assembly_linked_loops(exact_engine, q_start)
-    if loops is None:
-        stats["linked_message"] = "the parts are not linked wire loops"
-        return None
     budget = max(0.0, config.time_budget_s - (time.perf_counter() - t0))
     found = plan_linked(exact_engine, q_start, q_goal, frame, LinkedConfig(seed=config.seed, time_budget_s=budget),
                         search=engine, tolerance=tol, linked=loops, should_stop=should_stop, progress=progress)
@@ -682,19 +679,6 @@ def postprocess_config(config: PlannerConfig, L: float, frame: TwistFrame, clear
                              clearance_floor=clearance_floor, greedy_shortcut=config.greedy_shortcut,
                              shortcut_attempts=config.shortcut_attempts,
                              smooth_iterations=config.smooth_iterations, seed=config.seed)
-
-
-def _linked_loops(engine: Any, q_start: FloatArray) -> str | None:
-    """Why a search failed, when the parts are linked wire loops
-    (:func:`~twinfit_core.freeflying.loops.assembly_linked_loops`): its description, else None.
-    Best effort: centre lines come from the cache (a second or two the first time)."""
-    from twinfit_core.freeflying.loops import assembly_linked_loops
-
-    try:
-        linked = assembly_linked_loops(engine, q_start)
-    except Exception:  # noqa: BLE001 - a diagnosis must not turn "not found" into an error
-        return None
-    return None if linked is None else linked.describe()
 
 
 def _check_pose(name: str, q: ArrayLike) -> FloatArray:
@@ -758,13 +742,25 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
     tree = PoseTree(q_start, frame, capacity=4096, sd=sd_start)
     best_i, best_d = 0, float(pose_distance(q_start, q_goal, frame))
 
+    @functools.cache
+    def start_loops() -> Any:
+        """The parts' linked wire loops at the assembled pose, or None (found once: the coupled
+        ride's dispatch and a failure's diagnosis share it; centre lines from the cache)."""
+        from twinfit_core.freeflying.loops import assembly_linked_loops
+
+        return assembly_linked_loops(exact_engine, q_start)
+
     def finish(success: bool, message: str, path: FloatArray, iterations: int,
                nodes: int | None = None) -> FreeFlyingResult:
         stats["engine_calls"] = ctx.engine_calls
         stats["found"] = success  # the search found a path (before the exact check of post-processing)
         if not success:
-            linked = _linked_loops(exact_engine, q_start)
-            if linked is not None:
+            try:
+                loops = start_loops()
+            except Exception:  # noqa: BLE001 - a diagnosis must not turn "not found" into an error
+                loops = None
+            if loops is not None:
+                linked = loops.describe()
                 stats["linked_loops"] = linked
                 if "linked_message" in stats:
                     why = f"the coupled ride, the search for linked loops, found no way ({stats['linked_message']})"
@@ -822,13 +818,15 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
     algorithm = resolve_algorithm(config, sd_start, L)
     if config.algorithm in ("auto", "linked"):
         # linked wire loops (az) come apart only by the coupled ride: try it first
-        linked = _linked_plan(exact_engine, engine, q_start, q_goal, frame, config, t0, tol, should_stop, progress,
-                              stats)
+        loops = start_loops()
+        linked = None if loops is None else _linked_plan(exact_engine, engine, loops, q_start, q_goal, frame, config,
+                                                         t0, tol, should_stop, progress, stats)
         if linked is not None:
             stats["algorithm"] = "linked"
             return finish(True, linked[1], linked[0], 0)
         if config.algorithm == "linked":
-            return finish(False, f"no path found: {stats['linked_message']}", tree.path_to(0), 0)
+            why = "the parts are not linked wire loops" if loops is None else stats["linked_message"]
+            return finish(False, f"no path found: {why}", tree.path_to(0), 0)
     if threads_first(config, sd_start, L):
         # a ring tight on a wire comes off like a bead: try that first (a few seconds when it applies)
         threaded = _thread_then_connect(exact_engine, engine, ctx, q_start, q_goal, sd_goal, frame, config, t0,
