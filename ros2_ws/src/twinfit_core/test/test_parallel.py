@@ -11,6 +11,7 @@ import subprocess
 import sys
 import threading
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -55,9 +56,15 @@ def test_the_record_goes_to_the_fewest_iterations_of_a_passing_path_then_the_low
     # worker 1 may still find a path after 40 iterations (it would win the tie), worker 2 not
     assert record.limit(0) == 40 and record.limit(1) == 40 and record.limit(2) == 39
     assert not record.claim(0, 41) and record.holder() == 2
+    alive = [SimpleNamespace(is_alive=lambda: True)] * 2
+    record.ended(2)
+    assert record.still_searching(alive)  # worker 1 is searching
     assert record.claim(1, 40)
+    # its search ended by the claim itself, the path pending: never seen as "nothing can beat the record"
+    assert record.still_searching(alive)
     record.checked(1, 40, ok=True)
     assert record.holder() == 1  # same count, lower worker
+    assert not record.still_searching(alive)  # the claim ended worker 1's search: nothing left to wait for
     assert not record.claim(2, 40)
     # fewer iterations but the exact check fails: the record stays
     assert record.claim(0, 12)

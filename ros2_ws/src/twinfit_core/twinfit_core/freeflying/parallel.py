@@ -85,12 +85,15 @@ class Record:
         return pending != NOBODY and self._beats(worker, pending)
 
     def claim(self, worker: int, iterations: int) -> bool:
-        """A path found after ``iterations``: True when it may still beat the record (then it
-        is post-processed; :meth:`checked` tells how that went)."""
+        """A path found after ``iterations``, which ends ``worker``'s search: True when it may
+        still beat the record (then it is post-processed; :meth:`checked` tells how that went).
+        One step under the lock, so that :meth:`still_searching` never sees the search ended
+        before the path is pending (it would return with another worker's record)."""
         with self._best.get_lock():
             worth = self._beats(worker, iterations)
             if worth:
                 self._pending[worker] = iterations
+            self._searching[worker] = 0
             return worth
 
     def checked(self, worker: int, iterations: int, ok: bool) -> None:
@@ -160,7 +163,7 @@ def _worker(engine: Any, q_start: Any, q_goal: Any, config: Any, worker: int, t0
             return
 
         def found(iterations: int) -> bool:
-            record.ended(worker)  # the search is over; post-processing follows if it may still win
+            # the search is over; post-processing follows if it may still win
             return record.claim(worker, iterations)
 
         result = plan_free_flying(engine, q_start, q_goal, dataclasses.replace(config, time_budget_s=budget),
