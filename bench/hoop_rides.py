@@ -16,7 +16,8 @@ ride reached 365: they overlap, in different classes); no join of the two was fo
 0 of 35 tries of 1,500-8,000 iterations, nearest pairs, whole rides seeding the trees). Why:
 the first ride leaves the other link where it was, and the two links must come undone together:
 the coupled ride of :mod:`twinfit_core.freeflying.linked` (the planner's ``linked`` search; this
-script's rides are its :class:`~twinfit_core.freeflying.linked.Rider`'s) takes az apart that way.
+script's rides are its :class:`~twinfit_core.freeflying.linked.Rider`'s) takes az apart that way,
+and alpha with its other crossed pair of rides (nineteenth session; ``linked.ride_pairs``).
 
 Two wire parts whose loops are linked (``bench/wire_loops.py``; the dataset's az and
 alpha) come apart in two *rides*: one part's loop (the *hoop*) slides along the other part's wire

@@ -75,24 +75,50 @@ def test_a_failed_plan_of_linked_key_rings_says_they_are_linked(tmp_path) -> Non
     assert not_linked.planning_s < 10.0
 
 
-def test_the_planner_takes_az_apart_by_the_coupled_ride() -> None:
-    """The dataset's az (linked hooks): the coupled ride, past its crux, the second ride and the goal;
-    post-processed and checked by exact point depths."""
-    if not (DATASET / "puzzle/az").is_dir():
+def test_ride_pairs_take_the_crossed_pairs_first_with_each_wires_loop_end_as_waypoint() -> None:
+    from twinfit_core.freeflying.linked import ride_pairs
+    from twinfit_core.freeflying.loops import LinkedLoops, WireLoop
+
+    linked = LinkedLoops(WireLoop(tip=374, body=88, centre_gap=0.38), WireLoop(tip=0, body=313, centre_gap=0.34),
+                         (311,), (165,))
+    rides = [(SimpleNamespace(rail_part=part, end=end), 100) for part, ends in (("static", (0, 374)),
+                                                                                ("moving", (0, 530)))
+             for end in ends]
+    pairs = ride_pairs(rides, linked)
+    ends = [(first[0].end, second[0].end) for first, second, _ in pairs]
+    # crossed first (static to its tip and moving away from its tip, then the other way round)
+    assert ends == [(374, 530), (0, 0), (0, 530), (374, 0)]
+    assert [waypoint for _, _, waypoint in pairs] == [(374, 313), (88, 0), (88, 313), (374, 0)]
+    assert ride_pairs([r for r in rides if r[0].rail_part == "static"], linked) == []  # no second ride
+
+
+@pytest.mark.parametrize("name, rides, past_the_crux", [("puzzle/az", [0, 530], True), ("puzzle/alpha", [0, 384], False)])
+def test_the_planner_takes_the_linked_puzzles_apart_by_the_coupled_ride(name: str, rides: list[int],
+                                                                       past_the_crux: bool) -> None:
+    """The dataset's az and alpha (linked hooks): the coupled ride (az: past its crux, the second
+    ride; alpha: its second crossed pair undoes both links) and the goal; post-processed and
+    checked by exact point depths."""
+    if not (DATASET / name).is_dir():
         pytest.skip(f"the dataset is not at {DATASET} (../shared beside the repository)")
     from twinfit_core.freeflying.assembly import load_dataset_assembly
     from twinfit_core.freeflying.engine import TightFitEngine
     from twinfit_core.freeflying.planner import PlannerConfig, plan_free_flying
 
-    a = load_dataset_assembly(DATASET / "puzzle/az")
+    a = load_dataset_assembly(DATASET / name)
     engine = TightFitEngine(a.static, a.moving, exact_depth="points")
     phases = []
     result = plan_free_flying(engine, a.q_start, a.q_goal, PlannerConfig(seed=0, time_budget_s=240.0),
                               progress=lambda p: phases.append(p.get("phase", "")))
     assert result.success, result.message
     assert result.stats["algorithm"] == "linked" and "slid apart together" in result.message
-    crux = result.stats["linked_crux"]  # the moving loop at the static loop's end, the static loop at the moving loop's
-    assert abs(crux["static_index"]) <= 20 and abs(crux["moving_index"] - 313) <= 20
+    assert result.stats["linked_rides"] == rides  # (static wire's end, moving wire's end)
+    if past_the_crux:  # the moving loop at the static loop's end, the static loop at the moving loop's body
+        crux = result.stats["linked_crux"]
+        assert abs(crux["static_index"]) <= 20 and abs(crux["moving_index"] - 313) <= 20
+        assert any(p.startswith("hoop past the crux") for p in phases)
+    else:
+        assert result.stats["linked_coupled_ended"] == "both links undone"
+        assert not any(p.startswith("hoop past the crux") for p in phases)
     assert any("coupled ride" in p for p in phases) and any("to the goal" in p for p in phases)
     np.testing.assert_allclose(result.path[0], a.q_start)
     np.testing.assert_allclose(result.path[-1], a.q_goal)

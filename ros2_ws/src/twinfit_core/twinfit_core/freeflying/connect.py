@@ -35,6 +35,8 @@ Measured (2-core machine shared with other jobs, seed 0): it solves a bar that m
 a window (the tests) in about 1,000 iterations, but not the dataset puzzles: without
 slides ``az`` and ``alpha`` in 60 s (20k-28k iterations, 0.5-0.7 M poses checked, ~11k poses/s),
 ``abc_light`` in 240 s; the start tree stays small (1-3k nodes against 5-13k for the goal tree).
+(az and alpha are taken apart by the coupled ride, :mod:`twinfit_core.freeflying.linked`, whose
+short joins are this search.)
 """
 
 from __future__ import annotations

@@ -4,19 +4,24 @@ Two linked hooks (the dataset's ``puzzle/az``: each part's loop pierced by the o
 the loops' gaps narrower than the wires; :mod:`twinfit_core.freeflying.loops`) hold each other by
 two links: the static wire through the moving loop and the moving wire through the static loop.
 Neither comes undone alone (ridden one after the other, the second stops where the moving loop's
-end lies beside its body; ``bench/hoop_rides.py``). They come undone together:
+end lies beside its body; ``bench/hoop_rides.py``). They come undone together, in the steps
+below. Which ride goes to which end (each wire has two): :func:`ride_pairs` gives the four pairs, the
+*crossed* ones first (one ride towards its wire's loop tip, the other away from it): az comes
+apart with the moving loop riding to the static loop's tip and the static loop away from the
+moving loop's tip, alpha the other way round.
 
 1. *Coupled ride* (:func:`coupled_ride`): the relative pose is carried along both wires'
    rotation-minimizing frames at once, one centre-line index a step, each step pushed out by the
    clearance LP (:func:`~twinfit_core.freeflying.postprocess.maximize_clearance`) with both
    *section rows* held (each wire's current point kept in the other part's loop plane, first
    order). It steers by the measured piercing indices: the second link's index follows the line
-   from its start to the *waypoint* (the static loop's end, the moving loop's body: the moving
-   loop passes the static loop's end just as the static loop passes the moving loop's closing
-   point), held back or hurried a step where it runs ahead or behind; a step that makes the
-   static wire pierce the moving loop twice (the loop slipping over a second strand) gives way to
-   the first of a few alternative steps that does not. It ends at the crux, where a step
-   penetrates more than the tolerance.
+   from its start to the *waypoint* (on each wire, where its own loop's span ends in the ride's
+   direction: the tip riding towards it, the body point riding away; az: the moving loop passes
+   the static loop's end just as the static loop passes the moving loop's closing point), held
+   back or hurried a step where it runs ahead or behind; a step that makes the static wire
+   pierce the moving loop twice (the loop slipping over a second strand) gives way to the first
+   of a few alternative steps that does not. It ends where both links are undone (alpha: then
+   step 4), at the crux, where a step penetrates more than the tolerance, or where it stalls.
 2. *Past the crux* (:func:`past_the_crux`): the last clear pose carried on by a few fixed index
    offsets along both wires, pushed out freely (the LP without rows) and joined by a short
    RRT-Connect (:func:`~twinfit_core.freeflying.connect.plan_connect`, exact collision checks);
@@ -24,13 +29,14 @@ end lies beside its body; ``bench/hoop_rides.py``). They come undone together:
    section, carried and sampled poses joined by short RRT-Connects) off the moving wire's far end;
 4. RRT-Connect to the goal.
 
-The poses of step 1 are not joined pose to pose (consecutive ones are one index and an LP step
-apart): the planner's post-processing re-interpolates the path and checks it exactly.
-Deterministic (no random draws outside the seeded joins; iteration caps), within the budget.
-Measured (``bench/records/freeflying-linked-1worker-*.json``): ``puzzle/az`` planned and checked
-exactly in 34-52 s in all (the crux at static index -7, moving 323), the registry's az in metres
-in 50-61 s; on ``puzzle/alpha`` the coupled ride reaches its crux (static 362, moving 105) and no
-join past it is found.
+:func:`plan_linked` rides both crossed pairs first (a ride that undoes both links goes straight
+to the goal), then tries past their cruxes, then the other two pairs. The poses of step 1 are
+not joined pose to pose (consecutive ones are one index and an LP step apart): the planner's
+post-processing re-interpolates the path and checks it exactly. Deterministic (no random draws
+outside the seeded joins; iteration caps), within the budget. Measured
+(``bench/records/freeflying-linked-1worker-*.json``): ``puzzle/az`` planned and checked exactly
+in 34-52 s in all (the crux at static index -7, moving 323; past it), the registry's az in
+metres in 50-61 s; ``puzzle/alpha`` in ~16 s (the second crossed pair undoes both links).
 """
 
 from __future__ import annotations
@@ -391,6 +397,7 @@ class LinkedConfig:
     time_budget_s: float = 60.0
     lp_iterations: int = 8  # clearance LP iterations per coupled step
     max_steps: int = 2000  # coupled steps at most
+    stall_steps: int = 60  # ... and in a row without a centre-line index gained
     past: tuple[tuple[int, int], ...] = PAST
     past_iterations: int = 2000  # RRT-Connect iterations of a join past the crux (az in metres: ~1,000)
     goal_iterations: int = 2000  # ... from the second ride's end to the goal
@@ -415,7 +422,7 @@ def _nearest_hit(ride: Ride, q: FloatArray, k: int) -> int | None:
 
 def coupled_ride(search: Any, frame: TwistFrame, q_start: FloatArray, first: tuple[Ride, int],
                  second: tuple[Ride, int], waypoint: tuple[int, int], tolerance: float, lp_iterations: int = 8,
-                 max_steps: int = 2000,
+                 max_steps: int = 2000, stall_steps: int = 60,
                  stopped: Callable[[], bool] | None = None) -> tuple[FloatArray, list[list[int]], str]:
     """The poses of the coupled ride (module doc, step 1) from ``q_start``, threaded at the two
     rides' first indices, where the first rail pierces the hoop at each of them
@@ -428,6 +435,7 @@ def coupled_ride(search: Any, frame: TwistFrame, q_start: FloatArray, first: tup
     sw, mw = waypoint[0] + r1.pad, waypoint[1] + r2.pad
     q = np.asarray(q_start, dtype=float)
     poses, hits = [q], [r1.threaded_at(q)]
+    best_progress, since_best = 0, 0
 
     def step_by(ds: int, dm: int) -> tuple[bool, float, FloatArray, int, int, list[int]]:
         s1 = s + r1.direction * ds
@@ -443,12 +451,16 @@ def coupled_ride(search: Any, frame: TwistFrame, q_start: FloatArray, first: tup
         pierced = r1.threaded_at(opt.pose)
         return len(pierced) <= 1, float(opt.signed_distance), opt.pose, s1, m1, pierced
 
+    sd = math.inf
     for _ in range(max_steps):
+        second_hits = r2.threaded_at(q)
+        if not hits[-1] and not second_hits and sd >= 0.5 * tolerance:
+            return np.array(poses), hits, "both links undone"
         if s == r1.last and m == r2.last:
             return np.array(poses), hits, "both rides past their ends"
         if stopped is not None and stopped():
             return np.array(poses), hits, "time budget"
-        sa, ma = _nearest(hits[-1], s), _nearest_hit(r2, q, m)
+        sa, ma = _nearest(hits[-1], s), _nearest(second_hits, m)
         ds = 0 if s == r1.last else 1
         dm = 1
         if sa is not None and ma is not None and sw != s0:
@@ -467,6 +479,10 @@ def coupled_ride(search: Any, frame: TwistFrame, q_start: FloatArray, first: tup
         _, sd, q, s, m, pierced = best
         poses.append(q)
         hits.append(pierced)
+        progress = (s - s0) * r1.direction + (m - m0) * r2.direction
+        best_progress, since_best = (progress, 0) if progress > best_progress else (best_progress, since_best + 1)
+        if since_best >= stall_steps:
+            return np.array(poses), hits, f"stalled: no index gained in {stall_steps} steps"
         if sd < -tolerance:
             return np.array(poses), hits, f"the crux: a step penetrates {-sd:.3g} (tolerance {tolerance:.3g})"
     return np.array(poses), hits, f"{max_steps} steps"
@@ -515,13 +531,71 @@ def past_the_crux(rider: Rider, q_goal: FloatArray, first: tuple[Ride, int], sec
     return None
 
 
+@dataclass
+class CoupledRide:
+    """One coupled ride (module doc, step 1) of a pair of rides, and where it ended."""
+
+    first: tuple[Ride, int]
+    second: tuple[Ride, int]
+    waypoint: tuple[int, int]
+    poses: FloatArray
+    ended: str
+    clear: int  # the last pose clear by half the tolerance with the first rail through the hoop at most once
+    undone: bool  # both links undone at the last pose (neither wire through the other's loop), clear
+    seconds: float
+
+    def describe(self) -> str:
+        return f"static wire to its end {self.first[0].end}, moving wire to its end {self.second[0].end}"
+
+    def stats(self) -> dict[str, Any]:
+        return {"rides": [self.first[0].end, self.second[0].end], "waypoint": list(self.waypoint),
+                "steps": len(self.poses) - 1, "ended": self.ended, "undone": self.undone, "seconds": self.seconds}
+
+
+def ride_pairs(rides: list[tuple[Ride, int]], linked: LinkedLoops) -> list[tuple[tuple[Ride, int], tuple[Ride, int],
+                                                                               tuple[int, int]]]:
+    """The (first, second, waypoint) pairs of rides to try, in order: the first ride the moving
+    loop along the static wire, the second the static loop along the moving wire, to either end
+    each. The waypoint: each wire's index where its own loop's span ends in the ride's
+    direction (its tip riding towards the tip, its body point riding away). *Crossed* pairs
+    first (one ride towards its wire's loop tip, the other away from it; az comes apart that way
+    with the first ride towards the tip, alpha the other way round), then the other two."""
+    sl, ml = linked.static_loop, linked.moving_loop
+    static = [(r, k) for r, k in rides if r.rail_part == "static"]
+    moving = [(r, k) for r, k in rides if r.rail_part == "moving"]
+    pairs = []
+    for to_static_tip, to_moving_tip in ((True, False), (False, True), (False, False), (True, True)):
+        first = next(((r, k) for r, k in static if (r.end == sl.tip) == to_static_tip), None)
+        second = next(((r, k) for r, k in moving if (r.end == ml.tip) == to_moving_tip), None)
+        if first is not None and second is not None:
+            pairs.append((first, second, (sl.tip if to_static_tip else sl.body, ml.tip if to_moving_tip else ml.body)))
+    return pairs
+
+
+def _ride_pair(rider: Rider, search: Any, q_start: FloatArray, first: tuple[Ride, int], second: tuple[Ride, int],
+               waypoint: tuple[int, int], config: LinkedConfig) -> CoupledRide:
+    t = time.perf_counter()
+    rider.report(f"coupled ride (static to {first[0].end}, moving to {second[0].end})", first[1] - first[0].pad)
+    poses, pierced, ended = coupled_ride(search, rider.frame, q_start, first, second, waypoint, rider.tolerance,
+                                         config.lp_iterations, config.max_steps, config.stall_steps, rider.stopped)
+    sd = np.asarray(search.signed_distance(poses), dtype=float)
+    clear = max((i for i in range(len(poses)) if sd[i] >= 0.5 * rider.tolerance and len(pierced[i]) <= 1), default=0)
+    last = poses[-1]
+    undone = bool(sd[-1] >= 0.5 * rider.tolerance and not pierced[-1] and not second[0].threaded_at(last)
+                  and not first[0].other_linked(last))
+    return CoupledRide(first, second, waypoint, poses, ended, len(poses) - 1 if undone else clear, undone,
+                       time.perf_counter() - t)
+
+
 def plan_linked(engine: Any, q_start: FloatArray, q_goal: FloatArray, frame: TwistFrame,
                 config: LinkedConfig | None = None, search: Any = None, tolerance: float | None = None,
                 linked: LinkedLoops | None = None, should_stop: Callable[[], bool] | None = None,
                 progress: Callable[[dict[str, Any]], None] | None = None) -> LinkedResult:
     """Takes linked wire loops apart (module doc). ``engine`` gives the exact checks (the joins),
     ``search`` (default ``engine``) the signed distances of the LP steps; ``linked`` (default:
-    found from the parts' centre lines) the loops."""
+    found from the parts' centre lines) the loops. The pairs of rides (:func:`ride_pairs`): the
+    crossed pairs' coupled rides first, a ride that undoes both links straight to the goal; then
+    past the crossed pairs' cruxes; then the other pairs, each ride and past its crux."""
     config = config or LinkedConfig()
     t0 = time.perf_counter()
     q_start = np.asarray(q_start, dtype=float)
@@ -533,36 +607,81 @@ def plan_linked(engine: Any, q_start: FloatArray, q_goal: FloatArray, frame: Twi
     if linked is None:
         return LinkedResult(False, "the parts are not linked wire loops", q_start[None].copy(), stats)
     rides, why = linked_rides(engine, q_start, config.rides.past_end)
-    # the first ride: the moving loop along the static wire to the static loop's end; the second:
-    # the static loop along the moving wire to the moving wire's other end (past its loop's body)
-    first = next(((r, k) for r, k in rides if r.rail_part == "static" and r.end == linked.static_loop.tip), None)
-    second = next(((r, k) for r, k in rides if r.rail_part == "moving" and r.end != linked.moving_loop.tip), None)
-    if first is None or second is None:
+    pairs = ride_pairs(rides, linked)
+    if not pairs:
         return LinkedResult(False, f"no coupled ride applies ({why or 'the loops are not threaded once each'})",
                             q_start[None].copy(), stats)
     rider = Rider(engine, search, frame, config.rides, tol, t0 + config.time_budget_s, should_stop, progress, t0)
-    rider.report("coupled ride", first[1] - first[0].pad)
-    waypoint = (linked.static_loop.tip, linked.moving_loop.body)
-    poses, pierced, ended = coupled_ride(search, frame, q_start, first, second, waypoint, tol, config.lp_iterations,
-                                         config.max_steps, rider.stopped)
-    sd = np.asarray(search.signed_distance(poses), dtype=float)
-    # the last pose clear by half the tolerance with the static wire through the moving loop at most once
-    clear = max((i for i in range(len(poses)) if sd[i] >= 0.5 * tol and len(pierced[i]) <= 1), default=0)
-    q_clear = poses[clear]
-    stats.update({"coupled_steps": len(poses) - 1, "coupled_ended": ended, "coupled_s": time.perf_counter() - t0,
-                  "crux": {"static_index": _nearest(pierced[clear], first[1]),
-                           "moving_index": _nearest_hit(second[0], q_clear, second[1])}})
-    for key, ride in (("static_index", first[0]), ("moving_index", second[0])):
-        if stats["crux"][key] is not None:
-            stats["crux"][key] -= ride.pad
+    done: list[CoupledRide] = []
     tried: list[dict[str, Any]] = []
-    rest = past_the_crux(rider, q_goal, first, second, q_clear, config, tried) if clear > 0 else None
-    stats.update({"past_the_crux": tried, "joins": rider.joins, "connect_iterations": rider.iterations,
-                  "seconds": time.perf_counter() - t0})
-    if rest is None:
-        budget = " (time budget)" if rider.stopped() else ""
-        return LinkedResult(False, f"the coupled ride reached the crux ({ended}) but no way past it was "
-                                   f"found{budget}", poses[:clear + 1].copy(), stats)
-    path = np.concatenate([poses[:clear + 1], rest[1:]])
-    path[0], path[-1] = q_start, q_goal
-    return LinkedResult(True, f"the linked loops slid apart together ({len(path)} poses)", path, stats)
+
+    def finish(ride: CoupledRide, rest: FloatArray) -> LinkedResult:
+        path = np.concatenate([ride.poses[:ride.clear + 1], rest[1:]])
+        path[0], path[-1] = q_start, q_goal
+        record(ride)
+        return LinkedResult(True, f"the linked loops slid apart together ({ride.describe()}; {len(path)} poses)",
+                            path, stats)
+
+    def record(ride: CoupledRide | None = None) -> None:
+        stats.update({"coupled": [r.stats() for r in done], "past_the_crux": tried, "joins": rider.joins,
+                      "connect_iterations": rider.iterations, "seconds": time.perf_counter() - t0})
+        if ride is not None:
+            stats.update({"rides": ride.stats()["rides"], "coupled_steps": len(ride.poses) - 1,
+                          "coupled_ended": ride.ended, "crux": _crux(ride)})
+
+    def ride(pair: tuple[tuple[Ride, int], tuple[Ride, int], tuple[int, int]]) -> CoupledRide:
+        found = _ride_pair(rider, search, q_start, *pair, config)
+        done.append(found)
+        return found
+
+    def onwards(ride: CoupledRide) -> FloatArray | None:
+        """From the ride's end: to the goal when both links are undone, else past its crux."""
+        q = ride.poses[ride.clear]
+        if ride.undone:
+            rider.report("to the goal", -1)
+            return rider.join(q, q_goal, config.goal_iterations)
+        if ride.clear == 0:
+            return None
+        return past_the_crux(rider, q_goal, ride.first, ride.second, q, config, tried)
+
+    crossed, others = pairs[:2], pairs[2:]
+    cruxes = []
+    for pair in crossed:
+        if rider.stopped():
+            break
+        found = ride(pair)
+        if found.undone:
+            rest = onwards(found)
+            if rest is not None:
+                return finish(found, rest)
+        else:
+            cruxes.append(found)
+    for found in cruxes:
+        rest = None if rider.stopped() else onwards(found)
+        if rest is not None:
+            return finish(found, rest)
+    for pair in others:
+        if rider.stopped():
+            break
+        found = ride(pair)
+        rest = onwards(found)
+        if rest is not None:
+            return finish(found, rest)
+    record(max(done, key=lambda r: r.clear) if done else None)
+    budget = " (time budget)" if rider.stopped() else ""
+    ends = "; ".join(f"{r.describe()}: {r.ended}" for r in done)
+    best = max(done, key=lambda r: r.clear) if done else None
+    partial = best.poses[:best.clear + 1].copy() if best is not None else q_start[None].copy()
+    return LinkedResult(False, f"no coupled ride took the loops apart{budget} ({ends or 'none ridden'})",
+                        partial, stats)
+
+
+def _crux(ride: CoupledRide) -> dict[str, int | None]:
+    """Where the ride's last clear pose is threaded: centre-line indices of both rails."""
+    (r1, s), (r2, m) = ride.first, ride.second
+    q = ride.poses[ride.clear]
+    out = {"static_index": _nearest(r1.threaded_at(q), s), "moving_index": _nearest_hit(r2, q, m)}
+    for key, r in (("static_index", r1), ("moving_index", r2)):
+        value = out[key]
+        out[key] = None if value is None else value - r.pad
+    return out

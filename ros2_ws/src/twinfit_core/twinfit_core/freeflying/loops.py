@@ -5,8 +5,9 @@ comes back near its own body closes a *loop* (a hook, the letter alpha). Two suc
 *linked* at a relative pose when each one's loop is pierced by the other's wire: the dataset's
 ``puzzle/az`` and ``puzzle/alpha``, whose loops' gaps are also narrower than the other wire
 (``bench/wire_loops.py`` measures them), so the parts come apart only round the loops' ends.
-No search of the planner takes such parts apart (the README); :func:`linked_loops` says when an
-assembly is one, so a failed plan can say why.
+Only the coupled ride of :mod:`twinfit_core.freeflying.linked` takes such parts apart;
+:func:`linked_loops` says when an assembly is one, so the planner tries it first and a failed
+plan can say why.
 
 A loop's spanning surface is the fan of triangles from the centroid of its polygon: the centre
 line from the body point to the end, the end's stretch continued straight to where the wire's
