@@ -17,6 +17,7 @@ from twinfit_core.freeflying.postprocess import (
     postprocess_path,
     reinterpolate,
     shortcut,
+    smooth,
     step_sizes,
 )
 from twinfit_core.freeflying.sliding import twist_between
@@ -483,3 +484,27 @@ def test_rounds_stop_after_two_without_progress_but_not_while_poses_improve(buil
     assert result.ok, result.message
     assert not result.stats["stopped_stalled"]
     assert result.stats["bad_by_round"][-1] == 0
+
+
+def test_smoothing_keeps_a_waypoint_whose_new_segment_would_cross_a_thin_obstacle() -> None:
+    """A thin obstacle a quarter of the way along the smoothed waypoint's new segment: the
+    waypoint and the new segments' midpoints are clear, the segment is not. Without ``certify``
+    smoothing moves the waypoint there; with it the waypoint stays."""
+    obstacle, radius = np.array([0.25, 0.125, 0.0]), 0.05
+
+    def signed_distance(poses: np.ndarray) -> np.ndarray:
+        poses = np.asarray(poses).reshape(-1, 4, 4)
+        return np.linalg.norm(poses[:, :3, 3] - obstacle, axis=1) - radius
+
+    def certify(q0, q1, floor, sd0, sd1) -> bool:  # dense samples: fine enough for this obstacle
+        return bool(np.all(signed_distance(se3.interpolate(q0, q1, np.linspace(0.0, 1.0, 401))) >= floor))
+
+    path = np.stack([se3.make(np.eye(3), p) for p in ([0.0, 0.0, 0.0], [1.0, 1.0, 0.0], [2.0, 0.0, 0.0])])
+    sd = signed_distance(path)
+    assert certify(path[0], path[1], 0.0, sd[0], sd[1])  # the old segment passes the obstacle
+    moved, _ = smooth(path, sd, signed_distance, 1, 0.0)
+    np.testing.assert_allclose(moved[1, :3, 3], [1.0, 0.5, 0.0])  # halfway to the neighbours' midpoint
+    assert not certify(moved[0], moved[1], 0.0, 0.0, 0.0)  # ... through the obstacle
+    kept, kept_sd = smooth(path, sd, signed_distance, 1, 0.0, certify)
+    np.testing.assert_array_equal(kept, path)
+    np.testing.assert_array_equal(kept_sd, sd)

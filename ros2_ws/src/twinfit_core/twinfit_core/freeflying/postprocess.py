@@ -163,10 +163,14 @@ def greedy_shortcut(path: FloatArray, sd: FloatArray, certify: Any, floor: float
 
 
 def smooth(path: FloatArray, sd: FloatArray, signed_distance: Any, iterations: int,
-           floor: float) -> tuple[FloatArray, FloatArray]:
+           floor: float, certify: Any = None) -> tuple[FloatArray, FloatArray]:
     """Laplacian smoothing of interior waypoints: each moves halfway to its neighbours' midpoint
     where neither it nor the midpoints of its two new segments lose clearance (below
-    ``min(old, floor)``). Alternate halves move, so neighbours stay fixed within a pass."""
+    ``min(old, floor)``) and, with ``certify`` (as in :func:`shortcut`), where both new segments
+    are certified to stay above ``min(old, floor, their ends)``: after the shortcuts, segments
+    can be long, and a waypoint moved in free space can swing one through the other part where
+    the midpoints do not see it (alpha, seed 2: 0.07 deep, the wires crossing). Alternate
+    halves move, so neighbours stay fixed within a pass."""
     path, sd = np.array(path, dtype=float), np.array(sd, dtype=float)
     for it in range(iterations):
         if path.shape[0] < 3:
@@ -181,6 +185,12 @@ def smooth(path: FloatArray, sd: FloatArray, signed_distance: Any, iterations: i
                                  se3.interpolate(cand, path[idx + 1], half)])
         vals = np.asarray(signed_distance(probes), dtype=float).reshape(3, idx.size)
         keep = np.all(vals >= np.minimum(sd[idx], floor)[None, :], axis=0)
+        if certify is not None:
+            for n in np.flatnonzero(keep):
+                i, v = int(idx[n]), float(vals[0, n])
+                low = min(float(sd[i]), floor)
+                keep[n] = bool(certify(path[i - 1], cand[n], min(low, float(sd[i - 1]), v), float(sd[i - 1]), v)
+                               and certify(cand[n], path[i + 1], min(low, v, float(sd[i + 1])), v, float(sd[i + 1])))
         path[idx[keep]] = cand[keep]
         sd[idx[keep]] = vals[0, keep]
     return path, sd
@@ -454,7 +464,8 @@ def postprocess_path(engine: Any, path: ArrayLike, config: PostprocessConfig, fr
         # jumps no deeper than half the exact depth allowed (the fields' values are not exact)
         waypoints, sd = greedy_shortcut(waypoints, sd, certify, config.clearance_floor, deepest=-0.5 * allowed)
     waypoints, sd = shortcut(waypoints, sd, certify, config.shortcut_attempts, config.clearance_floor, rng)
-    waypoints, sd = smooth(waypoints, sd, ctx.signed_distance, config.smooth_iterations, config.clearance_floor)
+    waypoints, sd = smooth(waypoints, sd, ctx.signed_distance, config.smooth_iterations, config.clearance_floor,
+                           certify)
     dense = reinterpolate(waypoints, max_t, max_r)
 
     pen = exact_pen(dense)
