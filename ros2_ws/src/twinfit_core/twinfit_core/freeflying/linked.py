@@ -34,9 +34,11 @@ to the goal), then tries past their cruxes, then the other two pairs. The poses 
 not joined pose to pose (consecutive ones are one index and an LP step apart): the planner's
 post-processing re-interpolates the path and checks it exactly. Deterministic (no random draws
 outside the seeded joins; iteration caps), within the budget. Measured
-(``bench/records/freeflying-linked-1worker-*.json``): ``puzzle/az`` planned and checked exactly
-in 34-52 s in all (the crux at static index -7, moving 323; past it), the registry's az in
-metres in 50-61 s; ``puzzle/alpha`` in ~16 s (the second crossed pair undoes both links).
+(``bench/records/freeflying-points-1worker-ride-pairs.json``,
+``freeflying-linked-registry-scales-1worker.json``): ``puzzle/az`` planned and checked exactly in
+35-37 s in all (the crux at static index -7, moving 323; past it), the registry's az in metres
+in 47-52 s; ``puzzle/alpha`` in 14-16 s (the second crossed pair undoes both links), in metres
+too.
 """
 
 from __future__ import annotations

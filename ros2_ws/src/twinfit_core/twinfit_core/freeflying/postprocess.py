@@ -9,7 +9,8 @@ of a free-flying path, with the exact (coal) checks as the final word:
    farthest one it reaches, its two ends (:func:`greedy_shortcut`); then random pairs, the
    least clearance of the waypoints it replaces;
 2. *smooth*: Laplacian passes on the waypoints, each moving halfway to the midpoint of its
-   neighbours where that keeps its clearance and that of its new segments' midpoints;
+   neighbours where that keeps its clearance and its two new segments are certified as the
+   shortcuts' are;
 3. *re-interpolate*: consecutive poses differ by at most ``max_step_translation`` (frame
    origins) and ``max_step_rotation`` (rad), as measured by ``se3.distance``;
 4. *retract + exact check*: every pose whose exact penetration exceeds the start pose's own
