@@ -235,6 +235,34 @@ def test_default_grasps_hold_each_part_at_its_far_end():
     assert grasps_clearance(asm.static.vertices, asm.moving.vertices, path, natural[0], between) < 0
 
 
+def test_default_grasps_put_the_release_first_where_the_opened_fingers_must_clear_the_parts():
+    """B2's grasp whose opened fingers (the cell's default opening) clear both parts at the
+    assembled pose by the needed clearance comes first; where none can, the one that comes
+    nearest."""
+    from twinfit_core.cell.config import default_cell_config
+    from twinfit_core.pipeline import default_grasps, grasps_clearance, release_clearance, release_needs
+
+    asm = _box_assembly()
+    path = _box_path(asm)
+    V1, V2 = asm.static.vertices, asm.moving.vertices
+    opening, needed = release_needs(default_cell_config())
+    assert (opening, needed) == (0.085, pytest.approx(0.012))  # the cell's default opening; margin 0.01 + 0.002
+    free = default_grasps(V1, V2, path)
+    released = release_clearance(V1, V2, path[-1], free[1], opening)
+    assert released >= needed  # the boxes release anyway: the same grasps either way
+    same = default_grasps(V1, V2, path, release=(opening, needed))
+    np.testing.assert_array_equal(same[0], free[0])
+    np.testing.assert_array_equal(same[1], free[1])
+    # asked for 5 mm more than that grasp leaves: another grasp of B2, which leaves it
+    more = default_grasps(V1, V2, path, release=(opening, released + 0.005))
+    assert not np.allclose(more[1], free[1])
+    assert release_clearance(V1, V2, path[-1], more[1], opening) >= released + 0.005
+    assert grasps_clearance(V1, V2, path, *more) > 0.01  # still clear along the path
+    # more than any grasp leaves: the nearest, never one that leaves less than the free choice
+    most = default_grasps(V1, V2, path, release=(opening, 1.0))
+    assert release_clearance(V1, V2, path[-1], most[1], opening) > released
+
+
 def test_gripper_events_default_round_trip_and_bad_input(tmp_path):
     from twinfit_core.plan import KNUCKLE_CLOSED_RAD, GripperEvent
 
@@ -406,3 +434,26 @@ def test_searching_on_for_an_executable_placement_stays_within_the_budget(monkey
     assert search.failures["not executable"] == search.valid
     assert search.stopped_reason.startswith("budget; none of the")
     assert search.seconds <= 6.0 + 2.0 and wall < 6.0 + 10.0
+
+
+def test_the_registrys_alpha_plans_with_a_grasp_that_releases():
+    """The registry's alpha (the dataset's linked wire loops, in metres): the free-flying planner
+    (the coupled ride), default grasps and the placement search give an executable GPW-IK plan;
+    before the release counted in the grasps, R2's opened fingers came within 7 mm of B2 at the
+    assembled pose and no placement could release it."""
+    from pathlib import Path
+
+    from twinfit_core.cell.config import default_cell_config
+    from twinfit_core.pipeline import plan_assembly, release_clearance, release_needs
+    from twinfit_core.registry import build_assembly, load_registry
+
+    repo = Path(__file__).resolve().parents[4]
+    if not (repo.parent / "shared" / "datasets" / "tight-assemblies" / "puzzle" / "alpha").is_dir():
+        pytest.skip("the dataset is not beside the repository (../shared/datasets/tight-assemblies)")
+    asm = build_assembly(load_registry(repo / "config" / "assemblies.yaml").get("alpha"))
+    plan, search = plan_assembly(asm, "gpw", valid_target=2, time_budget_s=60.0, seed=0, workers=1)
+    assert plan is not None, search.summary()
+    opening, needed = release_needs(default_cell_config())
+    assert release_clearance(asm.static.vertices, asm.moving.vertices, plan.relative_path[-1], plan.right_grasp,
+                             opening) >= needed
+    assert plan.metrics["makespan_deg"] > 0.0

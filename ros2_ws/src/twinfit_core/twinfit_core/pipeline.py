@@ -31,7 +31,8 @@ see :func:`assembly_grasps`) unless those make the grippers collide along the pa
 :func:`grasps_clearance`), else :func:`default_grasps`: each part held at one end,
 ``GRASP_DEPTH_M`` of it between the fingers, from the direction whose gripper stays clearest of
 both parts along the relative path (a capsule model of gripper + wrist; the placement search then
-checks the full collision model).
+checks the full collision model), B2's among those whose opened fingers clear both parts at the
+release (the cell's default opening and safety margin, :func:`release_needs`) where there are any.
 
 Objectives: ``minmax`` (smallest largest joint step = smallest path-error bound; ranking by path
 error) or ``makespan``; ``None``/"" picks ``minmax`` for the CPW-IK algorithms and ``makespan``
@@ -229,9 +230,43 @@ def grasps_clearance(static_vertices: np.ndarray, moving_vertices: np.ndarray, r
     return min(c1, c2)
 
 
+def release_clearance(static_vertices: np.ndarray, moving_vertices: np.ndarray, assembled: np.ndarray,
+                      right_grasp: np.ndarray, opening: float, points: int = 120) -> float:
+    """Smallest clearance (m, capsule model, fingers included) of R2's gripper at ``right_grasp``
+    opened to ``opening`` from both parts at the ``assembled`` relative pose: the release, where the
+    cell's collision world counts R2's opened fingers against B2 too (within its safety margin)."""
+    V1 = _subsample(np.asarray(static_vertices, dtype=float), points)
+    V2 = _subsample(np.asarray(moving_vertices, dtype=float), points)
+    pts = np.vstack([V2, se3.transform_points(se3.inverse(np.asarray(assembled, dtype=float)), V1)])
+    return _open_gripper_clearance(pts, right_grasp, opening)
+
+
+RELEASE_SLACK_M = 0.002
+"""Added to the cell's safety margin for the release clearance of :func:`default_grasps` (its
+vertices are subsampled; the collision world checks the whole meshes)."""
+
+
+def release_needs(cell: Any) -> tuple[float, float] | None:
+    """``(opening, clearance)`` of a cell's release for :func:`default_grasps`: the gripper's default
+    opening and the safety margin plus :data:`RELEASE_SLACK_M` (None for a cell without them)."""
+    gripper = getattr(cell, "gripper", None)
+    opening, margin = getattr(gripper, "default_opening", None), getattr(cell, "safety_margin", None)
+    if opening is None or margin is None:
+        return None
+    return float(opening), float(margin) + RELEASE_SLACK_M
+
+
+def _open_gripper_clearance(points: np.ndarray, grasp: np.ndarray, opening: float) -> float:
+    """Smallest clearance of all the gripper's capsules (fingers included) at ``opening`` from
+    ``points`` in the held part's frame."""
+    p0, p1, radius, _ = _capsule_arrays(round(float(opening), 6))
+    return float((_segment_distances(se3.transform_points(grasp, points), p0, p1) - radius).min())
+
+
 def default_grasps(static_vertices: np.ndarray, moving_vertices: np.ndarray, relative_path: np.ndarray,
                    depth_m: float = GRASP_DEPTH_M, path_samples: int = 40, points: int = 120,
-                   left_grasp: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                   left_grasp: np.ndarray | None = None,
+                   release: tuple[float, float] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(left, right) grasps for an assembly without its own: each part held at one end (:func:`end_grasp`).
 
     First B1's grasp (unless ``left_grasp`` is given), then B2's: among 26 approach directions (cube
@@ -240,7 +275,13 @@ def default_grasps(static_vertices: np.ndarray, moving_vertices: np.ndarray, rel
     wrist) keeps the largest clearance from the held part, from the other part and (for B2) from B1's
     gripper over the relative path (``path_samples`` poses, ``points`` vertices); among those within
     1 mm of the best, the deepest, then the one closest to the natural choice: B2 held from the side
-    it leaves towards (:func:`exit_direction`), B1 from the opposite side.
+    it leaves towards (:func:`exit_direction`), B1 from the opposite side. With ``release``
+    (``(opening, clearance)``: the cell's default gripper opening and the clearance its collision
+    world needs, its safety margin and a little for the subsampled vertices), B2's grasps whose
+    :func:`release_clearance` reaches that clearance come first (ranked as above), the others
+    after them by the least of both clearances: opened at the assembled pose, R2's fingers must
+    clear both parts (alpha's and 06397's first choices came within 7 mm of B2 and 6 mm into B1
+    there, so no placement could release them).
     """
     V1 = _subsample(np.asarray(static_vertices, dtype=float), points)
     V2 = _subsample(np.asarray(moving_vertices, dtype=float), points)
@@ -251,41 +292,50 @@ def default_grasps(static_vertices: np.ndarray, moving_vertices: np.ndarray, rel
     dirs = _directions()
 
     def ranked(own: np.ndarray, other: np.ndarray, natural: np.ndarray,
-               other_gripper: tuple[np.ndarray, np.ndarray] | None) -> list[tuple[float, np.ndarray]]:
-        """Candidates best first: (score, grasp of the subsampled part) -- score, depth, naturalness."""
+               other_gripper: tuple[np.ndarray, np.ndarray] | None,
+               release_points: np.ndarray | None = None) -> list[tuple[float, bool, np.ndarray]]:
+        """Candidates best first: (score, releases, grasp of the subsampled part) -- releases (with
+        ``release_points``: the release clear), score, depth, naturalness."""
         depths = [dp for dp in (depth_m, depth_m / 2, depth_m / 4) if dp > 0]
         cands = [(natural, 0.0, dp) for dp in depths] + [(a, sp, dp) for dp in depths for a in dirs for sp in SPINS]
         out = []
         for i, (a, sp, dp) in enumerate(cands):
             g = end_grasp(own, a, dp, sp)
             score = _grasp_clearance(own, other, g, grip_opening(own, g), other_gripper)
-            out.append((round(score, 3), dp, float(a @ natural), -i, a, sp))
-        out.sort(key=lambda t: t[:4], reverse=True)
-        return [(t[0], (t[4], t[5], t[1])) for t in out]
+            releases = True
+            if release_points is not None and release is not None:
+                opened = _open_gripper_clearance(release_points, g, release[0])
+                releases = opened >= release[1]
+                score = score if releases else min(score, opened)
+            out.append((releases, round(score, 3), dp, float(a @ natural), -i, a, sp))
+        out.sort(key=lambda t: t[:5], reverse=True)
+        return [(t[1], t[0], (t[5], t[6], t[2])) for t in out]
 
     inv_q = se3.inverse(q)
+    # both parts at the assembled pose in B2's frame: what R2's opened fingers must clear at the release
+    release_points = np.vstack([V2, se3.transform_points(se3.inverse(path[-1]), V1)]) if release is not None else None
     if left_grasp is not None:
         left_options = [left_grasp]
     else:  # the three best distinct approach directions for B1; B2's choice decides between them
         left_options, seen = [], []
-        for _, (a, sp, dp) in ranked(V1, se3.transform_points(q, V2), d, None):
+        for _, _, (a, sp, dp) in ranked(V1, se3.transform_points(q, V2), d, None):
             if any(float(a @ b) > 0.99 for b in seen):
                 continue
             seen.append(a)
             left_options.append(end_grasp(static_vertices, a, dp, sp))
             if len(left_options) == 3:
                 break
-    best: tuple[float, np.ndarray, np.ndarray] | None = None
+    best: tuple[bool, float, np.ndarray, np.ndarray] | None = None
     for left in left_options:
         g1_pts, g1_r = gripper_points(left, grip_opening(V1, left))
-        score, (a, sp, dp) = ranked(V2, se3.transform_points(inv_q, V1), -(R_asm.T @ d),
-                                    (se3.transform_points(inv_q, g1_pts), g1_r))[0]
+        score, releases, (a, sp, dp) = ranked(V2, se3.transform_points(inv_q, V1), -(R_asm.T @ d),
+                                              (se3.transform_points(inv_q, g1_pts), g1_r), release_points)[0]
         right = end_grasp(moving_vertices, a, dp, sp)
         total = min(score, grasps_clearance(V1, V2, path, left, right, path_samples, points))
-        if best is None or total > best[0] + 1e-3:
-            best = (total, left, right)
+        if best is None or (releases and not best[0]) or (releases == best[0] and total > best[1] + 1e-3):
+            best = (releases, total, left, right)
     assert best is not None
-    return best[1], best[2]
+    return best[2], best[3]
 
 
 def fitted_world(problem: PathwiseProblem) -> Any:
@@ -612,13 +662,14 @@ _GRASP_CACHE: dict[str, tuple[np.ndarray, np.ndarray]] = {}
 
 
 def _cached_default_grasps(V1: np.ndarray, V2: np.ndarray, path: np.ndarray,
-                           left: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+                           left: np.ndarray | None, release: tuple[float, float] | None) -> tuple[np.ndarray, np.ndarray]:
     h = hashlib.sha256()
     for arr in (V1, V2, path) + ((left,) if left is not None else ()):
         h.update(np.ascontiguousarray(arr, dtype=float).tobytes())
+    h.update(repr(release).encode())
     key = h.hexdigest()
     if key not in _GRASP_CACHE:
-        _GRASP_CACHE[key] = default_grasps(V1, V2, path, left_grasp=left)
+        _GRASP_CACHE[key] = default_grasps(V1, V2, path, left_grasp=left, release=release)
     return _GRASP_CACHE[key]
 
 
@@ -636,7 +687,7 @@ def build_problem(assembly: Any, relative_path: np.ndarray, cell: Any, left_gras
         # no grasps, or the assembly's own make the grippers collide along this path: choose B2's
         # (and B1's if it has none) so that the grippers stay clear of each other and the parts
         keep_left = left_grasp if left_grasp is not None else lg if rg is not None or right_grasp is None else None
-        lg, rg_auto = _cached_default_grasps(static[0], moving[0], path, keep_left)
+        lg, rg_auto = _cached_default_grasps(static[0], moving[0], path, keep_left, release_needs(cell))
         rg = right_grasp if right_grasp is not None else rg_auto
     return PathwiseProblem(relative_path=np.asarray(relative_path, dtype=float), cell=cell, left_grasp=lg,
                            right_grasp=rg, static_part=static, moving_part=moving)
