@@ -127,6 +127,27 @@ def test_the_planner_takes_the_linked_puzzles_apart_by_the_coupled_ride(name: st
     assert float(np.max(engine.penetration_exact(result.path))) <= result.stats["allowed_penetration"] + 1e-12
 
 
+def test_a_coupled_ride_cut_by_its_budget_fails_cleanly_with_what_it_rode() -> None:
+    if not (DATASET / "puzzle/alpha").is_dir():
+        pytest.skip(f"the dataset is not at {DATASET} (../shared beside the repository)")
+    from twinfit_core.freeflying.assembly import load_dataset_assembly
+    from twinfit_core.freeflying.engine import TightFitEngine
+    from twinfit_core.freeflying.linked import LinkedConfig, plan_linked
+    from twinfit_core.freeflying.planner import moving_twist_frame
+
+    a = load_dataset_assembly(DATASET / "puzzle/alpha")
+    engine = TightFitEngine(a.static, a.moving)
+    linked = assembly_linked_loops(engine, a.q_start)  # the centre lines found (or read) outside the budget
+    found = plan_linked(engine, a.q_start, a.q_goal, moving_twist_frame(engine), LinkedConfig(time_budget_s=2.0),
+                        linked=linked)
+    assert not found.success
+    assert found.message.startswith("no coupled ride took the loops apart (time budget)")
+    assert found.stats["coupled"] and found.stats["coupled"][0]["ended"] == "time budget"
+    assert "time budget" in found.message.split("(time budget)")[1]  # each ride's end is named
+    np.testing.assert_allclose(found.path[0], a.q_start)  # the partial best: the ride's clear start
+    assert found.stats["crux"]["static_index"] is not None
+
+
 @pytest.mark.parametrize("name, linked", [("puzzle/az", True), ("puzzle/alpha", True), ("puzzle/abc_light", False),
                                           ("general/09301", False)])
 def test_the_datasets_linked_puzzles_are_az_and_alpha(name: str, linked: bool) -> None:

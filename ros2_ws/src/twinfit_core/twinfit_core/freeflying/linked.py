@@ -669,10 +669,10 @@ def plan_linked(engine: Any, q_start: FloatArray, q_goal: FloatArray, frame: Twi
         rest = onwards(found)
         if rest is not None:
             return finish(found, rest)
-    record(max(done, key=lambda r: r.clear) if done else None)
+    best = max(done, key=lambda r: r.clear) if done else None  # the partial best: the longest clear ride
+    record(best)
     budget = " (time budget)" if rider.stopped() else ""
     ends = "; ".join(f"{r.describe()}: {r.ended}" for r in done)
-    best = max(done, key=lambda r: r.clear) if done else None
     partial = best.poses[:best.clear + 1].copy() if best is not None else q_start[None].copy()
     return LinkedResult(False, f"no coupled ride took the loops apart{budget} ({ends or 'none ridden'})",
                         partial, stats)
