@@ -197,7 +197,7 @@ def _grasp_clearance(own: np.ndarray, other: np.ndarray, grasp: np.ndarray, open
     excluded: they hold it), to the other part at every path pose ``other (N, M, 3)`` (own frame) and,
     if given, to the other gripper's capsule points ``(N, K, 3)`` with radii ``(K,)``."""
     p0, p1, radius, finger = _capsule_arrays(round(float(opening), 6))
-    best = float((_segment_distances(se3.transform_points(grasp, other.reshape(-1, 3)), p0, p1) - radius).min())
+    best = _gripper_clearance(other.reshape(-1, 3), grasp, opening)
     body = ~finger
     own_d = _segment_distances(se3.transform_points(grasp, own), p0[body], p1[body]) - radius[body]
     best = min(best, float(own_d.min()))
@@ -237,8 +237,13 @@ def release_clearance(static_vertices: np.ndarray, moving_vertices: np.ndarray, 
     cell's collision world counts R2's opened fingers against B2 too (within its safety margin)."""
     V1 = _subsample(np.asarray(static_vertices, dtype=float), points)
     V2 = _subsample(np.asarray(moving_vertices, dtype=float), points)
-    pts = np.vstack([V2, se3.transform_points(se3.inverse(np.asarray(assembled, dtype=float)), V1)])
-    return _open_gripper_clearance(pts, right_grasp, opening)
+    return _gripper_clearance(_release_points(V1, V2, assembled), right_grasp, opening)
+
+
+def _release_points(V1: np.ndarray, V2: np.ndarray, assembled: np.ndarray) -> np.ndarray:
+    """Both parts' points at the ``assembled`` relative pose in B2's frame: what R2's opened
+    fingers must clear at the release."""
+    return np.vstack([V2, se3.transform_points(se3.inverse(np.asarray(assembled, dtype=float)), V1)])
 
 
 RELEASE_SLACK_M = 0.002
@@ -256,7 +261,7 @@ def release_needs(cell: Any) -> tuple[float, float] | None:
     return float(opening), float(margin) + RELEASE_SLACK_M
 
 
-def _open_gripper_clearance(points: np.ndarray, grasp: np.ndarray, opening: float) -> float:
+def _gripper_clearance(points: np.ndarray, grasp: np.ndarray, opening: float) -> float:
     """Smallest clearance of all the gripper's capsules (fingers included) at ``opening`` from
     ``points`` in the held part's frame."""
     p0, p1, radius, _ = _capsule_arrays(round(float(opening), 6))
@@ -304,7 +309,7 @@ def default_grasps(static_vertices: np.ndarray, moving_vertices: np.ndarray, rel
             score = _grasp_clearance(own, other, g, grip_opening(own, g), other_gripper)
             releases = True
             if release_points is not None and release is not None:
-                opened = _open_gripper_clearance(release_points, g, release[0])
+                opened = _gripper_clearance(release_points, g, release[0])
                 releases = opened >= release[1]
                 score = score if releases else min(score, opened)
             out.append((releases, round(score, 3), dp, float(a @ natural), -i, a, sp))
@@ -312,8 +317,7 @@ def default_grasps(static_vertices: np.ndarray, moving_vertices: np.ndarray, rel
         return [(t[1], t[0], (t[5], t[6], t[2])) for t in out]
 
     inv_q = se3.inverse(q)
-    # both parts at the assembled pose in B2's frame: what R2's opened fingers must clear at the release
-    release_points = np.vstack([V2, se3.transform_points(se3.inverse(path[-1]), V1)]) if release is not None else None
+    release_points = _release_points(V1, V2, path[-1]) if release is not None else None
     if left_grasp is not None:
         left_options = [left_grasp]
     else:  # the three best distinct approach directions for B1; B2's choice decides between them

@@ -585,8 +585,8 @@ def _ride_pair(rider: Rider, search: Any, q_start: FloatArray, first: tuple[Ride
     last = poses[-1]
     undone = bool(sd[-1] >= 0.5 * rider.tolerance and not pierced[-1] and not second[0].threaded_at(last)
                   and not first[0].other_linked(last))
-    return CoupledRide(first, second, waypoint, poses, ended, len(poses) - 1 if undone else clear, undone,
-                       time.perf_counter() - t)
+    # undone: the last pose is clear and pierced nowhere, so it is the last clear one too
+    return CoupledRide(first, second, waypoint, poses, ended, clear, undone, time.perf_counter() - t)
 
 
 def plan_linked(engine: Any, q_start: FloatArray, q_goal: FloatArray, frame: TwistFrame,
