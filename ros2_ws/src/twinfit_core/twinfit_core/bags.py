@@ -97,7 +97,10 @@ class BagWriter:
     """Writes one rosbag2 MCAP bag; the directory ``path`` must not exist yet.
 
     :meth:`close` (or leaving the ``with`` block) writes the MCAP summary and ``metadata.yaml``;
-    until then the bag is incomplete. Topics can be added at any time before close.
+    until then the bag is incomplete. Topics can be added at any time before close. The writer
+    keeps messages in memory until a chunk is full; :meth:`flush` writes what it holds as a
+    complete chunk, so after a crash :func:`twinfit_core.bag_recovery.recover_bag` rebuilds the
+    bag from every flushed message.
     """
 
     def __init__(self, path: str | os.PathLike[str], typestore: Any | None = None) -> None:
@@ -149,6 +152,21 @@ class BagWriter:
     def write(self, topic: str, t_ns: int, msg: Any) -> None:
         """Append one rosbags message object of the topic's type."""
         self.write_cdr(topic, t_ns, bytes(self.typestore.serialize_cdr(msg, self._types[topic])))
+
+    def flush(self, sync: bool = True) -> None:
+        """Write the buffered messages as a complete MCAP chunk with its message indexes and hand
+        the file to the OS (``sync``: and to the disk, fsync), so a crash loses only later messages."""
+        if self.closed:
+            return
+        storage = self._writer.storage
+        chunk = getattr(storage, "chunk", None)
+        if chunk is None or not hasattr(storage, "close_chunk"):
+            raise TwinfitError("this rosbags version's MCAP writer cannot flush chunks")
+        if chunk.msgs:  # a chunk of schemas and channels alone waits for its first message
+            storage.close_chunk()
+        storage.bio.flush()
+        if sync:
+            os.fsync(storage.bio.fileno())
 
     def set_custom_data(self, key: str, value: str) -> None:
         """A ``custom_data`` entry of ``metadata.yaml`` (e.g. the request that produced the run)."""
@@ -216,6 +234,11 @@ def bag_info(path: str | os.PathLike[str]) -> dict[str, Any]:
     from rosbags.rosbag2 import Reader
 
     p = Path(path)
+    if not p.exists():
+        raise InputError(f"bag {p} does not exist")
+    if p.is_dir() and not (p / "metadata.yaml").is_file() and any(p.glob("*.mcap")):
+        raise InputError(f"bag {p} has no metadata.yaml (its recorder did not close it): "
+                         f"run 'twinfit bag recover {p}'")
     try:
         with Reader(p) as reader:
             topics = {

@@ -23,6 +23,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "experiment": ("twinfit_core.commands.experiment", "reproduce the published placement-search tables"),
     "bench": ("twinfit_core.commands.bench", "benchmarks: printed tables, JSON under bench/results/"),
     "assemblies": ("twinfit_core.commands.assemblies", "list or export the known assemblies"),
+    "bag": ("twinfit_core.commands.bag", "inspect a rosbag2 MCAP bag or recover one a crash left unreadable"),
 }
 
 

@@ -11,8 +11,12 @@ Parameters:
   ``output_parent`` (string, default ``bags``).
   ``topics`` (string[]): ``topic|type`` entries (see :data:`DEFAULT_TOPICS`).
   ``latched_topics`` (string[]): the transient-local ones.
+  ``flush_period_s`` (double, default 0.5): the messages received are written to the file as a
+      complete MCAP chunk and synced to the disk at least this often.
 
-SIGINT or SIGTERM closes the bag (MCAP summary + ``metadata.yaml``) so it stays readable.
+SIGINT or SIGTERM closes the bag (MCAP summary + ``metadata.yaml``) so it stays readable. After
+SIGKILL, OOM or power loss the file ends without its summary; ``twinfit bag recover DIR`` rebuilds
+the bag from every message flushed until then (all but the last ``flush_period_s`` at most).
 """
 
 from __future__ import annotations
@@ -81,6 +85,10 @@ class Recorder(Node):
         self.declare_parameter("output_parent", "bags")
         self.declare_parameter("topics", list(DEFAULT_TOPICS))
         self.declare_parameter("latched_topics", list(DEFAULT_LATCHED))
+        self.declare_parameter("flush_period_s", 0.5)
+        flush_period = float(self.get_parameter("flush_period_s").value)
+        if not 0.0 < flush_period <= 60.0:
+            raise InputError(f"recorder flush_period_s must be in (0, 60] s, got {flush_period}")
         topics = parse_topic_list(list(self.get_parameter("topics").value))
         latched = set(self.get_parameter("latched_topics").value)
         output = str(self.get_parameter("output").value)
@@ -93,7 +101,18 @@ class Recorder(Node):
             self.bag.add_topic(topic, msgtype, latched=topic in latched)
             qos = latched_qos() if topic in latched else QoSProfile(depth=1000)
             self.create_subscription(cls, topic, self._writer_for(topic), qos, raw=True)
+        self.create_timer(flush_period, self.flush)
         self.get_logger().info(f"recording {len(topics)} topics to {path}")
+
+    def flush(self) -> None:
+        """Write what was received as a complete chunk and sync it (bounds what a crash loses)."""
+        with self._lock:
+            if self.bag.closed:
+                return
+            try:
+                self.bag.flush()
+            except OSError as exc:  # a full or failing disk: say so, keep recording into memory
+                self.get_logger().error(f"cannot flush {self.bag.path}: {exc}")
 
     def _writer_for(self, topic: str):
         def write(data: bytes) -> None:
