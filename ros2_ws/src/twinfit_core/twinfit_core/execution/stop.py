@@ -17,8 +17,11 @@ timing stops, see ``parameterize_path``), the stop is the plan up to that stands
 (``kind = "plan rest"``); so it is when no ramp satisfies the limits, if that standstill is at most
 ``max_follow_s`` away. Only beyond that is the stop a straight ruckig deceleration from the state
 at ``t_start`` (``kind = "straight"``, off the plan): it is collision-checked when a checker is
-given and ``collision_free`` says whether it is free; if it collides, the plan to its next standstill
-is the stop after all (the notes say so).
+given and ``collision_free`` says whether it is free; if it collides, or fails its own check of the
+limits (and, with :class:`~twinfit_core.execution.limits.JointBounds`, of the position range) on the
+controller's spline, the plan to its next standstill is the stop after all, however far (the notes
+say so): the plan was checked before it was sent, a failed straight stop is never sent as if it had
+passed. ``checked`` says whether the returned stop itself passed that check.
 
 Late delivery: the stop is expressed in the running trajectory's own time base (same start stamp,
 ``time`` = trajectory time) and its first points are the plan's points from just before
@@ -35,8 +38,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from twinfit_core.errors import InputError
+from twinfit_core.errors import InputError, TwinfitError
 from twinfit_core.execution.interpolation import JointSpline
+from twinfit_core.execution.limits import JointBounds, check_motion
 from twinfit_core.execution.timing import Limits, TimedTrajectory, check_limits, stop_trajectory
 
 #: deceleration and jerk factors of the path-speed ramp, as fractions of the largest ramp the joint
@@ -67,7 +71,8 @@ class StopPlan:
     are at rest from ``t_rest`` on. ``kind``: "path" (the plan slowed down), "plan rest" (the
     plan itself up to its next standstill), "straight" (ruckig deceleration off the plan) or "rest" (nothing moves).
     ``path_deviation_rad``: largest joint distance of the stop's samples from the planned motion
-    (0 on the plan). ``collision_free``: None when not checked (on the plan: checked by the planner)."""
+    (0 on the plan). ``collision_free``: None when not checked (on the plan: checked by the planner).
+    ``checked``: the stop passed the limits (and position range) on the controller's spline."""
 
     trajectory: TimedTrajectory
     kind: str
@@ -77,6 +82,7 @@ class StopPlan:
     path_deviation_rad: float = 0.0
     collision_free: bool | None = None
     notes: list[str] = field(default_factory=list)
+    checked: bool = True
 
     @property
     def duration_after_now(self) -> float:
@@ -155,7 +161,7 @@ def _join(prefix: TimedTrajectory, rest: TimedTrajectory) -> TimedTrajectory:
                            np.concatenate([prefix.accelerations, rest.accelerations[1:]]))
 
 
-def stop_along_path(trajectory: TimedTrajectory, t_now: float, limits: Limits, *, lead_s: float = 0.2,
+def stop_along_path(trajectory: TimedTrajectory, t_now: float, limits: Limits | JointBounds, *, lead_s: float = 0.2,
                     output_dt: float = 0.01, check_rate_hz: float = 500.0, collision_free=None,
                     deceleration_factors: tuple[float, ...] = DECELERATION_FACTORS,
                     jerk_factors: tuple[float, ...] = JERK_FACTORS, max_follow_s: float = 5.0) -> StopPlan:
@@ -170,7 +176,17 @@ def stop_along_path(trajectory: TimedTrajectory, t_now: float, limits: Limits, *
     carry the plan past its next standstill (its end, or a corner where the timing stops), the plan
     up to that standstill is the stop (longer ramps go farther). When no ramp keeps the limits, the
     stop is also the plan up to its next standstill if that is at most ``max_follow_s`` (trajectory
-    time) away, else a straight deceleration (checked with ``collision_free`` when given)."""
+    time) away, else a straight deceleration (checked with ``collision_free`` when given).
+    ``limits`` as :class:`~twinfit_core.execution.limits.JointBounds` also checks every candidate
+    against the position range along the controller's spline."""
+    bounds = limits if isinstance(limits, JointBounds) else None
+    limits = bounds.motion if bounds is not None else limits
+
+    def passes(candidate: TimedTrajectory) -> bool:
+        if bounds is not None:
+            return check_motion(candidate, bounds, check_rate_hz).ok
+        return check_limits(candidate, limits, check_rate_hz).ok
+
     tr = trajectory
     if tr.positions.shape[0] < 2 or t_now >= tr.time[-1]:
         q = tr.positions[-1]
@@ -186,8 +202,13 @@ def stop_along_path(trajectory: TimedTrajectory, t_now: float, limits: Limits, *
     t_rest_plan = float(tr.time[r])
     t_start = float(tr.time[k])
     to_rest = _prefix(tr, t_now, t_rest_plan)
+
+    def plan_rest(notes: list[str], collision_free: bool | None = None) -> StopPlan:
+        return StopPlan(to_rest, "plan rest", t_now, t_start, t_rest_plan, collision_free=collision_free,
+                        notes=notes, checked=passes(to_rest))
+
     if r == k:  # the plan is at rest where the stop would start: it is the stop
-        return StopPlan(to_rest, "plan rest", t_now, t_start, t_rest_plan)
+        return plan_rest([])
     spline = tr.spline()
     prefix = _prefix(tr, t_now, t_start)
     # the plan's speed over the stretch a stop can cover (up to its next standstill)
@@ -200,20 +221,24 @@ def stop_along_path(trajectory: TimedTrajectory, t_now: float, limits: Limits, *
         warped, sigma_end = _warped(spline, t_start, tr.time, A, J, output_dt)
         if sigma_end >= t_rest_plan - 1e-9:
             # the plan comes to rest before this ramp would (longer ramps go farther): it is the stop
-            return StopPlan(to_rest, "plan rest", t_now, t_start, t_rest_plan, notes=notes)
+            return plan_rest(notes)
         candidate = _join(prefix, warped)
-        if check_limits(candidate, limits, check_rate_hz).ok:
+        if passes(candidate):
             if warped.time[-1] >= t_rest_plan:  # the plan itself is at rest sooner: the quicker stop
-                return StopPlan(to_rest, "plan rest", t_now, t_start, t_rest_plan, notes=notes)
+                return plan_rest(notes)
             return StopPlan(candidate, "path", t_now, t_start, float(warped.time[-1]),
                             path_deviation_rad=_deviation(candidate, spline, t_start, A, J), notes=notes)
     if t_rest_plan - t_now <= max_follow_s:
         notes.append("no path-speed ramp keeps the joint limits here: the plan to its next standstill")
-        return StopPlan(to_rest, "plan rest", t_now, t_start, t_rest_plan, notes=notes)
+        return plan_rest(notes)
     # the plan cannot hold a stop within the limits: straight deceleration from the state at t_start
     notes.append("no path-speed ramp keeps the joint limits here")
     p, v, a, _ = spline.evaluate(t_start)
-    straight = stop_trajectory(p[0], v[0], a[0], limits, output_dt=output_dt)
+    try:
+        straight = stop_trajectory(p[0], v[0], a[0], limits, output_dt=output_dt)
+    except TwinfitError as exc:  # no straight deceleration within the limits either
+        notes.append(f"no straight stop within the limits ({exc}): the plan to its next standstill instead")
+        return plan_rest(notes)
     straight = TimedTrajectory(straight.time + t_start, straight.positions, straight.velocities,
                                straight.accelerations)
     candidate = _join(prefix, straight)
@@ -227,7 +252,11 @@ def stop_along_path(trajectory: TimedTrajectory, t_now: float, limits: Limits, *
                                                            (": collision-free" if free else ": COLLIDES")))
     if free is False:  # the plan to its next standstill is checked: safer than a colliding line, however long
         notes.append("so the stop follows the plan to its next standstill instead")
-        return StopPlan(to_rest, "plan rest", t_now, t_start, t_rest_plan, collision_free=True, notes=notes)
+        return plan_rest(notes, collision_free=True)
+    if not passes(candidate):  # never sent as if it had passed: the plan to its standstill is checked
+        notes.append("the straight stop fails its own check of the limits on the controller's spline: "
+                     "the plan to its next standstill instead")
+        return plan_rest(notes)
     return StopPlan(candidate, "straight", t_now, t_start, float(straight.time[-1]), path_deviation_rad=dev,
                     collision_free=free, notes=notes)
 

@@ -584,7 +584,8 @@ def _sample_ruckig(traj, output_dt: float) -> TimedTrajectory:
 def stop_trajectory(position: np.ndarray, velocity: np.ndarray, acceleration: np.ndarray, limits: Limits,
                     output_dt: float = 0.01) -> TimedTrajectory:
     """Decelerate from (position, velocity, acceleration) to standstill within the limits: a ruckig
-    velocity-interface profile (all joints stop together), time 0 = the given state."""
+    velocity-interface profile (all joints stop together), time 0 = the given state. TwinfitError
+    when no tried profile keeps the limits on the controller's spline."""
     from ruckig import ControlInterface, InputParameter, Result, Ruckig, Synchronization, Trajectory
 
     p = np.asarray(position, dtype=np.float64).reshape(-1)
@@ -615,8 +616,9 @@ def stop_trajectory(position: np.ndarray, velocity: np.ndarray, acceleration: np
                 raise TwinfitError(f"ruckig could not plan a stop ({result})")
         out = _sample_ruckig(traj, output_dt)
         if check_limits(out, limits).ok:
-            break
-    return out
+            return out
+    # a stop that fails its own check is never returned as if it had passed
+    raise TwinfitError("no straight stop keeps the joint limits on the controller's spline")
 
 
 def concatenate(trajectories: list[TimedTrajectory]) -> TimedTrajectory:
