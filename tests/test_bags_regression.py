@@ -165,7 +165,7 @@ def test_replayed_trajectories_give_the_recorded_joint_states(bag, tmp_path, ros
             rclpy.spin_once(ros_node, timeout_sec=0.05)
         replay = NodeProcess("twinfit_ros", "replay",
                              ["--ros-args", "-p", f"bag:={bag}", "-p", "rate:=1.0", "-p", "wait_for_subscribers_s:=10.0",
-                              "-p", f"topics:=[{','.join(topics)}]"], tmp_path)
+                              "-p", f"topics:=[{','.join(topics)}]", "-p", "allow_hardware_topics:=true"], tmp_path)
         end = time.monotonic() + info["duration_s"] + 60
         while replay.alive() and time.monotonic() < end:
             rclpy.spin_once(ros_node, timeout_sec=0.01)

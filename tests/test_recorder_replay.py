@@ -124,7 +124,8 @@ def test_replay_reproduces_the_recorded_run(ros_node, tmp_path):
     rec = _recorder(tmp_path, again, name="rec2")
     time.sleep(1.5)
     replay = NodeProcess("twinfit_ros", "replay",
-                         ["--ros-args", "-p", f"bag:={first}", "-p", "rate:=2.0", "-p", "wait_for_subscribers_s:=10.0"],
+                         ["--ros-args", "-p", f"bag:={first}", "-p", "rate:=2.0", "-p", "wait_for_subscribers_s:=10.0",
+                          "-p", "allow_hardware_topics:=true"],
                          tmp_path)
     replay.proc.wait(60)
     assert replay.proc.returncode == 0, replay.output()
@@ -163,3 +164,82 @@ def test_replay_rejects_a_missing_bag(tmp_path):
     replay.proc.wait(30)
     assert replay.proc.returncode == 2
     assert "error:" in replay.output() and "Traceback" not in replay.output()
+
+
+def _hardware_bag(path: Path) -> None:
+    """A bag with controller, gripper and joint-state topics beside a harmless latched one."""
+    from twinfit_core.bags import BagWriter
+
+    with BagWriter(path) as bag:
+        ts = bag.typestore
+        bag.add_topic("/twinfit/plan_request", "std_msgs/msg/String", latched=True)
+        bag.add_topic("/joint_states", "sensor_msgs/msg/JointState")
+        bag.add_topic("/left/scaled_joint_trajectory_controller/joint_trajectory", "trajectory_msgs/msg/JointTrajectory")
+        bag.add_topic("/left/robotiq_gripper/command", "std_msgs/msg/Float64")
+        t0 = 1_000_000_000
+        bag.write("/twinfit/plan_request", t0, ts.types["std_msgs/msg/String"](data="{}"))
+        bag.write("/left/robotiq_gripper/command", t0 + 1000, ts.types["std_msgs/msg/Float64"](data=0.7))
+        Header, Time = ts.types["std_msgs/msg/Header"], ts.types["builtin_interfaces/msg/Time"]
+        traj = ts.types["trajectory_msgs/msg/JointTrajectory"](
+            header=Header(stamp=Time(sec=0, nanosec=0), frame_id=""), joint_names=["left_shoulder_pan_joint"],
+            points=[])
+        bag.write("/left/scaled_joint_trajectory_controller/joint_trajectory", t0 + 2000, traj)
+        for i in range(5):
+            state = ts.types["sensor_msgs/msg/JointState"](
+                header=Header(stamp=Time(sec=1, nanosec=i), frame_id=""), name=["left_shoulder_pan_joint"],
+                position=np.array([0.1 * i]), velocity=np.array([], dtype=float), effort=np.array([], dtype=float))
+            bag.write("/joint_states", t0 + 3000 + i * 10_000_000, state)
+
+
+def test_replay_refuses_named_hardware_topics_without_the_explicit_parameter(tmp_path):
+    bag = tmp_path / "hw"
+    _hardware_bag(bag)
+    replay = NodeProcess("twinfit_ros", "replay",
+                         ["--ros-args", "-p", f"bag:={bag}", "-p", "topics:=[/joint_states,/twinfit/plan_request]"],
+                         tmp_path)
+    replay.proc.wait(30)
+    out = replay.output()
+    assert replay.proc.returncode == 2, out
+    assert "refusing to publish ['/joint_states']" in out and "allow_hardware_topics" in out
+    assert "Traceback" not in out
+
+
+def test_replay_of_a_whole_bag_publishes_no_hardware_topic_unless_allowed(ros_node, tmp_path):
+    import rclpy
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64, String
+    from trajectory_msgs.msg import JointTrajectory
+
+    bag = tmp_path / "hw"
+    _hardware_bag(bag)
+    seen: dict[str, int] = {"states": 0, "traj": 0, "gripper": 0, "request": 0}
+
+    def count(key: str):
+        return lambda _m: seen.__setitem__(key, seen[key] + 1)
+
+    from twinfit_ros.recorder import latched_qos
+
+    ros_node.create_subscription(JointState, "/joint_states", count("states"), 100)
+    ros_node.create_subscription(JointTrajectory, "/left/scaled_joint_trajectory_controller/joint_trajectory",
+                                 count("traj"), 10)
+    ros_node.create_subscription(Float64, "/left/robotiq_gripper/command", count("gripper"), 10)
+    ros_node.create_subscription(String, "/twinfit/plan_request", count("request"), latched_qos())
+
+    def play(*extra: str) -> str:
+        replay = NodeProcess("twinfit_ros", "replay", ["--ros-args", "-p", f"bag:={bag}", "-p",
+                                                       "wait_for_subscribers_s:=10.0", "-p", "linger_s:=2.0",
+                                                       *extra], tmp_path)
+        while replay.alive():
+            rclpy.spin_once(ros_node, timeout_sec=0.05)
+        end = time.monotonic() + 1.0
+        while time.monotonic() < end:
+            rclpy.spin_once(ros_node, timeout_sec=0.05)
+        assert replay.stop() == 0, replay.output()
+        return replay.output()
+
+    out = play()
+    assert "published 1 messages" in out and "not publishing" in out, out
+    assert seen == {"states": 0, "traj": 0, "gripper": 0, "request": 1}
+    out = play("-p", "allow_hardware_topics:=true")
+    assert "published 8 messages" in out, out
+    assert seen["states"] == 5 and seen["traj"] == 1 and seen["gripper"] == 1, seen

@@ -10,6 +10,10 @@ Parameters:
   ``wait_for_subscribers_s`` (double, default 5): before playing, wait up to this long until every
       non-latched topic has a subscriber (latched topics are published transient-local).
   ``start_delay_s`` (double, default 0.5): pause after the wait (discovery settling).
+  ``allow_hardware_topics`` (bool, default false): also publish the topics that command or fake a
+      robot (:func:`hardware_topic`: controller trajectories, gripper commands, ``/joint_states``,
+      speed scaling). Without it a bag replayed on a live cell cannot move it: such topics named
+      in ``topics`` are refused (exit 2), and with ``topics`` empty they are skipped with a note.
 
 Messages are published as CDR bytes (no conversion) except when restamped. The node exits when
 the bag is played (latched topics stay available ``linger_s`` seconds more, default 1).
@@ -28,6 +32,19 @@ from twinfit_core.bags import bag_info, make_typestore, read_raw
 from twinfit_core.errors import InputError
 
 from twinfit_ros.recorder import latched_qos, message_class
+
+HARDWARE_TYPES = ("trajectory_msgs/msg/JointTrajectory", "sensor_msgs/msg/JointState")
+
+
+def hardware_topic(topic: str, msgtype: str) -> bool:
+    """Whether publishing ``topic`` could move a robot or fake its state: controller trajectories,
+    gripper commands, joint states and the drivers' speed scaling."""
+    name = topic.rstrip("/")
+    last = name.rsplit("/", 1)[-1]
+    return (msgtype in HARDWARE_TYPES or msgtype.startswith("control_msgs/")
+            or last in ("joint_states", "joint_trajectory", "speed_scaling")
+            or "joint_trajectory_controller" in name
+            or ("gripper" in name and last in ("command", "cmd", "gripper_cmd", "position_command")))
 
 
 def restamped(typestore: Any, data: bytes, msgtype: str, offset_ns: int) -> bytes:
@@ -60,6 +77,7 @@ class Replay(Node):
         self.declare_parameter("wait_for_subscribers_s", 5.0)
         self.declare_parameter("start_delay_s", 0.5)
         self.declare_parameter("linger_s", 1.0)
+        self.declare_parameter("allow_hardware_topics", False)
         bag = str(self.get_parameter("bag").value)
         if not bag:
             raise InputError("replay: set the 'bag' parameter (-p bag:=bags/reference)")
@@ -73,6 +91,15 @@ class Replay(Node):
         if unknown:
             raise InputError(f"replay: topics {unknown} are not in {self.bag}; it has {sorted(info['topics'])}")
         self.topics = {t: v for t, v in info["topics"].items() if not wanted or t in wanted}
+        self.skipped: list[str] = []
+        if not bool(self.get_parameter("allow_hardware_topics").value):
+            hardware = sorted(t for t, v in self.topics.items() if hardware_topic(t, v["type"]))
+            if hardware and wanted:
+                raise InputError(f"replay: refusing to publish {hardware}: they command or fake a robot "
+                                 f"(a replay on a live cell would move it); set -p allow_hardware_topics:=true "
+                                 f"to publish them on purpose (e.g. to driver stubs)")
+            self.skipped = hardware
+            self.topics = {t: v for t, v in self.topics.items() if t not in hardware}
         self.start_ns = int(info["start_ns"])
         self.restamp = bool(self.get_parameter("restamp").value)
         self.typestore = make_typestore()
@@ -116,6 +143,9 @@ def main(args: list[str] | None = None) -> None:
     node = None
     try:
         node = Replay()
+        if node.skipped:
+            print(f"twinfit replay: not publishing {node.skipped} (they command or fake a robot; "
+                  f"-p allow_hardware_topics:=true publishes them)", flush=True)
         node.wait_for_subscribers()
         count = node.play()
         print(f"twinfit replay: published {count} messages of {node.bag}", flush=True)
