@@ -7,8 +7,8 @@
   <material name="table_wood"><color rgba="0.75 0.6 0.4 1"/></material>
   <link name="world"/>
   <link name="table">
-    <collision name="table"><origin xyz="0 0 -0.375" rpy="0 0 0"/><geometry><box size="1.6000000000000001 1 0.75"/></geometry></collision>
-    <visual><origin xyz="0 0 -0.375" rpy="0 0 0"/><geometry><box size="1.6000000000000001 1 0.75"/></geometry><material name="table_wood"/></visual>
+    <collision name="table"><origin xyz="0 0 -0.375" rpy="0 0 0"/><geometry><box size="1.6 1 0.75"/></geometry></collision>
+    <visual><origin xyz="0 0 -0.375" rpy="0 0 0"/><geometry><box size="1.6 1 0.75"/></geometry><material name="table_wood"/></visual>
   </link>
   <joint name="table_joint" type="fixed"><parent link="world"/><child link="table"/><origin xyz="0 0 0" rpy="0 0 0"/></joint>
   <link name="left_base_link"/>
@@ -19,132 +19,132 @@
   <link name="left_tcp"/>
   <link name="left_robotiq_85_left_knuckle_link"/>
   <link name="left_base_link_inertia">
-    <collision name="base"><origin xyz="0 0 0.059999999999999998" rpy="0 0 -1.5707963267948966"/><geometry><cylinder radius="0.075999999999999998" length="0.059999999999999998"/></geometry></collision>
-    <visual><origin xyz="0 0 0.059999999999999998" rpy="0 0 -1.5707963267948966"/><geometry><cylinder radius="0.075999999999999998" length="0.059999999999999998"/></geometry><material name="ur_blue"/></visual>
-    <collision name="base"><origin xyz="0 0 0.029999999999999999" rpy="0 0 0"/><geometry><sphere radius="0.075999999999999998"/></geometry></collision>
-    <visual><origin xyz="0 0 0.029999999999999999" rpy="0 0 0"/><geometry><sphere radius="0.075999999999999998"/></geometry><material name="ur_blue"/></visual>
-    <collision name="base"><origin xyz="0 0 0.089999999999999997" rpy="0 0 0"/><geometry><sphere radius="0.075999999999999998"/></geometry></collision>
-    <visual><origin xyz="0 0 0.089999999999999997" rpy="0 0 0"/><geometry><sphere radius="0.075999999999999998"/></geometry><material name="ur_blue"/></visual>
+    <collision name="base"><origin xyz="0 0 0.06" rpy="0 0 -1.57079632679"/><geometry><cylinder radius="0.076" length="0.06"/></geometry></collision>
+    <visual><origin xyz="0 0 0.06" rpy="0 0 -1.57079632679"/><geometry><cylinder radius="0.076" length="0.06"/></geometry><material name="ur_blue"/></visual>
+    <collision name="base"><origin xyz="0 0 0.03" rpy="0 0 0"/><geometry><sphere radius="0.076"/></geometry></collision>
+    <visual><origin xyz="0 0 0.03" rpy="0 0 0"/><geometry><sphere radius="0.076"/></geometry><material name="ur_blue"/></visual>
+    <collision name="base"><origin xyz="0 0 0.09" rpy="0 0 0"/><geometry><sphere radius="0.076"/></geometry></collision>
+    <visual><origin xyz="0 0 0.09" rpy="0 0 0"/><geometry><sphere radius="0.076"/></geometry><material name="ur_blue"/></visual>
   </link>
   <link name="left_shoulder_link">
-    <collision name="shoulder"><origin xyz="0 0 -0.036250000000000004" rpy="0 0 -1.5707963267948966"/><geometry><cylinder radius="0.074999999999999997" length="0.072500000000000009"/></geometry></collision>
-    <visual><origin xyz="0 0 -0.036250000000000004" rpy="0 0 -1.5707963267948966"/><geometry><cylinder radius="0.074999999999999997" length="0.072500000000000009"/></geometry><material name="ur_grey"/></visual>
-    <collision name="shoulder"><origin xyz="0 0 -0.072500000000000009" rpy="0 0 0"/><geometry><sphere radius="0.074999999999999997"/></geometry></collision>
-    <visual><origin xyz="0 0 -0.072500000000000009" rpy="0 0 0"/><geometry><sphere radius="0.074999999999999997"/></geometry><material name="ur_grey"/></visual>
-    <collision name="shoulder"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.074999999999999997"/></geometry></collision>
-    <visual><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.074999999999999997"/></geometry><material name="ur_grey"/></visual>
-    <collision name="shoulder_joint2"><origin xyz="0 -0.069000000000000006 0" rpy="1.5707963267948966 1.5707963267948966 0"/><geometry><cylinder radius="0.074999999999999997" length="0.13800000000000001"/></geometry></collision>
-    <visual><origin xyz="0 -0.069000000000000006 0" rpy="1.5707963267948966 1.5707963267948966 0"/><geometry><cylinder radius="0.074999999999999997" length="0.13800000000000001"/></geometry><material name="ur_grey"/></visual>
-    <collision name="shoulder_joint2"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.074999999999999997"/></geometry></collision>
-    <visual><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.074999999999999997"/></geometry><material name="ur_grey"/></visual>
-    <collision name="shoulder_joint2"><origin xyz="0 -0.13800000000000001 0" rpy="0 0 0"/><geometry><sphere radius="0.074999999999999997"/></geometry></collision>
-    <visual><origin xyz="0 -0.13800000000000001 0" rpy="0 0 0"/><geometry><sphere radius="0.074999999999999997"/></geometry><material name="ur_grey"/></visual>
+    <collision name="shoulder"><origin xyz="0 0 -0.03625" rpy="0 0 -1.57079632679"/><geometry><cylinder radius="0.075" length="0.0725"/></geometry></collision>
+    <visual><origin xyz="0 0 -0.03625" rpy="0 0 -1.57079632679"/><geometry><cylinder radius="0.075" length="0.0725"/></geometry><material name="ur_grey"/></visual>
+    <collision name="shoulder"><origin xyz="0 0 -0.0725" rpy="0 0 0"/><geometry><sphere radius="0.075"/></geometry></collision>
+    <visual><origin xyz="0 0 -0.0725" rpy="0 0 0"/><geometry><sphere radius="0.075"/></geometry><material name="ur_grey"/></visual>
+    <collision name="shoulder"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.075"/></geometry></collision>
+    <visual><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.075"/></geometry><material name="ur_grey"/></visual>
+    <collision name="shoulder_joint2"><origin xyz="0 -0.069 0" rpy="1.57079632679 1.57079632679 0"/><geometry><cylinder radius="0.075" length="0.138"/></geometry></collision>
+    <visual><origin xyz="0 -0.069 0" rpy="1.57079632679 1.57079632679 0"/><geometry><cylinder radius="0.075" length="0.138"/></geometry><material name="ur_grey"/></visual>
+    <collision name="shoulder_joint2"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.075"/></geometry></collision>
+    <visual><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.075"/></geometry><material name="ur_grey"/></visual>
+    <collision name="shoulder_joint2"><origin xyz="0 -0.138 0" rpy="0 0 0"/><geometry><sphere radius="0.075"/></geometry></collision>
+    <visual><origin xyz="0 -0.138 0" rpy="0 0 0"/><geometry><sphere radius="0.075"/></geometry><material name="ur_grey"/></visual>
   </link>
   <link name="left_upper_arm_link">
-    <collision name="upper_arm"><origin xyz="-0.21249999999999999 0 0.13800000000000001" rpy="0 -1.5707963267948966 0"/><geometry><cylinder radius="0.059999999999999998" length="0.42499999999999999"/></geometry></collision>
-    <visual><origin xyz="-0.21249999999999999 0 0.13800000000000001" rpy="0 -1.5707963267948966 0"/><geometry><cylinder radius="0.059999999999999998" length="0.42499999999999999"/></geometry><material name="ur_grey"/></visual>
-    <collision name="upper_arm"><origin xyz="0 0 0.13800000000000001" rpy="0 0 0"/><geometry><sphere radius="0.059999999999999998"/></geometry></collision>
-    <visual><origin xyz="0 0 0.13800000000000001" rpy="0 0 0"/><geometry><sphere radius="0.059999999999999998"/></geometry><material name="ur_grey"/></visual>
-    <collision name="upper_arm"><origin xyz="-0.42499999999999999 0 0.13800000000000001" rpy="0 0 0"/><geometry><sphere radius="0.059999999999999998"/></geometry></collision>
-    <visual><origin xyz="-0.42499999999999999 0 0.13800000000000001" rpy="0 0 0"/><geometry><sphere radius="0.059999999999999998"/></geometry><material name="ur_grey"/></visual>
-    <collision name="elbow"><origin xyz="-0.42499999999999999 0 0.072500000000000009" rpy="3.1415926535897931 0 1.5707963267948966"/><geometry><cylinder radius="0.059999999999999998" length="0.13100000000000001"/></geometry></collision>
-    <visual><origin xyz="-0.42499999999999999 0 0.072500000000000009" rpy="3.1415926535897931 0 1.5707963267948966"/><geometry><cylinder radius="0.059999999999999998" length="0.13100000000000001"/></geometry><material name="ur_grey"/></visual>
-    <collision name="elbow"><origin xyz="-0.42499999999999999 0 0.13800000000000001" rpy="0 0 0"/><geometry><sphere radius="0.059999999999999998"/></geometry></collision>
-    <visual><origin xyz="-0.42499999999999999 0 0.13800000000000001" rpy="0 0 0"/><geometry><sphere radius="0.059999999999999998"/></geometry><material name="ur_grey"/></visual>
-    <collision name="elbow"><origin xyz="-0.42499999999999999 0 0.0070000000000000001" rpy="0 0 0"/><geometry><sphere radius="0.059999999999999998"/></geometry></collision>
-    <visual><origin xyz="-0.42499999999999999 0 0.0070000000000000001" rpy="0 0 0"/><geometry><sphere radius="0.059999999999999998"/></geometry><material name="ur_grey"/></visual>
+    <collision name="upper_arm"><origin xyz="-0.2125 0 0.138" rpy="0 -1.57079632679 0"/><geometry><cylinder radius="0.06" length="0.425"/></geometry></collision>
+    <visual><origin xyz="-0.2125 0 0.138" rpy="0 -1.57079632679 0"/><geometry><cylinder radius="0.06" length="0.425"/></geometry><material name="ur_grey"/></visual>
+    <collision name="upper_arm"><origin xyz="0 0 0.138" rpy="0 0 0"/><geometry><sphere radius="0.06"/></geometry></collision>
+    <visual><origin xyz="0 0 0.138" rpy="0 0 0"/><geometry><sphere radius="0.06"/></geometry><material name="ur_grey"/></visual>
+    <collision name="upper_arm"><origin xyz="-0.425 0 0.138" rpy="0 0 0"/><geometry><sphere radius="0.06"/></geometry></collision>
+    <visual><origin xyz="-0.425 0 0.138" rpy="0 0 0"/><geometry><sphere radius="0.06"/></geometry><material name="ur_grey"/></visual>
+    <collision name="elbow"><origin xyz="-0.425 0 0.0725" rpy="3.14159265359 0 1.57079632679"/><geometry><cylinder radius="0.06" length="0.131"/></geometry></collision>
+    <visual><origin xyz="-0.425 0 0.0725" rpy="3.14159265359 0 1.57079632679"/><geometry><cylinder radius="0.06" length="0.131"/></geometry><material name="ur_grey"/></visual>
+    <collision name="elbow"><origin xyz="-0.425 0 0.138" rpy="0 0 0"/><geometry><sphere radius="0.06"/></geometry></collision>
+    <visual><origin xyz="-0.425 0 0.138" rpy="0 0 0"/><geometry><sphere radius="0.06"/></geometry><material name="ur_grey"/></visual>
+    <collision name="elbow"><origin xyz="-0.425 0 0.007" rpy="0 0 0"/><geometry><sphere radius="0.06"/></geometry></collision>
+    <visual><origin xyz="-0.425 0 0.007" rpy="0 0 0"/><geometry><sphere radius="0.06"/></geometry><material name="ur_grey"/></visual>
   </link>
   <link name="left_forearm_link">
-    <collision name="forearm"><origin xyz="-0.19609999999999994 0 0.0070000000000000001" rpy="0 -1.5707963267948966 0"/><geometry><cylinder radius="0.050000000000000003" length="0.39219999999999999"/></geometry></collision>
-    <visual><origin xyz="-0.19609999999999994 0 0.0070000000000000001" rpy="0 -1.5707963267948966 0"/><geometry><cylinder radius="0.050000000000000003" length="0.39219999999999999"/></geometry><material name="ur_grey"/></visual>
-    <collision name="forearm"><origin xyz="0 0 0.0070000000000000001" rpy="0 0 0"/><geometry><sphere radius="0.050000000000000003"/></geometry></collision>
-    <visual><origin xyz="0 0 0.0070000000000000001" rpy="0 0 0"/><geometry><sphere radius="0.050000000000000003"/></geometry><material name="ur_grey"/></visual>
-    <collision name="forearm"><origin xyz="-0.39219999999999994 0 0.0070000000000000001" rpy="0 0 0"/><geometry><sphere radius="0.050000000000000003"/></geometry></collision>
-    <visual><origin xyz="-0.39219999999999994 0 0.0070000000000000001" rpy="0 0 0"/><geometry><sphere radius="0.050000000000000003"/></geometry><material name="ur_grey"/></visual>
-    <collision name="wrist_1_housing"><origin xyz="-0.39219999999999994 0 0.047650000000000005" rpy="0 0 -1.5707963267948966"/><geometry><cylinder radius="0.044999999999999998" length="0.081299999999999997"/></geometry></collision>
-    <visual><origin xyz="-0.39219999999999994 0 0.047650000000000005" rpy="0 0 -1.5707963267948966"/><geometry><cylinder radius="0.044999999999999998" length="0.081299999999999997"/></geometry><material name="ur_grey"/></visual>
-    <collision name="wrist_1_housing"><origin xyz="-0.39219999999999994 0 0.0070000000000000001" rpy="0 0 0"/><geometry><sphere radius="0.044999999999999998"/></geometry></collision>
-    <visual><origin xyz="-0.39219999999999994 0 0.0070000000000000001" rpy="0 0 0"/><geometry><sphere radius="0.044999999999999998"/></geometry><material name="ur_grey"/></visual>
-    <collision name="wrist_1_housing"><origin xyz="-0.39219999999999994 0 0.088300000000000003" rpy="0 0 0"/><geometry><sphere radius="0.044999999999999998"/></geometry></collision>
-    <visual><origin xyz="-0.39219999999999994 0 0.088300000000000003" rpy="0 0 0"/><geometry><sphere radius="0.044999999999999998"/></geometry><material name="ur_grey"/></visual>
+    <collision name="forearm"><origin xyz="-0.1961 0 0.007" rpy="0 -1.57079632679 0"/><geometry><cylinder radius="0.05" length="0.3922"/></geometry></collision>
+    <visual><origin xyz="-0.1961 0 0.007" rpy="0 -1.57079632679 0"/><geometry><cylinder radius="0.05" length="0.3922"/></geometry><material name="ur_grey"/></visual>
+    <collision name="forearm"><origin xyz="0 0 0.007" rpy="0 0 0"/><geometry><sphere radius="0.05"/></geometry></collision>
+    <visual><origin xyz="0 0 0.007" rpy="0 0 0"/><geometry><sphere radius="0.05"/></geometry><material name="ur_grey"/></visual>
+    <collision name="forearm"><origin xyz="-0.3922 0 0.007" rpy="0 0 0"/><geometry><sphere radius="0.05"/></geometry></collision>
+    <visual><origin xyz="-0.3922 0 0.007" rpy="0 0 0"/><geometry><sphere radius="0.05"/></geometry><material name="ur_grey"/></visual>
+    <collision name="wrist_1_housing"><origin xyz="-0.3922 0 0.04765" rpy="0 0 -1.57079632679"/><geometry><cylinder radius="0.045" length="0.0813"/></geometry></collision>
+    <visual><origin xyz="-0.3922 0 0.04765" rpy="0 0 -1.57079632679"/><geometry><cylinder radius="0.045" length="0.0813"/></geometry><material name="ur_grey"/></visual>
+    <collision name="wrist_1_housing"><origin xyz="-0.3922 0 0.007" rpy="0 0 0"/><geometry><sphere radius="0.045"/></geometry></collision>
+    <visual><origin xyz="-0.3922 0 0.007" rpy="0 0 0"/><geometry><sphere radius="0.045"/></geometry><material name="ur_grey"/></visual>
+    <collision name="wrist_1_housing"><origin xyz="-0.3922 0 0.0883" rpy="0 0 0"/><geometry><sphere radius="0.045"/></geometry></collision>
+    <visual><origin xyz="-0.3922 0 0.0883" rpy="0 0 0"/><geometry><sphere radius="0.045"/></geometry><material name="ur_grey"/></visual>
   </link>
   <link name="left_wrist_1_link">
-    <collision name="wrist_1"><origin xyz="0 0.012499999999999999 0" rpy="1.5707963267948966 1.5707963267948966 0"/><geometry><cylinder radius="0.044999999999999998" length="0.065000000000000002"/></geometry></collision>
-    <visual><origin xyz="0 0.012499999999999999 0" rpy="1.5707963267948966 1.5707963267948966 0"/><geometry><cylinder radius="0.044999999999999998" length="0.065000000000000002"/></geometry><material name="ur_grey"/></visual>
-    <collision name="wrist_1"><origin xyz="0 0.044999999999999998 0" rpy="0 0 0"/><geometry><sphere radius="0.044999999999999998"/></geometry></collision>
-    <visual><origin xyz="0 0.044999999999999998 0" rpy="0 0 0"/><geometry><sphere radius="0.044999999999999998"/></geometry><material name="ur_grey"/></visual>
-    <collision name="wrist_1"><origin xyz="0 -0.02 0" rpy="0 0 0"/><geometry><sphere radius="0.044999999999999998"/></geometry></collision>
-    <visual><origin xyz="0 -0.02 0" rpy="0 0 0"/><geometry><sphere radius="0.044999999999999998"/></geometry><material name="ur_grey"/></visual>
+    <collision name="wrist_1"><origin xyz="0 0.0125 0" rpy="1.57079632679 1.57079632679 0"/><geometry><cylinder radius="0.045" length="0.065"/></geometry></collision>
+    <visual><origin xyz="0 0.0125 0" rpy="1.57079632679 1.57079632679 0"/><geometry><cylinder radius="0.045" length="0.065"/></geometry><material name="ur_grey"/></visual>
+    <collision name="wrist_1"><origin xyz="0 0.045 0" rpy="0 0 0"/><geometry><sphere radius="0.045"/></geometry></collision>
+    <visual><origin xyz="0 0.045 0" rpy="0 0 0"/><geometry><sphere radius="0.045"/></geometry><material name="ur_grey"/></visual>
+    <collision name="wrist_1"><origin xyz="0 -0.02 0" rpy="0 0 0"/><geometry><sphere radius="0.045"/></geometry></collision>
+    <visual><origin xyz="0 -0.02 0" rpy="0 0 0"/><geometry><sphere radius="0.045"/></geometry><material name="ur_grey"/></visual>
   </link>
   <link name="left_wrist_2_link">
-    <collision name="wrist_2"><origin xyz="0 0 0" rpy="-1.5707963267948966 -1.5707963267948966 0"/><geometry><cylinder radius="0.040000000000000001" length="0.059999999999999998"/></geometry></collision>
-    <visual><origin xyz="0 0 0" rpy="-1.5707963267948966 -1.5707963267948966 0"/><geometry><cylinder radius="0.040000000000000001" length="0.059999999999999998"/></geometry><material name="ur_grey"/></visual>
-    <collision name="wrist_2"><origin xyz="0 -0.029999999999999999 0" rpy="0 0 0"/><geometry><sphere radius="0.040000000000000001"/></geometry></collision>
-    <visual><origin xyz="0 -0.029999999999999999 0" rpy="0 0 0"/><geometry><sphere radius="0.040000000000000001"/></geometry><material name="ur_grey"/></visual>
-    <collision name="wrist_2"><origin xyz="0 0.029999999999999999 0" rpy="0 0 0"/><geometry><sphere radius="0.040000000000000001"/></geometry></collision>
-    <visual><origin xyz="0 0.029999999999999999 0" rpy="0 0 0"/><geometry><sphere radius="0.040000000000000001"/></geometry><material name="ur_grey"/></visual>
+    <collision name="wrist_2"><origin xyz="0 0 0" rpy="-1.57079632679 -1.57079632679 0"/><geometry><cylinder radius="0.04" length="0.06"/></geometry></collision>
+    <visual><origin xyz="0 0 0" rpy="-1.57079632679 -1.57079632679 0"/><geometry><cylinder radius="0.04" length="0.06"/></geometry><material name="ur_grey"/></visual>
+    <collision name="wrist_2"><origin xyz="0 -0.03 0" rpy="0 0 0"/><geometry><sphere radius="0.04"/></geometry></collision>
+    <visual><origin xyz="0 -0.03 0" rpy="0 0 0"/><geometry><sphere radius="0.04"/></geometry><material name="ur_grey"/></visual>
+    <collision name="wrist_2"><origin xyz="0 0.03 0" rpy="0 0 0"/><geometry><sphere radius="0.04"/></geometry></collision>
+    <visual><origin xyz="0 0.03 0" rpy="0 0 0"/><geometry><sphere radius="0.04"/></geometry><material name="ur_grey"/></visual>
   </link>
   <link name="left_wrist_3_link">
-    <collision name="wrist_3"><origin xyz="0 0 -0.01" rpy="0 0 -1.5707963267948966"/><geometry><cylinder radius="0.040000000000000001" length="0.02"/></geometry></collision>
-    <visual><origin xyz="0 0 -0.01" rpy="0 0 -1.5707963267948966"/><geometry><cylinder radius="0.040000000000000001" length="0.02"/></geometry><material name="ur_blue"/></visual>
-    <collision name="wrist_3"><origin xyz="0 0 -0.02" rpy="0 0 0"/><geometry><sphere radius="0.040000000000000001"/></geometry></collision>
-    <visual><origin xyz="0 0 -0.02" rpy="0 0 0"/><geometry><sphere radius="0.040000000000000001"/></geometry><material name="ur_blue"/></visual>
-    <collision name="wrist_3"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.040000000000000001"/></geometry></collision>
-    <visual><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.040000000000000001"/></geometry><material name="ur_blue"/></visual>
+    <collision name="wrist_3"><origin xyz="0 0 -0.01" rpy="0 0 -1.57079632679"/><geometry><cylinder radius="0.04" length="0.02"/></geometry></collision>
+    <visual><origin xyz="0 0 -0.01" rpy="0 0 -1.57079632679"/><geometry><cylinder radius="0.04" length="0.02"/></geometry><material name="ur_blue"/></visual>
+    <collision name="wrist_3"><origin xyz="0 0 -0.02" rpy="0 0 0"/><geometry><sphere radius="0.04"/></geometry></collision>
+    <visual><origin xyz="0 0 -0.02" rpy="0 0 0"/><geometry><sphere radius="0.04"/></geometry><material name="ur_blue"/></visual>
+    <collision name="wrist_3"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.04"/></geometry></collision>
+    <visual><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.04"/></geometry><material name="ur_blue"/></visual>
   </link>
   <link name="left_robotiq_85_base_link">
-    <collision name="coupling"><origin xyz="0 0 0.025000000000000001" rpy="0 0 -1.5707963267948966"/><geometry><cylinder radius="0.040000000000000001" length="0.050000000000000003"/></geometry></collision>
-    <visual><origin xyz="0 0 0.025000000000000001" rpy="0 0 -1.5707963267948966"/><geometry><cylinder radius="0.040000000000000001" length="0.050000000000000003"/></geometry><material name="robotiq_black"/></visual>
-    <collision name="coupling"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.040000000000000001"/></geometry></collision>
-    <visual><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.040000000000000001"/></geometry><material name="robotiq_black"/></visual>
-    <collision name="coupling"><origin xyz="0 0 0.050000000000000003" rpy="0 0 0"/><geometry><sphere radius="0.040000000000000001"/></geometry></collision>
-    <visual><origin xyz="0 0 0.050000000000000003" rpy="0 0 0"/><geometry><sphere radius="0.040000000000000001"/></geometry><material name="robotiq_black"/></visual>
-    <collision name="gripper_body"><origin xyz="0 0 0.057500000000000002" rpy="0 0 -1.5707963267948966"/><geometry><cylinder radius="0.050000000000000003" length="0.014999999999999999"/></geometry></collision>
-    <visual><origin xyz="0 0 0.057500000000000002" rpy="0 0 -1.5707963267948966"/><geometry><cylinder radius="0.050000000000000003" length="0.014999999999999999"/></geometry><material name="robotiq_black"/></visual>
-    <collision name="gripper_body"><origin xyz="0 0 0.050000000000000003" rpy="0 0 0"/><geometry><sphere radius="0.050000000000000003"/></geometry></collision>
-    <visual><origin xyz="0 0 0.050000000000000003" rpy="0 0 0"/><geometry><sphere radius="0.050000000000000003"/></geometry><material name="robotiq_black"/></visual>
-    <collision name="gripper_body"><origin xyz="0 0 0.065000000000000002" rpy="0 0 0"/><geometry><sphere radius="0.050000000000000003"/></geometry></collision>
-    <visual><origin xyz="0 0 0.065000000000000002" rpy="0 0 0"/><geometry><sphere radius="0.050000000000000003"/></geometry><material name="robotiq_black"/></visual>
-    <collision name="finger_left_knuckle"><origin xyz="0 0.041750000000000002 0.095000000000000001" rpy="0 -0.37330189081265908 -1.5707963267948966"/><geometry><cylinder radius="0.012" length="0.064437954654070137"/></geometry></collision>
-    <visual><origin xyz="0 0.041750000000000002 0.095000000000000001" rpy="0 -0.37330189081265908 -1.5707963267948966"/><geometry><cylinder radius="0.012" length="0.064437954654070137"/></geometry><material name="robotiq_black"/></visual>
-    <collision name="finger_left_knuckle"><origin xyz="0 0.029999999999999999 0.065000000000000002" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
-    <visual><origin xyz="0 0.029999999999999999 0.065000000000000002" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="robotiq_black"/></visual>
-    <collision name="finger_left_knuckle"><origin xyz="0 0.053500000000000006 0.125" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
-    <visual><origin xyz="0 0.053500000000000006 0.125" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="robotiq_black"/></visual>
-    <collision name="finger_left_pad"><origin xyz="0 0.053500000000000006 0.14500000000000002" rpy="0 0 -1.5707963267948966"/><geometry><cylinder radius="0.010999999999999999" length="0.040000000000000008"/></geometry></collision>
-    <visual><origin xyz="0 0.053500000000000006 0.14500000000000002" rpy="0 0 -1.5707963267948966"/><geometry><cylinder radius="0.010999999999999999" length="0.040000000000000008"/></geometry><material name="robotiq_black"/></visual>
-    <collision name="finger_left_pad"><origin xyz="0 0.053500000000000006 0.125" rpy="0 0 0"/><geometry><sphere radius="0.010999999999999999"/></geometry></collision>
-    <visual><origin xyz="0 0.053500000000000006 0.125" rpy="0 0 0"/><geometry><sphere radius="0.010999999999999999"/></geometry><material name="robotiq_black"/></visual>
-    <collision name="finger_left_pad"><origin xyz="0 0.053500000000000006 0.16500000000000001" rpy="0 0 0"/><geometry><sphere radius="0.010999999999999999"/></geometry></collision>
-    <visual><origin xyz="0 0.053500000000000006 0.16500000000000001" rpy="0 0 0"/><geometry><sphere radius="0.010999999999999999"/></geometry><material name="robotiq_black"/></visual>
-    <collision name="finger_right_knuckle"><origin xyz="0 -0.041750000000000002 0.095000000000000001" rpy="0 0.37330189081265908 -1.5707963267948966"/><geometry><cylinder radius="0.012" length="0.064437954654070137"/></geometry></collision>
-    <visual><origin xyz="0 -0.041750000000000002 0.095000000000000001" rpy="0 0.37330189081265908 -1.5707963267948966"/><geometry><cylinder radius="0.012" length="0.064437954654070137"/></geometry><material name="robotiq_black"/></visual>
-    <collision name="finger_right_knuckle"><origin xyz="0 -0.029999999999999999 0.065000000000000002" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
-    <visual><origin xyz="0 -0.029999999999999999 0.065000000000000002" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="robotiq_black"/></visual>
-    <collision name="finger_right_knuckle"><origin xyz="0 -0.053500000000000006 0.125" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
-    <visual><origin xyz="0 -0.053500000000000006 0.125" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="robotiq_black"/></visual>
-    <collision name="finger_right_pad"><origin xyz="0 -0.053500000000000006 0.14500000000000002" rpy="0 0 -1.5707963267948966"/><geometry><cylinder radius="0.010999999999999999" length="0.040000000000000008"/></geometry></collision>
-    <visual><origin xyz="0 -0.053500000000000006 0.14500000000000002" rpy="0 0 -1.5707963267948966"/><geometry><cylinder radius="0.010999999999999999" length="0.040000000000000008"/></geometry><material name="robotiq_black"/></visual>
-    <collision name="finger_right_pad"><origin xyz="0 -0.053500000000000006 0.125" rpy="0 0 0"/><geometry><sphere radius="0.010999999999999999"/></geometry></collision>
-    <visual><origin xyz="0 -0.053500000000000006 0.125" rpy="0 0 0"/><geometry><sphere radius="0.010999999999999999"/></geometry><material name="robotiq_black"/></visual>
-    <collision name="finger_right_pad"><origin xyz="0 -0.053500000000000006 0.16500000000000001" rpy="0 0 0"/><geometry><sphere radius="0.010999999999999999"/></geometry></collision>
-    <visual><origin xyz="0 -0.053500000000000006 0.16500000000000001" rpy="0 0 0"/><geometry><sphere radius="0.010999999999999999"/></geometry><material name="robotiq_black"/></visual>
+    <collision name="coupling"><origin xyz="0 0 0.025" rpy="0 0 -1.57079632679"/><geometry><cylinder radius="0.04" length="0.05"/></geometry></collision>
+    <visual><origin xyz="0 0 0.025" rpy="0 0 -1.57079632679"/><geometry><cylinder radius="0.04" length="0.05"/></geometry><material name="robotiq_black"/></visual>
+    <collision name="coupling"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.04"/></geometry></collision>
+    <visual><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.04"/></geometry><material name="robotiq_black"/></visual>
+    <collision name="coupling"><origin xyz="0 0 0.05" rpy="0 0 0"/><geometry><sphere radius="0.04"/></geometry></collision>
+    <visual><origin xyz="0 0 0.05" rpy="0 0 0"/><geometry><sphere radius="0.04"/></geometry><material name="robotiq_black"/></visual>
+    <collision name="gripper_body"><origin xyz="0 0 0.0575" rpy="0 0 -1.57079632679"/><geometry><cylinder radius="0.05" length="0.015"/></geometry></collision>
+    <visual><origin xyz="0 0 0.0575" rpy="0 0 -1.57079632679"/><geometry><cylinder radius="0.05" length="0.015"/></geometry><material name="robotiq_black"/></visual>
+    <collision name="gripper_body"><origin xyz="0 0 0.05" rpy="0 0 0"/><geometry><sphere radius="0.05"/></geometry></collision>
+    <visual><origin xyz="0 0 0.05" rpy="0 0 0"/><geometry><sphere radius="0.05"/></geometry><material name="robotiq_black"/></visual>
+    <collision name="gripper_body"><origin xyz="0 0 0.065" rpy="0 0 0"/><geometry><sphere radius="0.05"/></geometry></collision>
+    <visual><origin xyz="0 0 0.065" rpy="0 0 0"/><geometry><sphere radius="0.05"/></geometry><material name="robotiq_black"/></visual>
+    <collision name="finger_left_knuckle"><origin xyz="0 0.04175 0.095" rpy="0 -0.373301890813 -1.57079632679"/><geometry><cylinder radius="0.012" length="0.0644379546541"/></geometry></collision>
+    <visual><origin xyz="0 0.04175 0.095" rpy="0 -0.373301890813 -1.57079632679"/><geometry><cylinder radius="0.012" length="0.0644379546541"/></geometry><material name="robotiq_black"/></visual>
+    <collision name="finger_left_knuckle"><origin xyz="0 0.03 0.065" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
+    <visual><origin xyz="0 0.03 0.065" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="robotiq_black"/></visual>
+    <collision name="finger_left_knuckle"><origin xyz="0 0.0535 0.125" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
+    <visual><origin xyz="0 0.0535 0.125" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="robotiq_black"/></visual>
+    <collision name="finger_left_pad"><origin xyz="0 0.0535 0.145" rpy="0 0 -1.57079632679"/><geometry><cylinder radius="0.011" length="0.04"/></geometry></collision>
+    <visual><origin xyz="0 0.0535 0.145" rpy="0 0 -1.57079632679"/><geometry><cylinder radius="0.011" length="0.04"/></geometry><material name="robotiq_black"/></visual>
+    <collision name="finger_left_pad"><origin xyz="0 0.0535 0.125" rpy="0 0 0"/><geometry><sphere radius="0.011"/></geometry></collision>
+    <visual><origin xyz="0 0.0535 0.125" rpy="0 0 0"/><geometry><sphere radius="0.011"/></geometry><material name="robotiq_black"/></visual>
+    <collision name="finger_left_pad"><origin xyz="0 0.0535 0.165" rpy="0 0 0"/><geometry><sphere radius="0.011"/></geometry></collision>
+    <visual><origin xyz="0 0.0535 0.165" rpy="0 0 0"/><geometry><sphere radius="0.011"/></geometry><material name="robotiq_black"/></visual>
+    <collision name="finger_right_knuckle"><origin xyz="0 -0.04175 0.095" rpy="0 0.373301890813 -1.57079632679"/><geometry><cylinder radius="0.012" length="0.0644379546541"/></geometry></collision>
+    <visual><origin xyz="0 -0.04175 0.095" rpy="0 0.373301890813 -1.57079632679"/><geometry><cylinder radius="0.012" length="0.0644379546541"/></geometry><material name="robotiq_black"/></visual>
+    <collision name="finger_right_knuckle"><origin xyz="0 -0.03 0.065" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
+    <visual><origin xyz="0 -0.03 0.065" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="robotiq_black"/></visual>
+    <collision name="finger_right_knuckle"><origin xyz="0 -0.0535 0.125" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
+    <visual><origin xyz="0 -0.0535 0.125" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="robotiq_black"/></visual>
+    <collision name="finger_right_pad"><origin xyz="0 -0.0535 0.145" rpy="0 0 -1.57079632679"/><geometry><cylinder radius="0.011" length="0.04"/></geometry></collision>
+    <visual><origin xyz="0 -0.0535 0.145" rpy="0 0 -1.57079632679"/><geometry><cylinder radius="0.011" length="0.04"/></geometry><material name="robotiq_black"/></visual>
+    <collision name="finger_right_pad"><origin xyz="0 -0.0535 0.125" rpy="0 0 0"/><geometry><sphere radius="0.011"/></geometry></collision>
+    <visual><origin xyz="0 -0.0535 0.125" rpy="0 0 0"/><geometry><sphere radius="0.011"/></geometry><material name="robotiq_black"/></visual>
+    <collision name="finger_right_pad"><origin xyz="0 -0.0535 0.165" rpy="0 0 0"/><geometry><sphere radius="0.011"/></geometry></collision>
+    <visual><origin xyz="0 -0.0535 0.165" rpy="0 0 0"/><geometry><sphere radius="0.011"/></geometry><material name="robotiq_black"/></visual>
   </link>
-  <joint name="left_base_joint" type="fixed"><parent link="world"/><child link="left_base_link"/><origin xyz="-0.45000000000000001 0 0" rpy="0 0 0"/></joint>
-  <joint name="left_base_link-base_link_inertia" type="fixed"><parent link="left_base_link"/><child link="left_base_link_inertia"/><origin xyz="0 0 0" rpy="0 0 3.1415926535897931"/></joint>
-  <joint name="left_base_link-base_fixed_joint" type="fixed"><parent link="left_base_link"/><child link="left_base"/><origin xyz="0 0 0" rpy="0 0 3.1415926535897931"/></joint>
-  <joint name="left_shoulder_pan_joint" type="revolute"><parent link="left_base_link_inertia"/><child link="left_shoulder_link"/><origin xyz="0 0 0.16250000000000001" rpy="0 0 0"/><axis xyz="0 0 1"/><limit lower="-6.2831853071795862" upper="6.2831853071795862" effort="150" velocity="3.1415926535897931"/><dynamics damping="0" friction="0"/></joint>
-  <joint name="left_shoulder_lift_joint" type="revolute"><parent link="left_shoulder_link"/><child link="left_upper_arm_link"/><origin xyz="0 0 0" rpy="1.5707963267948966 0 0"/><axis xyz="0 0 1"/><limit lower="-6.2831853071795862" upper="6.2831853071795862" effort="150" velocity="3.1415926535897931"/><dynamics damping="0" friction="0"/></joint>
-  <joint name="left_elbow_joint" type="revolute"><parent link="left_upper_arm_link"/><child link="left_forearm_link"/><origin xyz="-0.42499999999999999 0 0" rpy="0 0 0"/><axis xyz="0 0 1"/><limit lower="-3.1415926535897931" upper="3.1415926535897931" effort="150" velocity="3.1415926535897931"/><dynamics damping="0" friction="0"/></joint>
-  <joint name="left_wrist_1_joint" type="revolute"><parent link="left_forearm_link"/><child link="left_wrist_1_link"/><origin xyz="-0.39219999999999999 0 0.1333" rpy="0 0 0"/><axis xyz="0 0 1"/><limit lower="-6.2831853071795862" upper="6.2831853071795862" effort="28" velocity="3.1415926535897931"/><dynamics damping="0" friction="0"/></joint>
-  <joint name="left_wrist_2_joint" type="revolute"><parent link="left_wrist_1_link"/><child link="left_wrist_2_link"/><origin xyz="0 -0.099699999999999997 0" rpy="1.5707963267948966 0 0"/><axis xyz="0 0 1"/><limit lower="-6.2831853071795862" upper="6.2831853071795862" effort="28" velocity="3.1415926535897931"/><dynamics damping="0" friction="0"/></joint>
-  <joint name="left_wrist_3_joint" type="revolute"><parent link="left_wrist_2_link"/><child link="left_wrist_3_link"/><origin xyz="0 0.099599999999999994 0" rpy="1.5707963267948966 3.1415926535897931 3.1415926535897931"/><axis xyz="0 0 1"/><limit lower="-6.2831853071795862" upper="6.2831853071795862" effort="28" velocity="3.1415926535897931"/><dynamics damping="0" friction="0"/></joint>
-  <joint name="left_wrist_3_link-ft_frame" type="fixed"><parent link="left_wrist_3_link"/><child link="left_ft_frame"/><origin xyz="0 0 0" rpy="3.1415926535897931 0 0"/></joint>
-  <joint name="left_wrist_3-flange" type="fixed"><parent link="left_wrist_3_link"/><child link="left_flange"/><origin xyz="0 0 0" rpy="-1.5707963267948966 -1.5707963267948966 0"/></joint>
-  <joint name="left_flange-tool0" type="fixed"><parent link="left_flange"/><child link="left_tool0"/><origin xyz="0 0 0" rpy="1.5707963267948966 0 1.5707963267948966"/></joint>
+  <joint name="left_base_joint" type="fixed"><parent link="world"/><child link="left_base_link"/><origin xyz="-0.45 0 0" rpy="0 0 0"/></joint>
+  <joint name="left_base_link-base_link_inertia" type="fixed"><parent link="left_base_link"/><child link="left_base_link_inertia"/><origin xyz="0 0 0" rpy="0 0 3.14159265359"/></joint>
+  <joint name="left_base_link-base_fixed_joint" type="fixed"><parent link="left_base_link"/><child link="left_base"/><origin xyz="0 0 0" rpy="0 0 3.14159265359"/></joint>
+  <joint name="left_shoulder_pan_joint" type="revolute"><parent link="left_base_link_inertia"/><child link="left_shoulder_link"/><origin xyz="0 0 0.1625" rpy="0 0 0"/><axis xyz="0 0 1"/><limit lower="-6.28318530718" upper="6.28318530718" effort="150" velocity="3.14159265359"/><dynamics damping="0" friction="0"/></joint>
+  <joint name="left_shoulder_lift_joint" type="revolute"><parent link="left_shoulder_link"/><child link="left_upper_arm_link"/><origin xyz="0 0 0" rpy="1.57079632679 0 0"/><axis xyz="0 0 1"/><limit lower="-6.28318530718" upper="6.28318530718" effort="150" velocity="3.14159265359"/><dynamics damping="0" friction="0"/></joint>
+  <joint name="left_elbow_joint" type="revolute"><parent link="left_upper_arm_link"/><child link="left_forearm_link"/><origin xyz="-0.425 0 0" rpy="0 0 0"/><axis xyz="0 0 1"/><limit lower="-3.14159265359" upper="3.14159265359" effort="150" velocity="3.14159265359"/><dynamics damping="0" friction="0"/></joint>
+  <joint name="left_wrist_1_joint" type="revolute"><parent link="left_forearm_link"/><child link="left_wrist_1_link"/><origin xyz="-0.3922 0 0.1333" rpy="0 0 0"/><axis xyz="0 0 1"/><limit lower="-6.28318530718" upper="6.28318530718" effort="28" velocity="3.14159265359"/><dynamics damping="0" friction="0"/></joint>
+  <joint name="left_wrist_2_joint" type="revolute"><parent link="left_wrist_1_link"/><child link="left_wrist_2_link"/><origin xyz="0 -0.0997 0" rpy="1.57079632679 0 0"/><axis xyz="0 0 1"/><limit lower="-6.28318530718" upper="6.28318530718" effort="28" velocity="3.14159265359"/><dynamics damping="0" friction="0"/></joint>
+  <joint name="left_wrist_3_joint" type="revolute"><parent link="left_wrist_2_link"/><child link="left_wrist_3_link"/><origin xyz="0 0.0996 0" rpy="1.57079632679 3.14159265359 3.14159265359"/><axis xyz="0 0 1"/><limit lower="-6.28318530718" upper="6.28318530718" effort="28" velocity="3.14159265359"/><dynamics damping="0" friction="0"/></joint>
+  <joint name="left_wrist_3_link-ft_frame" type="fixed"><parent link="left_wrist_3_link"/><child link="left_ft_frame"/><origin xyz="0 0 0" rpy="3.14159265359 0 0"/></joint>
+  <joint name="left_wrist_3-flange" type="fixed"><parent link="left_wrist_3_link"/><child link="left_flange"/><origin xyz="0 0 0" rpy="-1.57079632679 -1.57079632679 0"/></joint>
+  <joint name="left_flange-tool0" type="fixed"><parent link="left_flange"/><child link="left_tool0"/><origin xyz="0 0 0" rpy="1.57079632679 0 1.57079632679"/></joint>
   <joint name="left_robotiq_85_base_joint" type="fixed"><parent link="left_tool0"/><child link="left_robotiq_85_base_link"/><origin xyz="0 0 0" rpy="0 0 0"/></joint>
   <joint name="left_tcp_joint" type="fixed"><parent link="left_tool0"/><child link="left_tcp"/><origin xyz="0 0 0.16" rpy="0 0 0"/></joint>
-  <joint name="left_robotiq_85_left_knuckle_joint" type="revolute"><parent link="left_robotiq_85_base_link"/><child link="left_robotiq_85_left_knuckle_link"/><origin xyz="0 0.0306 0.0549" rpy="0 0 0"/><axis xyz="1 0 0"/><limit lower="0" upper="0.79290000000000005" effort="1000" velocity="2"/></joint>
+  <joint name="left_robotiq_85_left_knuckle_joint" type="revolute"><parent link="left_robotiq_85_base_link"/><child link="left_robotiq_85_left_knuckle_link"/><origin xyz="0 0.0306 0.0549" rpy="0 0 0"/><axis xyz="1 0 0"/><limit lower="0" upper="0.7929" effort="1000" velocity="2"/></joint>
   <link name="right_base_link"/>
   <link name="right_base"/>
   <link name="right_ft_frame"/>
@@ -153,130 +153,130 @@
   <link name="right_tcp"/>
   <link name="right_robotiq_85_left_knuckle_link"/>
   <link name="right_base_link_inertia">
-    <collision name="base"><origin xyz="0 0 0.059999999999999998" rpy="0 0 -1.5707963267948966"/><geometry><cylinder radius="0.075999999999999998" length="0.059999999999999998"/></geometry></collision>
-    <visual><origin xyz="0 0 0.059999999999999998" rpy="0 0 -1.5707963267948966"/><geometry><cylinder radius="0.075999999999999998" length="0.059999999999999998"/></geometry><material name="ur_blue"/></visual>
-    <collision name="base"><origin xyz="0 0 0.029999999999999999" rpy="0 0 0"/><geometry><sphere radius="0.075999999999999998"/></geometry></collision>
-    <visual><origin xyz="0 0 0.029999999999999999" rpy="0 0 0"/><geometry><sphere radius="0.075999999999999998"/></geometry><material name="ur_blue"/></visual>
-    <collision name="base"><origin xyz="0 0 0.089999999999999997" rpy="0 0 0"/><geometry><sphere radius="0.075999999999999998"/></geometry></collision>
-    <visual><origin xyz="0 0 0.089999999999999997" rpy="0 0 0"/><geometry><sphere radius="0.075999999999999998"/></geometry><material name="ur_blue"/></visual>
+    <collision name="base"><origin xyz="0 0 0.06" rpy="0 0 -1.57079632679"/><geometry><cylinder radius="0.076" length="0.06"/></geometry></collision>
+    <visual><origin xyz="0 0 0.06" rpy="0 0 -1.57079632679"/><geometry><cylinder radius="0.076" length="0.06"/></geometry><material name="ur_blue"/></visual>
+    <collision name="base"><origin xyz="0 0 0.03" rpy="0 0 0"/><geometry><sphere radius="0.076"/></geometry></collision>
+    <visual><origin xyz="0 0 0.03" rpy="0 0 0"/><geometry><sphere radius="0.076"/></geometry><material name="ur_blue"/></visual>
+    <collision name="base"><origin xyz="0 0 0.09" rpy="0 0 0"/><geometry><sphere radius="0.076"/></geometry></collision>
+    <visual><origin xyz="0 0 0.09" rpy="0 0 0"/><geometry><sphere radius="0.076"/></geometry><material name="ur_blue"/></visual>
   </link>
   <link name="right_shoulder_link">
-    <collision name="shoulder"><origin xyz="0 0 -0.036250000000000004" rpy="0 0 -1.5707963267948966"/><geometry><cylinder radius="0.074999999999999997" length="0.072500000000000009"/></geometry></collision>
-    <visual><origin xyz="0 0 -0.036250000000000004" rpy="0 0 -1.5707963267948966"/><geometry><cylinder radius="0.074999999999999997" length="0.072500000000000009"/></geometry><material name="ur_grey"/></visual>
-    <collision name="shoulder"><origin xyz="0 0 -0.072500000000000009" rpy="0 0 0"/><geometry><sphere radius="0.074999999999999997"/></geometry></collision>
-    <visual><origin xyz="0 0 -0.072500000000000009" rpy="0 0 0"/><geometry><sphere radius="0.074999999999999997"/></geometry><material name="ur_grey"/></visual>
-    <collision name="shoulder"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.074999999999999997"/></geometry></collision>
-    <visual><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.074999999999999997"/></geometry><material name="ur_grey"/></visual>
-    <collision name="shoulder_joint2"><origin xyz="0 -0.069000000000000006 0" rpy="1.5707963267948966 1.5707963267948966 0"/><geometry><cylinder radius="0.074999999999999997" length="0.13800000000000001"/></geometry></collision>
-    <visual><origin xyz="0 -0.069000000000000006 0" rpy="1.5707963267948966 1.5707963267948966 0"/><geometry><cylinder radius="0.074999999999999997" length="0.13800000000000001"/></geometry><material name="ur_grey"/></visual>
-    <collision name="shoulder_joint2"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.074999999999999997"/></geometry></collision>
-    <visual><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.074999999999999997"/></geometry><material name="ur_grey"/></visual>
-    <collision name="shoulder_joint2"><origin xyz="0 -0.13800000000000001 0" rpy="0 0 0"/><geometry><sphere radius="0.074999999999999997"/></geometry></collision>
-    <visual><origin xyz="0 -0.13800000000000001 0" rpy="0 0 0"/><geometry><sphere radius="0.074999999999999997"/></geometry><material name="ur_grey"/></visual>
+    <collision name="shoulder"><origin xyz="0 0 -0.03625" rpy="0 0 -1.57079632679"/><geometry><cylinder radius="0.075" length="0.0725"/></geometry></collision>
+    <visual><origin xyz="0 0 -0.03625" rpy="0 0 -1.57079632679"/><geometry><cylinder radius="0.075" length="0.0725"/></geometry><material name="ur_grey"/></visual>
+    <collision name="shoulder"><origin xyz="0 0 -0.0725" rpy="0 0 0"/><geometry><sphere radius="0.075"/></geometry></collision>
+    <visual><origin xyz="0 0 -0.0725" rpy="0 0 0"/><geometry><sphere radius="0.075"/></geometry><material name="ur_grey"/></visual>
+    <collision name="shoulder"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.075"/></geometry></collision>
+    <visual><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.075"/></geometry><material name="ur_grey"/></visual>
+    <collision name="shoulder_joint2"><origin xyz="0 -0.069 0" rpy="1.57079632679 1.57079632679 0"/><geometry><cylinder radius="0.075" length="0.138"/></geometry></collision>
+    <visual><origin xyz="0 -0.069 0" rpy="1.57079632679 1.57079632679 0"/><geometry><cylinder radius="0.075" length="0.138"/></geometry><material name="ur_grey"/></visual>
+    <collision name="shoulder_joint2"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.075"/></geometry></collision>
+    <visual><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.075"/></geometry><material name="ur_grey"/></visual>
+    <collision name="shoulder_joint2"><origin xyz="0 -0.138 0" rpy="0 0 0"/><geometry><sphere radius="0.075"/></geometry></collision>
+    <visual><origin xyz="0 -0.138 0" rpy="0 0 0"/><geometry><sphere radius="0.075"/></geometry><material name="ur_grey"/></visual>
   </link>
   <link name="right_upper_arm_link">
-    <collision name="upper_arm"><origin xyz="-0.21249999999999999 0 0.13800000000000001" rpy="0 -1.5707963267948966 0"/><geometry><cylinder radius="0.059999999999999998" length="0.42499999999999999"/></geometry></collision>
-    <visual><origin xyz="-0.21249999999999999 0 0.13800000000000001" rpy="0 -1.5707963267948966 0"/><geometry><cylinder radius="0.059999999999999998" length="0.42499999999999999"/></geometry><material name="ur_grey"/></visual>
-    <collision name="upper_arm"><origin xyz="0 0 0.13800000000000001" rpy="0 0 0"/><geometry><sphere radius="0.059999999999999998"/></geometry></collision>
-    <visual><origin xyz="0 0 0.13800000000000001" rpy="0 0 0"/><geometry><sphere radius="0.059999999999999998"/></geometry><material name="ur_grey"/></visual>
-    <collision name="upper_arm"><origin xyz="-0.42499999999999999 0 0.13800000000000001" rpy="0 0 0"/><geometry><sphere radius="0.059999999999999998"/></geometry></collision>
-    <visual><origin xyz="-0.42499999999999999 0 0.13800000000000001" rpy="0 0 0"/><geometry><sphere radius="0.059999999999999998"/></geometry><material name="ur_grey"/></visual>
-    <collision name="elbow"><origin xyz="-0.42499999999999999 0 0.072500000000000009" rpy="3.1415926535897931 0 1.5707963267948966"/><geometry><cylinder radius="0.059999999999999998" length="0.13100000000000001"/></geometry></collision>
-    <visual><origin xyz="-0.42499999999999999 0 0.072500000000000009" rpy="3.1415926535897931 0 1.5707963267948966"/><geometry><cylinder radius="0.059999999999999998" length="0.13100000000000001"/></geometry><material name="ur_grey"/></visual>
-    <collision name="elbow"><origin xyz="-0.42499999999999999 0 0.13800000000000001" rpy="0 0 0"/><geometry><sphere radius="0.059999999999999998"/></geometry></collision>
-    <visual><origin xyz="-0.42499999999999999 0 0.13800000000000001" rpy="0 0 0"/><geometry><sphere radius="0.059999999999999998"/></geometry><material name="ur_grey"/></visual>
-    <collision name="elbow"><origin xyz="-0.42499999999999999 0 0.0070000000000000001" rpy="0 0 0"/><geometry><sphere radius="0.059999999999999998"/></geometry></collision>
-    <visual><origin xyz="-0.42499999999999999 0 0.0070000000000000001" rpy="0 0 0"/><geometry><sphere radius="0.059999999999999998"/></geometry><material name="ur_grey"/></visual>
+    <collision name="upper_arm"><origin xyz="-0.2125 0 0.138" rpy="0 -1.57079632679 0"/><geometry><cylinder radius="0.06" length="0.425"/></geometry></collision>
+    <visual><origin xyz="-0.2125 0 0.138" rpy="0 -1.57079632679 0"/><geometry><cylinder radius="0.06" length="0.425"/></geometry><material name="ur_grey"/></visual>
+    <collision name="upper_arm"><origin xyz="0 0 0.138" rpy="0 0 0"/><geometry><sphere radius="0.06"/></geometry></collision>
+    <visual><origin xyz="0 0 0.138" rpy="0 0 0"/><geometry><sphere radius="0.06"/></geometry><material name="ur_grey"/></visual>
+    <collision name="upper_arm"><origin xyz="-0.425 0 0.138" rpy="0 0 0"/><geometry><sphere radius="0.06"/></geometry></collision>
+    <visual><origin xyz="-0.425 0 0.138" rpy="0 0 0"/><geometry><sphere radius="0.06"/></geometry><material name="ur_grey"/></visual>
+    <collision name="elbow"><origin xyz="-0.425 0 0.0725" rpy="3.14159265359 0 1.57079632679"/><geometry><cylinder radius="0.06" length="0.131"/></geometry></collision>
+    <visual><origin xyz="-0.425 0 0.0725" rpy="3.14159265359 0 1.57079632679"/><geometry><cylinder radius="0.06" length="0.131"/></geometry><material name="ur_grey"/></visual>
+    <collision name="elbow"><origin xyz="-0.425 0 0.138" rpy="0 0 0"/><geometry><sphere radius="0.06"/></geometry></collision>
+    <visual><origin xyz="-0.425 0 0.138" rpy="0 0 0"/><geometry><sphere radius="0.06"/></geometry><material name="ur_grey"/></visual>
+    <collision name="elbow"><origin xyz="-0.425 0 0.007" rpy="0 0 0"/><geometry><sphere radius="0.06"/></geometry></collision>
+    <visual><origin xyz="-0.425 0 0.007" rpy="0 0 0"/><geometry><sphere radius="0.06"/></geometry><material name="ur_grey"/></visual>
   </link>
   <link name="right_forearm_link">
-    <collision name="forearm"><origin xyz="-0.19609999999999994 0 0.0070000000000000001" rpy="0 -1.5707963267948966 0"/><geometry><cylinder radius="0.050000000000000003" length="0.39219999999999999"/></geometry></collision>
-    <visual><origin xyz="-0.19609999999999994 0 0.0070000000000000001" rpy="0 -1.5707963267948966 0"/><geometry><cylinder radius="0.050000000000000003" length="0.39219999999999999"/></geometry><material name="ur_grey"/></visual>
-    <collision name="forearm"><origin xyz="0 0 0.0070000000000000001" rpy="0 0 0"/><geometry><sphere radius="0.050000000000000003"/></geometry></collision>
-    <visual><origin xyz="0 0 0.0070000000000000001" rpy="0 0 0"/><geometry><sphere radius="0.050000000000000003"/></geometry><material name="ur_grey"/></visual>
-    <collision name="forearm"><origin xyz="-0.39219999999999994 0 0.0070000000000000001" rpy="0 0 0"/><geometry><sphere radius="0.050000000000000003"/></geometry></collision>
-    <visual><origin xyz="-0.39219999999999994 0 0.0070000000000000001" rpy="0 0 0"/><geometry><sphere radius="0.050000000000000003"/></geometry><material name="ur_grey"/></visual>
-    <collision name="wrist_1_housing"><origin xyz="-0.39219999999999994 0 0.047650000000000005" rpy="0 0 -1.5707963267948966"/><geometry><cylinder radius="0.044999999999999998" length="0.081299999999999997"/></geometry></collision>
-    <visual><origin xyz="-0.39219999999999994 0 0.047650000000000005" rpy="0 0 -1.5707963267948966"/><geometry><cylinder radius="0.044999999999999998" length="0.081299999999999997"/></geometry><material name="ur_grey"/></visual>
-    <collision name="wrist_1_housing"><origin xyz="-0.39219999999999994 0 0.0070000000000000001" rpy="0 0 0"/><geometry><sphere radius="0.044999999999999998"/></geometry></collision>
-    <visual><origin xyz="-0.39219999999999994 0 0.0070000000000000001" rpy="0 0 0"/><geometry><sphere radius="0.044999999999999998"/></geometry><material name="ur_grey"/></visual>
-    <collision name="wrist_1_housing"><origin xyz="-0.39219999999999994 0 0.088300000000000003" rpy="0 0 0"/><geometry><sphere radius="0.044999999999999998"/></geometry></collision>
-    <visual><origin xyz="-0.39219999999999994 0 0.088300000000000003" rpy="0 0 0"/><geometry><sphere radius="0.044999999999999998"/></geometry><material name="ur_grey"/></visual>
+    <collision name="forearm"><origin xyz="-0.1961 0 0.007" rpy="0 -1.57079632679 0"/><geometry><cylinder radius="0.05" length="0.3922"/></geometry></collision>
+    <visual><origin xyz="-0.1961 0 0.007" rpy="0 -1.57079632679 0"/><geometry><cylinder radius="0.05" length="0.3922"/></geometry><material name="ur_grey"/></visual>
+    <collision name="forearm"><origin xyz="0 0 0.007" rpy="0 0 0"/><geometry><sphere radius="0.05"/></geometry></collision>
+    <visual><origin xyz="0 0 0.007" rpy="0 0 0"/><geometry><sphere radius="0.05"/></geometry><material name="ur_grey"/></visual>
+    <collision name="forearm"><origin xyz="-0.3922 0 0.007" rpy="0 0 0"/><geometry><sphere radius="0.05"/></geometry></collision>
+    <visual><origin xyz="-0.3922 0 0.007" rpy="0 0 0"/><geometry><sphere radius="0.05"/></geometry><material name="ur_grey"/></visual>
+    <collision name="wrist_1_housing"><origin xyz="-0.3922 0 0.04765" rpy="0 0 -1.57079632679"/><geometry><cylinder radius="0.045" length="0.0813"/></geometry></collision>
+    <visual><origin xyz="-0.3922 0 0.04765" rpy="0 0 -1.57079632679"/><geometry><cylinder radius="0.045" length="0.0813"/></geometry><material name="ur_grey"/></visual>
+    <collision name="wrist_1_housing"><origin xyz="-0.3922 0 0.007" rpy="0 0 0"/><geometry><sphere radius="0.045"/></geometry></collision>
+    <visual><origin xyz="-0.3922 0 0.007" rpy="0 0 0"/><geometry><sphere radius="0.045"/></geometry><material name="ur_grey"/></visual>
+    <collision name="wrist_1_housing"><origin xyz="-0.3922 0 0.0883" rpy="0 0 0"/><geometry><sphere radius="0.045"/></geometry></collision>
+    <visual><origin xyz="-0.3922 0 0.0883" rpy="0 0 0"/><geometry><sphere radius="0.045"/></geometry><material name="ur_grey"/></visual>
   </link>
   <link name="right_wrist_1_link">
-    <collision name="wrist_1"><origin xyz="0 0.012499999999999999 0" rpy="1.5707963267948966 1.5707963267948966 0"/><geometry><cylinder radius="0.044999999999999998" length="0.065000000000000002"/></geometry></collision>
-    <visual><origin xyz="0 0.012499999999999999 0" rpy="1.5707963267948966 1.5707963267948966 0"/><geometry><cylinder radius="0.044999999999999998" length="0.065000000000000002"/></geometry><material name="ur_grey"/></visual>
-    <collision name="wrist_1"><origin xyz="0 0.044999999999999998 0" rpy="0 0 0"/><geometry><sphere radius="0.044999999999999998"/></geometry></collision>
-    <visual><origin xyz="0 0.044999999999999998 0" rpy="0 0 0"/><geometry><sphere radius="0.044999999999999998"/></geometry><material name="ur_grey"/></visual>
-    <collision name="wrist_1"><origin xyz="0 -0.02 0" rpy="0 0 0"/><geometry><sphere radius="0.044999999999999998"/></geometry></collision>
-    <visual><origin xyz="0 -0.02 0" rpy="0 0 0"/><geometry><sphere radius="0.044999999999999998"/></geometry><material name="ur_grey"/></visual>
+    <collision name="wrist_1"><origin xyz="0 0.0125 0" rpy="1.57079632679 1.57079632679 0"/><geometry><cylinder radius="0.045" length="0.065"/></geometry></collision>
+    <visual><origin xyz="0 0.0125 0" rpy="1.57079632679 1.57079632679 0"/><geometry><cylinder radius="0.045" length="0.065"/></geometry><material name="ur_grey"/></visual>
+    <collision name="wrist_1"><origin xyz="0 0.045 0" rpy="0 0 0"/><geometry><sphere radius="0.045"/></geometry></collision>
+    <visual><origin xyz="0 0.045 0" rpy="0 0 0"/><geometry><sphere radius="0.045"/></geometry><material name="ur_grey"/></visual>
+    <collision name="wrist_1"><origin xyz="0 -0.02 0" rpy="0 0 0"/><geometry><sphere radius="0.045"/></geometry></collision>
+    <visual><origin xyz="0 -0.02 0" rpy="0 0 0"/><geometry><sphere radius="0.045"/></geometry><material name="ur_grey"/></visual>
   </link>
   <link name="right_wrist_2_link">
-    <collision name="wrist_2"><origin xyz="0 0 0" rpy="-1.5707963267948966 -1.5707963267948966 0"/><geometry><cylinder radius="0.040000000000000001" length="0.059999999999999998"/></geometry></collision>
-    <visual><origin xyz="0 0 0" rpy="-1.5707963267948966 -1.5707963267948966 0"/><geometry><cylinder radius="0.040000000000000001" length="0.059999999999999998"/></geometry><material name="ur_grey"/></visual>
-    <collision name="wrist_2"><origin xyz="0 -0.029999999999999999 0" rpy="0 0 0"/><geometry><sphere radius="0.040000000000000001"/></geometry></collision>
-    <visual><origin xyz="0 -0.029999999999999999 0" rpy="0 0 0"/><geometry><sphere radius="0.040000000000000001"/></geometry><material name="ur_grey"/></visual>
-    <collision name="wrist_2"><origin xyz="0 0.029999999999999999 0" rpy="0 0 0"/><geometry><sphere radius="0.040000000000000001"/></geometry></collision>
-    <visual><origin xyz="0 0.029999999999999999 0" rpy="0 0 0"/><geometry><sphere radius="0.040000000000000001"/></geometry><material name="ur_grey"/></visual>
+    <collision name="wrist_2"><origin xyz="0 0 0" rpy="-1.57079632679 -1.57079632679 0"/><geometry><cylinder radius="0.04" length="0.06"/></geometry></collision>
+    <visual><origin xyz="0 0 0" rpy="-1.57079632679 -1.57079632679 0"/><geometry><cylinder radius="0.04" length="0.06"/></geometry><material name="ur_grey"/></visual>
+    <collision name="wrist_2"><origin xyz="0 -0.03 0" rpy="0 0 0"/><geometry><sphere radius="0.04"/></geometry></collision>
+    <visual><origin xyz="0 -0.03 0" rpy="0 0 0"/><geometry><sphere radius="0.04"/></geometry><material name="ur_grey"/></visual>
+    <collision name="wrist_2"><origin xyz="0 0.03 0" rpy="0 0 0"/><geometry><sphere radius="0.04"/></geometry></collision>
+    <visual><origin xyz="0 0.03 0" rpy="0 0 0"/><geometry><sphere radius="0.04"/></geometry><material name="ur_grey"/></visual>
   </link>
   <link name="right_wrist_3_link">
-    <collision name="wrist_3"><origin xyz="0 0 -0.01" rpy="0 0 -1.5707963267948966"/><geometry><cylinder radius="0.040000000000000001" length="0.02"/></geometry></collision>
-    <visual><origin xyz="0 0 -0.01" rpy="0 0 -1.5707963267948966"/><geometry><cylinder radius="0.040000000000000001" length="0.02"/></geometry><material name="ur_blue"/></visual>
-    <collision name="wrist_3"><origin xyz="0 0 -0.02" rpy="0 0 0"/><geometry><sphere radius="0.040000000000000001"/></geometry></collision>
-    <visual><origin xyz="0 0 -0.02" rpy="0 0 0"/><geometry><sphere radius="0.040000000000000001"/></geometry><material name="ur_blue"/></visual>
-    <collision name="wrist_3"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.040000000000000001"/></geometry></collision>
-    <visual><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.040000000000000001"/></geometry><material name="ur_blue"/></visual>
+    <collision name="wrist_3"><origin xyz="0 0 -0.01" rpy="0 0 -1.57079632679"/><geometry><cylinder radius="0.04" length="0.02"/></geometry></collision>
+    <visual><origin xyz="0 0 -0.01" rpy="0 0 -1.57079632679"/><geometry><cylinder radius="0.04" length="0.02"/></geometry><material name="ur_blue"/></visual>
+    <collision name="wrist_3"><origin xyz="0 0 -0.02" rpy="0 0 0"/><geometry><sphere radius="0.04"/></geometry></collision>
+    <visual><origin xyz="0 0 -0.02" rpy="0 0 0"/><geometry><sphere radius="0.04"/></geometry><material name="ur_blue"/></visual>
+    <collision name="wrist_3"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.04"/></geometry></collision>
+    <visual><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.04"/></geometry><material name="ur_blue"/></visual>
   </link>
   <link name="right_robotiq_85_base_link">
-    <collision name="coupling"><origin xyz="0 0 0.025000000000000001" rpy="0 0 -1.5707963267948966"/><geometry><cylinder radius="0.040000000000000001" length="0.050000000000000003"/></geometry></collision>
-    <visual><origin xyz="0 0 0.025000000000000001" rpy="0 0 -1.5707963267948966"/><geometry><cylinder radius="0.040000000000000001" length="0.050000000000000003"/></geometry><material name="robotiq_black"/></visual>
-    <collision name="coupling"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.040000000000000001"/></geometry></collision>
-    <visual><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.040000000000000001"/></geometry><material name="robotiq_black"/></visual>
-    <collision name="coupling"><origin xyz="0 0 0.050000000000000003" rpy="0 0 0"/><geometry><sphere radius="0.040000000000000001"/></geometry></collision>
-    <visual><origin xyz="0 0 0.050000000000000003" rpy="0 0 0"/><geometry><sphere radius="0.040000000000000001"/></geometry><material name="robotiq_black"/></visual>
-    <collision name="gripper_body"><origin xyz="0 0 0.057500000000000002" rpy="0 0 -1.5707963267948966"/><geometry><cylinder radius="0.050000000000000003" length="0.014999999999999999"/></geometry></collision>
-    <visual><origin xyz="0 0 0.057500000000000002" rpy="0 0 -1.5707963267948966"/><geometry><cylinder radius="0.050000000000000003" length="0.014999999999999999"/></geometry><material name="robotiq_black"/></visual>
-    <collision name="gripper_body"><origin xyz="0 0 0.050000000000000003" rpy="0 0 0"/><geometry><sphere radius="0.050000000000000003"/></geometry></collision>
-    <visual><origin xyz="0 0 0.050000000000000003" rpy="0 0 0"/><geometry><sphere radius="0.050000000000000003"/></geometry><material name="robotiq_black"/></visual>
-    <collision name="gripper_body"><origin xyz="0 0 0.065000000000000002" rpy="0 0 0"/><geometry><sphere radius="0.050000000000000003"/></geometry></collision>
-    <visual><origin xyz="0 0 0.065000000000000002" rpy="0 0 0"/><geometry><sphere radius="0.050000000000000003"/></geometry><material name="robotiq_black"/></visual>
-    <collision name="finger_left_knuckle"><origin xyz="0 0.041750000000000002 0.095000000000000001" rpy="0 -0.37330189081265908 -1.5707963267948966"/><geometry><cylinder radius="0.012" length="0.064437954654070137"/></geometry></collision>
-    <visual><origin xyz="0 0.041750000000000002 0.095000000000000001" rpy="0 -0.37330189081265908 -1.5707963267948966"/><geometry><cylinder radius="0.012" length="0.064437954654070137"/></geometry><material name="robotiq_black"/></visual>
-    <collision name="finger_left_knuckle"><origin xyz="0 0.029999999999999999 0.065000000000000002" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
-    <visual><origin xyz="0 0.029999999999999999 0.065000000000000002" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="robotiq_black"/></visual>
-    <collision name="finger_left_knuckle"><origin xyz="0 0.053500000000000006 0.125" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
-    <visual><origin xyz="0 0.053500000000000006 0.125" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="robotiq_black"/></visual>
-    <collision name="finger_left_pad"><origin xyz="0 0.053500000000000006 0.14500000000000002" rpy="0 0 -1.5707963267948966"/><geometry><cylinder radius="0.010999999999999999" length="0.040000000000000008"/></geometry></collision>
-    <visual><origin xyz="0 0.053500000000000006 0.14500000000000002" rpy="0 0 -1.5707963267948966"/><geometry><cylinder radius="0.010999999999999999" length="0.040000000000000008"/></geometry><material name="robotiq_black"/></visual>
-    <collision name="finger_left_pad"><origin xyz="0 0.053500000000000006 0.125" rpy="0 0 0"/><geometry><sphere radius="0.010999999999999999"/></geometry></collision>
-    <visual><origin xyz="0 0.053500000000000006 0.125" rpy="0 0 0"/><geometry><sphere radius="0.010999999999999999"/></geometry><material name="robotiq_black"/></visual>
-    <collision name="finger_left_pad"><origin xyz="0 0.053500000000000006 0.16500000000000001" rpy="0 0 0"/><geometry><sphere radius="0.010999999999999999"/></geometry></collision>
-    <visual><origin xyz="0 0.053500000000000006 0.16500000000000001" rpy="0 0 0"/><geometry><sphere radius="0.010999999999999999"/></geometry><material name="robotiq_black"/></visual>
-    <collision name="finger_right_knuckle"><origin xyz="0 -0.041750000000000002 0.095000000000000001" rpy="0 0.37330189081265908 -1.5707963267948966"/><geometry><cylinder radius="0.012" length="0.064437954654070137"/></geometry></collision>
-    <visual><origin xyz="0 -0.041750000000000002 0.095000000000000001" rpy="0 0.37330189081265908 -1.5707963267948966"/><geometry><cylinder radius="0.012" length="0.064437954654070137"/></geometry><material name="robotiq_black"/></visual>
-    <collision name="finger_right_knuckle"><origin xyz="0 -0.029999999999999999 0.065000000000000002" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
-    <visual><origin xyz="0 -0.029999999999999999 0.065000000000000002" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="robotiq_black"/></visual>
-    <collision name="finger_right_knuckle"><origin xyz="0 -0.053500000000000006 0.125" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
-    <visual><origin xyz="0 -0.053500000000000006 0.125" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="robotiq_black"/></visual>
-    <collision name="finger_right_pad"><origin xyz="0 -0.053500000000000006 0.14500000000000002" rpy="0 0 -1.5707963267948966"/><geometry><cylinder radius="0.010999999999999999" length="0.040000000000000008"/></geometry></collision>
-    <visual><origin xyz="0 -0.053500000000000006 0.14500000000000002" rpy="0 0 -1.5707963267948966"/><geometry><cylinder radius="0.010999999999999999" length="0.040000000000000008"/></geometry><material name="robotiq_black"/></visual>
-    <collision name="finger_right_pad"><origin xyz="0 -0.053500000000000006 0.125" rpy="0 0 0"/><geometry><sphere radius="0.010999999999999999"/></geometry></collision>
-    <visual><origin xyz="0 -0.053500000000000006 0.125" rpy="0 0 0"/><geometry><sphere radius="0.010999999999999999"/></geometry><material name="robotiq_black"/></visual>
-    <collision name="finger_right_pad"><origin xyz="0 -0.053500000000000006 0.16500000000000001" rpy="0 0 0"/><geometry><sphere radius="0.010999999999999999"/></geometry></collision>
-    <visual><origin xyz="0 -0.053500000000000006 0.16500000000000001" rpy="0 0 0"/><geometry><sphere radius="0.010999999999999999"/></geometry><material name="robotiq_black"/></visual>
+    <collision name="coupling"><origin xyz="0 0 0.025" rpy="0 0 -1.57079632679"/><geometry><cylinder radius="0.04" length="0.05"/></geometry></collision>
+    <visual><origin xyz="0 0 0.025" rpy="0 0 -1.57079632679"/><geometry><cylinder radius="0.04" length="0.05"/></geometry><material name="robotiq_black"/></visual>
+    <collision name="coupling"><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.04"/></geometry></collision>
+    <visual><origin xyz="0 0 0" rpy="0 0 0"/><geometry><sphere radius="0.04"/></geometry><material name="robotiq_black"/></visual>
+    <collision name="coupling"><origin xyz="0 0 0.05" rpy="0 0 0"/><geometry><sphere radius="0.04"/></geometry></collision>
+    <visual><origin xyz="0 0 0.05" rpy="0 0 0"/><geometry><sphere radius="0.04"/></geometry><material name="robotiq_black"/></visual>
+    <collision name="gripper_body"><origin xyz="0 0 0.0575" rpy="0 0 -1.57079632679"/><geometry><cylinder radius="0.05" length="0.015"/></geometry></collision>
+    <visual><origin xyz="0 0 0.0575" rpy="0 0 -1.57079632679"/><geometry><cylinder radius="0.05" length="0.015"/></geometry><material name="robotiq_black"/></visual>
+    <collision name="gripper_body"><origin xyz="0 0 0.05" rpy="0 0 0"/><geometry><sphere radius="0.05"/></geometry></collision>
+    <visual><origin xyz="0 0 0.05" rpy="0 0 0"/><geometry><sphere radius="0.05"/></geometry><material name="robotiq_black"/></visual>
+    <collision name="gripper_body"><origin xyz="0 0 0.065" rpy="0 0 0"/><geometry><sphere radius="0.05"/></geometry></collision>
+    <visual><origin xyz="0 0 0.065" rpy="0 0 0"/><geometry><sphere radius="0.05"/></geometry><material name="robotiq_black"/></visual>
+    <collision name="finger_left_knuckle"><origin xyz="0 0.04175 0.095" rpy="0 -0.373301890813 -1.57079632679"/><geometry><cylinder radius="0.012" length="0.0644379546541"/></geometry></collision>
+    <visual><origin xyz="0 0.04175 0.095" rpy="0 -0.373301890813 -1.57079632679"/><geometry><cylinder radius="0.012" length="0.0644379546541"/></geometry><material name="robotiq_black"/></visual>
+    <collision name="finger_left_knuckle"><origin xyz="0 0.03 0.065" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
+    <visual><origin xyz="0 0.03 0.065" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="robotiq_black"/></visual>
+    <collision name="finger_left_knuckle"><origin xyz="0 0.0535 0.125" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
+    <visual><origin xyz="0 0.0535 0.125" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="robotiq_black"/></visual>
+    <collision name="finger_left_pad"><origin xyz="0 0.0535 0.145" rpy="0 0 -1.57079632679"/><geometry><cylinder radius="0.011" length="0.04"/></geometry></collision>
+    <visual><origin xyz="0 0.0535 0.145" rpy="0 0 -1.57079632679"/><geometry><cylinder radius="0.011" length="0.04"/></geometry><material name="robotiq_black"/></visual>
+    <collision name="finger_left_pad"><origin xyz="0 0.0535 0.125" rpy="0 0 0"/><geometry><sphere radius="0.011"/></geometry></collision>
+    <visual><origin xyz="0 0.0535 0.125" rpy="0 0 0"/><geometry><sphere radius="0.011"/></geometry><material name="robotiq_black"/></visual>
+    <collision name="finger_left_pad"><origin xyz="0 0.0535 0.165" rpy="0 0 0"/><geometry><sphere radius="0.011"/></geometry></collision>
+    <visual><origin xyz="0 0.0535 0.165" rpy="0 0 0"/><geometry><sphere radius="0.011"/></geometry><material name="robotiq_black"/></visual>
+    <collision name="finger_right_knuckle"><origin xyz="0 -0.04175 0.095" rpy="0 0.373301890813 -1.57079632679"/><geometry><cylinder radius="0.012" length="0.0644379546541"/></geometry></collision>
+    <visual><origin xyz="0 -0.04175 0.095" rpy="0 0.373301890813 -1.57079632679"/><geometry><cylinder radius="0.012" length="0.0644379546541"/></geometry><material name="robotiq_black"/></visual>
+    <collision name="finger_right_knuckle"><origin xyz="0 -0.03 0.065" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
+    <visual><origin xyz="0 -0.03 0.065" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="robotiq_black"/></visual>
+    <collision name="finger_right_knuckle"><origin xyz="0 -0.0535 0.125" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry></collision>
+    <visual><origin xyz="0 -0.0535 0.125" rpy="0 0 0"/><geometry><sphere radius="0.012"/></geometry><material name="robotiq_black"/></visual>
+    <collision name="finger_right_pad"><origin xyz="0 -0.0535 0.145" rpy="0 0 -1.57079632679"/><geometry><cylinder radius="0.011" length="0.04"/></geometry></collision>
+    <visual><origin xyz="0 -0.0535 0.145" rpy="0 0 -1.57079632679"/><geometry><cylinder radius="0.011" length="0.04"/></geometry><material name="robotiq_black"/></visual>
+    <collision name="finger_right_pad"><origin xyz="0 -0.0535 0.125" rpy="0 0 0"/><geometry><sphere radius="0.011"/></geometry></collision>
+    <visual><origin xyz="0 -0.0535 0.125" rpy="0 0 0"/><geometry><sphere radius="0.011"/></geometry><material name="robotiq_black"/></visual>
+    <collision name="finger_right_pad"><origin xyz="0 -0.0535 0.165" rpy="0 0 0"/><geometry><sphere radius="0.011"/></geometry></collision>
+    <visual><origin xyz="0 -0.0535 0.165" rpy="0 0 0"/><geometry><sphere radius="0.011"/></geometry><material name="robotiq_black"/></visual>
   </link>
-  <joint name="right_base_joint" type="fixed"><parent link="world"/><child link="right_base_link"/><origin xyz="0.45000000000000001 0 0" rpy="0 0 3.1415926535897931"/></joint>
-  <joint name="right_base_link-base_link_inertia" type="fixed"><parent link="right_base_link"/><child link="right_base_link_inertia"/><origin xyz="0 0 0" rpy="0 0 3.1415926535897931"/></joint>
-  <joint name="right_base_link-base_fixed_joint" type="fixed"><parent link="right_base_link"/><child link="right_base"/><origin xyz="0 0 0" rpy="0 0 3.1415926535897931"/></joint>
-  <joint name="right_shoulder_pan_joint" type="revolute"><parent link="right_base_link_inertia"/><child link="right_shoulder_link"/><origin xyz="0 0 0.16250000000000001" rpy="0 0 0"/><axis xyz="0 0 1"/><limit lower="-6.2831853071795862" upper="6.2831853071795862" effort="150" velocity="3.1415926535897931"/><dynamics damping="0" friction="0"/></joint>
-  <joint name="right_shoulder_lift_joint" type="revolute"><parent link="right_shoulder_link"/><child link="right_upper_arm_link"/><origin xyz="0 0 0" rpy="1.5707963267948966 0 0"/><axis xyz="0 0 1"/><limit lower="-6.2831853071795862" upper="6.2831853071795862" effort="150" velocity="3.1415926535897931"/><dynamics damping="0" friction="0"/></joint>
-  <joint name="right_elbow_joint" type="revolute"><parent link="right_upper_arm_link"/><child link="right_forearm_link"/><origin xyz="-0.42499999999999999 0 0" rpy="0 0 0"/><axis xyz="0 0 1"/><limit lower="-3.1415926535897931" upper="3.1415926535897931" effort="150" velocity="3.1415926535897931"/><dynamics damping="0" friction="0"/></joint>
-  <joint name="right_wrist_1_joint" type="revolute"><parent link="right_forearm_link"/><child link="right_wrist_1_link"/><origin xyz="-0.39219999999999999 0 0.1333" rpy="0 0 0"/><axis xyz="0 0 1"/><limit lower="-6.2831853071795862" upper="6.2831853071795862" effort="28" velocity="3.1415926535897931"/><dynamics damping="0" friction="0"/></joint>
-  <joint name="right_wrist_2_joint" type="revolute"><parent link="right_wrist_1_link"/><child link="right_wrist_2_link"/><origin xyz="0 -0.099699999999999997 0" rpy="1.5707963267948966 0 0"/><axis xyz="0 0 1"/><limit lower="-6.2831853071795862" upper="6.2831853071795862" effort="28" velocity="3.1415926535897931"/><dynamics damping="0" friction="0"/></joint>
-  <joint name="right_wrist_3_joint" type="revolute"><parent link="right_wrist_2_link"/><child link="right_wrist_3_link"/><origin xyz="0 0.099599999999999994 0" rpy="1.5707963267948966 3.1415926535897931 3.1415926535897931"/><axis xyz="0 0 1"/><limit lower="-6.2831853071795862" upper="6.2831853071795862" effort="28" velocity="3.1415926535897931"/><dynamics damping="0" friction="0"/></joint>
-  <joint name="right_wrist_3_link-ft_frame" type="fixed"><parent link="right_wrist_3_link"/><child link="right_ft_frame"/><origin xyz="0 0 0" rpy="3.1415926535897931 0 0"/></joint>
-  <joint name="right_wrist_3-flange" type="fixed"><parent link="right_wrist_3_link"/><child link="right_flange"/><origin xyz="0 0 0" rpy="-1.5707963267948966 -1.5707963267948966 0"/></joint>
-  <joint name="right_flange-tool0" type="fixed"><parent link="right_flange"/><child link="right_tool0"/><origin xyz="0 0 0" rpy="1.5707963267948966 0 1.5707963267948966"/></joint>
+  <joint name="right_base_joint" type="fixed"><parent link="world"/><child link="right_base_link"/><origin xyz="0.45 0 0" rpy="0 0 3.14159265359"/></joint>
+  <joint name="right_base_link-base_link_inertia" type="fixed"><parent link="right_base_link"/><child link="right_base_link_inertia"/><origin xyz="0 0 0" rpy="0 0 3.14159265359"/></joint>
+  <joint name="right_base_link-base_fixed_joint" type="fixed"><parent link="right_base_link"/><child link="right_base"/><origin xyz="0 0 0" rpy="0 0 3.14159265359"/></joint>
+  <joint name="right_shoulder_pan_joint" type="revolute"><parent link="right_base_link_inertia"/><child link="right_shoulder_link"/><origin xyz="0 0 0.1625" rpy="0 0 0"/><axis xyz="0 0 1"/><limit lower="-6.28318530718" upper="6.28318530718" effort="150" velocity="3.14159265359"/><dynamics damping="0" friction="0"/></joint>
+  <joint name="right_shoulder_lift_joint" type="revolute"><parent link="right_shoulder_link"/><child link="right_upper_arm_link"/><origin xyz="0 0 0" rpy="1.57079632679 0 0"/><axis xyz="0 0 1"/><limit lower="-6.28318530718" upper="6.28318530718" effort="150" velocity="3.14159265359"/><dynamics damping="0" friction="0"/></joint>
+  <joint name="right_elbow_joint" type="revolute"><parent link="right_upper_arm_link"/><child link="right_forearm_link"/><origin xyz="-0.425 0 0" rpy="0 0 0"/><axis xyz="0 0 1"/><limit lower="-3.14159265359" upper="3.14159265359" effort="150" velocity="3.14159265359"/><dynamics damping="0" friction="0"/></joint>
+  <joint name="right_wrist_1_joint" type="revolute"><parent link="right_forearm_link"/><child link="right_wrist_1_link"/><origin xyz="-0.3922 0 0.1333" rpy="0 0 0"/><axis xyz="0 0 1"/><limit lower="-6.28318530718" upper="6.28318530718" effort="28" velocity="3.14159265359"/><dynamics damping="0" friction="0"/></joint>
+  <joint name="right_wrist_2_joint" type="revolute"><parent link="right_wrist_1_link"/><child link="right_wrist_2_link"/><origin xyz="0 -0.0997 0" rpy="1.57079632679 0 0"/><axis xyz="0 0 1"/><limit lower="-6.28318530718" upper="6.28318530718" effort="28" velocity="3.14159265359"/><dynamics damping="0" friction="0"/></joint>
+  <joint name="right_wrist_3_joint" type="revolute"><parent link="right_wrist_2_link"/><child link="right_wrist_3_link"/><origin xyz="0 0.0996 0" rpy="1.57079632679 3.14159265359 3.14159265359"/><axis xyz="0 0 1"/><limit lower="-6.28318530718" upper="6.28318530718" effort="28" velocity="3.14159265359"/><dynamics damping="0" friction="0"/></joint>
+  <joint name="right_wrist_3_link-ft_frame" type="fixed"><parent link="right_wrist_3_link"/><child link="right_ft_frame"/><origin xyz="0 0 0" rpy="3.14159265359 0 0"/></joint>
+  <joint name="right_wrist_3-flange" type="fixed"><parent link="right_wrist_3_link"/><child link="right_flange"/><origin xyz="0 0 0" rpy="-1.57079632679 -1.57079632679 0"/></joint>
+  <joint name="right_flange-tool0" type="fixed"><parent link="right_flange"/><child link="right_tool0"/><origin xyz="0 0 0" rpy="1.57079632679 0 1.57079632679"/></joint>
   <joint name="right_robotiq_85_base_joint" type="fixed"><parent link="right_tool0"/><child link="right_robotiq_85_base_link"/><origin xyz="0 0 0" rpy="0 0 0"/></joint>
   <joint name="right_tcp_joint" type="fixed"><parent link="right_tool0"/><child link="right_tcp"/><origin xyz="0 0 0.16" rpy="0 0 0"/></joint>
-  <joint name="right_robotiq_85_left_knuckle_joint" type="revolute"><parent link="right_robotiq_85_base_link"/><child link="right_robotiq_85_left_knuckle_link"/><origin xyz="0 0.0306 0.0549" rpy="0 0 0"/><axis xyz="1 0 0"/><limit lower="0" upper="0.79290000000000005" effort="1000" velocity="2"/></joint>
+  <joint name="right_robotiq_85_left_knuckle_joint" type="revolute"><parent link="right_robotiq_85_base_link"/><child link="right_robotiq_85_left_knuckle_link"/><origin xyz="0 0.0306 0.0549" rpy="0 0 0"/><axis xyz="1 0 0"/><limit lower="0" upper="0.7929" effort="1000" velocity="2"/></joint>
 </robot>

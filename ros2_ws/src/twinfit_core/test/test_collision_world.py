@@ -208,7 +208,8 @@ def test_check_arm_equals_check_with_the_other_arm_fixed(world):
     a = world.check_arm(q, "right", UP)
     b = world.check(np.concatenate([np.tile(UP, (50, 1)), q], axis=1))
     np.testing.assert_array_equal(a.colliding, b.colliding)
-    np.testing.assert_array_equal(a.min_distance, b.min_distance)
+    # one arm's forward kinematics against both arms': the same distances to rounding (1e-12 m)
+    np.testing.assert_allclose(a.min_distance, b.min_distance, rtol=0, atol=1e-12)
 
 
 def test_bad_inputs(world):

@@ -172,7 +172,7 @@ def test_signed_gradient_is_the_exact_distance_direction_and_certified_inside() 
     pts = V + rng.normal(scale=0.6e-3, size=V.shape)
     brute = md.signed_all_faces(pts)
     d, g = md.signed_gradient(pts)
-    np.testing.assert_array_equal(d, md.signed(pts))
+    np.testing.assert_allclose(d, md.signed(pts), rtol=0, atol=1e-15)  # another code path: to rounding
     np.testing.assert_allclose(np.linalg.norm(g, axis=1), 1.0, atol=1e-12)
     inside = brute < 0
     wrong_inside = inside & (np.abs(d - brute) > 1e-9)
@@ -352,7 +352,9 @@ def test_deeply_interpenetrating_assembled_pose_is_rejected(bayonet) -> None:
 
 def test_nearby_lookup_equals_the_full_lookup_along_a_slide(bayonet) -> None:
     """One pose at a time along a random walk through contact (steps like a slide's): the
-    nearby lookup gives the full lookup's value and gradient bit for bit, from fewer anchors."""
+    nearby lookup gives the full lookup's value (to 1e-12 of the parts' size) and gradient (unit
+    vectors, to 1e-9), from fewer anchors. The two are different code paths, so they may round
+    differently on another CPU."""
     a, e = bayonet
     L = e.scale
     rng = np.random.default_rng(3)
@@ -371,8 +373,8 @@ def test_nearby_lookup_equals_the_full_lookup_along_a_slide(bayonet) -> None:
     for q in walk:
         value, grad = nearby.signed_distance_grad(q)
         full_value, full_grad = e.signed_distance_grad(q)
-        assert value == full_value[0]
-        assert np.array_equal(grad, full_grad[0])
+        assert value == pytest.approx(full_value[0], abs=1e-12 * L)
+        np.testing.assert_allclose(grad, full_grad[0], rtol=0, atol=1e-9)
         depths.append(value)
     assert min(depths) < 0.0 < max(depths)  # the walk met contact and left it
     assert nearby.calls == len(walk)

@@ -1,10 +1,16 @@
 """The compiled loops (numba) against the numpy code they replace: the same SDF values and
-gradients bit for bit on the built-in parts' fields, the same separating twists, and a
-process with ``TWINFIT_KERNELS=numpy`` runs the numpy code."""
+gradients, separating twists, one-pose moves and lookups to rounding, and a process with
+``TWINFIT_KERNELS=numpy`` runs the numpy code.
+
+The two are different code paths: they agree to the last bit only where OpenBLAS's and
+numpy's kernels round as the compiled loops do, which another CPU (or another
+``OPENBLAS_CORETYPE``) need not. So values are compared to tolerances far below anything the
+search resolves: distances to 1e-12 of the parts' size, unit vectors and rotations to 1e-9."""
 
 from __future__ import annotations
 
 import functools
+import json
 import os
 import subprocess
 import sys
@@ -17,6 +23,9 @@ from twinfit_core.freeflying import TightFitEngine, builtin_assembly, kernels
 from twinfit_core.freeflying.sliding import separating_twist
 
 T = TypeVar("T")
+
+REL = 1e-12  # distances, relative to the parts' size (a picometre on a 0.1 m part)
+UNIT = 1e-9  # gradients and rotation entries (unitless, of order one)
 
 pytestmark = pytest.mark.skipif(not kernels.available(), reason="numba is not installed (or TWINFIT_KERNELS=numpy): "
                                 "the compiled loops are optional, the numpy code is tested everywhere else")
@@ -52,21 +61,31 @@ def _queries(field, pts: np.ndarray) -> tuple[list, tuple]:
     return [field.query(pts, gradient=g) for g in (False, True)], field.query(pts[:7].reshape(7, 1, 3), gradient=True)
 
 
-def test_sdf_query_compiled_gives_the_numpy_bits(fields, monkeypatch) -> None:
+def _close(a, b, atol: float) -> None:
+    np.testing.assert_allclose(a, b, rtol=0, atol=atol)
+
+
+def _size(field) -> float:
+    """The edge of a field's box: the distance scale of its values."""
+    return float(np.max(np.asarray(field.cell_index.shape) * field.h * field.brick))
+
+
+def test_sdf_query_compiled_gives_the_numpy_values(fields, monkeypatch) -> None:
     for k, field in enumerate(fields):
+        tol = REL * _size(field)
         pts = _probe_points(field, k)
         (compiled, compiled_small), (reference, reference_small) = _compiled_and_numpy(
             functools.partial(_queries, field, pts), monkeypatch)
         (v0, none0), (v1, g1) = compiled
         (r0, rnone), (r1, rg1) = reference
         assert none0 is None and rnone is None
-        np.testing.assert_array_equal(v0, r0)
-        np.testing.assert_array_equal(v1, r1)
-        np.testing.assert_array_equal(g1, rg1)
+        _close(v0, r0, tol)
+        _close(v1, r1, tol)
+        _close(g1, rg1, UNIT)
         # shapes follow the input's leading dimensions
         assert compiled_small[0].shape == (7, 1) and compiled_small[1].shape == (7, 1, 3)
-        np.testing.assert_array_equal(compiled_small[0], reference_small[0])
-        np.testing.assert_array_equal(compiled_small[1], reference_small[1])
+        _close(compiled_small[0], reference_small[0], tol)
+        _close(compiled_small[1], reference_small[1], UNIT)
         # the probe really covers both branches and the outside of the box
         ids = field.cell_index.reshape(-1)
         assert np.any(ids >= 0) and np.any(ids < 0)
@@ -96,16 +115,16 @@ def test_environment_turns_the_compiled_loops_off() -> None:
     code = ("from twinfit_core.freeflying import kernels, builtin_assembly, TightFitEngine;"
             "import numpy as np;"
             "a = builtin_assembly(); e = TightFitEngine(a.static, a.moving, resolution=2e-4);"
-            "print(kernels.available(), float(e.signed_distance(a.q_start[None])[0]))")
+            "print(kernels.available(), float(e.signed_distance(a.q_start[None])[0]), e.scale)")
     out = {}
     for mode in ("numpy", "numba"):
         env = dict(os.environ, TWINFIT_KERNELS=mode)
         run = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
         assert run.returncode == 0, run.stderr
-        flag, value = run.stdout.split()
-        out[mode] = (flag, float(value))
+        flag, value, scale = run.stdout.split()
+        out[mode] = (flag, float(value), float(scale))
     assert out["numpy"][0] == "False" and out["numba"][0] == "True"
-    assert out["numpy"][1] == out["numba"][1]
+    assert out["numpy"][1] == pytest.approx(out["numba"][1], abs=REL * out["numba"][2])
 
 
 def test_non_finite_points_stay_in_the_tables(fields) -> None:
@@ -137,10 +156,10 @@ def _random_pose(rng: np.random.Generator) -> np.ndarray:
     return se3.make(se3.quat_to_matrix(q / np.linalg.norm(q)), rng.normal(size=3))
 
 
-def test_one_pose_steps_compiled_give_the_numpy_bits(monkeypatch) -> None:
-    """The search's one-pose moves (a scaled twist applied, the weighted distance and the twist
+def test_one_pose_steps_compiled_give_the_numpy_values(monkeypatch) -> None:
+    """The search's one-pose moves (a scaled twist applied, the weighted pose distance and the twist
     between two poses, a step projected off contact rows, a tree node's keys) by the compiled
-    loops and by numpy: equal bit for bit, on
+    loops and by numpy: equal to rounding (poses of unit size, so absolute tolerances), on
     twists from 1e-10 to 1 (tiny rotations take Rodrigues' series), near and far pose pairs, and
     one to eight rows (numpy's gemv sums two rows or more another way than one)."""
     from twinfit_core.freeflying.sliding import (
@@ -173,20 +192,21 @@ def test_one_pose_steps_compiled_give_the_numpy_bits(monkeypatch) -> None:
 
     (compiled, tree), (reference, ref_tree) = _compiled_and_numpy(run, monkeypatch)
     for (a, d, p, w), (ra, rd, rp, rw) in zip(compiled, reference, strict=True):
-        np.testing.assert_array_equal(a, ra)
-        assert d == rd
-        np.testing.assert_array_equal(p, rp)
-        np.testing.assert_array_equal(w, rw)
+        _close(a, ra, REL)
+        assert d == pytest.approx(rd, rel=REL, abs=REL)
+        _close(p, rp, REL * max(1.0, float(np.abs(rp).max())))
+        _close(w, rw, REL * max(1.0, float(np.abs(rw).max())))
     # the tree's keys of the nearest-node search (centres, quaternions)
-    np.testing.assert_array_equal(tree.centers[: tree.size], ref_tree.centers[: ref_tree.size])
-    np.testing.assert_array_equal(tree.quats[: tree.size], ref_tree.quats[: ref_tree.size])
+    assert tree.size == ref_tree.size
+    _close(tree.centers[: tree.size], ref_tree.centers[: ref_tree.size], REL)
+    _close(tree.quats[: tree.size], ref_tree.quats[: ref_tree.size], REL)
     assert sum(float(np.linalg.norm(p)) > 0 for _, _, p, _ in reference) > 1000  # not a test of zeros
 
 
-def test_nearby_lookup_compiled_gives_the_numpy_bits(monkeypatch) -> None:
+def test_nearby_lookup_compiled_gives_the_numpy_values(monkeypatch) -> None:
     """``NearbyLookup``'s query on its kept samples by the compiled loop: the value, gradient and
-    every sample's value of the numpy code, with the minimum on either part, and one-sample and
-    empty sample sets; and at an anchor the same samples kept."""
+    every sample's value of the numpy code to rounding, with the minimum on either part, and
+    one-sample and empty sample sets; and at an anchor the same samples kept."""
     from twinfit_core.freeflying.engine import NearbyLookup
 
     a = builtin_assembly()
@@ -207,12 +227,13 @@ def test_nearby_lookup_compiled_gives_the_numpy_bits(monkeypatch) -> None:
         return [lookup._query(q, mv, st) for q, mv, st in cases]
 
     compiled, reference = _compiled_and_numpy(run, monkeypatch)
+    tol = REL * engine.scale
     sides = set()
     for (v, g, vm, vs), (rv, rg, rvm, rvs) in zip(compiled, reference, strict=True):
-        assert v == rv
-        np.testing.assert_array_equal(g, rg)
-        np.testing.assert_array_equal(vm, rvm)
-        np.testing.assert_array_equal(vs, rvs)
+        assert v == pytest.approx(rv, abs=tol)
+        _close(g, rg, UNIT)
+        _close(vm, rvm, tol)
+        _close(vs, rvs, tol)
         if len(rvm) and len(rvs):
             sides.add(bool(np.min(rvm) <= np.min(rvs)))
     assert sides == {True, False}  # the minimum was on each part in some case
@@ -229,18 +250,21 @@ def test_nearby_lookup_compiled_gives_the_numpy_bits(monkeypatch) -> None:
 
     compiled_anchors, reference_anchors = _compiled_and_numpy(anchor_run, monkeypatch)
     for (v, g, km, ks), (rv, rg, rkm, rks) in zip(compiled_anchors, reference_anchors, strict=True):
-        assert v == rv
-        np.testing.assert_array_equal(g, rg)
-        np.testing.assert_array_equal(km, rkm)
+        assert v == pytest.approx(rv, abs=tol)
+        _close(g, rg, UNIT)
+        np.testing.assert_array_equal(km, rkm)  # the same samples kept (a selection, not arithmetic)
         np.testing.assert_array_equal(ks, rks)
     assert sum(len(km) + len(ks) for _, _, km, ks in reference_anchors) > 60  # samples were kept
 
 
-def test_a_search_is_the_same_with_and_without_the_compiled_loops() -> None:
+def test_a_search_starts_the_same_with_and_without_the_compiled_loops() -> None:
     """The sliding search on the built-in assembly (contacts from the start, so the gradient
     contact model, the nearby lookup and the projections all run) in two processes, one with
-    ``TWINFIT_KERNELS=numpy``: the same tree, pose for pose."""
-    code = ("import hashlib; from twinfit_core.freeflying import builtin_assembly, TightFitEngine, kernels;"
+    ``TWINFIT_KERNELS=numpy``: both grow a real tree, and its first nodes are the same poses to
+    rounding. Further on, a last-bit difference may tip one of the search's comparisons the other
+    way and the trees part, so only a prefix is compared; a search is the same bit for bit only
+    with the same code on the same machine (``test_planner_search``)."""
+    code = ("import json; from twinfit_core.freeflying import builtin_assembly, TightFitEngine, kernels;"
             "from twinfit_core.freeflying import planner as P;"
             "trees = [];"
             "T = P.PoseTree\n"
@@ -252,22 +276,25 @@ def test_a_search_is_the_same_with_and_without_the_compiled_loops() -> None:
             "r = P.plan_free_flying(e, a.q_start, a.q_goal, P.PlannerConfig(seed=3, algorithm='sliding', "
             "max_iterations=40, postprocess=False))\n"
             "t = trees[-1]\n"
-            "print(kernels.available(), r.iterations, t.size, r.stats['engine_calls'], "
-            "hashlib.sha1(t.poses[:t.size].tobytes()).hexdigest())")
+            "print(json.dumps({'compiled': kernels.available(), 'size': t.size, 'scale': e.scale, "
+            "'poses': t.poses[:PREFIX].tolist()}))").replace("PREFIX", str(_PREFIX))
     out = {}
     for mode in ("numpy", "numba"):
         env = dict(os.environ, TWINFIT_KERNELS=mode)
         run = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=600)
         assert run.returncode == 0, run.stderr
-        out[mode] = run.stdout.split()
-    assert out["numpy"][0] == "False" and out["numba"][0] == "True"
-    assert int(out["numba"][2]) > 100  # a real tree
-    assert out["numpy"][1:] == out["numba"][1:]
+        out[mode] = json.loads(run.stdout.strip().splitlines()[-1])
+    assert out["numpy"]["compiled"] is False and out["numba"]["compiled"] is True
+    assert min(out["numba"]["size"], out["numpy"]["size"]) > 100  # real trees
+    _close(np.array(out["numba"]["poses"]), np.array(out["numpy"]["poses"]), UNIT * out["numba"]["scale"])
 
 
-def test_full_lookup_compiled_gives_the_numpy_bits(monkeypatch) -> None:
+_PREFIX = 30  # tree nodes compared
+
+
+def test_full_lookup_compiled_gives_the_numpy_values(monkeypatch) -> None:
     """``TightFitEngine.signed_distance`` (the three culling levels) by the compiled loop: numpy's
-    values bit for bit on poses from grazing to deep and far, in batches and one at a time, on
+    values to rounding on poses from grazing to deep and far, in batches and one at a time, on
     the search's coarser samples and the dense ones."""
     from twinfit_core import se3
     from twinfit_core.freeflying.planner import search_engine
@@ -288,5 +315,5 @@ def test_full_lookup_compiled_gives_the_numpy_bits(monkeypatch) -> None:
 
     compiled, reference = _compiled_and_numpy(run, monkeypatch)
     for c, r in zip(compiled, reference, strict=True):
-        np.testing.assert_array_equal(c, r)
+        _close(c, r, REL * engine.scale)
     assert np.any(reference[0] < 0) and np.any(reference[0] > 0)  # touching, deep and free poses

@@ -67,9 +67,9 @@ def test_pinocchio_tool0_and_tcp_equal_base_pose_times_dh_fk(cell):
             np.testing.assert_allclose(tool0, base @ fk(qa[a]), atol=1e-9)
             np.testing.assert_allclose(tcp, base @ fk(qa[a], tool=cfg.tool.tool0_tcp), atol=1e-9)
             # the UR convention: base = DH frame 0, base_link = base turned by pi about z
-            np.testing.assert_allclose(data.oMf[model.getFrameId(f"{arm}_base")].homogeneous, base, atol=1e-12)
+            np.testing.assert_allclose(data.oMf[model.getFrameId(f"{arm}_base")].homogeneous, base, atol=1e-10)
             np.testing.assert_allclose(data.oMf[model.getFrameId(f"{arm}_base_link")].homogeneous,
-                                       base @ se3.make(se3.rot_z(math.pi), np.zeros(3)), atol=1e-12)
+                                       base @ se3.make(se3.rot_z(math.pi), np.zeros(3)), atol=1e-10)
             # the ROS-I flange link: x along the tool axis
             flange = data.oMf[model.getFrameId(f"{arm}_flange")].homogeneous
             np.testing.assert_allclose(flange[:3, 0], tool0[:3, 2], atol=1e-9)
@@ -141,5 +141,31 @@ def test_shipped_cell_urdf_is_generated_from_the_shipped_cell_yaml():
 
     config_dir = Path(__file__).resolve().parents[4] / "config"
     expected = cell_urdf(load_cell_config(config_dir / "cell.yaml"))
-    assert (config_dir / "cell.urdf").read_text() == expected, \
+    shipped = (config_dir / "cell.urdf").read_text()
+    # the same elements and names; numbers to 1e-9 (a nanometre, a nanoradian): another machine's
+    # arithmetic may round the last digit of the written numbers the other way
+    assert _urdf_tokens(shipped)[0] == _urdf_tokens(expected)[0], \
         "config/cell.urdf is stale: regenerate with twinfit_core.cell.urdf.write_cell_urdf"
+    np.testing.assert_allclose(_urdf_tokens(shipped)[1], _urdf_tokens(expected)[1], rtol=0, atol=1e-9,
+                               err_msg="config/cell.urdf is stale: regenerate with write_cell_urdf")
+
+
+def _urdf_tokens(xml: str) -> tuple[list[str], np.ndarray]:
+    """The URDF's text with every number replaced by ``#``, and the numbers in order."""
+    import re
+
+    number = re.compile(r"(?<![\w.])-?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?(?![\w.])")
+    return number.sub("#", xml).split(), np.array([float(m) for m in number.findall(xml)])
+
+
+def test_cell_urdf_numbers_are_the_same_on_every_machine():
+    """The written numbers are rounded far above the last bit: a last-bit change of every input
+    value leaves the text as it was, except where a value lies on a rounding boundary."""
+    from twinfit_core.cell import urdf
+
+    values = np.random.default_rng(0).uniform(-4, 4, 2000)
+    nudged = np.nextafter(values, np.inf)
+    same = sum(urdf._g(a) == urdf._g(b) for a, b in zip(values, nudged, strict=True))
+    assert same >= len(values) - 2
+    assert urdf._g(3e-16) == urdf._g(-2e-15) == "0"
+    assert float(urdf._g(np.pi)) == pytest.approx(np.pi, abs=1e-11)

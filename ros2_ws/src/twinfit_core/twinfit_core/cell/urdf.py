@@ -88,8 +88,16 @@ def _rpy_of(R: NDArray[np.float64]) -> tuple[float, float, float]:
     return roll, pitch, yaw
 
 
+def _g(value: float) -> str:
+    """A number to 12 significant digits, and below 1e-12 as 0: far below any tolerance of the cell
+    (a picometre, a picoradian), and above the last-bit noise in which two machines' float
+    arithmetic may differ, so the text is the same on every machine."""
+    v = float(value)
+    return "0" if abs(v) < 1e-12 else f"{v:.12g}"
+
+
 def _fmt(values: tuple[float, ...] | NDArray[np.float64]) -> str:
-    return " ".join(f"{float(v):.17g}" if abs(float(v)) > 1e-15 else "0" for v in values)
+    return " ".join(_g(v) for v in values)
 
 
 def _origin(T: NDArray[np.float64]) -> str:
@@ -108,9 +116,9 @@ def _capsule_xml(c: Capsule, T_link_dh: NDArray[np.float64], material: str | Non
         x = np.cross(helper, z)
         x /= np.linalg.norm(x)
         R = np.stack([x, np.cross(z, x), z], axis=1)
-        parts.append((se3.make(R, (p0 + p1) / 2), f'<cylinder radius="{c.radius:.17g}" length="{length:.17g}"/>'))
+        parts.append((se3.make(R, (p0 + p1) / 2), f'<cylinder radius="{_g(c.radius)}" length="{_g(length)}"/>'))
     for p in (p0, p1) if length > 1e-9 else (p0,):
-        parts.append((se3.make(np.eye(3), p), f'<sphere radius="{c.radius:.17g}"/>'))
+        parts.append((se3.make(np.eye(3), p), f'<sphere radius="{_g(c.radius)}"/>'))
     out = []
     for T, geom in parts:
         out.append(f'    <collision name="{c.name}">{_origin(T)}<geometry>{geom}</geometry></collision>')
@@ -137,8 +145,8 @@ def cell_urdf(config: CellConfig, params: URParams = UR5E, openings: dict[str, f
              '  <material name="table_wood"><color rgba="0.75 0.6 0.4 1"/></material>',
              '  <link name="world"/>']
     t = config.table
-    table_geom = f'<box size="{t.size_x:.17g} {t.size_y:.17g} {t.height:.17g}"/>'
-    table_origin = f'<origin xyz="0 0 {-t.height / 2:.17g}" rpy="0 0 0"/>'
+    table_geom = f'<box size="{_g(t.size_x)} {_g(t.size_y)} {_g(t.height)}"/>'
+    table_origin = f'<origin xyz="0 0 {_g(-t.height / 2)}" rpy="0 0 0"/>'
     lines += ['  <link name="table">',
               f'    <collision name="table">{table_origin}<geometry>{table_geom}</geometry></collision>',
               f'    <visual>{table_origin}<geometry>{table_geom}</geometry><material name="table_wood"/></visual>',
@@ -177,8 +185,8 @@ def cell_urdf(config: CellConfig, params: URParams = UR5E, openings: dict[str, f
             lines.append(
                 f'  <joint name="{p}{JOINT_NAMES[i]}" type="revolute"><parent link="{p}{frame_link[i]}"/>'
                 f'<child link="{p}{frame_link[i + 1]}"/><origin xyz="{_fmt(xyz)}" rpy="{_fmt(rpy)}"/>'
-                f'<axis xyz="0 0 1"/><limit lower="{lim.lower[i]:.17g}" upper="{lim.upper[i]:.17g}" '
-                f'effort="{_EFFORT[i]:.17g}" velocity="{lim.velocity[i]:.17g}"/>'
+                f'<axis xyz="0 0 1"/><limit lower="{_g(lim.lower[i])}" upper="{_g(lim.upper[i])}" '
+                f'effort="{_g(_EFFORT[i])}" velocity="{_g(lim.velocity[i])}"/>'
                 '<dynamics damping="0" friction="0"/></joint>')
         lines.append(_fixed(f"{p}wrist_3_link-ft_frame", f"{p}wrist_3_link", f"{p}ft_frame",
                             pose_from_xyz_rpy((0, 0, 0), (_PI, 0, 0))))
@@ -192,7 +200,7 @@ def cell_urdf(config: CellConfig, params: URParams = UR5E, openings: dict[str, f
             f'  <joint name="{p}robotiq_85_left_knuckle_joint" type="revolute">'
             f'<parent link="{p}robotiq_85_base_link"/><child link="{p}robotiq_85_left_knuckle_link"/>'
             '<origin xyz="0 0.0306 0.0549" rpy="0 0 0"/><axis xyz="1 0 0"/>'
-            f'<limit lower="0" upper="{config.gripper.knuckle_closed_rad:.17g}" effort="1000" velocity="2"/>'
+            f'<limit lower="0" upper="{_g(config.gripper.knuckle_closed_rad)}" effort="1000" velocity="2"/>'
             '</joint>')
     lines.append('</robot>')
     return "\n".join(lines) + "\n"

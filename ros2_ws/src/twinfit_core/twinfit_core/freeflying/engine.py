@@ -22,7 +22,7 @@ the approximate ones are vectorized over poses x samples; on 16505 (2,048 search
 part) one call with 48-150 poses costs about a third per pose of one call per pose (the fixed
 numpy cost of the culling levels; ``twinfit bench freeflying`` reports both rates). Searches
 that ask one pose at a time, each a small step from the last (a slide, a retract), use a
-:class:`NearbyLookup` (:meth:`TightFitEngine.nearby_lookup`): the same results bit for bit from
+:class:`NearbyLookup` (:meth:`TightFitEngine.nearby_lookup`): the same results (to rounding) from
 the samples kept at the last anchor pose, 2.3x cheaper a call along abc_light's slides.
 
 Twists: :meth:`TightFitEngine.signed_distance_grad` gives the gradient with respect to a BODY
@@ -247,7 +247,7 @@ class NearbyLookup:
     anywhere within ``margin`` of point travel are looked up (one query per side: the anchor's
     own result) and those that may still become the minimum are kept; a pose near the anchor
     then looks up only the kept samples (one query per side). Its result is the full lookup's
-    (the same sample, value and gradient, bit for bit) when
+    (the same sample, value and gradient, to rounding) when
 
     - no point of the moving part, and no static point within ``reach`` of the moving part's
       bounding ball, has travelled more than ``margin`` relative to the other part since the
@@ -329,7 +329,7 @@ class NearbyLookup:
 
     def _query_compiled(self, q: FloatArray, moving: FloatArray,
                         static: FloatArray) -> tuple[float, FloatArray, FloatArray, FloatArray]:
-        """:meth:`_query` by the compiled loop (the same bits: ``test_engine``)."""
+        """:meth:`_query` by the compiled loop (the same values to rounding: ``test_kernels``)."""
         e = self.engine
         R, t = q[:3, :3], q[:3, 3]
         n, m = len(moving), len(static)
@@ -349,7 +349,7 @@ class NearbyLookup:
     @staticmethod
     def _same_bits_point(q: FloatArray, y: FloatArray) -> FloatArray:
         """Static sample ``y`` in the moving frame computed exactly as :meth:`TightFitEngine._lookup`
-        does (the same operations on the same layouts: the same bits, so a search gives the same
+        does (the same operations on the same layouts, so on one machine a search gives the same
         path with either lookup)."""
         Q = q[None]
         Rt = np.swapaxes(Q[:, :3, :3], 1, 2)
@@ -378,7 +378,7 @@ class NearbyLookup:
             return math.inf, np.zeros(6), v_m, v_s
         if vm <= vs:
             # moving sample p: x = R p + t; body twist -> dx = R (v + w x p)
-            g_body = np.einsum("ji,j->i", R, g_m[i])  # as the full lookup computes it (same bits)
+            g_body = np.einsum("ji,j->i", R, g_m[i])  # as the full lookup computes it
             return vm, np.concatenate([g_body, se3.cross3(moving[i], g_body)]), v_m, v_s
         # static sample at y (moving frame): y' = exp(-xi) y -> dy = -(v + w x y)
         y = self._same_bits_point(q, static[j])

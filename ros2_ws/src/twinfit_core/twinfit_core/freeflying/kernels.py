@@ -4,12 +4,12 @@
   as one loop over the points. The numpy version spends most of a small query (the search asks
   32–200 points a call, tens of thousands of times) in the fixed cost of ~25 array operations.
   Every operation is done in the same precision and order as the numpy code (float32 tables and
-  coordinates, float64 interpolation weights): both give the same bits (tested).
+  coordinates, float64 interpolation weights): both give the same values to rounding (tested).
 - :func:`separating_twist_into`: the projected Gauss–Seidel sweeps of
   :func:`~twinfit_core.freeflying.sliding.separating_twist`, a Python loop over a handful of
   rows. The 6-term dot products are fused multiply-adds in sequence, as numpy's (OpenBLAS)
-  ``a @ x`` computes them on x86-64 CPUs with FMA (this machine, CI): the same bits there; on
-  a CPU without FMA the two differ by rounding only.
+  ``a @ x`` computes them with OpenBLAS's Haswell kernels; with other kernels (another CPU,
+  another ``OPENBLAS_CORETYPE``) the two differ by rounding only.
 - The one-pose moves of every slide step: :func:`apply_scaled_twist_into` (a scaled twist applied),
   :func:`pose_distance_parts` (the weighted distance of two poses, up to numpy's arctan, which the
   caller keeps: its rounding differs from libm's), :func:`project_into` (a step projected off
@@ -18,12 +18,13 @@
   query on its kept samples and its anchor), :func:`lookup_values_into` (the engine's three-level
   lookup of signed distances, pose by pose).
   Their Python forms spend most of their time in the fixed cost of a few dozen tiny numpy
-  calls; here each is one call. Products and sums are rounded as numpy's are on x86-64 with
-  FMA: OpenBLAS's 3x3 matrix products and dot products as fused chains, its gemv of six columns
+  calls; here each is one call. Products and sums are ordered as numpy's are with OpenBLAS's
+  Haswell kernels: 3x3 matrix products and dot products as fused chains, gemv of six columns
   as ``(p0 + p2) + (p1 + p3) + fma(a4, x4, p5)``, ``einsum`` over three terms as
-  ``(p0 + p2) + p1`` (or in order, as each call site sums): the same bits, so a seed gives the
-  same search either way (``test_kernels``: the functions on random inputs, a whole search in two
-  processes).
+  ``(p0 + p2) + p1`` (or in order, as each call site sums). Where numpy's kernels round alike
+  the two give the same bits and a seed the same search either way; elsewhere they agree to
+  rounding, and a search may branch differently (``test_kernels``: the functions on random
+  inputs to tolerances, a whole search's first nodes in two processes).
 
 ``available()`` tells whether the compiled loops are used; ``TWINFIT_KERNELS=numpy`` in the
 environment turns them off (to compare, or where numba misbehaves). Without numba the numpy

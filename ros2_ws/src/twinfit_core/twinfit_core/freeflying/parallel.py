@@ -32,7 +32,7 @@ with other threads (the planner node), or one without ``fork``, starts the worke
 fresh interpreter instead (``forkserver``, else ``spawn``, as the placement search does): each
 builds the engine again from :attr:`~twinfit_core.freeflying.engine.TightFitEngine.recipe`
 (the fields from the disk cache the caller's engine wrote, the same seeded samples), so its
-search is the same bit for bit, only its start-up (``stats["worker_start_s"]``) is longer;
+search is the same bit for bit on the same machine, only its start-up (``stats["worker_start_s"]``) is longer;
 ``stats["worker_start"]`` says how the workers were started. Such a start re-imports the
 caller's main module: a script must guard its code with ``if __name__ == "__main__":``.
 On this 2-core machine two searches at once run at 0.84-0.90x the speed of one alone

@@ -214,7 +214,7 @@ def segment_poses(q0: ArrayLike, q1: ArrayLike, max_translation: float, max_rota
     s = np.linspace(0.0, 1.0, n + 1)
     if not include_start:
         s = s[1:]
-    return se3.interpolate(q0, q1, s)  # one pair of end poses: their quaternions once (same bits)
+    return se3.interpolate(q0, q1, s)  # one pair of end poses: their quaternions once
 
 
 class SlidingContext:

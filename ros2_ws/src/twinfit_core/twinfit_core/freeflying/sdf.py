@@ -438,7 +438,7 @@ class SparseSDF:
 
     def _query_compiled(self, p: FloatArray, shape: tuple[int, ...],
                         gradient: bool) -> tuple[FloatArray, FloatArray | None]:
-        """:meth:`query` by the compiled loop of :mod:`.kernels` (the same bits)."""
+        """:meth:`query` by the compiled loop of :mod:`.kernels` (the same values to rounding)."""
         p = np.ascontiguousarray(p, dtype=np.float64)
         val = np.empty(len(p))
         grad = np.empty((len(p), 3)) if gradient else np.empty((0, 3))

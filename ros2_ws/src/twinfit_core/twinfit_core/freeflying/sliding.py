@@ -72,7 +72,7 @@ def apply_twist(q: ArrayLike, xi: ArrayLike, frame: TwistFrame) -> FloatArray:
 
 def apply_scaled_twist(q: FloatArray, xs: FloatArray, frame: TwistFrame, rho: float | None = None) -> FloatArray:
     """``apply_twist(q, frame.unscale(xs), frame)`` of one pose ``(4, 4)`` and scaled twist ``(6,)``:
-    the search's step, by the compiled loop when there is one (the same bits)."""
+    the search's step, by the compiled loop when there is one (the same values to rounding)."""
     rho = frame.rho if rho is None else rho
     if kernels.available():
         out = np.empty((4, 4))
@@ -114,7 +114,7 @@ def pose_distance(q0: ArrayLike, q1: ArrayLike, frame: TwistFrame) -> FloatArray
 
 def _pose_distance_one(q0: FloatArray, q1: FloatArray, frame: TwistFrame) -> np.float64:
     """:func:`pose_distance` of two poses: the same operations, the norm and sums on floats
-    (the same bits), without the batch handling (the search asks ~100 of these per iteration);
+    (the same values to rounding), without the batch handling (the search asks ~100 of these per iteration);
     by the compiled loop up to numpy's arctan when there is one."""
     if kernels.available():
         parts = np.empty(3)

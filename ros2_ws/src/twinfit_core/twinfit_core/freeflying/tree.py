@@ -15,7 +15,7 @@ FloatArray = NDArray[np.float64]
 
 def _node_keys(pose: FloatArray, frame: TwistFrame) -> tuple[FloatArray, FloatArray]:
     """A node's centre and quaternion (``frame.world_center``, ``se3.matrix_to_quat``), by the
-    compiled loop when there is one (the same bits)."""
+    compiled loop when there is one (the same values to rounding)."""
     if kernels.available():
         keys = np.empty(7)
         kernels.center_quat_into(pose, frame.center, keys)
