@@ -7,6 +7,10 @@ trajectory_streamer:
     # e.g. "/alice_scaled_joint_trajectory_controller/joint_trajectory": set the template here)
     controller_topic: "/{arm}/scaled_joint_trajectory_controller/joint_trajectory"
     speed_scaling_topic: "/{arm}/speed_scaling_state_broadcaster/speed_scaling"
+    # units of speed_scaling_topic: "percent" as the UR driver's speed_scaling_state_broadcaster
+    # publishes it (100.0 = full speed, 0.0 = paused or stopped), or "fraction" (0..1). Each arm's
+    # trajectory clock follows its factor (the scaled controller slows its own clock by it).
+    speed_scaling_units: "percent"
     joint_prefix: "{arm}_"            # left_shoulder_pan_joint, ...
     # --- grippers: std_msgs/Float64 knuckle angle (0 open .. 0.7929 closed) on gripper_topic, or
     # "joint_trajectory": trajectory_msgs/JointTrajectory of <prefix>robotiq_85_left_knuckle_joint.
@@ -17,19 +21,51 @@ trajectory_streamer:
     gripper_topic: "/{arm}/robotiq_gripper/command"
     gripper_command_type: "float64"
     gripper_wait_s: 1.0               # standing still while the grippers move
-    # --- limits (UR5e: pi rad/s; 5 rad/s^2 as the UR MoveIt config; jerk not published)
-    velocity_limit: 3.141592653589793
-    acceleration_limit: 5.0
-    jerk_limit: 50.0
+    # after the close, each gripper must reach the knuckle angle where its fingers touch its part
+    # (from the part's width at the plan's grasp) within gripper_timeout_s of the command, to
+    # +- gripper_tolerance_rad; else the operation ends before the assembly motion (part missing,
+    # slipped or blocked). gripper_closes_on_part: false expects the commanded angle instead (driver
+    # stubs without parts close fully). gripper_timeout_s: 0 = not checked.
+    gripper_closes_on_part: true
+    gripper_timeout_s: 3.0
+    gripper_tolerance_rad: 0.05
+    # --- limits: the cell's, per joint (cell_config's joint_limits: position range, velocity,
+    # acceleration, jerk; the built-in cell: UR5e pi rad/s, 5 rad/s^2, 50 rad/s^3). These optional
+    # caps may only lower them (0 = no cap; a cap above the cell's limit stops the node at start).
+    velocity_limit: 0.0
+    acceleration_limit: 0.0
+    jerk_limit: 0.0
     speed_scale: 1.0                  # default for goals with speed_scale 0; v x s, a x s^2, j x s^3
     output_dt: 0.01                   # s between trajectory points sent to the controllers
-    max_points_per_message: 500       # longer phases are sent in overlapping chunks
+    # longer phases go out in overlapping messages of at most this many points of the plan, each but
+    # the phase's last followed by a stop tail (the plan slowed down to rest along its path, within
+    # the limits), so what a controller holds always ends at rest on the plan, even if this node dies.
+    # The next message replaces it chunk_refresh_s (trajectory time) before its tail begins.
+    max_points_per_message: 500
+    chunk_refresh_s: 1.0
     lead_s: 0.1                       # common start stamp this far in the future (both arms)
     # --- monitoring and aborts
     monitor_rate_hz: 100.0
     tracking_error_rad: 0.05          # largest joint error before a controlled stop
     stale_s: 0.2                      # joint states older than this: controlled stop
-    scaling_mismatch: 0.05            # |scaling_left - scaling_right| above this: controlled stop
+    scaling_mismatch: 0.05            # |factor_left - factor_right| (fractions: 0.05 = 5 percentage
+                                      # points) above this: controlled stop; closer factors are equal
+    pause_timeout_s: 5.0              # both factors 0 (paused, protective stop) this long: the goal is
+                                      # aborted ("paused for 5.0 s"), a stop along the plan replaces what
+                                      # the controllers hold (played if they resume)
+    future_stamp_tolerance_s: 0.1     # joint states stamped further ahead of this node's clock: stop
+    # NaN or infinite joint states or speed scalings are faults too (controlled stop; refused before start)
+    # the parts' relative pose during the assembly motion: B2 in B1's frame by FK of the measured
+    # states against the plan at the same trajectory time (largest displacement of B2's bounding-box
+    # corners); above relative_pose_clearance_fraction x the assembly's clearance (when the assembly
+    # declares one, e.g. the built-in 0.35 mm), else above relative_pose_tolerance_m: controlled stop
+    relative_pose_check: true
+    relative_pose_clearance_fraction: 0.5
+    relative_pose_tolerance_m: 0.0005
+    # ... compared with the plan at the same time and at times shifted alike for both arms by up to
+    # this much: a lag common to both arms keeps the parts on their planned relative path (0 = the
+    # same time only)
+    relative_pose_time_window_s: 0.1
     # controlled stops stay on the planned path (the phase slowed down to rest, both arms on one
     # time base); the stop message repeats the plan up to this far (wall time) ahead of the decision
     # and only then decelerates, so it may arrive this late and still continue the motion seamlessly
@@ -58,17 +94,24 @@ trajectory_streamer:
 #   ros2 run twinfit_ros fake_ur_driver --ros-args -r __node:=fake_ur_left -p arm:=left
 # Faults: latency_s, drop_every, stall_joint + stall_after_s, lag_tau_s,
 # speed_scaling / speed_scaling_after + speed_scaling_change_s (+ speed_scaling_ramp_s),
-# stop_publishing_after_s.
+# stop_publishing_after_s, nan_joint + nan_after_s (NaN positions), offset_joint + offset_rad
+# (a calibration error), stamp_offset_s (stamps off, e.g. a driver clock ahead).
+# speed_scaling_units: what they publish, "percent" (as the UR driver) or "fraction"; the
+# speed_scaling* fault parameters are fractions either way.
+# fake_robotiq: object_knuckle_rad (a part between the fingers stops a close there; -1 = none),
+# stuck (the fingers do not move).
 fake_ur_left:
   ros__parameters:
     arm: "left"
     initial_positions: [0.0, -2.3, 2.3, -1.5708, -1.5708, 0.0]   # = home
     publish_rate_hz: 100.0
+    speed_scaling_units: "percent"
 fake_ur_right:
   ros__parameters:
     arm: "right"
     initial_positions: [0.0, -2.3, 2.3, -1.5708, -1.5708, 0.0]   # = home
     publish_rate_hz: 100.0
+    speed_scaling_units: "percent"
 fake_robotiq_left:
   ros__parameters:
     arm: "left"

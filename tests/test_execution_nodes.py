@@ -59,11 +59,12 @@ class Recorder:
         self.node = node
         self.states: dict[str, list[tuple[float, list[float], list[float]]]] = {"left": [], "right": []}
         self.controller_msgs = 0
+        self.last_msg: dict[str, object] = {}  # the newest controller message per arm
         self.lock = threading.Lock()
         node.create_subscription(JointState, "/joint_states", self._on_state, 200)
         for arm in ("left", "right"):
             node.create_subscription(JointTrajectory, f"/{arm}/scaled_joint_trajectory_controller/joint_trajectory",
-                                     self._on_traj, 10)
+                                     self._on_traj(arm), 10)
 
     def _on_state(self, msg) -> None:
         if not msg.name or not msg.name[0].endswith("shoulder_pan_joint"):
@@ -73,8 +74,12 @@ class Recorder:
         with self.lock:
             self.states[arm].append((t, list(msg.position), list(msg.velocity)))
 
-    def _on_traj(self, _msg) -> None:
-        self.controller_msgs += 1
+    def _on_traj(self, arm: str):
+        def on(msg) -> None:
+            with self.lock:
+                self.controller_msgs += 1
+                self.last_msg[arm] = msg
+        return on
 
     def arrays(self, arm: str) -> tuple[np.ndarray, np.ndarray]:
         t, q, _ = self.series(arm)
@@ -90,7 +95,8 @@ class Recorder:
 
 @pytest.fixture
 def cell_nodes(start_node, ros_node, tmp_path):
-    """Start drivers, grippers and the streamer; returns (start(extra driver params), recorder, plan_dir)."""
+    """Start drivers, grippers and the streamer; returns (start(extra driver params, streamer params,
+    gripper params by arm), recorder, plan_dir)."""
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
 
@@ -111,22 +117,27 @@ def cell_nodes(start_node, ros_node, tmp_path):
     for thread in threads:
         thread.start()
 
-    def start(left: dict | None = None, right: dict | None = None, streamer: dict | None = None) -> None:
+    def start(left: dict | None = None, right: dict | None = None, streamer: dict | None = None,
+              grippers: dict[str, dict] | None = None):
+        """Start the nodes; returns the streamer's process."""
         for arm, extra, q0 in (("left", left, HOME[:6]), ("right", right, HOME[6:])):
             args = ["--ros-args", "--params-file", PARAMS, "-p", f"arm:={arm}", "-p", f"initial_positions:={q0}", "-r",
                     f"__node:=fake_ur_{arm}"]
             for k, v in (extra or {}).items():
                 args += ["-p", f"{k}:={v}"]
             start_node("twinfit_ros", "fake_ur_driver", *args)
+            gripper = [a for k, v in ((grippers or {}).get(arm) or {}).items() for a in ("-p", f"{k}:={v}")]
             start_node("twinfit_ros", "fake_robotiq", "--ros-args", "--params-file", PARAMS, "-p", f"arm:={arm}", "-r",
-                       f"__node:=fake_robotiq_{arm}")
+                       f"__node:=fake_robotiq_{arm}", *gripper)
         params = {"home": HOME, "gripper_wait_s": 0.3, "plan_dir": tmp_path, "acceleration_limit": ACC,
                   "jerk_limit": JERK, "stale_s": 2.0,  # generous: 2 shared cores (1.1-1.2 s gaps seen in CI)
                   # the stop is the running plan up to stop_lead_s ahead, so a stop message arriving
                   # that late still continues the motion (the default 0.2 s; 0.3 s for 2 loaded cores)
-                  "stop_lead_s": 0.3, **(streamer or {})}
-        start_node("twinfit_ros", "trajectory_streamer", "--ros-args", "--params-file", PARAMS,
-                   *[a for k, v in params.items() for a in ("-p", f"{k}:={v}")])
+                  "stop_lead_s": 0.3,
+                  # the gripper stubs hold no parts and close fully: their close is checked against the command
+                  "gripper_closes_on_part": False, **(streamer or {})}
+        return start_node("twinfit_ros", "trajectory_streamer", "--ros-args", "--params-file", PARAMS,
+                          *[a for k, v in params.items() for a in ("-p", f"{k}:={v}")])
 
     yield start, recorder, tmp_path
     stop.set()
@@ -135,37 +146,9 @@ def cell_nodes(start_node, ros_node, tmp_path):
     record_node.destroy_node()
 
 
-def send_goal(node, plan_id: str, *, cancel_after: float | None = None, timeout: float = 40.0, inline=None):
-    import rclpy  # noqa: F401
-    from rclpy.action import ActionClient
-    from twinfit_interfaces.action import ExecutePlan
-
-    client = ActionClient(node, ExecutePlan, "/twinfit/execute_plan")
-    assert client.wait_for_server(timeout_sec=20.0), "no /twinfit/execute_plan action server"
-    time.sleep(1.0)  # the server may see this client a little after the client saw it (lost requests)
-    # the arms are up: their joint states reach this process (and so the streamer's subscription)
-    t_up = time.monotonic() + 20
-    while time.monotonic() < t_up and not all(len(RECORDERS[-1].states[a]) >= 5 for a in ("left", "right")):
-        time.sleep(0.05)
-    feedback: list = []
-    goal = ExecutePlan.Goal(plan_id=plan_id, speed_scale=1.0)
-    if inline is not None:  # the plan itself in the goal (twinfit_interfaces/Plan), no id
-        goal = ExecutePlan.Goal(plan_id="", plan=inline, speed_scale=1.0)
-    for _attempt in range(3):
-        # DDS may drop a goal request sent before the server matched this client (seen on a loaded
-        # machine): no response at all, not a rejection. Send again with a fresh client then.
-        fut = client.send_goal_async(goal, feedback_callback=lambda f: feedback.append(f.feedback))
-        t_end = time.monotonic() + 15
-        while not fut.done() and time.monotonic() < t_end:
-            time.sleep(0.02)
-        if fut.done():
-            break
-        client.destroy()
-        client = ActionClient(node, ExecutePlan, "/twinfit/execute_plan")
-        assert client.wait_for_server(timeout_sec=20.0), "no /twinfit/execute_plan action server"
-        time.sleep(1.0)
-    handle = fut.result() if fut.done() else None
-    assert handle is not None and handle.accepted
+def send_goal(node, plan_id: str, *, cancel_after: float | None = None, timeout: float = 40.0, inline=None,
+              speed_scale: float = 1.0):
+    handle, feedback = start_goal(node, plan_id, inline=inline, speed_scale=speed_scale)
     res_fut = handle.get_result_async()
     if cancel_after is not None:
         t_cancel = time.monotonic() + 60
@@ -181,6 +164,42 @@ def send_goal(node, plan_id: str, *, cancel_after: float | None = None, timeout:
         time.sleep(0.05)
     assert res_fut.done(), "no result from execute_plan"
     return res_fut.result().result, feedback
+
+
+def start_goal(node, plan_id: str, *, inline=None, speed_scale: float = 1.0):
+    """Send an ExecutePlan goal once the server and the arms are up; returns (accepted goal
+    handle, the list its feedback is appended to)."""
+    import rclpy  # noqa: F401
+    from rclpy.action import ActionClient
+    from twinfit_interfaces.action import ExecutePlan
+
+    client = ActionClient(node, ExecutePlan, "/twinfit/execute_plan")
+    assert client.wait_for_server(timeout_sec=20.0), "no /twinfit/execute_plan action server"
+    time.sleep(1.0)  # the server may see this client a little after the client saw it (lost requests)
+    # the arms are up: their joint states reach this process (and so the streamer's subscription)
+    t_up = time.monotonic() + 20
+    while time.monotonic() < t_up and not all(len(RECORDERS[-1].states[a]) >= 5 for a in ("left", "right")):
+        time.sleep(0.05)
+    feedback: list = []
+    goal = ExecutePlan.Goal(plan_id=plan_id, speed_scale=speed_scale)
+    if inline is not None:  # the plan itself in the goal (twinfit_interfaces/Plan), no id
+        goal = ExecutePlan.Goal(plan_id="", plan=inline, speed_scale=speed_scale)
+    for _attempt in range(3):
+        # DDS may drop a goal request sent before the server matched this client (seen on a loaded
+        # machine): no response at all, not a rejection. Send again with a fresh client then.
+        fut = client.send_goal_async(goal, feedback_callback=lambda f: feedback.append(f.feedback))
+        t_end = time.monotonic() + 15
+        while not fut.done() and time.monotonic() < t_end:
+            time.sleep(0.02)
+        if fut.done():
+            break
+        client.destroy()
+        client = ActionClient(node, ExecutePlan, "/twinfit/execute_plan")
+        assert client.wait_for_server(timeout_sec=20.0), "no /twinfit/execute_plan action server"
+        time.sleep(1.0)
+    handle = fut.result() if fut.done() else None
+    assert handle is not None and handle.accepted
+    return handle, feedback
 
 
 def motion_start(t: np.ndarray, q: np.ndarray, tol: float = 1e-4) -> float:
@@ -203,9 +222,9 @@ def test_plan_executes_synchronized_and_follows_the_plan(cell_nodes, ros_node):
 
     start, rec, plan_dir = cell_nodes
     plan_id = make_plan(plan_dir)
-    # long phases go out in several messages; the right arm's messages arrive 30 ms late, which the
-    # common start stamp lead_s = 0.1 s in the future absorbs
-    start(right={"latency_s": 0.03}, streamer={"max_points_per_message": 30})
+    # long phases go out in several messages (each replaced 0.3 s before its stop tail begins); the
+    # right arm's messages arrive 30 ms late, which the common start stamp lead_s = 0.1 s absorbs
+    start(right={"latency_s": 0.03}, streamer={"max_points_per_message": 60, "chunk_refresh_s": 0.3})
     result, feedback = send_goal(ros_node, plan_id)
     assert result.success, result.reason
     assert result.final_error_rad < 0.01

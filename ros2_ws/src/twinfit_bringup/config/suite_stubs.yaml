@@ -27,8 +27,9 @@ processes:
     executable: trajectory_streamer
     params_file: config/execution.yaml
     # the stubs share a loaded CPU with everything else here: tolerate joint states up to 1 s old
-    # (config/execution.yaml keeps the real-cell 0.2 s)
-    args: ["-p", "stale_s:=1.0"]
+    # (config/execution.yaml keeps the real-cell 0.2 s); the gripper stubs hold no parts and close
+    # fully, so their close is checked against the command
+    args: ["-p", "stale_s:=1.0", "-p", "gripper_closes_on_part:=false"]
   - name: twinfit_recorder
     executable: recorder
     params_file: recorder.yaml

@@ -45,6 +45,16 @@ def test_the_clock_follows_the_factor_and_a_nan_does_not_advance_it():
     assert clock.advance(3.0, 1.0) == pytest.approx(1.5)
 
 
+def test_a_scaled_controller_counts_the_wait_for_the_stamp_at_its_factor():
+    """Taken up 0.1 s before its stamp at half speed, a trajectory begins 0.2 s after reception."""
+    clock = TrajectoryClock(start=0.0, delay=0.1)
+    assert clock.advance(0.15, 0.5) == 0.0
+    assert clock.advance(0.2, 0.5) == pytest.approx(0.0, abs=1e-12)
+    assert clock.advance(1.2, 0.5) == pytest.approx(0.5)
+    full = TrajectoryClock(start=0.0, delay=0.1)
+    assert full.advance(1.1, 1.0) == pytest.approx(1.0)
+
+
 def assess_q(**kwargs):
     cfg = kwargs.pop("cfg", MonitorConfig())
     measured = kwargs.pop("measured", Q)

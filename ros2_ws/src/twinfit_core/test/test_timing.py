@@ -233,3 +233,19 @@ def test_sharp_corners_are_stopped_at_when_that_is_faster(cell):
     np.testing.assert_allclose(tr.positions[[0, -1]], path[[0, -1]], atol=1e-12)
     assert split.constant_speed_bound_s == pytest.approx(whole.constant_speed_bound_s, rel=1e-9)
     assert split.path_parameter[-1] == pytest.approx(split.constant_speed_bound_s, rel=1e-9)
+
+
+def test_a_path_that_turns_back_stops_at_the_turn_within_the_limits(cell):
+    """Down 12 cm along the tool z and back up the same line: the path stops where it turns (timed
+    as one piece, its vanishing derivative there would ask for an unbounded filter window)."""
+    limits = ur5e_limits()
+    down = tool_z_line(Q0, cell, 0.12, 1000, ("left",))
+    path = np.vstack([down, down[-2::-1]])
+    timing = parameterize_path(path, limits)
+    assert any("turns back" in n for n in timing.notes), timing.notes
+    tr = timing.trajectory
+    assert check_limits(tr, limits).ok
+    turn = np.flatnonzero(np.max(np.abs(tr.positions - down[-1]), axis=1) < 1e-12)
+    assert turn.size >= 1 and np.max(np.abs(tr.velocities[turn])) < 1e-9
+    alone = parameterize_path(down, limits).trajectory.duration
+    assert tr.duration == pytest.approx(2 * alone, rel=0.05)  # the two halves, rest to rest

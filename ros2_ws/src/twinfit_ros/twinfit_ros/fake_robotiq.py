@@ -6,6 +6,10 @@ Command: std_msgs/Float64 (knuckle rad, 0 open .. ~0.7929 closed) on ``command_t
 target (``command_type: joint_trajectory``). On the real cell the same position goes to the
 driver's ``/robotiq_gripper_controller/gripper_cmd`` action (control_msgs ParallelGripperCommand /
 GripperCommand: ``command.position`` = knuckle angle, ``max_effort``), see config/execution.yaml.
+
+Parameters for the grippers' checks: ``object_knuckle_rad`` (a part between the fingers: a close
+stops at this angle, as a real 2F-85 stops on the part; -1 = nothing between the fingers, a close
+goes all the way) and ``stuck`` (a fault: the fingers do not move).
 """
 
 from __future__ import annotations
@@ -32,6 +36,8 @@ class FakeRobotiq(Node):
         rate = float(self.declare_parameter("publish_rate_hz", 50.0).value)
         self.position = float(self.declare_parameter("initial_position", 0.0).value)
         self.target = self.position
+        self.object = float(self.declare_parameter("object_knuckle_rad", -1.0).value)
+        self.stuck = bool(self.declare_parameter("stuck", False).value)
         self.name = prefix + KNUCKLE
         if kind == "joint_trajectory":
             self.create_subscription(JointTrajectory, topic, self._on_trajectory, 10)
@@ -43,6 +49,8 @@ class FakeRobotiq(Node):
 
     def _set(self, value: float) -> None:
         self.target = min(max(float(value), 0.0), CLOSED)
+        if self.object >= 0.0:  # the fingers stop on the part
+            self.target = min(self.target, self.object)
 
     def _on_command(self, msg: Float64) -> None:
         self._set(msg.data)
@@ -52,7 +60,7 @@ class FakeRobotiq(Node):
             self._set(msg.points[-1].positions[list(msg.joint_names).index(self.name)])
 
     def _tick(self) -> None:
-        step = self.speed * self.dt
+        step = 0.0 if self.stuck else self.speed * self.dt
         delta = self.target - self.position
         self.position += max(-step, min(step, delta))
         msg = JointState()

@@ -5,14 +5,20 @@ joint_trajectory_controller builds (cubic with positions+velocities, quintic wit
 see ``twinfit_core.execution.interpolation``), from the desired state at reception to the first
 point still ahead, and follows it with the trajectory time advancing at the speed scaling.
 Integrates in 500 Hz steps; publishes ``/joint_states`` (the arm's prefixed joint names) and
-``/<arm>/speed_scaling_state_broadcaster/speed_scaling`` (std_msgs/Float64).
+``/<arm>/speed_scaling_state_broadcaster/speed_scaling`` (std_msgs/Float64) in
+``speed_scaling_units``: ``percent`` (default, as the UR driver's broadcaster publishes it: 100 =
+full speed, 0 = paused) or ``fraction``. The scaling parameters below are fractions either way.
 
 Fault injection (parameters): ``latency_s`` (messages take effect late), ``drop_every`` (every
 n-th message is lost), ``stall_joint``/``stall_after_s`` (a joint freezes that long after the
 first trajectory starts), ``lag_tau_s`` (first-order tracking lag), ``speed_scaling`` /
 ``speed_scaling_after``/``speed_scaling_change_s`` (scaling changes that long after start, over
 ``speed_scaling_ramp_s``),
-``stop_publishing_after_s`` (joint states go stale that long after the first trajectory starts).
+``stop_publishing_after_s`` (joint states go stale that long after the first trajectory starts),
+``nan_joint``/``nan_after_s`` (that joint's published position is NaN from then on),
+``offset_joint``/``offset_rad`` (a calibration error: that joint's published position is off by
+``offset_rad`` once the first trajectory starts), ``stamp_offset_s`` (joint states stamped that far
+off, e.g. a driver clock ahead).
 """
 
 from __future__ import annotations
@@ -52,6 +58,14 @@ class FakeURDriver(Node):
         self.scaling_change = float(self.declare_parameter("speed_scaling_change_s", -1.0).value)
         self.stop_after = float(self.declare_parameter("stop_publishing_after_s", -1.0).value)
         self.scaling_ramp = float(self.declare_parameter("speed_scaling_ramp_s", 0.3).value)
+        self.scaling_units = str(self.declare_parameter("speed_scaling_units", "percent").value)
+        if self.scaling_units not in ("percent", "fraction"):
+            raise ValueError(f"speed_scaling_units must be 'percent' or 'fraction', got {self.scaling_units!r}")
+        self.nan_joint = int(self.declare_parameter("nan_joint", -1).value)
+        self.nan_after = float(self.declare_parameter("nan_after_s", 0.0).value)
+        self.offset_joint = int(self.declare_parameter("offset_joint", -1).value)
+        self.offset_rad = float(self.declare_parameter("offset_rad", 0.0).value)
+        self.stamp_offset = float(self.declare_parameter("stamp_offset_s", 0.0).value)
         self.names = [prefix + n for n in JOINT_NAMES]
         self.desired = np.array(initial, dtype=np.float64)
         self.desired_v = np.zeros(6)
@@ -177,17 +191,24 @@ class FakeURDriver(Node):
         if self.stop_after >= 0 and self.first_start is not None and now - self.first_start >= self.stop_after:
             return
         msg = JointState()
-        ns = int(round(now * 1e9))  # stamped with the instant the state was integrated to
+        ns = int(round((now + self.stamp_offset) * 1e9))  # stamped with the instant the state was integrated to
         msg.header.stamp.sec, msg.header.stamp.nanosec = ns // 1_000_000_000, ns % 1_000_000_000
         msg.name = self.names
-        msg.position = self.actual.tolist()
+        published = self.actual.copy()
+        started = self.first_start is not None
+        if started and self.offset_joint >= 0:
+            published[self.offset_joint] += self.offset_rad
+        if started and self.nan_joint >= 0 and now - self.first_start >= self.nan_after:
+            published[self.nan_joint] = float("nan")
+        msg.position = published.tolist()
         msg.velocity = self.desired_v.tolist() if not stalled else \
             [0.0 if i == self.stall_joint else float(x) for i, x in enumerate(self.desired_v)]
         self.state_pub.publish(msg)
         self._publish_scaling()
 
     def _publish_scaling(self) -> None:
-        self.scaling_pub.publish(Float64(data=float(self.scaling_now)))
+        factor = float(self.scaling_now)
+        self.scaling_pub.publish(Float64(data=100.0 * factor if self.scaling_units == "percent" else factor))
 
 
 def main(args: list[str] | None = None) -> None:

@@ -40,7 +40,8 @@ class TakenByHand(CallbackGroup):
 
 
 class StateTap:
-    """Joint positions (by name) with their stamps, and one speed scaling per arm."""
+    """Joint positions (by name) with their stamps, and one speed scaling per arm (raw, in the
+    driver's units: the streamer converts, ``twinfit_core.execution.monitor.scaling_factor``)."""
 
     def __init__(self, node: Node, joint_state_topic: str, scaling_topics: dict[str, str],
                  now: Callable[[], float], depth: int = 50) -> None:
@@ -48,7 +49,7 @@ class StateTap:
         self._lock = threading.Lock()
         self._positions: dict[str, float] = {}
         self._stamps: dict[str, float] = {}
-        self._scalings = {arm: 1.0 for arm in scaling_topics}
+        self._scalings: dict[str, float | None] = {arm: None for arm in scaling_topics}
         group = TakenByHand()
         self._states = node.create_subscription(JointState, joint_state_topic, _unused, depth, callback_group=group)
         self._scaling_subs = {arm: node.create_subscription(Float64, topic, _unused, 10, callback_group=group)
@@ -80,7 +81,8 @@ class StateTap:
                 return None
             return np.array([self._positions[n] for n in names]), [self._stamps[n] for n in names]
 
-    def scaling(self, arm: str) -> float:
+    def scaling(self, arm: str) -> float | None:
+        """The newest raw speed scaling of ``arm`` in the driver's units; None until one has come."""
         with self._lock:
             return self._scalings[arm]
 

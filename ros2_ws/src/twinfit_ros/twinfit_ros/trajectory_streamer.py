@@ -36,9 +36,11 @@ deceleration, collision-checked (the result's reason says so, and whether it col
 
 from __future__ import annotations
 
+import math
 import os
 import threading
 import time
+import traceback
 from pathlib import Path
 
 import numpy as np
@@ -51,7 +53,20 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from twinfit_core.cell.config import default_cell_config, load_cell_config
 from twinfit_core.collision.world import CellCollisionWorld
 from twinfit_core.errors import TwinfitError
-from twinfit_core.execution.monitor import MonitorConfig, TrajectoryClock, assess, tracking_error
+from twinfit_core.execution.assembly_check import assembly_motion_problem, plan_holding_world
+from twinfit_core.execution.chunks import Chunk, plan_chunks
+from twinfit_core.execution.grip_check import grip_problem, knuckle_on_part
+from twinfit_core.execution.limits import JointBounds, cell_bounds
+from twinfit_core.execution.monitor import (
+    SCALING_UNITS,
+    MonitorConfig,
+    PauseWatch,
+    TrajectoryClock,
+    assess,
+    nonfinite_problem,
+    scaling_factor,
+    tracking_error,
+)
 from twinfit_core.execution.operation import (
     OPERATION_PARAMETERS,
     OperationConfig,
@@ -60,6 +75,11 @@ from twinfit_core.execution.operation import (
     operation_config_from_parameters,
 )
 from twinfit_core.execution.preflight import joint_range_problem, preflight
+from twinfit_core.execution.relative_monitor import (
+    RelativePoseMonitor,
+    assembly_clearance,
+    relative_pose_bound,
+)
 from twinfit_core.execution.stop import StopPlan, stop_along_path
 from twinfit_core.execution.timing import Limits, TimedTrajectory, TimingConfig
 from twinfit_core.kinematics.ur5e import JOINT_NAMES
@@ -67,7 +87,7 @@ from twinfit_core.pipeline import plan_after_release_world, plan_assembly_parts
 from twinfit_core.plan import AssemblyPlan
 from twinfit_interfaces.action import ExecutePlan
 
-from twinfit_ros.spin import spin_node
+from twinfit_ros.spin import spin_node_until_exit
 from twinfit_ros.state_tap import StateTap
 
 ARMS = ("left", "right")
@@ -101,13 +121,50 @@ class TrajectoryStreamer(Node):
         self.gripper_topic = p("gripper_topic", "/{arm}/robotiq_gripper/command").value
         self.gripper_type = p("gripper_command_type", "float64").value
         self.joint_prefix = p("joint_prefix", "{arm}_").value
-        self.limits = Limits(np.full(12, float(p("velocity_limit", float(np.pi)).value)),
-                             np.full(12, float(p("acceleration_limit", 5.0).value)),
-                             np.full(12, float(p("jerk_limit", 50.0).value)))
+        # joint limits: the cell's, per joint (cell_config's joint_limits); these scalars may only
+        # lower them (0 = no cap), see twinfit_core.execution.limits
+        self.limit_caps = {f"{name}_cap": float(p(f"{name}_limit", 0.0).value)
+                           for name in ("velocity", "acceleration", "jerk")}
+        # a message is replaced this long (trajectory time) before its stop tail begins
+        self.chunk_refresh_s = float(p("chunk_refresh_s", 1.0).value)
+        # fault injection (tests only; < 0 = off): the feedback loop raises this long after the
+        # goal's first motion was sent
+        self.fault_raise_after_s = float(p("fault_injection_feedback_raise_after_s", -1.0).value)
+        self.exit_request = ""  # why the node is ending ("" = it is not): every running motion stops
+        self.motion_sent_at: float | None = None
+        self.stream_state: tuple | None = None  # the streamed phase (for a stop after an exception)
+        self.held_chunk: Chunk | None = None  # the last message sent of the streamed phase
+        self.chunks: dict[str, list[Chunk]] = {}
         self.default_speed_scale = float(p("speed_scale", 1.0).value)
         self.monitor = MonitorConfig(tracking_error_rad=float(p("tracking_error_rad", 0.05).value),
                                      stale_s=float(p("stale_s", 0.2).value),
-                                     scaling_mismatch=float(p("scaling_mismatch", 0.05).value))
+                                     scaling_mismatch=float(p("scaling_mismatch", 0.05).value),
+                                     pause_timeout_s=float(p("pause_timeout_s", 5.0).value),
+                                     future_stamp_s=float(p("future_stamp_tolerance_s", 0.1).value))
+        # the UR driver's speed_scaling_state_broadcaster publishes percent (100 = full speed)
+        self.scaling_units = str(p("speed_scaling_units", "percent").value)
+        if self.scaling_units not in SCALING_UNITS:
+            raise TwinfitError(f"speed_scaling_units must be one of {', '.join(SCALING_UNITS)}, "
+                               f"got {self.scaling_units!r}")
+        # the parts' relative pose during the assembly motion: a fraction of the assembly's clearance,
+        # else an explicit distance
+        self.relative_check = bool(p("relative_pose_check", True).value)
+        self.relative_fraction = float(p("relative_pose_clearance_fraction", 0.5).value)
+        self.relative_tolerance = float(p("relative_pose_tolerance_m", 0.0005).value)
+        window = float(p("relative_pose_time_window_s", 0.1).value)
+        if not (math.isfinite(window) and window >= 0.0):
+            raise TwinfitError(f"relative_pose_time_window_s must be >= 0, got {window}")
+        # the common time shifts of both arms' planned states the measured relative pose is compared with
+        steps = int(np.ceil(window / 0.0025))
+        shifts = np.linspace(-window, window, 2 * steps + 1) if steps else np.zeros(1)
+        self.relative_shifts = shifts[np.argsort(np.abs(shifts), kind="stable")]
+        # the grippers' close: reached the knuckle angle on the part (or the command) within the timeout
+        self.grip_on_part = bool(p("gripper_closes_on_part", True).value)
+        self.grip_timeout = float(p("gripper_timeout_s", 3.0).value)
+        self.grip_tolerance = float(p("gripper_tolerance_rad", 0.05).value)
+        self.relative_monitor: RelativePoseMonitor | None = None
+        self.grip_expected: dict[str, float] = {}
+        self.newest_stamp: float | None = None
         self.lead_s = float(p("lead_s", 0.1).value)
         self.state_wait_s = float(p("state_wait_s", 3.0).value)
         # the stop's deceleration starts this far (wall time) after the decision; up to then it is the
@@ -151,6 +208,8 @@ class TrajectoryStreamer(Node):
                                self._now)
         self.busy = False
         self.cell, self.cell_world = self._load_cell()
+        self.bounds = cell_bounds(self.cell, **self.limit_caps)
+        self.limits = self.bounds.motion
         self.collision_free = None  # the running phase's checker (a straight stop off the plan)
         self.phase_checkers: dict[str, object] = {}
         self.server = ActionServer(self, ExecutePlan, "/twinfit/execute_plan", self._execute,
@@ -167,6 +226,19 @@ class TrajectoryStreamer(Node):
         cell = load_cell_config(self.cell_config) if self.cell_config else default_cell_config()
         return cell, CellCollisionWorld(cell) if self.check_collisions else None
 
+    def finish(self, reason: str, timeout_s: float = 30.0) -> None:
+        """Before the node ends (``reason``): a running goal stops the arms with a controlled stop and
+        ends with the reason; returns once it has (at most ``timeout_s``). Idle, the controllers hold
+        the end of the last phase, at rest."""
+        self.exit_request = reason
+        if not self.busy:
+            return
+        self.get_logger().warning(f"{reason}: stopping the running motion before the node ends")
+        deadline = time.monotonic() + timeout_s
+        while self.busy and time.monotonic() < deadline:
+            time.sleep(0.02)
+        time.sleep(0.3)  # the goal's result reaches its client
+
     # ---------------------------------------------------------------- inputs
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
@@ -182,6 +254,7 @@ class TrajectoryStreamer(Node):
         if got is None:
             return None, None
         q, stamps = got
+        self.newest_stamp = max(stamps)
         return q, (min(stamps[:6]), min(stamps[6:]))
 
     # ---------------------------------------------------------------- action
@@ -220,10 +293,31 @@ class TrajectoryStreamer(Node):
         return self.assemblies[plan.assembly]
 
     def _execute(self, handle):
+        self.motion_sent_at = None
         try:
             return self._run(handle)
+        except Exception as exc:  # any failure: the arms are stopped before the goal ends, with the reason
+            return self._fail(handle, exc)
         finally:
+            self.stream_state = None
+            self.held_chunk = None
             self.busy = False
+
+    def _fail(self, handle, exc: Exception):
+        """An unexpected exception while executing: a controlled stop of the streamed phase (if one
+        is running), then a failed result naming the exception."""
+        what = f"internal error {type(exc).__name__}: {exc}"
+        self.get_logger().error(f"execution failed: {what}\n{traceback.format_exc()}")
+        state = self.stream_state
+        if state is None:
+            after = "the arms were at rest (no stop needed)" if self.motion_sent_at is not None else "nothing was sent"
+            return self._result(handle, False, f"failed: {what}; {after}", float("nan"), 0.0)
+        name, tr, stamp, taus, limits, scal = state
+        try:
+            how = describe_stop(self._stop(tr, stamp, taus, limits, scal))
+        except Exception as again:  # noqa: BLE001 - the running message still ends in its stop tail
+            how = f"no stop could be sent ({type(again).__name__}: {again}): the running message's stop tail stops them"
+        return self._result(handle, False, f"failed in phase {name}: {what}; {how}", float("nan"), 0.0)
 
     def _result(self, handle, success: bool, reason: str, error: float, t: float):
         res = ExecutePlan.Result(success=success, reason=reason, final_error_rad=float(error), execution_s=float(t))
@@ -241,7 +335,7 @@ class TrajectoryStreamer(Node):
         t0 = time.monotonic()
         try:
             plan = self._load_plan(goal)
-            range_problem = joint_range_problem(plan.joint_path)
+            range_problem = joint_range_problem(plan.joint_path, self.bounds.lower, self.bounds.upper)
             if range_problem:
                 return self._result(handle, False, f"refused: {range_problem}", float("nan"), 0.0)
             scale = goal.speed_scale if goal.speed_scale > 0 else self.default_speed_scale
@@ -253,21 +347,42 @@ class TrajectoryStreamer(Node):
                 q_now, _ = self.measured()
             if q_now is None:
                 return self._result(handle, False, "refused: no joint states from the arms", float("nan"), 0.0)
+            bad_state = nonfinite_problem(q_now, "the arms' joint states")
+            if bad_state:
+                return self._result(handle, False, f"refused: {bad_state}", float("nan"), 0.0)
             cell = self.cell
-            collision_free = after_release = None
+            collision_free = after_release = holding = None
             if self.cell_world is not None:
+                parts = self._plan_parts(plan)
                 collision_free = self.cell_world.check_edges
-                after_release = plan_after_release_world(plan, self._plan_parts(plan), cell).check_edges
+                after_release = plan_after_release_world(plan, parts, cell).check_edges
+                holding = plan_holding_world(plan, parts, cell).check_edges
             self.collision_free = collision_free  # also checks a straight stop (off the plan)
             self.phase_checkers = {"retreat": after_release, "return": after_release} if after_release else {}
             op = build_operation(plan.joint_path, limits, start=q_now, config=self.op_config, timing=self.timing,
                                  cell=cell, collision_free=collision_free, gripper_events=plan.gripper_events,
                                  collision_free_after_release=after_release)
-            check = preflight(op, limits, start_state=q_now, start_tolerance_rad=self.start_tolerance)
+            check = preflight(op, limits, start_state=q_now, start_tolerance_rad=self.start_tolerance,
+                              lower=self.bounds.lower, upper=self.bounds.upper)
+            # the assembly motion with both parts held: the planner checked its own plans so, but an
+            # inline plan (or a file written elsewhere) has not been
+            assembly_problem = "" if holding is None else assembly_motion_problem(op.phase("assembly").trajectory,
+                                                                                   holding)
+            self._prepare_monitors(plan, op)
         except TwinfitError as exc:
             return self._result(handle, False, f"refused: {exc}", float("nan"), 0.0)
+        if assembly_problem:
+            check.ok = False
+            check.reasons.append(assembly_problem)
         if not check.ok:
             return self._result(handle, False, f"refused: {check.reason}", float("nan"), 0.0)
+        try:  # the messages of every phase, each ending at rest, checked before anything is sent
+            self.chunks = self._plan_messages(op, limits)
+        except TwinfitError as exc:
+            return self._result(handle, False, f"refused: {exc}", float("nan"), 0.0)
+        if handle.is_cancel_requested or self.exit_request:
+            return self._result(handle, False, f"{self.exit_request or 'canceled'} during the pre-flight: nothing "
+                                f"was sent", float("nan"), time.monotonic() - t0)
         for note in op.notes:
             self.get_logger().info(note)
         total = max(op.duration, 1e-9)
@@ -284,6 +399,81 @@ class TrajectoryStreamer(Node):
         err = float(np.max(np.abs(q - op.phases[-1].trajectory.positions[-1]))) if q is not None else float("nan")
         return self._result(handle, True, "done", err, time.monotonic() - t0)
 
+    def _plan_messages(self, op, limits: Limits) -> dict[str, list[Chunk]]:
+        """Each streamed phase as messages that each end at rest within the limits, on the plan
+        (stop tails, :mod:`twinfit_core.execution.chunks`)."""
+        bounds = JointBounds(self.bounds.lower, self.bounds.upper, limits)
+        out = {}
+        for phase in op.phases:
+            if phase.trajectory.positions.shape[0] >= 2:
+                try:
+                    out[phase.name] = plan_chunks(phase.trajectory, bounds, max_points=self.max_points,
+                                                  refresh_s=self.chunk_refresh_s, output_dt=self.timing.output_dt)
+                except TwinfitError as exc:
+                    raise TwinfitError(f"phase {phase.name}: {exc}") from None
+                tails = len(out[phase.name]) - 1
+                if tails:
+                    self.get_logger().info(f"phase {phase.name}: {tails + 1} messages, each ending in a stop tail "
+                                           f"but the last")
+        return out
+
+    def _known_parts(self, plan: AssemblyPlan):
+        """The plan's parts when the registry knows them, else None (the monitors then fall back)."""
+        try:
+            return self._plan_parts(plan)
+        except TwinfitError:
+            return None
+
+    def _prepare_monitors(self, plan: AssemblyPlan, op) -> None:
+        """The relative-pose monitor of the assembly motion and the grippers' expected close."""
+        parts = self._known_parts(plan) if (self.relative_check and self.cell is not None) or self.grip_on_part \
+            else None
+        self.relative_monitor = None
+        if self.relative_check and self.cell is not None:
+            bound = relative_pose_bound(None if parts is None else assembly_clearance(parts), self.relative_fraction,
+                                        self.relative_tolerance)
+            self.relative_monitor = RelativePoseMonitor(self.cell, plan.left_grasp, plan.right_grasp, bound,
+                                                        None if parts is None else parts.moving.vertices)
+        self.grip_expected = {}
+        for cmd in op.phase("close").gripper:
+            expected = float(cmd.position)
+            if self.grip_on_part and parts is not None and self.cell is not None:
+                part, grasp = (parts.static, plan.left_grasp) if cmd.arm == "left" else (parts.moving, plan.right_grasp)
+                expected = knuckle_on_part(self.cell, part.vertices, grasp, cmd.position)
+            elif self.grip_on_part:
+                self.get_logger().info(f"{cmd.arm} gripper: the plan's parts are not known, its close is "
+                                       f"checked against the command")
+            self.grip_expected[cmd.arm] = expected
+
+    def _check_grip(self, phase: Phase, sent: float) -> None:
+        """After the close: every closed gripper at its expected knuckle angle within the timeout
+        (from the command), else the operation ends here, before the assembly motion (the arms stand
+        still during the close)."""
+        if self.grip_timeout <= 0 or not self.grip_expected:
+            return
+        names = {arm: self.joint_prefix.format(arm=arm) + "robotiq_85_left_knuckle_joint" for arm in self.grip_expected}
+        deadline = sent + self.grip_timeout
+        # a closing finger passes through the expected angle: it counts once it has come to rest there
+        history: dict[str, list[tuple[float, float]]] = {arm: [] for arm in self.grip_expected}
+        while True:
+            problems = []
+            now = time.monotonic()
+            for arm, expected in self.grip_expected.items():
+                got = self.states.joints([names[arm]])
+                value = None if got is None else float(got[0][0])
+                problems.append(grip_problem(arm, value, expected, self.grip_tolerance))
+                if value is not None:
+                    history[arm].append((now, value))
+            problems = [x for x in problems if x]
+            if not problems and all(_at_rest(h, now, GRIP_SETTLE_S) for h in history.values()):
+                return
+            if time.monotonic() > deadline:
+                problems = problems or ["the grippers were still moving"]
+                raise Aborted(f"aborted in phase {phase.name}: {'; '.join(problems)} "
+                              f"({self.grip_timeout:.1f} s after the command; the arms were holding still, "
+                              f"no stop needed)")
+            time.sleep(0.02)
+
     # ---------------------------------------------------------------- phases
     def _feedback(self, handle, phase: str, progress: float, err: float, t: float) -> None:
         handle.publish_feedback(ExecutePlan.Feedback(progress=float(min(max(progress, 0.0), 1.0)), phase=phase,
@@ -296,18 +486,24 @@ class TrajectoryStreamer(Node):
         self._await_fresh_states()
         if tr.positions.shape[0] >= 2:
             self._stream(handle, phase, limits, done, total)
+            self.stream_state = None  # at rest at the phase's end: nothing left to stop
+        sent = time.monotonic()
         for cmd in phase.gripper:
             self._send_gripper(cmd.arm, cmd.position)
         if phase.wait_s > 0:
             self._hold(handle, phase, tr.positions[-1], done + tr.duration, total)
+        if phase.name == "close" and phase.gripper:
+            self._check_grip(phase, sent)
 
     def _hold(self, handle, phase: Phase, q_hold: np.ndarray, done: float, total: float) -> None:
         end = time.monotonic() + phase.wait_s
         while time.monotonic() < end:
-            if handle.is_cancel_requested:
-                raise Aborted(f"canceled in phase {phase.name}: the arms were holding still (no stop needed)")
+            if handle.is_cancel_requested or self.exit_request:
+                raise Aborted(f"{self.exit_request or 'canceled'} in phase {phase.name}: the arms were holding still "
+                              f"(no stop needed)")
             q, t_state = self.measured()
-            verdict = assess(self.monitor, now=self._now(), expected=q_hold, measured=q, last_state_time=t_state)
+            verdict = assess(self.monitor, now=self._now(), expected=q_hold, measured=q, last_state_time=t_state,
+                             newest_state_time=self.newest_stamp)
             if not verdict.ok:
                 raise Aborted(f"aborted in phase {phase.name}: {verdict.reason}")
             self._feedback(handle, phase.name, (done + phase.wait_s - (end - time.monotonic())) / total,
@@ -360,49 +556,102 @@ class TrajectoryStreamer(Node):
         if start_err > self.start_tolerance:
             raise Aborted(f"aborted before phase {phase.name}: start state does not match the plan "
                           f"({start_err:.4f} rad > {self.start_tolerance} rad)")
+        if handle.is_cancel_requested or self.exit_request:
+            raise Aborted(f"{self.exit_request or 'canceled'} before phase {phase.name}: the arms were at rest "
+                          f"(nothing sent for it)")
         spline = tr.spline()
-        n = tr.positions.shape[0]
+        # the phase's messages, each ending at rest (planned before anything was sent); the next one
+        # replaces the held one before its stop tail begins
+        chunks = self.chunks.get(phase.name)
+        if chunks is None:
+            bounds = JointBounds(self.bounds.lower, self.bounds.upper, limits)
+            chunks = plan_chunks(tr, bounds, max_points=self.max_points, refresh_s=self.chunk_refresh_s,
+                                 output_dt=self.timing.output_dt)
         stamp = self._now() + self.lead_s
-        sent_to = min(n, self.max_points)
-        self._send(tr, stamp, 0, sent_to)
+        k_sent = 0
+        self.held_chunk = chunks[0]
+        self._send(chunks[0].trajectory, stamp, 0, chunks[0].points)
+        if self.motion_sent_at is None:
+            self.motion_sent_at = time.monotonic()
         # one trajectory clock per arm: a scaled controller advances its trajectory time at its own
-        # speed scaling (unequal scalings are a reason to stop, see the monitor)
-        clocks = [TrajectoryClock(start=stamp), TrajectoryClock(start=stamp)]
+        # speed scaling from the message's arrival, the wait for its stamp included (unequal
+        # scalings are a reason to stop, see the monitor)
+        sent = self._now()
+        clocks = [TrajectoryClock(start=sent, delay=max(stamp - sent, 0.0)) for _ in range(2)]
         settle_end = None
         period = 1.0 / self.rate_hz
         history_t = [self._now()]
         history_tau: list[list[float]] = [[0.0], [0.0]]
         end_time: float | None = None
+        pause = PauseWatch()
+        relative = self.relative_monitor if phase.name == "assembly" else None
         while True:
             now = self._now()
             q, t_arms = self.measured_per_arm()  # also takes the newest speed scalings
-            scal = (self.states.scaling("left"), self.states.scaling("right"))
+            # each arm's factor (fraction) from the driver's units; the clock follows it
+            scal = (scaling_factor(self.states.scaling("left"), self.scaling_units),
+                    scaling_factor(self.states.scaling("right"), self.scaling_units))
             taus = [clocks[k].advance(now, scal[k]) for k in range(2)]
             history_t.append(now)
             for k in range(2):
                 history_tau[k].append(taus[k])
             tau = min(taus)
+            self.stream_state = (phase.name, tr, stamp, list(taus), limits, scal)
+            if 0 <= self.fault_raise_after_s <= time.monotonic() - self.motion_sent_at:
+                raise RuntimeError(f"fault injection: the feedback loop raised "
+                                   f"{self.fault_raise_after_s:g} s after the first motion was sent")
             t_state = None if t_arms is None else min(t_arms)
             # compare each arm with what was expected when its joint state was measured (its stamp)
             expected = np.empty(12)
+            tau_arms = [0.0, 0.0]
             for k, t_arm in enumerate(t_arms if t_arms is not None else (now, now)):
-                tau_arm = float(np.interp(t_arm, history_t, history_tau[k]))
-                expected[6 * k:6 * k + 6] = spline.evaluate(min(tau_arm, tr.duration))[0][0, 6 * k:6 * k + 6]
-            if handle.is_cancel_requested:
+                tau_arms[k] = float(np.interp(t_arm, history_t, history_tau[k]))
+                expected[6 * k:6 * k + 6] = spline.evaluate(min(tau_arms[k], tr.duration))[0][0, 6 * k:6 * k + 6]
+            if handle.is_cancel_requested or self.exit_request:
                 stop = self._stop(tr, stamp, taus, limits, scal)
-                raise Aborted(f"canceled in phase {phase.name}: {describe_stop(stop)}")
+                raise Aborted(f"{self.exit_request or 'canceled'} in phase {phase.name}: {describe_stop(stop)}")
             verdict = assess(self.monitor, now=now, expected=expected, measured=q, last_state_time=t_state,
-                             speed_scalings=scal)
+                             speed_scalings=scal, newest_state_time=self.newest_stamp,
+                             paused_s=pause.update(now, scal, self.monitor.pause_factor))
+            # a factor that is not a number gives no speed: the stop's lead assumes full speed
+            known = tuple(f if math.isfinite(f) else 1.0 for f in scal)
+            if verdict.paused:
+                # the controllers hold still while paused: the stop replaces what they hold, so a
+                # resume brings the arms to rest along the plan instead of continuing it
+                stop = self._stop(tr, stamp, taus, limits, known, wait=False)
+                raise Aborted(f"aborted in phase {phase.name}: {verdict.reason}; {describe_stop(stop)} sent "
+                              f"(played when the arms resume)")
             if not verdict.ok:
-                stop = self._stop(tr, stamp, taus, limits, scal)
+                stop = self._stop(tr, stamp, taus, limits, known)
                 raise Aborted(f"aborted in phase {phase.name}: {verdict.reason}; {describe_stop(stop)}")
+            relative_problem = ""
+            if relative is not None and q is not None:
+                near = np.empty((self.relative_shifts.shape[0], 12))
+                for k in range(2):
+                    t_k = np.clip(tau_arms[k] + self.relative_shifts, 0.0, tr.duration)
+                    near[:, 6 * k:6 * k + 6] = spline.evaluate(t_k)[0][:, 6 * k:6 * k + 6]
+                relative_problem = relative.check(near, q)
+            if relative_problem:
+                stop = self._stop(tr, stamp, taus, limits, known)
+                raise Aborted(f"aborted in phase {phase.name}: {relative_problem}; {describe_stop(stop)}")
             self._feedback(handle, phase.name, (done + min(tau, tr.duration)) / total, verdict.tracking_error_rad,
                            tau)
-            if sent_to < n and tr.time[sent_to - 1] - tau < 1.0:  # next chunk, overlapping the current time
-                first = int(np.searchsorted(tr.time, tau + 2 * self.lead_s))
-                sent_to = min(n, first + self.max_points)
-                self._send(tr, stamp, first, sent_to)
+            if k_sent + 1 < len(chunks) and tau >= chunks[k_sent + 1].send_after:
+                # the next message, its first points already behind both controllers: it continues the
+                # plan's own segment; it must be taken up before the held message's stop tail begins
+                late = max(taus) + self.lead_s - chunks[k_sent].deadline
+                if late >= 0.0:
+                    stop = self._stop(tr, stamp, taus, limits, known)
+                    raise Aborted(f"aborted in phase {phase.name}: the stream fell behind (the next message was "
+                                  f"due {late + self.lead_s:.3f} s before the held one's stop tail began); "
+                                  f"{describe_stop(stop)}")
+                k_sent += 1
+                self.held_chunk = chunks[k_sent]
+                self._send(chunks[k_sent].trajectory, stamp, 0, chunks[k_sent].points)
             if tau >= tr.duration:
+                if relative is not None and end_time is None:
+                    self.get_logger().info(f"assembly: largest relative pose deviation of the parts "
+                                           f"{1e3 * relative.largest_m:.4f} mm (limit {relative.bound.describe()})")
                 end_time = end_time or now
                 # settled = every arm measured at rest at the goal after the trajectory's end
                 fresh = t_arms is not None and min(t_arms) >= end_time
@@ -415,7 +664,7 @@ class TrajectoryStreamer(Node):
             time.sleep(period)
 
     def _stop(self, tr: TimedTrajectory, stamp: float, taus: list[float], limits: Limits,
-              scalings: tuple[float, float]) -> StopPlan:
+              scalings: tuple[float, float], wait: bool = True) -> StopPlan:
         """Stop both arms along the running phase trajectory ``tr`` (one time base, within the limits)
         and wait until they are at rest. The deceleration starts ``stop_lead_s`` (wall time, at the
         arms' speed scaling) after the later arm's trajectory time; the message carries the plan's
@@ -423,12 +672,26 @@ class TrajectoryStreamer(Node):
         s_max = float(np.clip(max(scalings), 0.0, 1.0))
         t_now = float(min(taus))
         lead = float(max(taus)) - t_now + self.stop_lead_s * s_max
-        stop = stop_along_path(tr, t_now, limits, lead_s=lead, output_dt=self.timing.output_dt,
-                               collision_free=self.collision_free)
-        if stop.trajectory.positions.shape[0] >= 2:
-            self._send(stop.trajectory, stamp, 0, stop.trajectory.positions.shape[0])
+        held = self.held_chunk
+        if held is not None and held.tail is not None and t_now + lead >= held.deadline:
+            # the held message's stop tail begins before a new stop could replace it: it is the stop
+            # (checked before it was sent; a later message would jump off it)
+            stop = held.tail
+            self.get_logger().info("stop: the held message's own stop tail")
+        else:
+            stop = stop_along_path(tr, t_now, JointBounds(self.bounds.lower, self.bounds.upper, limits), lead_s=lead,
+                                   output_dt=self.timing.output_dt, collision_free=self.collision_free)
+            if not stop.checked:  # never sent as if it had passed: the held message ends in a checked stop
+                self.get_logger().error("stop: it fails its own check; nothing sent, the held message ends at rest")
+                if held is not None and held.tail is not None:
+                    stop = held.tail
+            elif stop.trajectory.positions.shape[0] >= 2:
+                self._send(stop.trajectory, stamp, 0, stop.trajectory.positions.shape[0])
+                self.held_chunk = None
         for note in stop.notes:
             self.get_logger().info(f"stop: {note}")
+        if not wait:  # the arms are not moving (paused): nothing to wait for
+            return stop
         # a scaled controller plays it at its scaling (which may still be falling): wait at least the
         # stop's trajectory time at the slower arm's scaling (at most 10 s), then until the joint
         # states show standstill (at most 10 s more)
@@ -445,6 +708,22 @@ class TrajectoryStreamer(Node):
         return stop
 
 
+#: a gripper's knuckle counts as at rest when it moved less than GRIP_REST_RAD over this long
+GRIP_SETTLE_S = 0.2
+GRIP_REST_RAD = 0.002
+
+
+def _at_rest(history: list[tuple[float, float]], now: float, span: float) -> bool:
+    """Whether the readings ``(time, value)`` cover ``span`` seconds back from ``now`` and moved
+    less than :data:`GRIP_REST_RAD` in that time."""
+    if not history or now - history[0][0] < span:
+        return False
+    recent = [v for t, v in history if t >= now - span]
+    older = [v for t, v in history if t < now - span]
+    values = recent + older[-1:]
+    return max(values) - min(values) < GRIP_REST_RAD
+
+
 def describe_stop(stop: StopPlan) -> str:
     """How the arms were stopped, for the action's result."""
     if stop.kind == "path":
@@ -458,7 +737,8 @@ def describe_stop(stop: StopPlan) -> str:
 
 
 def main(args: list[str] | None = None) -> None:
-    spin_node(TrajectoryStreamer, args, threads=4)
+    # SIGINT, SIGTERM or a callback's exception: the running motion is stopped before the node ends
+    spin_node_until_exit(TrajectoryStreamer, lambda node, why: node.finish(why), args, threads=4)
 
 
 if __name__ == "__main__":

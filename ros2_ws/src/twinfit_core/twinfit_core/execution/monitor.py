@@ -34,13 +34,21 @@ def scaling_factor(raw: float | None, units: str = "percent") -> float:
 
 @dataclass
 class TrajectoryClock:
-    """Time along a trajectory as a scaled controller sees it: advances at ``speed_scaling`` x wall
-    time from ``start`` (wall seconds) on; 0 before. ``speed_scaling`` is a fraction
-    (:func:`scaling_factor`); a non-finite one does not advance the clock (the monitor stops)."""
+    """Time along a trajectory as a scaled controller sees it. The controller takes the message up
+    at ``start`` (wall seconds) and from then on advances its own clock at ``speed_scaling`` x wall
+    time; the trajectory begins once that clock has counted ``delay`` (the message's stamp lies that
+    far ahead at reception), so at a factor below 1 the wait for the stamp is stretched too. 0 before
+    the trajectory begins. ``speed_scaling`` is a fraction (:func:`scaling_factor`); a non-finite one
+    does not advance the clock (the monitor stops)."""
 
     start: float
-    tau: float = 0.0
+    delay: float = 0.0
+    elapsed: float = 0.0  # the controller's scaled time since ``start``
     last: float | None = None
+
+    @property
+    def tau(self) -> float:
+        return max(self.elapsed - self.delay, 0.0)
 
     def advance(self, now: float, speed_scaling: float = 1.0) -> float:
         if now <= self.start:
@@ -49,7 +57,7 @@ class TrajectoryClock:
         prev = self.start if self.last is None or self.last < self.start else self.last
         factor = float(speed_scaling)
         factor = float(np.clip(factor, 0.0, 1.0)) if math.isfinite(factor) else 0.0
-        self.tau += max(now - prev, 0.0) * factor
+        self.elapsed += max(now - prev, 0.0) * factor
         self.last = now
         return self.tau
 

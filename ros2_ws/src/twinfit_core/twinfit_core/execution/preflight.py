@@ -1,4 +1,8 @@
-"""Checks before anything is sent: limits, joint ranges, collisions, continuity, start state."""
+"""Checks before anything is sent: limits, joint ranges, collisions, continuity, start state.
+
+The position range and the limits are checked on the controller's spline through each phase's
+points (densely), which is what the controller executes; the streamer passes the cell's per-joint
+range (:func:`twinfit_core.execution.limits.cell_bounds`)."""
 
 from __future__ import annotations
 
@@ -6,6 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from twinfit_core.execution.limits import JointBounds, position_range_problem
 from twinfit_core.execution.operation import Operation
 from twinfit_core.execution.timing import Limits, check_limits
 
@@ -59,7 +64,8 @@ def preflight(operation: Operation, limits: Limits, *, start_state: np.ndarray |
             reasons.append(f"phase {phase.name} exceeds the joint limits (velocity x{rep.velocity_ratio:.3f}, "
                            f"acceleration x{rep.acceleration_ratio:.3f}, jerk x{rep.jerk_ratio:.3f} "
                            f"of the limit)")
-        problem = joint_range_problem(tr.positions, lower, upper, f"phase {phase.name}")
+        # the range along the controller's spline, not only at the points (it can swing out between them)
+        problem = position_range_problem(tr, JointBounds(lower, upper, limits), f"phase {phase.name}", check_rate_hz)
         if problem:
             reasons.append(problem)
         if prev_end is not None and np.max(np.abs(tr.positions[0] - prev_end)) > continuity_tolerance_rad:

@@ -3,7 +3,9 @@
 The joint tolerance of the tracking monitor (0.05 rad) moves a TCP by centimetres, far more than a
 tight assembly's clearance. Here the measured joint states of both arms give B2 in B1's frame by
 forward kinematics (``B1^-1 B2``, :func:`twinfit_core.execution.deviation.relative_poses`), which is
-compared with the same relative pose at the planned joint state of the same trajectory time. The
+compared with the relative pose at the planned joint states of the same trajectory time, shifted
+alike for both arms by up to a window (a lag common to both arms keeps the parts on the planned
+relative path, which is what the planner checked: the nearest of these counts). The
 deviation is the largest displacement of B2's points in B1's frame (the corners of B2's bounding
 box, which contain the part; B2's origin when its mesh is not known), so a rotation counts by the
 lever it has on the part.
@@ -72,19 +74,22 @@ class RelativePoseMonitor:
         self.largest_m = 0.0
 
     def deviation(self, expected: np.ndarray, measured: np.ndarray) -> float:
-        """Largest displacement (m) of B2's points in B1's frame between the planned state
-        ``expected`` (12,) and the measured one (12,); NaN if either is not finite."""
-        q = np.vstack([np.asarray(expected, dtype=np.float64).reshape(12),
-                       np.asarray(measured, dtype=np.float64).reshape(12)])
+        """Largest displacement (m) of B2's points in B1's frame between the measured state
+        ``measured`` (12,) and the nearest of the planned states ``expected`` ((12,) or (K, 12));
+        NaN if any is not finite."""
+        plans = np.atleast_2d(np.asarray(expected, dtype=np.float64)).reshape(-1, 12)
+        q = np.vstack([plans, np.asarray(measured, dtype=np.float64).reshape(1, 12)])
         if not np.all(np.isfinite(q)):
             return math.nan
-        planned, real = relative_poses(q, self.cell, self.left_grasp, self.right_grasp)
-        pp = self.points @ planned[:3, :3].T + planned[:3, 3]
-        pr = self.points @ real[:3, :3].T + real[:3, 3]
-        return float(np.max(np.linalg.norm(pr - pp, axis=1)))
+        poses = relative_poses(q, self.cell, self.left_grasp, self.right_grasp)
+        pp = np.einsum("kij,pj->kpi", poses[:-1, :3, :3], self.points) + poses[:-1, None, :3, 3]
+        pr = self.points @ poses[-1, :3, :3].T + poses[-1, :3, 3]
+        return float(np.min(np.max(np.linalg.norm(pr[None] - pp, axis=2), axis=1)))
 
     def check(self, expected: np.ndarray, measured: np.ndarray) -> str:
-        """'' while within the bound, else the reason (in mm)."""
+        """'' while within the bound, else the reason (in mm). ``expected``: the planned state at
+        the same trajectory time, or planned states around it (both arms shifted alike: a lag
+        common to both arms keeps the parts on their planned relative path)."""
         d = self.deviation(expected, measured)
         if math.isfinite(d):
             self.largest_m = max(self.largest_m, d)

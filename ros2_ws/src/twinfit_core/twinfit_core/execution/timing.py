@@ -344,6 +344,10 @@ def _forward_backward(cap2: np.ndarray, b: np.ndarray) -> np.ndarray:
     return (Br + np.minimum.accumulate(ur - Br))[::-1]
 
 
+#: a corner sharper than this (deg, velocity-scaled joint space) turns the path back on itself
+REVERSAL_DEG = 120.0
+
+
 def corner_angles(path: np.ndarray, velocity: np.ndarray) -> np.ndarray:
     """Turning angle (rad) of the joint-linear path at each interior point (N-2,): the angle between
     the directions of the segments before and after it, each joint scaled by its velocity limit."""
@@ -369,10 +373,19 @@ def parameterize_path(path: np.ndarray, limits: Limits, config: TimingConfig | N
     if not np.all(np.isfinite(path)):
         raise InputError("path contains NaN or inf")
     path = _dedupe(path)
-    best = _parameterize_whole(path, limits, cfg)
     if path.shape[0] < 3 or not cfg.corner_stop_deg:
-        return best
+        return _parameterize_whole(path, limits, cfg)
     angles = np.degrees(corner_angles(path, limits.velocity))
+    reversal = np.flatnonzero(angles > REVERSAL_DEG) + 1
+    if reversal.size and reversal.size <= cfg.max_corner_stops:
+        # the path turns back on itself: it must stop there, and timed as one piece its derivative
+        # vanishing at the turn would ask for an unbounded filter window
+        bounds = (0, *(int(i) for i in reversal), path.shape[0] - 1)
+        best = _joined([_parameterize_whole(path[a:b + 1], limits, cfg)
+                        for a, b in zip(bounds[:-1], bounds[1:], strict=True)], limits, cfg,
+                       f"stops where the path turns back ({reversal.size} points)")
+    else:
+        best = _parameterize_whole(path, limits, cfg)
     tried: set[tuple[int, ...]] = set()
     for threshold in cfg.corner_stop_deg:
         cuts = tuple(int(i) + 1 for i in np.flatnonzero(angles > threshold))
@@ -436,7 +449,9 @@ def _parameterize_whole(path: np.ndarray, limits: Limits, cfg: TimingConfig) -> 
     total_iterations = 0
     for scale, window_factor in ((sc, wf) for sc in cfg.acceleration_scales for wf in cfg.window_factors):
         acc_s = acc_curve * scale
-        window_s = window_factor * float(np.max(acc_s)) / jerk_s
+        # the path's own acceleration bound is capped like its speed (a reversal, where the path's
+        # derivative vanishes, would otherwise ask for an unbounded filter window)
+        window_s = window_factor * float(np.max(np.minimum(acc_s, 1e3))) / jerk_s
         cap = r_curve.copy()
         for _ in range(cfg.max_iterations):
             total_iterations += 1
@@ -507,7 +522,7 @@ def _profile(Q: BSpline, s_grid: np.ndarray, cap: np.ndarray, acc_s: np.ndarray,
     n = max(int(np.ceil(T / cfg.grid_dt)), 2)
     h = T / n
     r_t = np.interp(np.linspace(0.0, T, n + 1), t_knots, r)
-    width = max(int(round(window_s / h)) + 1, 1)
+    width = min(max(int(round(window_s / h)) + 1, 1), r_t.shape[0])  # at most the whole profile
     b = _box(r_t, width)
     t_grid = np.arange(b.shape[0]) * h
     # s(t), s'(t), s''(t) from one spline of the speed, so the three are exactly consistent (the
