@@ -65,3 +65,7 @@ twinfit_planner:
     check_collisions: true
     frame_id: world
     publish_markers: true
+    # Plan requests (plan_free_flying, plan_assembly, search_placement) waiting behind the running
+    # one; past them a request is refused at once with "busy ..." (as is one identical to a request
+    # already waiting or running), so clients that retry do not pile up work.
+    max_queued_requests: 2

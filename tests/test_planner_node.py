@@ -284,7 +284,10 @@ def test_plan_free_flying_answers_within_its_budget_and_node_keeps_serving(plann
     if resp.success:
         assert resp.length_translation_m > 0
     else:
-        assert resp.message.startswith("no path found") and "from the goal" in resp.message
+        # no path in the budget, or a path whose post-processing the budget cut short (said so)
+        assert ((resp.message.startswith("no path found") and "from the goal" in resp.message)
+                or (resp.message.startswith("path found") and "time budget cut short" in resp.message)), \
+            resp.message
     assert time.monotonic() - t0 < 110
     req.time_budget_s = -1.0
     bad = call_service(ros_node, PlanFreeFlying, "/twinfit/plan_free_flying", req, timeout=30)
@@ -310,6 +313,13 @@ def test_request_meshes_inside_an_allowed_dir_are_planned(planner, ros_node):
     assert resp.success, resp.message
     poses = resp.relative_path.poses
     assert poses[0].position.z == pytest.approx(0.02, abs=1e-6) and poses[-1].position.z == pytest.approx(0.05, abs=1e-6)
+    assert "warning" not in resp.message
+    # an open mesh is planned, and the loader's warning reaches the caller in the message
+    (planner.meshes / "open.obj").write_text("v 0 0 0\nv 10 0 0\nv 0 10 0\nv 0 0 10\nf 1 3 2\nf 1 2 4\nf 1 4 3\n")
+    req.assembly.static_mesh = str(planner.meshes / "open.obj")
+    resp = call_service(ros_node, PlanFreeFlying, "/twinfit/plan_free_flying", req, timeout=60,
+                        resend_after=None)
+    assert "; warning: mesh" in resp.message and "open.obj is not watertight" in resp.message, resp.message
     req.assembly.use_poses = False  # meshes by path need their poses
     resp = call_service(ros_node, PlanFreeFlying, "/twinfit/plan_free_flying", req, timeout=30)
     assert not resp.success and "need assembled_pose and goal_pose" in resp.message

@@ -244,11 +244,11 @@ def test_a_first_path_that_fails_the_exact_check_does_not_stop_the_other_worker(
 
 
 def test_a_winner_still_post_processing_after_the_deadline_is_waited_for(builtin, monkeypatch) -> None:
-    # the deadline bounds the searches, not post-processing (16505 by points: 50-90 s of it).
     # Seed 3 with 30 iterations at most: worker 1 reaches the goal after 30, worker 0 (57
     # needed) stops without a path and waits; with a budget just long enough for worker 1's
-    # search, its post-processing ends after the deadline and after the short grace given to
-    # stuck workers here: its path must still be the plan.
+    # search, its post-processing reaches the deadline after the short grace given to stuck
+    # workers here: it is waited for, and its path (post-processed until the deadline, the best
+    # so far then, and checked exactly) is the plan.
     if threading.active_count() > 1:
         pytest.skip("another test left a thread running: its workers would not be forked (tested above)")
     from twinfit_core.freeflying import parallel
@@ -262,7 +262,10 @@ def test_a_winner_still_post_processing_after_the_deadline_is_waited_for(builtin
     result = plan_free_flying(engine, assembly.q_start, assembly.q_goal,
                               PlannerConfig(seed=3, workers=2, time_budget_s=budget, max_iterations=30))
     assert result.success and result.stats["worker"] == 1, result.message
-    np.testing.assert_array_equal(result.path, alone.path)
+    assert result.stats["max_penetration"] <= result.stats["allowed_penetration"]
+    np.testing.assert_allclose(result.path[[0, -1]], alone.path[[0, -1]], atol=1e-12)
+    same = result.path.shape == alone.path.shape and np.allclose(result.path, alone.path, atol=1e-12)
+    assert same or result.stats.get("budget_cut"), result.stats.get("budget_cut")
     assert not mp.active_children()
 
 

@@ -451,7 +451,8 @@ def test_the_registrys_alpha_plans_with_a_grasp_that_releases():
     if not (repo.parent / "shared" / "datasets" / "tight-assemblies" / "puzzle" / "alpha").is_dir():
         pytest.skip("the dataset is not beside the repository (../shared/datasets/tight-assemblies)")
     asm = build_assembly(load_registry(repo / "config" / "assemblies.yaml").get("alpha"))
-    plan, search = plan_assembly(asm, "gpw", valid_target=2, time_budget_s=60.0, seed=0, workers=1)
+    # the search stops at its second valid placement: the budget only bounds a slow or loaded machine
+    plan, search = plan_assembly(asm, "gpw", valid_target=2, time_budget_s=300.0, seed=0, workers=1)
     assert plan is not None, search.summary()
     opening, needed = release_needs(default_cell_config())
     assert release_clearance(asm.static.vertices, asm.moving.vertices, plan.relative_path[-1], plan.right_grasp,

@@ -157,7 +157,11 @@ def test_planner_solves_the_builtin_bayonet_with_an_exactly_checked_path(builtin
     dt, dr = se3.distance(path[:-1], path[1:])
     assert float(dt.max()) <= 0.005 * L * (1 + 1e-9)
     assert float(dr.max()) <= 0.005 * L / result.stats["rho"] * (1 + 1e-9)
-    assert seen and {"iterations", "tree_size", "best_distance_to_goal", "elapsed_s"} <= set(seen[-1])
+    search = [p for p in seen if "stage" not in p]
+    assert search and {"iterations", "tree_size", "best_distance_to_goal", "elapsed_s"} <= set(search[-1])
+    # post-processing reports its steps with the budget left (the budget covers it too)
+    stages = [p for p in seen if p.get("stage") == "post-processing"]
+    assert stages and all("budget_left_s" in p for p in stages)
 
 
 def test_same_seed_same_tree_and_different_seed_differs(builtin) -> None:

@@ -270,3 +270,21 @@ def test_relative_path_entry_must_exist(tmp_path):
     with pytest.raises(InputError, match="path file"):
         parse_registry({"assemblies": {"x": {"builtin": True, "relative_path": "p.txt"}}}, tmp_path,
                        datasets_root=None)
+
+
+def test_registry_mesh_limits_bound_request_meshes_and_bad_limits_are_refused(mesh_dirs):
+    from twinfit_core.registry import build_assembly
+
+    allowed, _ = mesh_dirs
+    doc = {"allowed_mesh_dirs": [str(allowed)], "assemblies": {"builtin": {"builtin": True}},
+           "mesh_limits": {"max_faces": 3}}
+    reg = parse_registry(doc, datasets_root=None)
+    goal = se3.from_xyz_quat([0.0, 0.0, 0.3], [0.0, 0.0, 0.0, 1.0])
+    entry = reg.request(static_mesh=str(allowed / "a.obj"), moving_mesh=str(allowed / "b.obj"), scale=0.01,
+                        poses={"assembled_pose": np.eye(4), "goal_pose": goal})
+    with pytest.raises(InputError, match=r"4 faces, more than the limits .* 3 faces"):
+        build_assembly(entry)
+    for bad, message in (({"max_faces": -1}, "positive"), ({"max_field_gb": 1}, "unknown keys"),
+                         ("big", "expected a mapping")):
+        with pytest.raises(InputError, match=message):
+            parse_registry({**doc, "mesh_limits": bad}, datasets_root=None)

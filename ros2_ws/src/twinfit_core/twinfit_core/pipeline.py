@@ -67,6 +67,7 @@ from twinfit_core.pathwise.placement import (
 )
 from twinfit_core.pathwise.problem import PathwiseConfig, PathwiseProblem
 from twinfit_core.plan import AssemblyPlan
+from twinfit_core.plan_store import PLAN_ID_PATTERN
 from twinfit_core.progress import ProgressCallback
 
 GRASP_DEPTH_M = 0.02
@@ -452,7 +453,10 @@ def _assembly_key(assembly: Any, seed: int, budget_s: float, workers: int = 1,
     h.update((f"{seed}:{budget_s}" if workers == 1 else f"{seed}:{budget_s}:{workers} searches").encode())
     if depth != "field":  # paths checked by the field keep the keys they were cached under
         h.update(f":depth {depth}".encode())
-    return f"{assembly.name}-{h.hexdigest()[:16]}"
+    # the file is named by the hash of the content; the name is only a label, kept when it is a
+    # plain id (never a path: a request's name for its own meshes may be anything)
+    label = str(assembly.name) if PLAN_ID_PATTERN.fullmatch(str(assembly.name)) else "assembly"
+    return f"{label}-{h.hexdigest()[:16]}"
 
 
 def cache_dir() -> Path:

@@ -14,6 +14,10 @@ Mesh files are accepted only inside the configured ``allowed_mesh_dirs`` (after 
 so neither ``..`` nor a link leads outside). Every field is validated; a bad one raises
 :class:`~twinfit_core.errors.InputError` naming the field.
 
+``mesh_limits:`` (top level; ``max_file_mb``, ``max_vertices``, ``max_faces``, ``max_field_mb``, see
+:class:`~twinfit_core.freeflying.meshes.MeshLimits`) bounds what every entry's and every request's
+meshes may cost; a mesh beyond a limit is refused with its numbers before the work it bounds.
+
 ``relative_path: FILE`` (a path file of :mod:`twinfit_core.freeflying.path_io`, in the assembly
 direction: disassembled goal -> assembled) gives a checked relative path, so planning skips the
 free-flying planner; a request that changes the poses or the scale does not use it.
@@ -33,13 +37,16 @@ import os
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from twinfit_core import se3
 from twinfit_core.errors import InputError
+
+if TYPE_CHECKING:
+    from twinfit_core.freeflying.meshes import MeshLimits
 
 FloatArray = NDArray[np.float64]
 
@@ -82,6 +89,7 @@ class AssemblyEntry:
     description: str = ""
     available: bool = True
     unavailable_reason: str = ""
+    mesh_limits: MeshLimits | None = None  # None: the defaults (DEFAULT_MESH_LIMITS)
 
     def cache_key(self) -> tuple[Any, ...]:
         """A hashable key of everything that changes the preprocessed meshes and the path."""
@@ -110,6 +118,7 @@ class AssemblyRegistry:
     entries: Mapping[str, AssemblyEntry]
     allowed_mesh_dirs: tuple[Path, ...] = field(default_factory=tuple)
     datasets_root: Path | None = None
+    mesh_limits: MeshLimits | None = None  # None: the defaults (DEFAULT_MESH_LIMITS)
 
     def names(self, available_only: bool = False) -> list[str]:
         return [n for n, e in self.entries.items() if e.available or not available_only]
@@ -161,6 +170,7 @@ class AssemblyRegistry:
                 left_grasp=base.left_grasp if base is not None else None,
                 right_grasp=base.right_grasp if base is not None else None,
                 description="meshes given in the request",
+                mesh_limits=self.mesh_limits,
             )
         else:
             entry = self.get(name)
@@ -322,7 +332,7 @@ def parse_registry(
     """
     if not isinstance(data, Mapping):
         raise InputError("assemblies.yaml: the document must be a mapping with an 'assemblies' key")
-    unknown = set(data) - {"allowed_mesh_dirs", "assemblies"}
+    unknown = set(data) - {"allowed_mesh_dirs", "assemblies", "mesh_limits"}
     if unknown:
         raise InputError(f"assemblies.yaml: unknown keys {sorted(unknown)}")
     base = Path(base_dir)
@@ -336,9 +346,15 @@ def parse_registry(
     if not isinstance(raw_entries, Mapping) or not raw_entries:
         raise InputError("assemblies.yaml: 'assemblies' must map names to entries")
     entries: dict[str, AssemblyEntry] = {}
+    limits = None
+    if data.get("mesh_limits") is not None:
+        from twinfit_core.freeflying.meshes import MeshLimits
+
+        limits = MeshLimits.from_mapping(data["mesh_limits"], "assemblies.yaml: mesh_limits")
     for name, raw in raw_entries.items():
-        entries[str(name)] = _parse_entry(str(name), raw, base, root, tuple(allowed))
-    return AssemblyRegistry(entries=entries, allowed_mesh_dirs=tuple(allowed), datasets_root=root)
+        entries[str(name)] = replace(_parse_entry(str(name), raw, base, root, tuple(allowed)), mesh_limits=limits)
+    return AssemblyRegistry(entries=entries, allowed_mesh_dirs=tuple(allowed), datasets_root=root,
+                            mesh_limits=limits)
 
 
 def _parse_entry(
@@ -474,7 +490,7 @@ def build_assembly(entry: AssemblyEntry) -> Any:
     elif entry.kind == "dataset":
         assert entry.dataset_dir is not None
         scale = entry.scale if entry.scale else asm.DATASET_SCALES.get(entry.dataset_dir.name, 0.1)
-        result = asm.load_dataset_assembly(entry.dataset_dir, scale)
+        result = asm.load_dataset_assembly(entry.dataset_dir, scale, limits=entry.mesh_limits)
     else:
         result = _load_mesh_pair(asm, entry)
     changes: dict[str, Any] = {"name": entry.name}
@@ -496,8 +512,10 @@ def _load_mesh_pair(asm: Any, entry: AssemblyEntry) -> Any:
     scale = entry.scale if entry.scale else 1.0
     if entry.assembled_pose is None or entry.goal_pose is None:
         raise InputError("assembly: meshes given by path need assembled_pose and goal_pose (set use_poses)")
-    static = load_part(entry.static_mesh, scale=scale, name=Path(str(entry.static_mesh)).stem)
-    moving = load_part(entry.moving_mesh, scale=scale, name=Path(str(entry.moving_mesh)).stem)
+    static = load_part(entry.static_mesh, scale=scale, name=Path(str(entry.static_mesh)).stem,
+                       limits=entry.mesh_limits)
+    moving = load_part(entry.moving_mesh, scale=scale, name=Path(str(entry.moving_mesh)).stem,
+                       limits=entry.mesh_limits)
     return asm.Assembly(
         name=entry.name,
         static=static,

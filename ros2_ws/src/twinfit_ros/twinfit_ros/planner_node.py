@@ -9,12 +9,19 @@ Latched (transient-local) topics: ``/twinfit/plan`` (Plan), ``/twinfit/markers``
 
 Heavy work (mesh loading, planning) runs on one worker thread; the services and the action wait for
 it in a reentrant callback group on a multi-threaded executor, so get_info, parameter requests and
-cancel requests are answered while a plan is computed. ``free_flying_workers`` > 1 adds search
+cancel requests are answered while a plan is computed. The queue is bounded: past one running and
+``max_queued_requests`` waiting plan requests (plan_free_flying, plan_assembly, search_placement),
+a request is refused at once with a message that starts with "busy", as is a request identical to
+one already waiting or running (a client that retries does not pile up duplicates). The executor
+has enough threads that the waiting requests never take the last ones get_info, compute_ik,
+parameters and cancels need. ``free_flying_workers`` > 1 adds search
 processes to free-flying planning (plan_free_flying, and planning an assembly without a stored
 path), started afresh, not forked, as this process runs threads
 (:mod:`twinfit_core.freeflying.parallel`). Bad requests never raise: the response says
 ``success: false`` with a one-line message. Plans are stored as ``<plan_dir>/<plan_id>.npz``
-(:meth:`twinfit_core.plan.AssemblyPlan.save`), which the trajectory streamer reads by id.
+(:class:`twinfit_core.plan_store.PlanStore`: ids checked before any file access; damaged files
+skipped with a warning), which the trajectory streamer reads by id. The name of a request with
+custom meshes must be a plain id as well (:func:`twinfit_core.plan_store.check_name`).
 
 Parameters (``--ros-args --params-file config/planner.yaml``): see ``config/planner.yaml``.
 """
@@ -41,12 +48,14 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallb
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor, ShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import String
 from twinfit_core import __version__, se3
 from twinfit_core.errors import InputError, TwinfitError
 from twinfit_core.exact_depth import DEFAULT_EXACT_DEPTH, check_exact_depth
 from twinfit_core.plan import AssemblyPlan
+from twinfit_core.plan_store import PlanStore, check_name
 from twinfit_core.registry import (
     POSE_FIELDS,
     AssemblyEntry,
@@ -67,6 +76,7 @@ from twinfit_ros.plan_msgs import metrics_to_msg, plan_to_msg, pose_from_msg, po
 ALGORITHMS = ("single_cpw", "dual_cpw", "gpw")
 OBJECTIVES = ("minmax", "makespan")
 ASSEMBLY_CACHE_SIZE = 8
+SERVICE_REQUEST_DEPTH = 200  # requests a service keeps before they are taken (a burst of clients)
 
 
 def searches_note(stats: dict[str, Any]) -> str:
@@ -133,21 +143,8 @@ def request_from_json(text: str) -> PlanAssembly.Request:
     return req
 
 
-class PlanStore:
-    """Plans by id in a directory: ``<dir>/<plan_id>.npz``."""
-
-    def __init__(self, directory: Path) -> None:
-        self.directory = directory
-
-    def save(self, plan: AssemblyPlan) -> Path:
-        return plan.save(self.directory / f"{plan.plan_id}.npz")
-
-    def ids(self, limit: int = 200) -> list[str]:
-        """Stored plan ids, oldest first (the newest ``limit``)."""
-        if not self.directory.is_dir():
-            return []
-        files = sorted(self.directory.glob("*.npz"), key=lambda p: p.stat().st_mtime)
-        return [f.stem for f in files[-limit:]]
+class BusyError(TwinfitError):
+    """The planner's queue is full (or the same request is already queued): try again later."""
 
 
 def latched(depth: int = 1) -> QoSProfile:
@@ -191,8 +188,12 @@ class PlannerNode(Node):
         self.declare_parameter("frame_id", "world")
         self.declare_parameter("publish_markers", True)
         self.declare_parameter("check_collisions", True)
+        self.declare_parameter("max_queued_requests", 2)
 
         self._free_flying_depth()  # a bad value stops the node at start, not at the first request
+        self.max_queued = int(self.get_parameter("max_queued_requests").value)
+        if not 0 <= self.max_queued <= 100:
+            raise InputError(f"max_queued_requests must be in 0..100, got {self.max_queued}")
         self.registry = self._load_registry()
         self.cell = self._load_cell()
         self.operation = self._load_operation()
@@ -205,6 +206,9 @@ class PlannerNode(Node):
         self._stopping = threading.Event()
         self._goal_lock = threading.Lock()
         self._goal_active = False
+        self._queue_lock = threading.Lock()
+        self._jobs = 0  # plan requests running or waiting for the worker
+        self._job_keys: set[bytes] = set()  # requests running or waiting, by their serialized bytes
 
         self.plan_pub = self.create_publisher(Plan, "/twinfit/plan", latched())
         self.marker_pub = self.create_publisher(MarkerArray, "/twinfit/markers", latched())
@@ -214,11 +218,18 @@ class PlannerNode(Node):
 
         quick = MutuallyExclusiveCallbackGroup()
         heavy = ReentrantCallbackGroup()
-        self.create_service(GetInfo, "/twinfit/get_info", self.on_get_info, callback_group=quick)
-        self.create_service(ComputeIK, "/twinfit/compute_ik", self.on_compute_ik, callback_group=quick)
+        # the services' default request history (depth 10) drops requests of a burst of clients
+        # before they are taken, and those clients wait for ever: keep more, refuse them as busy
+        requests = QoSProfile(depth=SERVICE_REQUEST_DEPTH, history=HistoryPolicy.KEEP_LAST,
+                              reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+        self.create_service(GetInfo, "/twinfit/get_info", self.on_get_info, qos_profile=requests,
+                            callback_group=quick)
+        self.create_service(ComputeIK, "/twinfit/compute_ik", self.on_compute_ik, qos_profile=requests,
+                            callback_group=quick)
         self.create_service(PlanFreeFlying, "/twinfit/plan_free_flying", self.on_plan_free_flying,
+                            qos_profile=requests, callback_group=heavy)
+        self.create_service(PlanAssembly, "/twinfit/plan_assembly", self.on_plan_assembly, qos_profile=requests,
                             callback_group=heavy)
-        self.create_service(PlanAssembly, "/twinfit/plan_assembly", self.on_plan_assembly, callback_group=heavy)
         self._action = ActionServer(
             self, SearchPlacement, "/twinfit/search_placement", execute_callback=self.on_search_execute,
             goal_callback=self.on_search_goal, cancel_callback=lambda _goal: CancelResponse.ACCEPT,
@@ -275,14 +286,45 @@ class PlannerNode(Node):
         return float(min(self.cell.limits.velocity))
 
     # ------------------------------------------------------------------------------ helpers
-    def _run(self, fn: Callable[[], Any]) -> Any:
-        """Run ``fn`` on the worker thread and wait (this executor thread only)."""
+    @property
+    def executor_threads(self) -> int:
+        """Threads the executor needs: one per running or waiting plan request, one for a
+        search_placement goal, and four for get_info, compute_ik, parameters, cancels and refusals."""
+        return self.max_queued + 6
+
+    def _run(self, fn: Callable[[], Any], key: bytes | None = None) -> Any:
+        """Run ``fn`` on the worker thread and wait (this executor thread only). Refused at once
+        (BusyError) when one job runs and ``max_queued_requests`` wait, or ``key`` (the request's
+        bytes) is already running or waiting."""
         if self._stopping.is_set():
             raise TwinfitError("the planner is shutting down")
-        future: Future[Any] = self._worker.submit(fn)
-        return future.result()
+        with self._queue_lock:
+            if key is not None and key in self._job_keys:
+                raise BusyError("busy: the same request is already being planned; its plan is stored and "
+                                "published on /twinfit/plan when done (get_info lists its id)")
+            if self._jobs >= 1 + self.max_queued:
+                raise BusyError(f"busy: {self._jobs} plan requests are running or waiting "
+                                f"(max_queued_requests {self.max_queued}); try again later")
+            self._jobs += 1
+            if key is not None:
+                self._job_keys.add(key)
+        try:
+            future: Future[Any] = self._worker.submit(fn)
+            return future.result()
+        finally:
+            with self._queue_lock:
+                self._jobs -= 1
+                if key is not None:
+                    self._job_keys.discard(key)
+
+    def queue_full(self) -> bool:
+        with self._queue_lock:
+            return self._jobs >= 1 + self.max_queued
 
     def _entry(self, spec: Any) -> AssemblyEntry:
+        name = (spec.name or "").strip()
+        if (spec.static_mesh or spec.moving_mesh) and name and name not in self.registry.entries:
+            check_name(name, "assembly.name")  # a new name for custom meshes: a plain id, never a path
         poses = None
         if spec.use_poses:
             poses = {k: pose_from_msg(getattr(spec, k), f"assembly.{k}") for k in POSE_FIELDS}
@@ -339,7 +381,8 @@ class PlannerNode(Node):
 
     def _plan(self, spec: Any, algorithm: str, objective: str, valid: int, budget: float, seed: int,
               progress: Callable[[Any], None] | None = None,
-              should_stop: Callable[[], bool] | None = None) -> tuple[AssemblyPlan | None, Any, Any]:
+              should_stop: Callable[[], bool] | None = None,
+              key: bytes | None = None) -> tuple[AssemblyPlan | None, Any, Any]:
         """Validate the request, plan on the worker thread; (plan, search result, assembly)."""
         from twinfit_core.pathwise.problem import PathwiseConfig
         from twinfit_core.pipeline import plan_assembly
@@ -369,7 +412,7 @@ class PlannerNode(Node):
                 self._publish(plan, assembly)
             return plan, search, assembly
 
-        return self._run(work)
+        return self._run(work, key)
 
     def _publish(self, plan: AssemblyPlan, assembly: Any) -> None:
         msg = plan_to_msg(plan, self.velocity_limit, str(self.get_parameter("frame_id").value))
@@ -400,7 +443,11 @@ class PlannerNode(Node):
         response.version = __version__
         response.assemblies = self.registry.names(available_only=True)
         response.algorithms = list(ALGORITHMS)
-        response.plan_ids = self.plans.ids()
+        try:
+            response.plan_ids = self.plans.ids(warn=self.get_logger().warning)
+        except Exception as exc:  # noqa: BLE001 - get_info must answer whatever the store holds
+            self.get_logger().error(f"get_info: cannot list the plan store: {exc!r}")
+            response.plan_ids = []
         return response
 
     def on_compute_ik(self, request: ComputeIK.Request, response: ComputeIK.Response) -> ComputeIK.Response:
@@ -439,13 +486,14 @@ class PlannerNode(Node):
                 config = PlannerConfig(seed=int(request.seed), time_budget_s=budget,
                                        workers=self.get_parameter("free_flying_workers").value,
                                        max_iterations=int(request.max_iterations) or None)
-                return plan_free_flying(engine, q_start, q_goal, config, should_stop=self._should_stop())
+                result = plan_free_flying(engine, q_start, q_goal, config, should_stop=self._should_stop())
+                return result, part_warnings(assembly)
 
-            result = self._run(work)
+            result, warnings = self._run(work, b"plan_free_flying\0" + bytes(serialize_message(request)))
             path = np.asarray(result.path, dtype=float)
             response.success = bool(result.success)
             stats = dict(result.stats or {})
-            response.message = str(result.message) + searches_note(stats)
+            response.message = str(result.message) + searches_note(stats) + warnings_note(warnings)
             response.relative_path.header.frame_id = "twinfit_static_part"
             response.relative_path.poses = [pose_to_msg(T) for T in path]
             response.iterations = int(result.iterations)
@@ -466,18 +514,20 @@ class PlannerNode(Node):
     def on_plan_assembly(self, request: PlanAssembly.Request,
                          response: PlanAssembly.Response) -> PlanAssembly.Response:
         try:
-            plan, search, _ = self._plan(request.assembly, request.algorithm, request.objective,
-                                         int(request.valid_placements), request.time_budget_s, request.seed)
+            plan, search, assembly = self._plan(request.assembly, request.algorithm, request.objective,
+                                                int(request.valid_placements), request.time_budget_s, request.seed,
+                                                key=b"plan_assembly\0" + bytes(serialize_message(request)))
+            note = warnings_note(part_warnings(assembly))
             if plan is None:
                 response.success = False
                 response.message = (f"no valid placement in {search.trials} trials "
-                                    f"({search.stopped_reason}; failures: {dict(search.failures)})")
+                                    f"({search.stopped_reason}; failures: {dict(search.failures)})") + note
                 return response
             self.request_pub.publish(String(data=request_json(
                 request, plan.plan_id, bool(self.get_parameter("check_collisions").value))))
             response.success = True
             response.message = (f"plan {plan.plan_id}: {search.valid} valid of {search.trials} trials, "
-                                f"makespan {plan.metrics.get('makespan_deg', math.nan):.1f} deg")
+                                f"makespan {plan.metrics.get('makespan_deg', math.nan):.1f} deg") + note
             response.plan = plan_to_msg(plan, self.velocity_limit, str(self.get_parameter("frame_id").value))
         except Exception as exc:  # noqa: BLE001 - the node must keep serving
             return self._fail(response, exc, "plan_assembly")
@@ -488,6 +538,9 @@ class PlannerNode(Node):
         with self._goal_lock:
             if self._goal_active or self._stopping.is_set():
                 self.get_logger().warning("search_placement: rejected, another goal is running")
+                return GoalResponse.REJECT
+            if self.queue_full():
+                self.get_logger().warning("search_placement: rejected, busy (the plan queue is full)")
                 return GoalResponse.REJECT
             self._goal_active = True
         return GoalResponse.ACCEPT
@@ -607,6 +660,17 @@ def _spin(executor: MultiThreadedExecutor, stopped: threading.Event, errors: lis
         stopped.set()
 
 
+def part_warnings(assembly: Any) -> list[str]:
+    """What loading the assembly's parts warned about (an open mesh), in part order."""
+    return [w for part in (getattr(assembly, "static", None), getattr(assembly, "moving", None))
+            if part is not None for w in getattr(getattr(part, "report", None), "warnings", ())]
+
+
+def warnings_note(warnings: list[str]) -> str:
+    """The parts' warnings for a response's message ('' when there are none)."""
+    return "".join(f"; warning: {w}" for w in warnings)
+
+
 def main(args: list[str] | None = None) -> None:
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop = threading.Event()
@@ -618,7 +682,7 @@ def main(args: list[str] | None = None) -> None:
         print(f"twinfit planner: error: {exc}", flush=True)
         rclpy.try_shutdown()
         raise SystemExit(2) from None
-    executor = MultiThreadedExecutor(num_threads=6)
+    executor = MultiThreadedExecutor(num_threads=node.executor_threads)
     executor.add_node(node)
     # The executor blocks in its wait set on its own thread and the main thread sleeps until a
     # signal: a main loop of spin_once(timeout_sec=0.1) made the planner's searches 1.2-1.4x

@@ -52,6 +52,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from twinfit_core.commands._types import check_count
+
+    check_count(args.seeds, "--seeds")
+    check_count(args.workers, "--workers")
+    check_count(args.max_iterations, "--max-iterations")
     names = BENCHMARKS if args.name == "all" else (args.name,)
     results = {}
     for name in names:

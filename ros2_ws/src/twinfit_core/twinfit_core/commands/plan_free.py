@@ -14,6 +14,16 @@ Progress goes to stderr. ``--out PATH`` writes the path (``.csv``, ``.npz`` or `
 ``--keep-partial`` asks for the partial best path too (then written with ``success: false``
 metadata where the format has metadata). Exit 0 when found, 1 when not found within the
 budget (a one-line reason on stderr), 2 on bad input.
+
+``--time-budget`` covers the whole run: loading the meshes, building (or loading) the distance
+fields, the search, post-processing and the exact check. The search gets what the loading leaves;
+post-processing what the search leaves, and it stops improving at the deadline and keeps the best
+path so far, which is then checked exactly (that check, and the step under way when the deadline
+passes, are the only work after it). ``--json`` reports each stage's time and the stages cut
+short (``budget``). The parts' warnings (an open mesh) go to stderr and into ``warnings``.
+Mesh limits (file size, counts, the distance fields' build memory estimated from their grid)
+refuse a part before the work they bound: ``--max-mesh-file-mb``, ``--max-mesh-vertices``,
+``--max-mesh-faces``, ``--max-field-mb``.
 """
 
 from __future__ import annotations
@@ -28,6 +38,7 @@ import numpy as np
 
 from twinfit_core import se3
 from twinfit_core.commands._output import dumps
+from twinfit_core.commands._types import check_seconds, check_seed
 from twinfit_core.errors import InputError
 from twinfit_core.exact_depth import DEFAULT_EXACT_DEPTH, EXACT_DEPTHS
 from twinfit_core.progress import StderrProgress
@@ -48,8 +59,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="moving part's disassembled goal pose x y z a b c")
     parser.add_argument("--scale", type=float, default=None,
                         help="unit factor for meshes and poses (default 1; builtin: its own units)")
-    parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    parser.add_argument("--time-budget", type=float, default=60.0, help="planning budget in s (default 60)")
+    parser.add_argument("--seed", type=int, default=0, help="random seed, an integer >= 0 (default 0)")
+    parser.add_argument("--time-budget", type=float, default=60.0,
+                        help="budget in s of the whole run: loading, distance fields, search, post-processing and "
+                             "the exact check (default 60; post-processing stops improving at the deadline and the "
+                             "path it has is checked exactly, the one step that runs over)")
     parser.add_argument("--max-iterations", type=int, default=None, metavar="N",
                         help="also stop the search after N iterations (each worker's, with --workers): unlike "
                              "a time budget, the same result on any machine (default: time budget only)")
@@ -71,13 +85,36 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--keep-partial", action="store_true",
                         help="with --out, also write the partial best path when none is found")
     parser.add_argument("--json", action="store_true", help="print the result as JSON on stdout")
-    parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr (warnings still)")
+    from twinfit_core.freeflying.meshes import DEFAULT_MESH_LIMITS as lim
+
+    parser.add_argument("--max-mesh-file-mb", type=float, default=None, metavar="MB",
+                        help=f"largest mesh file read (default {lim.max_file_bytes / 2**20:g})")
+    parser.add_argument("--max-mesh-vertices", type=int, default=None, metavar="N",
+                        help=f"most vertices of a part (default {lim.max_vertices})")
+    parser.add_argument("--max-mesh-faces", type=int, default=None, metavar="N",
+                        help=f"most triangles of a part (default {lim.max_faces})")
+    parser.add_argument("--max-field-mb", type=float, default=None, metavar="MB",
+                        help="most memory one part's distance field may take to build, estimated from its grid "
+                             f"before anything is allocated (default {lim.max_field_bytes / 2**20:g})")
+
+
+def mesh_limits(args: argparse.Namespace) -> Any:
+    """The :class:`~twinfit_core.freeflying.meshes.MeshLimits` of the ``--max-*`` options."""
+    from twinfit_core.freeflying.meshes import MeshLimits
+
+    return MeshLimits.from_mapping({"max_file_mb": args.max_mesh_file_mb, "max_vertices": args.max_mesh_vertices,
+                                    "max_faces": args.max_mesh_faces, "max_field_mb": args.max_field_mb},
+                                   "options --max-*")
 
 
 def load_problem(args: argparse.Namespace) -> Any:
     """The :class:`~twinfit_core.freeflying.assembly.Assembly` the arguments describe."""
+    from dataclasses import replace
+
     from twinfit_core.freeflying import assembly as asm
 
+    limits = mesh_limits(args)
     scale = args.scale
     if scale is not None and not (np.isfinite(scale) and scale > 0):
         raise InputError(f"--scale must be a positive number, got {scale}")
@@ -99,8 +136,8 @@ def load_problem(args: argparse.Namespace) -> Any:
                 raise InputError(f"--{name}-pose must be six finite numbers")
             v[:3] *= s
             poses.append(se3.from_xyz_euler_zyx(v))
-        return asm.Assembly(name=Path(args.moving).stem, static=load_part(args.static, s),
-                            moving=load_part(args.moving, s), static_pose=poses[0],
+        return asm.Assembly(name=Path(args.moving).stem, static=load_part(args.static, s, limits=limits),
+                            moving=load_part(args.moving, s, limits=limits), static_pose=poses[0],
                             assembled_pose=poses[1], goal_pose=poses[2], scale=s)
     if args.dir is None:
         raise InputError("give an assembly folder (0.obj, 1.obj, properties.json), 'builtin', "
@@ -110,14 +147,15 @@ def load_problem(args: argparse.Namespace) -> Any:
             raise InputError("the built-in assembly is made in metres; --scale does not apply to it")
         from twinfit_core.freeflying.builtin_assembly import builtin_assembly
 
-        return builtin_assembly()
+        built = builtin_assembly()
+        return replace(built, static=replace(built.static, limits=limits), moving=replace(built.moving, limits=limits))
     folder = Path(args.dir)
     if not folder.is_dir():
         raise InputError(f"assembly folder {folder} does not exist (or say 'builtin')")
     missing = [n for n in ("0.obj", "1.obj", "properties.json") if not (folder / n).is_file()]
     if missing:
         raise InputError(f"assembly folder {folder} lacks {', '.join(missing)}")
-    return asm.load_dataset_assembly(folder) if scale is None else asm.load_dataset_assembly(folder, scale=scale)
+    return asm.load_dataset_assembly(folder, scale=scale, limits=limits)
 
 
 def relative_problem(assembly: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -153,18 +191,22 @@ def summary(result: Any, assembly: Any, seconds: float) -> dict[str, Any]:
     }
 
 
+BUDGET_COVERS = "loading the meshes, the distance fields, the search, post-processing and the exact check"
+
+
 def run(args: argparse.Namespace) -> int:
+    from twinfit_core.freeflying.budget import OutOfTime
     from twinfit_core.freeflying.engine import TightFitEngine
     from twinfit_core.freeflying.planner import PlannerConfig, plan_free_flying
 
-    if not (args.time_budget > 0):
-        raise InputError(f"--time-budget must be positive, got {args.time_budget}")
+    check_seed(args.seed)
+    check_seconds(args.time_budget, "--time-budget")
     if args.workers < 1:
         raise InputError(f"--workers must be at least 1, got {args.workers}")
     if args.max_iterations is not None and args.max_iterations < 1:
         raise InputError(f"--max-iterations must be at least 1, got {args.max_iterations}")
-    if args.step is not None and not (args.step > 0):
-        raise InputError(f"--step must be positive, got {args.step}")
+    if args.step is not None and not (np.isfinite(args.step) and args.step > 0):
+        raise InputError(f"--step must be a positive finite number, got {args.step}")
     if args.out is not None:
         suffix = Path(args.out).suffix.lower()
         if suffix not in (".csv", ".npz", ".json"):
@@ -172,22 +214,63 @@ def run(args: argparse.Namespace) -> int:
         if not Path(args.out).parent.exists() and str(Path(args.out).parent) not in ("", "."):
             raise InputError(f"folder of --out {args.out} does not exist")
     t0 = time.perf_counter()
+
+    def log(line: str) -> None:
+        if not args.quiet:
+            print(f"[plan-free {time.perf_counter() - t0:6.1f}s] {line}", file=sys.stderr, flush=True)
+
     assembly = load_problem(args)
-    engine = TightFitEngine(assembly.static, assembly.moving, exact_depth=args.depth)
-    build_s = time.perf_counter() - t0
+    warnings = [*assembly.static.report.warnings, *assembly.moving.report.warnings]
+    for w in warnings:  # even with --quiet: they qualify the result
+        print(f"twinfit plan-free: warning: {w}", file=sys.stderr, flush=True)
     q_start, q_goal = relative_problem(assembly)
+    try:
+        engine = TightFitEngine(assembly.static, assembly.moving, exact_depth=args.depth, log=log,
+                                should_stop=lambda: time.perf_counter() - t0 >= args.time_budget)
+    except OutOfTime as exc:
+        return _out_of_time(args, assembly, q_start, t0, str(exc), warnings, ["distance fields"])
+    build_s = time.perf_counter() - t0
     progress = None if args.quiet else StderrProgress("plan-free")
-    if progress is not None:
-        print(f"[plan-free] {getattr(assembly, 'name', '')}: engine ready in {build_s:.2f} s, "
-              f"scale {float(engine.scale):.4g}", file=sys.stderr, flush=True)
-    config = PlannerConfig(seed=args.seed, time_budget_s=args.time_budget, step=args.step, algorithm=args.algorithm,
+    log(f"{getattr(assembly, 'name', '')}: engine ready in {build_s:.2f} s, scale {float(engine.scale):.4g}; "
+        f"{max(0.0, args.time_budget - build_s):.1f} s of the budget left for the search and post-processing")
+    left = args.time_budget - (time.perf_counter() - t0)
+    if left <= 0:
+        return _out_of_time(args, assembly, q_start, t0, f"loading and the distance fields took {build_s:.1f} s",
+                            warnings)
+    config = PlannerConfig(seed=args.seed, time_budget_s=left, step=args.step, algorithm=args.algorithm,
                            workers=args.workers, max_iterations=args.max_iterations)
     result = plan_free_flying(engine, q_start, q_goal, config, progress=progress)
     result.stats["engine_build_s"] = build_s
+    return _report(args, result, assembly, t0, warnings)
+
+
+def _out_of_time(args: argparse.Namespace, assembly: Any, q_start: np.ndarray, t0: float, why: str,
+                 warnings: list[str], cut: list[str] | None = None) -> int:
+    """The outcome of a run whose budget ended before the search could start."""
+    from twinfit_core.freeflying.planner import FreeFlyingResult
+
+    result = FreeFlyingResult(False, f"no path found within the budget of {args.time_budget:g} s: {why}",
+                              q_start[None], 0, 1, 0.0, float("nan"),
+                              {"budget_cut": [*(cut or []), "search", "post-processing"],
+                               "engine_build_s": time.perf_counter() - t0})
+    return _report(args, result, assembly, t0, warnings, searched=False)
+
+
+def _report(args: argparse.Namespace, result: Any, assembly: Any, t0: float, warnings: list[str],
+            searched: bool = True) -> int:
+    """Prints (and with ``--out`` writes) the outcome; the exit code."""
+    build_s = float(result.stats.get("engine_build_s", 0.0))
     seconds = time.perf_counter() - t0
     out = summary(result, assembly, seconds)
     out["depth_measure"] = args.depth
     out["seed"] = int(result.stats.get("worker_seed", args.seed))  # the seed of the path given (see --workers)
+    out["warnings"] = warnings
+    out["budget"] = {
+        "time_budget_s": args.time_budget, "covers": BUDGET_COVERS, "loading_s": build_s,
+        "search_s": result.planning_s if searched else 0.0, "postprocess_s": result.stats.get("postprocess_s", 0.0),
+        "total_s": seconds, "over_s": max(0.0, seconds - args.time_budget),
+        "cut_short": list(result.stats.get("budget_cut", [])),
+    }
     if args.out is not None and (result.success or args.keep_partial):
         from twinfit_core.freeflying.path_io import write_path
 
@@ -222,5 +305,10 @@ def _print_summary(out: dict[str, Any]) -> None:
         print(f"  exact checks {f('exact_check_s', '.2f')} s")
     else:
         print(f"  best distance to goal {f('best_distance_to_goal')}")
+    budget = out.get("budget") or {}
+    if budget:
+        cut = ", ".join(budget["cut_short"]) or "nothing"
+        print(f"  budget {budget['time_budget_s']:g} s ({budget['covers']}): used {budget['total_s']:.1f} s, "
+              f"cut short: {cut}")
     if out.get("out"):
         print(f"  written to {out['out']}")

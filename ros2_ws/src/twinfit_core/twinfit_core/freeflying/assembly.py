@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 
 from twinfit_core import se3
 from twinfit_core.errors import InputError
-from twinfit_core.freeflying.meshes import Part, load_part
+from twinfit_core.freeflying.meshes import MeshLimits, Part, load_part
 
 FloatArray = NDArray[np.float64]
 
@@ -71,17 +71,21 @@ def datasets_root() -> Path | None:
 def _pose6(props: dict[str, Any], key: str, where: Path) -> FloatArray:
     if key not in props:
         raise InputError(f"{where}: missing '{key}' (x, y, z, a, b, c)")
-    v = np.asarray(props[key], dtype=float) if isinstance(props[key], list) else None
+    raw = props[key]
+    ok = isinstance(raw, list) and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in raw)
+    v = np.asarray(raw, dtype=float) if ok else None
     if v is None or v.shape != (6,) or not np.all(np.isfinite(v)):
         raise InputError(f"{where}: '{key}' must be six finite numbers x, y, z, a, b, c")
     return se3.from_xyz_euler_zyx(v)
 
 
-def load_dataset_assembly(directory: str | Path, scale: float | None = None) -> Assembly:
+def load_dataset_assembly(directory: str | Path, scale: float | None = None,
+                          limits: MeshLimits | None = None) -> Assembly:
     """Load ``0.obj``, ``1.obj`` and ``properties.json`` from ``directory``.
 
     ``scale`` multiplies meshes and translations (default 1.0: the meshes' own units); use
-    ``DATASET_SCALES[name]`` for the reference work's metres.
+    ``DATASET_SCALES[name]`` for the reference work's metres. ``limits``: what the meshes may
+    cost (default :data:`~twinfit_core.freeflying.meshes.DEFAULT_MESH_LIMITS`).
     """
     d = Path(directory)
     if not d.is_dir():
@@ -91,8 +95,8 @@ def load_dataset_assembly(directory: str | Path, scale: float | None = None) -> 
         props = json.loads(props_path.read_text())
     except FileNotFoundError:
         raise InputError(f"{props_path} not found (needs q1, q2_start, q2_end)") from None
-    except (OSError, json.JSONDecodeError) as exc:
-        raise InputError(f"cannot read {props_path}: {exc}") from None
+    except (OSError, ValueError) as exc:  # JSONDecodeError, UnicodeDecodeError
+        raise InputError(f"cannot read {props_path}: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
     if not isinstance(props, dict):
         raise InputError(f"{props_path}: expected a JSON object with q1, q2_start, q2_end")
     s = 1.0 if scale is None else float(scale)
@@ -103,8 +107,8 @@ def load_dataset_assembly(directory: str | Path, scale: float | None = None) -> 
         T = _pose6(props, key, props_path)
         T[:3, 3] *= s
         poses.append(T)
-    static = load_part(d / "0.obj", scale=s, name=f"{d.name}/0")
-    moving = load_part(d / "1.obj", scale=s, name=f"{d.name}/1")
+    static = load_part(d / "0.obj", scale=s, name=f"{d.name}/0", limits=limits)
+    moving = load_part(d / "1.obj", scale=s, name=f"{d.name}/1", limits=limits)
     return Assembly(name=d.name, static=static, moving=moving, static_pose=poses[0],
                     assembled_pose=poses[1], goal_pose=poses[2], scale=s,
                     metadata={"source": str(d)})

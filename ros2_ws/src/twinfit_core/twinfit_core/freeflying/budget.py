@@ -24,3 +24,26 @@ def stop_reason(t0: float, time_budget_s: float, iterations: int, max_iterations
         if limit is not None and iterations >= limit:
             return "outpaced"
     return None
+
+
+class OutOfTime(Exception):
+    """A stage that cannot keep a partial result (a distance field's build) ran out of its budget."""
+
+
+class Deadline:
+    """The end of a run's time budget on the ``time.perf_counter()`` clock, handed down to every
+    stage (search, post-processing, the exact check) so that they share one budget."""
+
+    def __init__(self, at: float) -> None:
+        self.at = float(at)
+
+    @classmethod
+    def after(cls, seconds: float) -> Deadline:
+        return cls(time.perf_counter() + float(seconds))
+
+    def left(self) -> float:
+        """Seconds until the deadline (negative once passed)."""
+        return self.at - time.perf_counter()
+
+    def passed(self) -> bool:
+        return time.perf_counter() >= self.at

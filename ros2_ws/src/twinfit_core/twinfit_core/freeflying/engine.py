@@ -40,6 +40,7 @@ from __future__ import annotations
 import math
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -51,8 +52,9 @@ from twinfit_core import se3
 from twinfit_core.collision.bvh import bvh_mesh
 from twinfit_core.exact_depth import check_exact_depth
 from twinfit_core.freeflying import kernels
+from twinfit_core.freeflying.budget import OutOfTime
 from twinfit_core.freeflying.meshes import Part, mesh_digest
-from twinfit_core.freeflying.sdf import FORMAT_VERSION, MeshDistance, SparseSDF, build_sparse_sdf
+from twinfit_core.freeflying.sdf import FORMAT_VERSION, MeshDistance, SparseSDF, build_sparse_sdf, field_grid
 from twinfit_core.freeflying.sliding import TwistFrame, pose_distance
 
 FloatArray = NDArray[np.float64]
@@ -66,6 +68,7 @@ MIN_H_PER_SQRT_AREA = 1.0 / np.sqrt(200_000)  # automatic resolution: h >= sqrt(
 _CHUNK_POINTS = 400_000  # points per vectorized field lookup (bounds memory)
 LEAF = 8  # samples per culling leaf
 GROUP = 8  # leaves per culling group (two-level culling: groups, then leaves, then samples)
+FIELD_LOG_PERIOD_S = 3.0  # progress lines of a field build at most this often
 _LIP = 1.25  # Lipschitz bound assumed for the interpolated fields (culling)
 
 
@@ -425,7 +428,13 @@ class TightFitEngine:
 
     def __init__(self, static: Part, moving: Part, *, resolution: float | None = None,
                  cache_dir: Path | None = None, surface_samples: int | None = None,
-                 exact_depth: str = "field") -> None:
+                 exact_depth: str = "field", log: Callable[[str], None] | None = None,
+                 should_stop: Callable[[], bool] | None = None) -> None:
+        """Each part's field is built under its :attr:`Part.limits` (``max_field_bytes``, checked
+        from the grid before anything is allocated: an :class:`InputError` beyond it). ``log``
+        is told a line before and after each field's build and every few seconds during it
+        (minutes for large parts); ``should_stop()`` true abandons a build under way
+        (:class:`~twinfit_core.freeflying.budget.OutOfTime`; nothing is cached)."""
         check_exact_depth(exact_depth, "exact_depth")  # an InputError, a ValueError
         self._asked = (None if resolution is None else float(resolution),
                        None if surface_samples is None else int(surface_samples))
@@ -441,8 +450,12 @@ class TightFitEngine:
         for role, part in (("static", static), ("moving", moving)):
             h = float(resolution) if resolution is not None else auto_resolution(part, self.scale)
             t0 = time.perf_counter()
-            field, cached = self._field(part, h)
+            field, cached = self._field(part, h, log, should_stop)
             self.build_seconds[role] = time.perf_counter() - t0
+            if log is not None:
+                how = "loaded from the cache" if cached else "built"
+                log(f"distance field of {part.name} {how} in {self.build_seconds[role]:.2f} s "
+                    f"({field.nbytes / 2**20:.1f} MB)")
             self.loaded_from_cache[role] = cached
             self.resolution[role] = h
             fields.append(field)
@@ -481,7 +494,10 @@ class TightFitEngine:
         return self._slack
 
     # ----------------------------------------------------------------- fields and cache
-    def _field(self, part: Part, h: float) -> tuple[SparseSDF, bool]:
+    def _field(self, part: Part, h: float, log: Callable[[str], None] | None = None,
+               should_stop: Callable[[], bool] | None = None) -> tuple[SparseSDF, bool]:
+        grid = field_grid(part.vertices, part.faces, h, BRICK)
+        grid.check(part.limits.max_field_bytes, part.name)  # also for a cached field: the same answer
         digest = mesh_digest(part.vertices, part.faces, f"h={h!r};brick={BRICK};format={FORMAT_VERSION}")
         path = self.cache_dir / f"sdf-{digest[:32]}.npz"
         if path.is_file():
@@ -491,7 +507,24 @@ class TightFitEngine:
                 return field, True
             except (OSError, ValueError, KeyError):
                 pass  # corrupt or old: rebuild
-        field = build_sparse_sdf(part.vertices, part.faces, h=h, brick=BRICK)
+        if log is not None:
+            log(f"building the distance field of {part.name}: {' x '.join(map(str, grid.cells))} cells at "
+                f"spacing {h:.4g}, about {grid.samples} surface samples")
+        started = time.perf_counter()
+        last = [started]
+
+        def tick(step: str, done: int, total: int) -> None:
+            now = time.perf_counter()
+            if should_stop is not None and should_stop():
+                raise OutOfTime(f"the distance field of {part.name} was not finished within the budget "
+                                f"({step}: {done} of {total} nodes after {now - started:.1f} s; a finished field "
+                                "is cached, so a run with a larger budget builds it once)")
+            if log is not None and now - last[0] >= FIELD_LOG_PERIOD_S:
+                last[0] = now
+                log(f"distance field of {part.name}: {step} {done} of {total} nodes ({now - started:.0f} s)")
+
+        field = build_sparse_sdf(part.vertices, part.faces, h=h, brick=BRICK, max_bytes=part.limits.max_field_bytes,
+                                 name=part.name, tick=tick)
         try:
             self.cache_dir.mkdir(parents=True, exist_ok=True)
             field.save(path)

@@ -73,7 +73,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from twinfit_core import se3
 from twinfit_core.errors import InputError
-from twinfit_core.freeflying.budget import stop_reason
+from twinfit_core.freeflying.budget import Deadline, stop_reason
 from twinfit_core.freeflying.sliding import (
     TwistFrame,
     apply_scaled_twist,
@@ -104,6 +104,8 @@ class PlannerConfig:
     """Planner settings; ``None`` lengths are derived from ``engine.scale`` (``L``)."""
 
     seed: int = 0
+    # the whole run of plan_free_flying: search, post-processing and the exact check (post-processing
+    # gets what the search leaves and stops improving at the end; the path as it then is is checked)
     time_budget_s: float = 60.0
     max_iterations: int | None = None
     step: float | None = None  # eta, scaled-twist length of one slide step (default 0.005 L)
@@ -681,6 +683,15 @@ def postprocess_config(config: PlannerConfig, L: float, frame: TwistFrame, clear
                              smooth_iterations=config.smooth_iterations, seed=config.seed)
 
 
+def mesh_warnings(engine: Any) -> list[str]:
+    """The warnings the parts' loading left (:class:`~twinfit_core.freeflying.meshes.MeshReport`)."""
+    out: list[str] = []
+    for part in (getattr(engine, "static", None), getattr(engine, "moving", None)):
+        report = getattr(part, "report", None)
+        out += [str(w) for w in getattr(report, "warnings", ())]
+    return out
+
+
 def _check_pose(name: str, q: ArrayLike) -> FloatArray:
     q = np.asarray(q, dtype=float)
     if q.shape != (4, 4) or not bool(se3.is_rigid(q, tol=1e-6)):
@@ -709,6 +720,8 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
     :mod:`~twinfit_core.freeflying.parallel`.
     """
     config = config or PlannerConfig()
+    if not (math.isfinite(config.time_budget_s) and config.time_budget_s >= 0):
+        raise InputError(f"time_budget_s must be a finite number of seconds >= 0, got {config.time_budget_s!r}")
     if not (isinstance(config.workers, int) and config.workers >= 1):
         raise InputError(f"workers must be a positive integer, got {config.workers!r}")
     if config.goal_stall_iterations < 0 or not 0.0 <= config.stalled_goal_scale <= 1.0:
@@ -721,6 +734,7 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
     q_start = _check_pose("q_start", q_start)
     q_goal = _check_pose("q_goal", q_goal)
     t0 = time.perf_counter()
+    deadline = Deadline(t0 + config.time_budget_s)
     L = float(engine.scale)
     frame = moving_twist_frame(engine, config.rotation_length)
     exact_engine = engine
@@ -752,6 +766,17 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
 
     def finish(success: bool, message: str, path: FloatArray, iterations: int,
                nodes: int | None = None) -> FreeFlyingResult:
+        result = _finish(success, message, path, iterations, nodes)
+        result.stats["time_budget_s"] = config.time_budget_s
+        result.stats["run_s"] = time.perf_counter() - t0  # search, post-processing and the exact check
+        warnings = mesh_warnings(exact_engine)
+        if warnings:  # the parts' own caveats (an open mesh): the user sees them with the outcome
+            result.stats["warnings"] = warnings
+            result.message = f"{result.message}; warning: {'; '.join(warnings)}"
+        return result
+
+    def _finish(success: bool, message: str, path: FloatArray, iterations: int,
+                nodes: int | None = None) -> FreeFlyingResult:
         stats["engine_calls"] = ctx.engine_calls
         stats["found"] = success  # the search found a path (before the exact check of post-processing)
         if not success:
@@ -787,20 +812,25 @@ def plan_free_flying(engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config:
                 from twinfit_core.freeflying.postprocess import polish_by_points
 
                 by_field = postprocess_path(exact_engine, path, post_cfg, frame=frame, context=post_ctx, depth="field",
-                                            clearance=False)
-                post = polish_by_points(exact_engine, by_field.path, post_cfg, frame=frame, context=post_ctx)
+                                            clearance=False, deadline=deadline, progress=progress)
+                post = polish_by_points(exact_engine, by_field.path, post_cfg, frame=frame, context=post_ctx,
+                                        deadline=deadline, progress=progress)
+                post.stats["budget_cut"] = list(dict.fromkeys(by_field.stats["budget_cut"] + post.stats["budget_cut"]))
                 stats.update({f"{k}_field": v for k, v in by_field.stats.items()
                               if k in ("max_penetration", "allowed_penetration", "postprocess_s")})
                 post.stats["postprocess_s"] += by_field.stats["postprocess_s"]
                 post.stats["exact_check_s"] += by_field.stats["exact_check_s"]
                 post.stats["max_penetration_before"] = by_field.stats["max_penetration_before"]
             else:
-                post = postprocess_path(exact_engine, path, post_cfg, frame=frame, context=post_ctx)
+                post = postprocess_path(exact_engine, path, post_cfg, frame=frame, context=post_ctx, deadline=deadline,
+                                        progress=progress)
             result.path = post.path
             stats.update(post.stats)
             if not post.ok:
                 result.success = False
-                result.message = post.message
+                result.message = f"{message}, but {post.message}"
+            elif post.stats["budget_cut"]:
+                result.message = f"{message}; {post.message}"
         if success and on_checked is not None:
             on_checked(iterations, result.success)
         return result

@@ -25,15 +25,22 @@ of a free-flying path, with the exact (coal) checks as the final word:
    LP leaves at a local optimum still too deep (random twists and windows failing too) is not
    tried again;
    the deepest such optimum is ``stats["worst_local_optimum_depth"]``: the bottleneck's depth
-   as far as a local search over all 6 DOF can tell (16505: ~0.0008, see ``test_postprocess``).
+   as far as a local search over all 6 DOF can tell.
 
 The first and last poses never move. ``PostprocessResult.ok`` is True only when the final
 exact check passes.
+
+Budget: with a ``deadline`` (:class:`~twinfit_core.freeflying.budget.Deadline`) every improving
+stage stops when it passes (shortcuts, smoothing, retract rounds, the clearance LP between its
+iterations) and keeps what it has; the exact check of the path as it then is always runs, so a
+cut-short result is still checked (``stats["budget_cut"]`` names the stages cut; the exact
+clearances of the final poses are then not measured: ``min_clearance`` is NaN).
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -41,6 +48,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from twinfit_core import se3
+from twinfit_core.freeflying.budget import Deadline
+from twinfit_core.progress import ProgressCallback
 
 FloatArray = NDArray[np.float64]
 
@@ -105,7 +114,7 @@ def reinterpolate(path: ArrayLike, max_translation: float, max_rotation: float) 
 
 
 def shortcut(path: FloatArray, sd: FloatArray, certify: Any, attempts: int, floor: float,
-             rng: np.random.Generator) -> tuple[FloatArray, FloatArray]:
+             rng: np.random.Generator, stop: Callable[[], bool] | None = None) -> tuple[FloatArray, FloatArray]:
     """Random shortcuts between waypoints that never lower clearance below ``min(replaced, floor)``.
 
     ``certify(q0, q1, floor, sd0, sd1) -> bool`` must guarantee the straight segment stays at or
@@ -114,6 +123,8 @@ def shortcut(path: FloatArray, sd: FloatArray, certify: Any, attempts: int, floo
     """
     path, sd = np.asarray(path, dtype=float), np.asarray(sd, dtype=float)
     for _ in range(attempts):
+        if stop is not None and stop():
+            break
         n = path.shape[0]
         if n < 3:
             break
@@ -129,7 +140,7 @@ def shortcut(path: FloatArray, sd: FloatArray, certify: Any, attempts: int, floo
 
 
 def greedy_shortcut(path: FloatArray, sd: FloatArray, certify: Any, floor: float,
-                    deepest: float = 0.0) -> tuple[FloatArray, FloatArray]:
+                    deepest: float = 0.0, stop: Callable[[], bool] | None = None) -> tuple[FloatArray, FloatArray]:
     """From each kept waypoint, the farthest later one its straight segment reaches (exponential,
     then binary search over the index; ``certify`` as in :func:`shortcut`). A jump stays no
     closer than ``min(floor, its two ends)`` and never deeper than ``deepest`` (<= 0), so jumps
@@ -148,6 +159,9 @@ def greedy_shortcut(path: FloatArray, sd: FloatArray, certify: Any, floor: float
 
     keep, i = [0], 0
     while i < n - 1:
+        if stop is not None and stop():  # the rest of the path as it was
+            keep.extend(range(i + 1, n))
+            break
         lo, hi, step = i + 1, None, 2
         while lo < n - 1 and sd[i] >= deepest:  # lo is reachable (a path step); double until a jump fails
             j = min(n - 1, i + step)
@@ -164,7 +178,7 @@ def greedy_shortcut(path: FloatArray, sd: FloatArray, certify: Any, floor: float
 
 
 def smooth(path: FloatArray, sd: FloatArray, signed_distance: Any, iterations: int,
-           floor: float, certify: Any = None) -> tuple[FloatArray, FloatArray]:
+           floor: float, certify: Any = None, stop: Callable[[], bool] | None = None) -> tuple[FloatArray, FloatArray]:
     """Laplacian smoothing of interior waypoints: each moves halfway to its neighbours' midpoint
     where neither it nor the midpoints of its two new segments lose clearance (below
     ``min(old, floor)``) and, with ``certify`` (as in :func:`shortcut`), where both new segments
@@ -174,7 +188,7 @@ def smooth(path: FloatArray, sd: FloatArray, signed_distance: Any, iterations: i
     halves move, so neighbours stay fixed within a pass."""
     path, sd = np.array(path, dtype=float), np.array(sd, dtype=float)
     for it in range(iterations):
-        if path.shape[0] < 3:
+        if path.shape[0] < 3 or (stop is not None and stop()):
             break
         idx = np.arange(1 + it % 2, path.shape[0] - 1, 2)
         if idx.size == 0:
@@ -188,6 +202,9 @@ def smooth(path: FloatArray, sd: FloatArray, signed_distance: Any, iterations: i
         keep = np.all(vals >= np.minimum(sd[idx], floor)[None, :], axis=0)
         if certify is not None:
             for n in np.flatnonzero(keep):
+                if stop is not None and stop():
+                    keep[n:] = False  # not certified: left where they were
+                    break
                 i, v = int(idx[n]), float(vals[0, n])
                 low = min(float(sd[i]), floor)
                 keep[n] = bool(certify(path[i - 1], cand[n], min(low, float(sd[i - 1]), v), float(sd[i - 1]), v)
@@ -233,7 +250,8 @@ class ClearanceOptimum:
 
 def maximize_clearance(engine: Any, q: ArrayLike, frame: Any, *, fixed: ArrayLike | None = None,
                        target: float = np.inf, iterations: int = 40, radius: float | None = None,
-                       max_radius: float | None = None, exact: bool = False) -> ClearanceOptimum:
+                       max_radius: float | None = None, exact: bool = False,
+                       stop: Callable[[], bool] | None = None) -> ClearanceOptimum:
     """Locally maximizes the least signed distance of pose ``q`` over all 6 DOF (sequential LP).
 
     Each iteration linearizes every dense-sample contact near ``q`` (``engine.dense_contacts``:
@@ -249,17 +267,19 @@ def maximize_clearance(engine: Any, q: ArrayLike, frame: Any, *, fixed: ArrayLik
     of the max-min problem (for the sample set and the fields' accuracy). ``exact``: values are
     exact point-mesh distances at the samples (``engine.dense_contacts(..., exact=True)`` and
     ``engine.sample_distance_exact``), free of the fields' interpolation error (slower).
+    ``stop()`` true ends it between iterations (the best pose so far).
     """
     rows = None if fixed is None else [np.asarray(fixed, dtype=float).reshape(-1, 6)]
     poses, sd, done, converged = _maximize_least_clearance(
-        engine, np.array(q, dtype=float)[None], frame, rows, None, target, iterations, radius, max_radius, exact)
+        engine, np.array(q, dtype=float)[None], frame, rows, None, target, iterations, radius, max_radius, exact,
+        stop)
     return ClearanceOptimum(poses[0], sd, done, converged)
 
 
 def maximize_window_clearance(engine: Any, poses: ArrayLike, frame: Any, *, tangents: ArrayLike | None = None,
                               continuity: float, target: float = np.inf, iterations: int = 40,
                               radius: float | None = None, max_radius: float | None = None,
-                              exact: bool = False) -> ClearanceOptimum:
+                              exact: bool = False, stop: Callable[[], bool] | None = None) -> ClearanceOptimum:
     """:func:`maximize_clearance` for consecutive path poses at once: maximizes the least signed
     distance over the window, one twist per pose, with every component of neighbouring poses'
     total moves (and of the end poses' against the fixed poses outside the window) at most
@@ -270,9 +290,11 @@ def maximize_window_clearance(engine: Any, poses: ArrayLike, frame: Any, *, tang
     poses = np.array(poses, dtype=float).reshape(-1, 4, 4)
     rows = None if tangents is None else [r.reshape(1, 6) for r in np.asarray(tangents, dtype=float)]
     out, sd, done, converged = _maximize_least_clearance(
-        engine, poses, frame, rows, float(continuity), target, iterations, radius, max_radius, exact)
+        engine, poses, frame, rows, float(continuity), target, iterations, radius, max_radius, exact, stop)
     return ClearanceOptimum(out, sd, done, converged)
 
+
+EXACT_CHUNK = 256  # poses per exact-check call (progress between calls)
 
 # cost of a unit of scaled twist against a unit of clearance in the clearance LP (see there)
 MOVE_COST = 1e-3
@@ -280,7 +302,8 @@ MOVE_COST = 1e-3
 
 def _maximize_least_clearance(engine: Any, poses: FloatArray, frame: Any, fixed: list[FloatArray] | None,
                               continuity: float | None, target: float, iterations: int, radius: float | None,
-                              max_radius: float | None, exact: bool) -> tuple[FloatArray, float, int, bool]:
+                              max_radius: float | None, exact: bool,
+                              stop: Callable[[], bool] | None = None) -> tuple[FloatArray, float, int, bool]:
     """The sequential LP of :func:`maximize_clearance` over ``N`` poses; variables: one scaled
     twist per pose, then ``s`` (the least linearized distance)."""
     from twinfit_core.freeflying.sliding import apply_twist, contact_screws
@@ -323,6 +346,8 @@ def _maximize_least_clearance(engine: Any, poses: FloatArray, frame: Any, fixed:
     converged = False
     done = 0
     for _ in range(iterations):
+        if stop is not None and stop():
+            break
         done += 1
         if best_sd >= target:
             break
@@ -418,12 +443,14 @@ def exact_clearance(engine: Any, path: FloatArray) -> tuple[FloatArray, FloatArr
 
 
 def postprocess_path(engine: Any, path: ArrayLike, config: PostprocessConfig, frame: Any = None,
-                     context: Any = None, depth: str | None = None, clearance: bool = True) -> PostprocessResult:
+                     context: Any = None, depth: str | None = None, clearance: bool = True,
+                     deadline: Deadline | None = None, progress: ProgressCallback | None = None) -> PostprocessResult:
     """Runs the four stages (module doc) on a raw path ``q_0 .. q_N`` and checks it exactly;
     ``depth`` ("field" or "points") overrides how the engine's exact check measures depth.
     ``clearance=False`` skips the exact distances of the final poses (``min_clearance`` is then
     the least of minus the depths and 0): for a result that another stage post-processes again
-    (1-2 s of coal distances on a path of 1,000 poses)."""
+    (1-2 s of coal distances on a path of 1,000 poses). ``deadline``: the improving stages stop
+    there (module doc); ``progress`` is told the stage, round and poses too deep as it goes."""
     from twinfit_core.freeflying.planner import SlidingContext, moving_twist_frame
 
     t0 = time.perf_counter()
@@ -438,17 +465,38 @@ def postprocess_path(engine: Any, path: ArrayLike, config: PostprocessConfig, fr
     exact_s = 0.0
 
     known: dict[bytes, float] = {}
+    cut: list[str] = []  # the stages the deadline cut short
+    step = "exact check"
+
+    def out_of_time() -> bool:
+        return deadline is not None and deadline.passed()
+
+    def stop(stage: str) -> Callable[[], bool]:
+        def check() -> bool:
+            if not out_of_time():
+                return False
+            if stage not in cut:
+                cut.append(stage)
+            return True
+        return check
+
+    def tell(**info: Any) -> None:
+        if progress is not None:
+            left = {} if deadline is None else {"budget_left_s": round(deadline.left(), 1)}
+            progress({"stage": "post-processing", "step": step, **info, **left})
 
     def exact_pen(poses: FloatArray) -> FloatArray:
         """Exact penetration of every pose; poses already checked (bit-identical) are not redone."""
         nonlocal exact_s
         keys = [p.tobytes() for p in poses]
         todo = [i for i, k in enumerate(keys) if k not in known]
-        if todo:
+        for c in range(0, len(todo), EXACT_CHUNK):  # chunks: progress on long paths
+            part = todo[c:c + EXACT_CHUNK]
             t = time.perf_counter()
-            vals = np.asarray(engine.penetration_exact(poses[todo], depth), dtype=float)
+            vals = np.asarray(engine.penetration_exact(poses[part], depth), dtype=float)
             exact_s += time.perf_counter() - t
-            known.update(zip((keys[i] for i in todo), vals.tolist(), strict=True))
+            known.update(zip((keys[i] for i in part), vals.tolist(), strict=True))
+            tell(checked=min(c + EXACT_CHUNK, len(todo)), of=len(todo))
         return np.array([known[k] for k in keys])
 
     raw_pen = exact_pen(reinterpolate(path, max_t, max_r))  # the raw path at the output's resolution
@@ -461,14 +509,21 @@ def postprocess_path(engine: Any, path: ArrayLike, config: PostprocessConfig, fr
     def certify(q0: FloatArray, q1: FloatArray, floor: float, sd0: float, sd1: float) -> bool:
         return ctx.certify_segment(q0, q1, floor, max_t, max_r, sd0=sd0, sd1=sd1)[0]
 
+    step = "shortcuts"
+    tell(waypoints=int(waypoints.shape[0]))
     if config.greedy_shortcut:
         # jumps no deeper than half the exact depth allowed (the fields' values are not exact)
-        waypoints, sd = greedy_shortcut(waypoints, sd, certify, config.clearance_floor, deepest=-0.5 * allowed)
-    waypoints, sd = shortcut(waypoints, sd, certify, config.shortcut_attempts, config.clearance_floor, rng)
+        waypoints, sd = greedy_shortcut(waypoints, sd, certify, config.clearance_floor, deepest=-0.5 * allowed,
+                                        stop=stop("shortcuts"))
+    waypoints, sd = shortcut(waypoints, sd, certify, config.shortcut_attempts, config.clearance_floor, rng,
+                             stop=stop("shortcuts"))
+    step = "smoothing"
+    tell(waypoints=int(waypoints.shape[0]))
     waypoints, sd = smooth(waypoints, sd, ctx.signed_distance, config.smooth_iterations, config.clearance_floor,
-                           certify)
+                           certify, stop=stop("smoothing"))
     dense = reinterpolate(waypoints, max_t, max_r)
 
+    step = "exact check"
     pen = exact_pen(dense)
     retracted = 0
     optimized = 0
@@ -489,7 +544,7 @@ def postprocess_path(engine: Any, path: ArrayLike, config: PostprocessConfig, fr
             opt = maximize_window_clearance(
                 engine, dense[J], ctx.frame, tangents=np.array([path_tangent(dense, j, ctx.frame) for j in J]),
                 continuity=continuity, target=-0.5 * allowed, iterations=2 * config.optimize_iterations,
-                exact=optimize_exact)
+                exact=optimize_exact, stop=stop("retract rounds"))
             after = exact_pen(opt.pose)
             if float(np.max(after)) < float(np.max(before)):
                 dense[J] = opt.pose
@@ -509,10 +564,16 @@ def postprocess_path(engine: Any, path: ArrayLike, config: PostprocessConfig, fr
         if config.stall_rounds > 0 and stalled >= config.stall_rounds:
             stopped_stalled = True
             break
+        if stop("retract rounds")():
+            break
+        step = f"retract round {rounds}"
+        tell(too_deep=int(bad.size), worst=float(np.max(pen[bad])))
         if rounds <= config.field_rounds:
             base = ctx.target * (2.0 ** (rounds - 1))
             sd_bad = ctx.signed_distance(dense[bad])
             for k, sd_k in zip(bad, sd_bad, strict=True):
+                if stop("retract rounds")():
+                    break
                 # The field may miss what the exact check finds (thin features between samples):
                 # then push out by the exact depth beyond the field's own value.
                 target = max(base, float(sd_k) + float(pen[k]) + ctx.target)
@@ -525,7 +586,10 @@ def postprocess_path(engine: Any, path: ArrayLike, config: PostprocessConfig, fr
             # place along the path) up to half the allowed depth, then random twists judged by
             # the exact check itself (they also see overlaps between the fields' samples).
             carried: tuple[int, FloatArray] | None = None  # the last pose freed and its move (body frame)
-            for k in bad:
+            for done_k, k in enumerate(bad):
+                if stop("retract rounds")():
+                    break
+                tell(pose=done_k, too_deep=int(bad.size))
                 if dense[k].tobytes() in settled:
                     continue  # tried: a local optimum that random twists did not improve either
                 p_k = float(pen[k])
@@ -542,7 +606,7 @@ def postprocess_path(engine: Any, path: ArrayLike, config: PostprocessConfig, fr
                             start = warm
                     opt = maximize_clearance(engine, start, ctx.frame, fixed=path_tangent(dense, k, ctx.frame)[None],
                                              target=-0.5 * allowed, iterations=config.optimize_iterations,
-                                             exact=optimize_exact)
+                                             exact=optimize_exact, stop=stop("retract rounds"))
                     converged = opt.converged
                     if opt.signed_distance > -p_k:
                         dense[k] = opt.pose
@@ -560,15 +624,22 @@ def postprocess_path(engine: Any, path: ArrayLike, config: PostprocessConfig, fr
                     settled[dense[k].tobytes()] = p_k
                 retracted += 1
         dense = reinterpolate(dense, max_t, max_r)
+        step = "exact check"
         pen = exact_pen(dense)  # moved and newly inserted poses: everything is checked again
         worst_by_round.append(float(np.max(pen[1:-1])) if dense.shape[0] > 2 else 0.0)
         bad_by_round.append(int(np.sum(pen[1:-1] > allowed)))
         if rounds > config.field_rounds and len(worst_by_round) >= 2:
             # an optimizing round that lowered neither measure: the next one starts where it did
-            progress = worst_by_round[-1] < worst_by_round[-2] or bad_by_round[-1] < bad_by_round[-2]
-            stalled = 0 if progress else stalled + 1
+            improved = worst_by_round[-1] < worst_by_round[-2] or bad_by_round[-1] < bad_by_round[-2]
+            stalled = 0 if improved else stalled + 1
     t = time.perf_counter()
-    dist = np.asarray(engine.distance_exact(dense), dtype=float) if clearance else np.zeros(len(dense))
+    measured = clearance and not stop("clearance")()
+    if measured:
+        step = "clearance"
+        tell(poses=int(dense.shape[0]))
+        dist = np.asarray(engine.distance_exact(dense), dtype=float)
+    else:  # not measured (NaN) when the deadline cut it, else 0 (another stage measures it)
+        dist = np.full(len(dense), np.nan if clearance else 0.0)
     exact_s += time.perf_counter() - t
     interior = pen[1:]
     worst = float(np.max(interior)) if interior.size else 0.0
@@ -599,21 +670,25 @@ def postprocess_path(engine: Any, path: ArrayLike, config: PostprocessConfig, fr
                                          default=0.0),
         "exact_check_s": exact_s,
         "postprocess_s": time.perf_counter() - t0,
+        "budget_cut": cut,
     }
     ok = n_bad == 0 and bool(np.all(dt <= max_t * (1 + 1e-9))) and bool(np.all(dr <= max_r * (1 + 1e-9)))
     message = "path checked exactly" if ok else (
         f"{n_bad} poses of the post-processed path penetrate deeper than allowed "
         f"(worst {worst:.3g} > {allowed:.3g})")
+    if cut:
+        message += f"; the time budget cut short: {', '.join(cut)}"
     return PostprocessResult(dense, ok, message, stats)
 
 
 # the points polish stops after two rounds in a row without progress: its rounds cost seconds each
-# and can all end alike (16505, seed 0: eight rounds, each at 0.000911, 29 s after the first)
+# and can all end alike, each at the same depth, seconds after the first
 POLISH_STALL_ROUNDS = 2
 
 
 def polish_by_points(engine: Any, path: ArrayLike, config: PostprocessConfig, frame: Any = None,
-                     context: Any = None) -> PostprocessResult:
+                     context: Any = None, deadline: Deadline | None = None,
+                     progress: ProgressCallback | None = None) -> PostprocessResult:
     """A post-processed path checked, and where too deep repaired, by exact point-mesh depths:
     :func:`postprocess_path` with ``depth="points"`` and no shortcut, smoothing or field rounds
     (the clearance LP on exact values, random twists and windows only). The start depth and
@@ -626,7 +701,8 @@ def polish_by_points(engine: Any, path: ArrayLike, config: PostprocessConfig, fr
 
     polish = replace(config, greedy_shortcut=False, shortcut_attempts=0, smooth_iterations=0, field_rounds=0,
                      stall_rounds=max(config.stall_rounds, POLISH_STALL_ROUNDS))
-    return postprocess_path(engine, path, polish, frame=frame, context=context, depth="points")
+    return postprocess_path(engine, path, polish, frame=frame, context=context, depth="points", deadline=deadline,
+                            progress=progress)
 
 
 __all__ = ["ClearanceOptimum", "PostprocessConfig", "PostprocessResult", "exact_clearance", "maximize_clearance",

@@ -17,10 +17,16 @@ right sign. The mesh is assumed closed (watertight, consistently oriented): hole
 than a cell are bridged by the flood fill, larger ones make the far field's sign wrong.
 
 Queries (:meth:`SparseSDF.query`) are vectorized over points (numpy gathers, float32 tables).
+
+Memory: the build holds dense arrays over all cells (labels, distance transform, coarse values)
+and, per brick, its nodes' exact distances. :func:`field_grid` estimates the build's peak from
+the grid it would cut (before anything is allocated); :func:`build_sparse_sdf` refuses a build
+beyond ``max_bytes`` with the numbers, first from the grid, then once the bricks are counted.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -31,6 +37,7 @@ from numpy.typing import NDArray
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
+from twinfit_core.errors import InputError
 from twinfit_core.freeflying import kernels
 
 FloatArray = NDArray[np.float64]
@@ -39,6 +46,67 @@ IntArray = NDArray[np.int64]
 FORMAT_VERSION = 2  # bump when the field changes (part of the cache key)
 _OUTSIDE = -1
 _INSIDE = -2
+# peak build memory per unit (tracemalloc of builds of sparse and dense meshes, rounded up):
+# the dense stage over all cells, a brick's nodes and their exact distances, a surface sample
+BYTES_PER_CELL = 80
+BYTES_PER_BRICK = 4000
+BYTES_PER_SAMPLE = 120
+NODE_BLOCK = 160_000  # brick nodes per call of the exact distances in a build (ticks between)
+
+
+@dataclass(frozen=True)
+class FieldGrid:
+    """The grid :func:`build_sparse_sdf` would cut for a mesh, and what building it costs."""
+
+    cells: tuple[int, int, int]
+    h: float
+    extent: tuple[float, float, float]
+    samples: int  # surface samples of the exact distances (estimated)
+    bricks: int | None = None  # once counted (None: before the samples are placed)
+
+    @property
+    def cell_count(self) -> int:
+        return int(np.prod(np.asarray(self.cells, dtype=np.float64)))
+
+    @property
+    def bytes(self) -> int:
+        """Estimated peak memory of the build (bricks: all cells at most until counted)."""
+        bricks = self.bricks if self.bricks is not None else 0
+        return int(BYTES_PER_CELL * self.cell_count + BYTES_PER_BRICK * bricks + BYTES_PER_SAMPLE * self.samples)
+
+    def check(self, max_bytes: int | None, name: str = "mesh") -> None:
+        """Raises :class:`InputError` with the numbers when the build would exceed ``max_bytes``."""
+        if max_bytes is None or self.bytes <= max_bytes:
+            return
+        from twinfit_core.freeflying.meshes import format_bytes
+
+        ext = " x ".join(f"{e:.4g}" for e in self.extent)
+        cells = " x ".join(str(c) for c in self.cells)
+        bricks = "" if self.bricks is None else f", {self.bricks} bricks"
+        raise InputError(
+            f"the distance field of {name} would need about {format_bytes(self.bytes)} ({cells} cells{bricks} at "
+            f"spacing {self.h:.4g} over a box of {ext}), more than the limit of {format_bytes(max_bytes)} "
+            "(max_field_mb): a few small faces far apart span a large box; check the mesh and its scale, or raise "
+            "the limit")
+
+
+def field_grid(vertices: FloatArray, faces: IntArray, h: float, brick: int = 2,
+               band: float | None = None) -> FieldGrid:
+    """The grid of :func:`build_sparse_sdf` (same arguments) without building anything."""
+    V = np.asarray(vertices, dtype=np.float64)
+    F = np.asarray(faces, dtype=np.int64)
+    if not (np.isfinite(h) and h > 0):
+        raise InputError(f"distance-field spacing must be a positive number, got {h}")
+    H = h * int(brick)
+    band = 0.5 * H if band is None else float(band)
+    pad = band + 2.0 * H
+    extent = V.max(axis=0) - V.min(axis=0)
+    cells = np.ceil((extent + 2.0 * pad) / H) + 1
+    _, area = face_normals_and_areas(V, F)
+    edges = np.linalg.norm(V[F[:, [1, 2, 0]]] - V[F], axis=2).sum()
+    samples = float(area.sum()) / h**2 + len(F) + float(edges) / h
+    return FieldGrid(cells=tuple(int(min(c, 2**62)) for c in cells), h=float(h),  # type: ignore[arg-type]
+                     extent=tuple(float(e) for e in extent), samples=int(min(samples, 2**62)))  # type: ignore[arg-type]
 
 
 # --------------------------------------------------------------------------- exact distances
@@ -507,13 +575,20 @@ def _trilinear(table: NDArray[np.float32], base: IntArray, offsets: IntArray,
 
 
 def build_sparse_sdf(vertices: FloatArray, faces: IntArray, h: float, brick: int = 2,
-                     band: float | None = None, seed: int = 0) -> SparseSDF:
-    """Build the field of a closed mesh at fine spacing ``h`` (see the module docstring)."""
+                     band: float | None = None, seed: int = 0, max_bytes: int | None = None,
+                     name: str = "mesh", tick: Callable[[str, int, int], None] | None = None) -> SparseSDF:
+    """Build the field of a closed mesh at fine spacing ``h`` (see the module docstring);
+    :class:`InputError` before the allocations when the build would need more than ``max_bytes``
+    (:class:`FieldGrid`; ``name`` is the mesh in the message). ``tick(step, done, total)`` is
+    called between the blocks of exact distances (most of the time) and the dense steps; it may
+    raise to abandon the build (a deadline)."""
     V = np.asarray(vertices, dtype=np.float64)
     F = np.asarray(faces, dtype=np.int64)
     B = int(brick)
     H = h * B
     band = 0.5 * H if band is None else float(band)
+    grid = field_grid(V, F, h, B, band)
+    grid.check(max_bytes, name)
     exact = MeshDistance.build(V, F, spacing=h, seed=seed)
     pad = band + 2.0 * H
     lo = V.min(axis=0) - pad
@@ -532,8 +607,9 @@ def build_sparse_sdf(vertices: FloatArray, faces: IntArray, h: float, brick: int
         labels[:, :, 0].ravel(), labels[:, :, -1].ravel()]))
     inside_cell = (~occ) & ~np.isin(labels, border[border > 0])
     cell_index = np.where(inside_cell, _INSIDE, _OUTSIDE).astype(np.int32)
+    nb = int(np.count_nonzero(occ))
+    FieldGrid(grid.cells, grid.h, grid.extent, len(exact.samples), nb).check(max_bytes, name)
     brick_cells = np.argwhere(occ)
-    nb = len(brick_cells)
     cell_index[occ] = np.arange(nb, dtype=np.int32)  # argwhere order == boolean-mask order
     # exact values at the unique fine nodes of all bricks
     n1 = B + 1
@@ -547,7 +623,14 @@ def build_sparse_sdf(vertices: FloatArray, faces: IntArray, h: float, brick: int
     ukeys, inv = np.unique(keys.ravel(), return_inverse=True)
     del keys
     node_ijk = np.stack(np.unravel_index(ukeys, tuple(fdims)), axis=1)
-    values = exact.signed(lo + node_ijk * h, max_distance=2.0 * (H * 1.8 + band + h))
+    values = np.empty(len(node_ijk))
+    for s in range(0, len(node_ijk), NODE_BLOCK):  # blocks: the same values, with ticks between
+        if tick is not None:
+            tick("exact distances", s, len(node_ijk))
+        values[s:s + NODE_BLOCK] = exact.signed(lo + node_ijk[s:s + NODE_BLOCK] * h,
+                                                max_distance=2.0 * (H * 1.8 + band + h))
+    if tick is not None:
+        tick("coarse grid", len(node_ijk), len(node_ijk))
     bricks = values[inv].astype(np.float32).reshape(nb, n1, n1, n1)
     # coarse grid: exact at brick corners, elsewhere |d(nearest brick corner)| + its distance
     cdims = tuple(int(n) for n in cells + 1)
