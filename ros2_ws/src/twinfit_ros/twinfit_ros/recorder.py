@@ -115,8 +115,13 @@ class Recorder(Node):
                 self.get_logger().error(f"cannot flush {self.bag.path}: {exc}")
 
     def _writer_for(self, topic: str):
-        def write(data: bytes) -> None:
-            t_ns = self.get_clock().now().nanoseconds
+        use_sim_time = bool(self.get_parameter("use_sim_time").value)
+
+        def write(data: bytes, info: Any) -> None:
+            # when the middleware received it (as ros2 bag record stamps), not when the executor got
+            # to it: a flush or a busy executor would bunch the receipt times
+            received = 0 if use_sim_time or not isinstance(info, dict) else int(info.get("received_timestamp", 0))
+            t_ns = received if received > 0 else self.get_clock().now().nanoseconds
             with self._lock:
                 if not self.bag.closed:
                     self.bag.write_cdr(topic, t_ns, data)
