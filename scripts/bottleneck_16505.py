@@ -16,8 +16,8 @@ as far as local optimization from these starts can tell.
     python scripts/bottleneck_16505.py --end=+z --from 0.66 --to 0.73 --rolls 4
     python scripts/bottleneck_16505.py --end=-z --from 0.66 --to 0.73 --rolls 4
 
-Prints one line per position and writes nothing. Depths are in dataset units (the goal of
-issue 4 is 0.0005 beyond the assembled pose's own, which is 0 for 16505).
+Prints one line per position and writes nothing. Depths are in dataset units (the tolerance is
+0.0005 beyond the assembled pose's own, which is 0 here).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""``bench/paths/az.npy`` (``bench/az_passage.py``, issue 4): the first path that takes az's linked
+"""``bench/paths/az.npy`` (``bench/az_passage.py``): the first path that takes az's linked
 loops apart, checked here against the dataset's meshes with coal, pose by pose: no pose
 collides, the steps are the planner's, it runs from the disassembled pose to the assembled one,
 and the loops are linked at one end and not at the other."""

@@ -1,4 +1,4 @@
-"""bench/cross_sections.py (the evidence for 16505's bound in issue 4) on the built-in bayonet's
+"""bench/cross_sections.py (the evidence for the bound of a bend's depth) on the built-in bayonet's
 shipped path: the LP in a hyperplane never ends worse than the pose it starts from, keeps the
 moving centre on the hyperplane, and finds the free clearance where the shaft is out."""
 

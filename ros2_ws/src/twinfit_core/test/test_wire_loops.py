@@ -1,4 +1,4 @@
-"""bench/wire_loops.py (the wire puzzles' gaps in issue 4) on two linked key rings made here (one
+"""bench/wire_loops.py (the wire puzzles' gaps) on two linked key rings made here (one
 turn and a bit of wire coiled so the ends lie over the body): the wire's diameter, the gap
 between the coil's layers at each end and which rings the other pierces."""
 

@@ -3,7 +3,7 @@
 :func:`plan_assembly` is what the ROS planner node, ``twinfit plan`` and ``make demo`` call:
 
 1. the relative path ``q_0 .. q_N`` of B2 in B1's frame, disassembled -> assembled: the caller's
-   ``relative_path``, else the free-flying planner (H4's ``plan_free_flying`` on H3's
+   ``relative_path``, else the free-flying planner (``freeflying.planner.plan_free_flying`` on the
    ``TightFitEngine``), cached in memory and on disk (``$TWINFIT_CACHE`` or
    ``~/.cache/twinfit/freeflying``; key = hash of the meshes, poses and planner seed/budget);
 2. the placement search (:class:`~twinfit_core.pathwise.placement.PlacementSearch`) with the chosen
@@ -702,7 +702,7 @@ def build_problem(assembly: Any, relative_path: np.ndarray, cell: Any, left_gras
 
 
 def assembly_cell_bounds(assembly: Any, cell: Any) -> dict[str, float]:
-    """The cell bounds (m) of H2's ``cell_bounds``; NaN values when B < D (parts do not fit)."""
+    """The cell bounds (m) of :func:`twinfit_core.cell.bounds.cell_bounds`; NaN values when B < D (parts do not fit)."""
     from twinfit_core.cell.bounds import cell_bounds, part_diameter
 
     d1 = part_diameter(np.asarray(assembly.static.vertices, dtype=float))
