@@ -483,6 +483,17 @@ def test_the_plan_message_carries_the_plans_gripper_events():
         {k: v for k, v in plan.to_dict().items() if k != "gripper_events"}).gripper_events
 
 
+@pytest.mark.parametrize("plan_id", ["../plans/x", "/etc/hostname", "a.b", "x" * 65])
+def test_a_plan_id_that_could_name_another_file_is_refused_before_any_file_access(cell_nodes, ros_node, plan_id):
+    start, rec, plan_dir = cell_nodes
+    start()
+    result, _ = send_goal(ros_node, plan_id)
+    assert not result.success and "not a valid id" in result.reason, result.reason
+    assert "\n" not in result.reason
+    time.sleep(0.3)
+    assert rec.controller_msgs == 0
+
+
 def test_plan_of_an_unknown_assembly_is_refused_before_anything_is_sent(cell_nodes, ros_node):
     """Its parts cannot be checked after the release: refused with one line, nothing sent."""
     reason = refused_inline(cell_nodes, ros_node, assembly="no-such-assembly")

@@ -266,12 +266,10 @@ class TrajectoryStreamer(Node):
         return GoalResponse.ACCEPT
 
     def _load_plan(self, goal) -> AssemblyPlan:
-        if goal.plan_id:
-            for ext in (".npz", ".json"):
-                path = self.plan_dir / f"{goal.plan_id}{ext}"
-                if path.is_file():
-                    return AssemblyPlan.load(path)
-            raise TwinfitError(f"plan {goal.plan_id!r} not found in {self.plan_dir}")
+        if goal.plan_id:  # the id is checked against the store's pattern before any file is touched
+            from twinfit_core.plan_store import PlanStore
+
+            return PlanStore(self.plan_dir).load(goal.plan_id)
         from twinfit_ros.plan_msgs import plan_from_msg
 
         return plan_from_msg(goal.plan)
