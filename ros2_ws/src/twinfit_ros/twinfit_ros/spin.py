@@ -19,17 +19,22 @@ from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 
 
-def spin_node(make_node: Callable[[], Node], args: list[str] | None = None, threads: int = 0) -> None:
-    """Run one node; ``threads`` > 0 spins it on a MultiThreadedExecutor with that many threads."""
+def _make(make_node: Callable[[], Node]) -> Node:
+    """The node; a bad configuration ends the process with one line and exit 2 (no traceback)."""
     from twinfit_core.errors import TwinfitError
 
-    rclpy.init(args=args)
     try:
-        node = make_node()
-    except TwinfitError as exc:  # bad configuration: say what, no traceback
+        return make_node()
+    except TwinfitError as exc:
         print(f"{getattr(make_node, '__name__', 'node')}: error: {exc}", flush=True)
         rclpy.try_shutdown()
         raise SystemExit(2) from None
+
+
+def spin_node(make_node: Callable[[], Node], args: list[str] | None = None, threads: int = 0) -> None:
+    """Run one node; ``threads`` > 0 spins it on a MultiThreadedExecutor with that many threads."""
+    rclpy.init(args=args)
+    node = _make(make_node)
     try:
         if threads > 0:
             executor = MultiThreadedExecutor(num_threads=threads)
@@ -50,15 +55,9 @@ def spin_node_until_exit(make_node: Callable[[], Node], on_exit: Callable[[Node,
     executor (a callback raised); then ``on_exit(node, reason)`` runs while the executor (if it
     still runs) keeps serving the node, and only then is the node destroyed and rclpy shut down."""
     from rclpy.signals import SignalHandlerOptions
-    from twinfit_core.errors import TwinfitError
 
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    try:
-        node = make_node()
-    except TwinfitError as exc:  # bad configuration: say what, no traceback
-        print(f"{getattr(make_node, '__name__', 'node')}: error: {exc}", flush=True)
-        rclpy.try_shutdown()
-        raise SystemExit(2) from None
+    node = _make(make_node)
     reasons: list[str] = []
     executor = MultiThreadedExecutor(num_threads=threads)
     executor.add_node(node)
