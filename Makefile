@@ -9,7 +9,7 @@ PYTEST_ARGS ?=
 
 help:
 	@echo "make setup  - create .venv, install pinned ROS 2 Jazzy wheels + deps, colcon build"
-	@echo "make demo   - plan the built-in assembly with the three algorithms, execute on driver stubs, record a bag"
+	@echo "make demo   - plan the built-in assembly with every algorithm, execute GPW-IK on driver stubs, record a bag"
 	@echo "make test   - run all tests (core unit tests + system tests on real nodes)"
 	@echo "make bench  - benchmarks: tables printed, JSON in bench/results/"
 	@echo "make up     - run the whole suite with driver stubs in the foreground (Ctrl-C stops it)"

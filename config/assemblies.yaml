@@ -1,4 +1,6 @@
-# The assembly registry of the twinfit planner (twinfit_core.registry).
+# The assembly registry of the twinfit planner (twinfit_core.registry): the one list of the
+# assemblies, of the dataset folders and of their scales (twinfit_core.datasets reads the dataset
+# entries for the experiments and the benchmarks).
 #
 # Each entry is one of:
 #   builtin: true                      the built-in assembly (no files needed)
@@ -10,8 +12,10 @@
 #   static_pose / assembled_pose / goal_pose: [x, y, z, a, b, c] (metres, R = Rx(c) Ry(b) Rz(a)),
 #       [x, y, z, qx, qy, qz, qw] or {xyz: [...], quat: [...]}
 #   left_grasp (B1 in the left TCP frame) / right_grasp (B2 in the right TCP frame): same forms
-#   relative_path: a path file (csv/npz/json, twinfit_core.freeflying.path_io) of B2 in B1's frame,
+#   relative_path: a path file (csv/npz/json, twinfit_core.freeflying.read_path) of B2 in B1's frame,
 #       disassembled goal -> assembled; planning then skips the free-flying planner
+#   densify: true                      re-interpolate relative_path in SE(3) to the path-wise IK's step bounds
+#       (without it, a step beyond them is refused with its size and pose index)
 # Entries whose files are missing are listed but refused with a clear message.
 #
 # Requests (AssemblySpec) may give mesh paths; they are accepted only inside these directories

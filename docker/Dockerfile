@@ -38,8 +38,11 @@ RUN python3 -c "import numpy; print('numpy==' + numpy.__version__)" > /tmp/syste
 
 COPY ros2_ws/src ros2_ws/src
 COPY config/ config/
+COPY scripts/underlay_has.sh scripts/
+# apt's ros-jazzy-tf2-ros brings tf2_msgs: the workspace's stand-in copy is then not built
 RUN . /opt/ros/jazzy/setup.sh && . /opt/robotiq_ws/install/setup.sh \
-    && cd ros2_ws && colcon build --event-handlers console_cohesion- \
+    && skip="" && if sh scripts/underlay_has.sh tf2_msgs; then skip="--packages-skip tf2_msgs"; fi \
+    && cd ros2_ws && colcon build $skip --event-handlers console_cohesion- \
     && rm -rf build log
 
 # Every shell (and the entrypoint) sees ROS, the workspace and the CLI.

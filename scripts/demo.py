@@ -28,8 +28,12 @@ import time
 from pathlib import Path
 from typing import Any
 
+from twinfit_core.algorithms import ALGORITHMS as ALGORITHM_NAMES
+from twinfit_core.algorithms import LABELS
+
 REPO = Path(__file__).resolve().parents[1]
-ALGORITHMS = (("single_cpw", "single-arm CPW-IK"), ("dual_cpw", "dual CPW-IK"), ("gpw", "GPW-IK"))
+ALGORITHMS = tuple((a, LABELS[a]) for a in ALGORITHM_NAMES)
+EXECUTED_LAST = (*(a for a in ALGORITHM_NAMES if a != "gpw"), "gpw")  # every algorithm planned, GPW-IK executed
 
 
 class StageError(Exception):
@@ -48,8 +52,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         "streamer refuses its plan because a motion collides (default 0: the first plan)")
     p.add_argument("--speed-scale", type=float, default=1.0)
     p.add_argument("--suite", default="", help="suite file (default twinfit_bringup/config/suite_stubs.yaml)")
-    p.add_argument("--algorithms", default="single_cpw,dual_cpw,gpw",
-                   help="comma-separated; the last one's plan is executed")
+    p.add_argument("--algorithms", default=",".join(EXECUTED_LAST),
+                   help="comma-separated; the last one's plan is executed (default: GPW-IK's)")
     p.add_argument("--no-collisions", action="store_true",
                    help="path-wise IK without collision checks (planner check_collisions:=false; debugging)")
     p.add_argument("--marker-triangles", type=int, default=0,
@@ -305,6 +309,9 @@ def print_report(report: dict[str, Any]) -> None:
     print(f"\nbag:    {report['bag']}")
     print(f"report: {report['report_json']}\n        {report['report_md']}")
     print(f"total:  {report.get('total_s', math.nan):.1f} s")
+    run_dir = Path(report["bag"]).parent
+    with_slash = f"{run_dir.relative_to(Path.cwd()) if run_dir.is_relative_to(Path.cwd()) else run_dir}/"
+    print(f"view:   twinfit view {with_slash}   (the plan and the executed motion in the browser)")
 
 
 def _jsonable(v: Any) -> Any:

@@ -4,12 +4,11 @@
 Plans in the dataset's own units (where the free-flying goal of 0.0005 is stated), then scales
 the translations to metres by the reference work's factor and writes the assembly direction
 (disassembled -> assembled) as ``(N, 4, 4)`` ``.npy`` (what ``twinfit experiment --path`` and
-``twinfit bench pathwise`` read). Prints the planner's figures as JSON; writes nothing unless a
-path was found (``--keep-unchecked`` also writes a found path that post-processing could not
-bring within the tolerance, saying so).
+``twinfit bench pathwise`` read from ``config/paths/``). Prints the planner's figures as JSON;
+writes nothing unless a path was found (``--keep-unchecked`` also writes a found path that
+post-processing could not bring within the tolerance, saying so).
 
-    PYTHONPATH=ros2_ws/src/twinfit_core python scripts/make_bench_path.py general/06397 --seed 0 \
-        --out bench/paths/06397.npy
+    source env.sh && python scripts/make_bench_path.py general/NAME --seed 0 --out config/paths/NAME.npy
 """
 
 from __future__ import annotations
@@ -22,14 +21,18 @@ from pathlib import Path
 
 import numpy as np
 from twinfit_core.experiment import DATASET_SCALES, canonical_name
-from twinfit_core.freeflying import datasets_root, load_dataset_assembly
-from twinfit_core.freeflying.engine import TightFitEngine
-from twinfit_core.freeflying.planner import PlannerConfig, plan_free_flying
+from twinfit_core.freeflying import (
+    PlannerConfig,
+    TightFitEngine,
+    datasets_root,
+    load_dataset_assembly,
+    plan_free_flying,
+)
 
 
 def main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("assembly", help="dataset folder under the tight-assemblies root, e.g. general/06397")
+    parser.add_argument("assembly", help="dataset folder under the tight-assemblies root (CATEGORY/NAME)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--time-budget", type=float, default=60.0)
     parser.add_argument("--out", required=True)

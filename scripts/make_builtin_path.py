@@ -20,9 +20,8 @@ from pathlib import Path
 
 import numpy as np
 from twinfit_core import se3
+from twinfit_core.freeflying import TightFitEngine, validate_path, write_path
 from twinfit_core.freeflying.builtin_assembly import LIFT, TWIST, builtin_assembly
-from twinfit_core.freeflying.engine import TightFitEngine
-from twinfit_core.freeflying.path_io import validate_path, write_path
 
 REPO = Path(__file__).resolve().parents[1]
 STEP_M = 0.5e-3

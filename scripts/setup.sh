@@ -54,14 +54,17 @@ fi
 # 4. colcon build (incremental; --symlink-install keeps Python sources live)
 export AMENT_PREFIX_PATH="$VENV" CMAKE_PREFIX_PATH="$VENV"
 export PATH="$VENV/bin:$PATH"
+# ros2_ws/src/tf2_msgs stands in for tf2_msgs where ROS has none; built only then
+skip=()
+if sh scripts/underlay_has.sh tf2_msgs "$VENV"; then skip=(--packages-skip tf2_msgs); fi
 src_hash=$( (find ros2_ws/src -type f \( -name '*.msg' -o -name '*.srv' -o -name '*.action' \
               -o -name 'CMakeLists.txt' -o -name 'package.xml' -o -name 'setup.py' -o -name 'setup.cfg' \
               -o -path '*/launch/*' -o -path '*/config/*' \) -print0 | sort -z | xargs -0 sha256sum; \
-            echo "$deps_hash") | sha256sum | cut -c1-16)
+            echo "$deps_hash ${skip[*]}") | sha256sum | cut -c1-16)
 build_stamp="$ROOT/ros2_ws/install/.twinfit-build-$src_hash"
 if [ ! -f "$build_stamp" ]; then
   say "colcon build (ros2_ws)"
-  (cd ros2_ws && "$VENV/bin/colcon" --log-base log build --symlink-install \
+  (cd ros2_ws && "$VENV/bin/colcon" --log-base log build --symlink-install "${skip[@]}" \
       --event-handlers console_cohesion- status- summary+ \
       --cmake-args -DPython3_EXECUTABLE="$PY" -DBUILD_TESTING=OFF) \
     > "$ROOT/ros2_ws/build.log" 2>&1 || { tail -40 "$ROOT/ros2_ws/build.log" >&2; die "colcon build failed (full log: ros2_ws/build.log)"; }

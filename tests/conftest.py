@@ -107,8 +107,8 @@ def call_service(node, srv_type, name: str, request, timeout: float = 30.0,
 
     DDS discovery is asymmetric: ``wait_for_service`` can return before the server has
     matched this client's response reader, and rmw_fastrtps then drops the response after
-    waiting 100 ms (ros2/ros2#1253). On a loaded 2-core CI machine that happens to a call
-    made right after a node starts, so a request that gets no answer within
+    waiting 100 ms. On a loaded machine that happens to a call made right after a node
+    starts, so a request that gets no answer within
     ``resend_after`` seconds is sent again (the first answer wins). Pass
     ``resend_after=None`` for long, non-idempotent work (planning), which outlasts discovery.
     """

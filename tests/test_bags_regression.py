@@ -25,7 +25,7 @@ METRIC_TOL = 1e-9
 STATE_TOL = 0.005  # rad: executed arm joint states vs the recorded ones (after the best common time shift)
 GRIPPER_TOL = 0.05  # rad: gripper commands carry no stamp, so their start depends on delivery (1.6 rad/s)
 FINAL_TOL = 2e-3  # rad: where the arms end up
-RECORDED_GAP_S = 0.1  # s: the recording is interpolated across gaps up to this (its largest: 0.067 s)
+RECORDED_GAP_S = 0.1  # s: the recording is interpolated across gaps up to this
 LIVE_COVERAGE = 0.5  # live samples compared, at least this fraction of the recorded ones
 # regression bags: bags/reference*/ (committed); demo runs (bags/demo-*) are not replayed
 BAGS = sorted(p.parent for p in (REPO / "bags").glob("reference*/**/metadata.yaml"))
@@ -133,7 +133,7 @@ def _compare_plans(rec, ros_node, PlanAssembly, request_from_json) -> None:
         assert len(got.plan_id) == len(want_id) and int(got.plan_id, 16) >= 0
 
 
-@pytest.mark.slow  # the stubs execute the recorded run in real time (about 20 s)
+@pytest.mark.slow  # the stubs execute the recorded run in real time
 @pytest.mark.parametrize("bag", BAGS, ids=[str(b.relative_to(REPO)) for b in BAGS])
 def test_replayed_trajectories_give_the_recorded_joint_states(bag, tmp_path, ros_node):
     import rclpy

@@ -184,7 +184,7 @@ def knuckles_on_parts() -> dict[str, float]:
     from twinfit_core.cell.config import default_cell_config
     from twinfit_core.execution.grip_check import knuckle_on_part
     from twinfit_core.freeflying.builtin_assembly import builtin_assembly
-    from twinfit_core.pipeline import assembly_grasps
+    from twinfit_core.grasps import assembly_grasps
 
     cell, parts = default_cell_config(), builtin_assembly()
     lg, rg = assembly_grasps(parts)
@@ -237,7 +237,8 @@ def test_an_inline_plan_whose_assembly_motion_collides_with_the_parts_is_refused
     from twinfit_core.cell.config import default_cell_config
     from twinfit_core.execution.operation import tool_z_line
     from twinfit_core.freeflying.builtin_assembly import builtin_assembly
-    from twinfit_core.pipeline import assembly_grasps, relative_poses
+    from twinfit_core.grasps import assembly_grasps
+    from twinfit_core.pipeline import relative_poses
     from twinfit_core.plan import AssemblyPlan
     from twinfit_ros.plan_msgs import plan_to_msg
 

@@ -27,7 +27,8 @@ def make_plan(plan_dir, *, break_limits: bool = False, start=None, assembly: str
     from twinfit_core.cell.config import default_cell_config
     from twinfit_core.execution.operation import tool_z_line
     from twinfit_core.freeflying.builtin_assembly import builtin_assembly
-    from twinfit_core.pipeline import assembly_grasps, relative_poses
+    from twinfit_core.grasps import assembly_grasps
+    from twinfit_core.pipeline import relative_poses
     from twinfit_core.plan import AssemblyPlan
 
     cell = default_cell_config()
@@ -87,7 +88,7 @@ class Recorder:
 
     def series(self, arm: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Stamps, positions and published velocities of one snapshot: the recorder spins on its
-        own thread, so two calls can see different numbers of states (CI once did: 651 and 652)."""
+        own thread, so two calls can see different numbers of states."""
         with self.lock:
             data = list(self.states[arm])
         return np.array([d[0] for d in data]), np.array([d[1] for d in data]), np.array([d[2] for d in data])
@@ -130,9 +131,9 @@ def cell_nodes(start_node, ros_node, tmp_path):
             start_node("twinfit_ros", "fake_robotiq", "--ros-args", "--params-file", PARAMS, "-p", f"arm:={arm}", "-r",
                        f"__node:=fake_robotiq_{arm}", *gripper)
         params = {"home": HOME, "gripper_wait_s": 0.3, "plan_dir": tmp_path, "acceleration_limit": ACC,
-                  "jerk_limit": JERK, "stale_s": 2.0,  # generous: 2 shared cores (1.1-1.2 s gaps seen in CI)
+                  "jerk_limit": JERK, "stale_s": 2.0,  # generous: a loaded machine delays joint states
                   # the stop is the running plan up to stop_lead_s ahead, so a stop message arriving
-                  # that late still continues the motion (the default 0.2 s; 0.3 s for 2 loaded cores)
+                  # that late still continues the motion (the default 0.2 s; 0.3 s for a loaded machine)
                   "stop_lead_s": 0.3,
                   # the gripper stubs hold no parts and close fully: their close is checked against the command
                   "gripper_closes_on_part": False, **(streamer or {})}
@@ -185,7 +186,7 @@ def start_goal(node, plan_id: str, *, inline=None, speed_scale: float = 1.0):
     if inline is not None:  # the plan itself in the goal (twinfit_interfaces/Plan), no id
         goal = ExecutePlan.Goal(plan_id="", plan=inline, speed_scale=speed_scale)
     for _attempt in range(3):
-        # DDS may drop a goal request sent before the server matched this client (seen on a loaded
+        # DDS may drop a goal request sent before the server matched this client (on a loaded
         # machine): no response at all, not a rejection. Send again with a fresh client then.
         fut = client.send_goal_async(goal, feedback_callback=lambda f: feedback.append(f.feedback))
         t_end = time.monotonic() + 15
@@ -436,8 +437,8 @@ def test_tracking_lag_beyond_the_threshold_aborts_with_a_controlled_stop(cell_no
 def test_tracking_lag_below_the_threshold_succeeds(cell_nodes, ros_node):
     start, rec, plan_dir = cell_nodes
     plan_id = make_plan(plan_dir)
-    # error ~ speed x 0.01 s ~ 0.03 rad; the threshold 0.1 rad leaves room for the stubs' timing on
-    # 2 loaded cores (0.062 rad was seen once in CI against the default 0.05)
+    # error ~ speed x 0.01 s ~ 0.03 rad; the threshold 0.1 rad (the default is 0.05) leaves room for
+    # the stubs' timing on a loaded machine
     start(left={"lag_tau_s": 0.01}, right={"lag_tau_s": 0.01}, streamer={"tracking_error_rad": 0.1})
     result, feedback = send_goal(ros_node, plan_id)
     assert result.success, result.reason
@@ -453,8 +454,8 @@ def test_a_stop_delivered_late_still_stops_on_the_planned_motion(cell_nodes, ros
     start, rec, plan_dir = cell_nodes
     plan_id = make_plan(plan_dir)
     # a message taken up after its own lead (lead_s for a phase, stop_lead_s for the stop) jumps onto
-    # its trajectory, as a joint_trajectory_controller does: CI once saw a jump with 0.25 s and 0.15 s
-    # of room (lead_s 0.4, stop_lead_s 0.3), so both leave 0.45 s to the 2 loaded cores here
+    # its trajectory, as a joint_trajectory_controller does: both leads leave 0.45 s of room beyond
+    # the latency here, for a loaded machine
     start(left={"latency_s": 0.15}, right={"latency_s": 0.15}, streamer={"lead_s": 0.6, "stop_lead_s": 0.6})
     result, _ = send_goal(ros_node, plan_id, cancel_after=0.3)
     assert not result.success

@@ -6,6 +6,7 @@ import signal
 
 from conftest import call_service
 from twinfit_core import __version__
+from twinfit_core.algorithms import ALGORITHMS
 
 
 def test_planner_node_serves_get_info_and_stops_on_sigint(start_node, ros_node):
@@ -15,7 +16,8 @@ def test_planner_node_serves_get_info_and_stops_on_sigint(start_node, ros_node):
     response = call_service(ros_node, GetInfo, "/twinfit/get_info", GetInfo.Request())
     assert response.version == __version__
     assert "builtin" in response.assemblies
-    assert set(response.algorithms) == {"single_cpw", "dual_cpw", "gpw"}
+    assert list(response.algorithms) == list(ALGORITHMS)
+    assert {"single_cpw", "dual_cpw", "gpw"} <= set(response.algorithms)  # the paper's three
     assert node.alive()
     code = node.stop(signal.SIGINT)
     assert code == 0, f"planner_node exit code {code} on SIGINT; output:\n{node.output()}"

@@ -6,8 +6,8 @@ registry's checked path file); plans go to a temporary plan directory.
 CHECK_COLLISIONS: the path-wise IK runs with the cell's collision world (arms, grippers, table,
 both parts held), as in production. The built-in bayonet's grasps keep each gripper at least the
 1 cm margin plus 5 mm from the other part and the other gripper (test_builtin_assembly.py), so
-about half of the placements of the default region are valid. Set it to false only to test the
-node without the collision world.
+many placements of the default region are valid. Set it to false only to test the node without
+the collision world.
 """
 
 from __future__ import annotations
@@ -78,6 +78,7 @@ def test_plan_assembly_returns_a_stored_plan(planner, ros_node):
     resp = call_service(ros_node, PlanAssembly, "/twinfit/plan_assembly", _request(algorithm="gpw", seed=3),
                         timeout=PLAN_TIMEOUT, resend_after=None)
     assert resp.success, resp.message
+    assert "path: 161 poses; largest step" in resp.message and "no part-part contact" in resp.message
     plan = resp.plan
     assert plan.assembly == "builtin" and plan.algorithm == "gpw" and plan.objective == "makespan"
     n = len(plan.left_trajectory.points)
@@ -352,12 +353,12 @@ def _free_flying_workers(ros_node, value: int):
 def test_plan_free_flying_with_two_searches_gives_the_winning_seeds_own_path(planner, ros_node):
     """The node runs threads, so its extra search is a fresh process that builds the engine from the
     disk cache; the answer is still exactly the winning seed's path alone (built-in seed 5: worker
-    1's seed needs 9 iterations, worker 0's 25), which the message names."""
+    1's seed needs fewer iterations than worker 0's), which the message names."""
     import numpy as np
+    from twinfit_core.freeflying.auto import PlannerConfig, plan_free_flying
     from twinfit_core.freeflying.builtin_assembly import builtin_assembly
-    from twinfit_core.freeflying.engine import TightFitEngine
-    from twinfit_core.freeflying.parallel import worker_seed
-    from twinfit_core.freeflying.planner import PlannerConfig, plan_free_flying
+    from twinfit_core.freeflying.geometry.engine import TightFitEngine
+    from twinfit_core.freeflying.search.parallel import worker_seed
     from twinfit_interfaces.srv import PlanFreeFlying
     from twinfit_ros.plan_msgs import pose_from_msg
 
@@ -393,7 +394,7 @@ def test_plan_free_flying_stops_at_its_iteration_budget(planner, ros_node):
     req.assembly.name = "builtin"
     req.time_budget_s = 60.0
     req.seed = 0
-    req.max_iterations = 3  # the built-in seed 0 needs 59
+    req.max_iterations = 3  # the built-in seed 0 needs many more
     resp = call_service(ros_node, PlanFreeFlying, "/twinfit/plan_free_flying", req, timeout=120,
                         resend_after=None)
     assert not resp.success and resp.iterations == 3, (resp.iterations, resp.message)
@@ -404,12 +405,12 @@ def test_plan_free_flying_stops_at_its_iteration_budget(planner, ros_node):
 def test_plan_free_flying_by_point_depths_checks_and_reports_exact_point_depths(planner, ros_node):
     """``free_flying_depth: points`` (the default): the node's exact check measures depth by exact
     point-mesh distances, so the answer is the path the core planner gives with such an engine,
-    with its depth (built-in seed 2 touches: 1.9e-5 m deep); ``field`` plans with the fields'
+    with its depth (built-in seed 2's path touches); ``field`` plans with the fields'
     check; a bad value is a one-line error."""
     import numpy as np
+    from twinfit_core.freeflying.auto import PlannerConfig, plan_free_flying
     from twinfit_core.freeflying.builtin_assembly import builtin_assembly
-    from twinfit_core.freeflying.engine import TightFitEngine
-    from twinfit_core.freeflying.planner import PlannerConfig, plan_free_flying
+    from twinfit_core.freeflying.geometry.engine import TightFitEngine
     from twinfit_interfaces.srv import PlanFreeFlying
     from twinfit_ros.plan_msgs import pose_from_msg
 

@@ -146,8 +146,7 @@ def test_replay_reproduces_the_recorded_run(ros_node, tmp_path):
             assert mb[0].plan_id == ma[0].plan_id
     # timing: the joint states come twice as fast (rate 2). Compared by the median interval between
     # receipts: on a loaded machine the first few replayed messages can reach the new recorder
-    # together as its subscription completes (CI: the span came out 0.26 s against 0.41 expected),
-    # which moves the span but hardly the median
+    # together as its subscription completes, which moves the span but hardly the median
     ta = np.array([t for topic, t, _ in a if topic == "/joint_states"]) * 1e-9
     tb = np.array([t for topic, t, _ in b if topic == "/joint_states"]) * 1e-9
     assert float(np.median(np.diff(tb))) == pytest.approx(float(np.median(np.diff(ta))) / 2.0, rel=0.25)

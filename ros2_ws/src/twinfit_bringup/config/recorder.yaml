@@ -10,6 +10,7 @@ twinfit_recorder:
       - "/twinfit/plan_request|std_msgs/msg/String"
       - "/twinfit/markers|visualization_msgs/msg/MarkerArray"
       - "/twinfit/frames|geometry_msgs/msg/TransformStamped"
+      - "/tf_static|tf2_msgs/msg/TFMessage"
       - "/twinfit/relative_path|geometry_msgs/msg/PoseArray"
       - "/joint_states|sensor_msgs/msg/JointState"
       - "/left/scaled_joint_trajectory_controller/joint_trajectory|trajectory_msgs/msg/JointTrajectory"
@@ -23,4 +24,5 @@ twinfit_recorder:
       - /twinfit/plan_request
       - /twinfit/markers
       - /twinfit/frames
+      - /tf_static
       - /twinfit/relative_path

@@ -13,8 +13,8 @@ The grippers: ``gripper_launch_package``/``gripper_launch_file`` (default: ros2_
 
 twinfit: planner (``planner_params``), trajectory streamer (``streamer_params``) and, with
 ``record:=true``, the recorder writing ``bag:=<dir>`` (default ``bags/rec-<time>``).
-The planner's frames are on the latched ``/twinfit/frames`` (geometry_msgs/TransformStamped, one
-per frame); relay them to ``/tf_static`` with a TFMessage republisher if RViz should use them.
+The planner publishes its frames on ``/tf_static``; ``rviz:=true`` starts RViz with the installed
+``config/twinfit.rviz``.
 """
 
 from __future__ import annotations
@@ -90,6 +90,7 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument("recorder_params", default_value=_bringup_config("recorder.yaml")),
         DeclareLaunchArgument("record", default_value="true"),
         DeclareLaunchArgument("bag", default_value=""),
+        DeclareLaunchArgument("rviz", default_value="false"),
     ]
     for arm, (ip, *_ports) in ARMS.items():
         args.append(DeclareLaunchArgument(f"{arm}_robot_ip", default_value=ip))
@@ -109,5 +110,7 @@ def generate_launch_description() -> LaunchDescription:
         Node(package="twinfit_ros", executable="recorder", name="twinfit_recorder", output="screen",
              parameters=[LaunchConfiguration("recorder_params"), {"output": LaunchConfiguration("bag")}],
              condition=IfCondition(LaunchConfiguration("record"))),
+        Node(package="rviz2", executable="rviz2", name="rviz2", arguments=["-d", _bringup_config("twinfit.rviz")],
+             condition=IfCondition(LaunchConfiguration("rviz"))),
     ]
     return LaunchDescription([*args, _arm_group("left"), _arm_group("right"), *twinfit])

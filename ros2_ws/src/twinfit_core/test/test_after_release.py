@@ -9,13 +9,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from twinfit_core import pipeline, se3
+from twinfit_core import grasps, pipeline, se3
 from twinfit_core.cell.config import default_cell_config
 from twinfit_core.collision.world import CellCollisionWorld
 from twinfit_core.errors import InputError, TwinfitError
 from twinfit_core.execution.operation import DEFAULT_HOME, OperationConfig, build_operation
 from twinfit_core.execution.timing import ur5e_limits
-from twinfit_core.freeflying import path_io
+from twinfit_core.freeflying import paths as path_io
 from twinfit_core.freeflying.builtin_assembly import builtin_assembly
 from twinfit_core.plan import AssemblyPlan
 from twinfit_core.registry import builtin_registry
@@ -63,12 +63,12 @@ def test_the_world_after_release_holds_the_pair_in_r1_and_leaves_r2_open(world, 
     assert world.part_names == ("B1+B2",)
     assert world.static_collisions == []  # the pair touches nothing rigid with R1 but its fingers
     # R1 closed on B1 as in the plan, R2 wide open
-    expected = pipeline.grip_opening(np.asarray(builtin_assembly().static.vertices), demo_plan.left_grasp,
+    expected = grasps.grip_opening(np.asarray(builtin_assembly().static.vertices), demo_plan.left_grasp,
                                      cell.gripper.stroke)
     assert world._openings["left"] == pytest.approx(expected)
     assert world._openings["right"] == pytest.approx(cell.gripper.default_opening)
     # at the release pose R2's fingers, just opened around B2, stay outside the margin: the closest
-    # bodies are the same as without the parts (R2's own forearm and wrist 2, 18 mm)
+    # bodies are the same as without the parts (R2's own forearm and wrist 2)
     q_end = demo_plan.joint_path[-1][None]
     with_parts = world.check(q_end, early_exit=False, distance_horizon=0.1)
     without = CellCollisionWorld(cell).check(q_end, early_exit=False, distance_horizon=0.1)
@@ -96,7 +96,7 @@ def test_a_return_that_puts_the_held_pair_into_the_table_is_refused(world, demo_
     assert not CellCollisionWorld(cell).check(home).colliding[0]
     result = world.check(home, early_exit=False, report_pairs=True)
     assert result.colliding[0] and result.pairs[0] == ("B1+B2", "table")
-    # without the parts the operation goes through (today's check); with them it is refused
+    # without the parts the operation goes through; with them it is refused
     assert pipeline.execution_problem(demo_plan.joint_path, cell, operation=low) == ""
     reason = pipeline.execution_problem(demo_plan.joint_path, cell, operation=low, after_release=world)
     assert reason.startswith("the return motion collides"), reason

@@ -1,14 +1,18 @@
-"""``bench/paths/az.npy`` (``bench/az_passage.py``): the first path that takes az's linked
-loops apart, checked here against the dataset's meshes with coal, pose by pose: no pose
-collides, the steps are the planner's, it runs from the disassembled pose to the assembled one,
-and the loops are linked at one end and not at the other."""
+"""``config/paths/az.npy``, the path-wise benchmarks' path of the linked wire puzzle, checked
+against the dataset's meshes with coal, pose by pose: no pose collides, the steps are the
+planner's, it runs from the disassembled pose to the assembled one, and the loops are linked at
+the assembled end and not at the other."""
 
 from __future__ import annotations
 
+from pathlib import Path
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
-from bench_scripts import REPO, bench_script
 from twinfit_core import se3
+
+REPO = Path(__file__).resolve().parents[4]
 
 AZ_SCALE = 0.07  # the path's translations are metres: the dataset's units times this
 
@@ -20,7 +24,7 @@ def az():
     root = datasets_root()
     if root is None or not (root / "puzzle" / "az").is_dir():
         pytest.skip("dataset ../shared/datasets/tight-assemblies not found")
-    path_file = REPO / "bench" / "paths" / "az.npy"
+    path_file = REPO / "config" / "paths" / "az.npy"
     if not path_file.is_file():
         pytest.skip(f"{path_file} is not in this tree (installed package only)")
     path = np.load(path_file)
@@ -31,8 +35,9 @@ def az():
 def test_the_az_path_takes_the_linked_loops_apart_without_a_collision(az) -> None:
     import coal
     from twinfit_core.collision.bvh import bvh_mesh
-    from twinfit_core.freeflying.engine import default_cache_dir
-    from twinfit_core.freeflying.planner import moving_twist_frame
+    from twinfit_core.freeflying.geometry.field_cache import default_cache_dir
+    from twinfit_core.freeflying.geometry.loops import assembly_linked_loops
+    from twinfit_core.freeflying.search.context import moving_twist_frame
 
     assembly, path = az
     assert se3.is_rigid(path).all()
@@ -55,8 +60,6 @@ def test_the_az_path_takes_the_linked_loops_apart_without_a_collision(az) -> Non
     dt, dr = se3.distance(path[:-1], path[1:])
     assert dt.max() <= 0.005 * L * (1 + 1e-6) and dr.max() <= 0.005 * L / rho * (1 + 1e-6)
     # linked where assembled (each loop pierced by the other wire), apart where disassembled
-    wire_loops = bench_script("wire_loops")
-    report = wire_loops.measure(assembly.static, assembly.moving, assembly.q_start, default_cache_dir())
-    assert report["static"]["loops"][0]["pierced_by"] and report["moving"]["loops"][0]["pierced_by"]
-    report = wire_loops.measure(assembly.static, assembly.moving, path[0], default_cache_dir())
-    assert not report["static"]["loops"][0]["pierced_by"] and not report["moving"]["loops"][0]["pierced_by"]
+    parts = SimpleNamespace(static=assembly.static, moving=assembly.moving, cache_dir=default_cache_dir())
+    assert assembly_linked_loops(parts, assembly.q_start) is not None
+    assert assembly_linked_loops(parts, path[0]) is None

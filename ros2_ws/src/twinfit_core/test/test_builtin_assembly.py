@@ -107,7 +107,7 @@ def _disassembly(n_twist: int = 46, n_lift: int = 36) -> np.ndarray:
 
 def _gripper_in_part(part, grasp) -> list[tuple[str, np.ndarray, np.ndarray, float]]:
     """The cell's 2F-85 capsules, at the opening the planner closes them to, in the part's frame."""
-    from twinfit_core.pipeline import grip_opening
+    from twinfit_core.grasps import grip_opening
 
     tool = default_cell_config().tool.tool0_tcp
     T = se3.inverse(grasp.part_in_tcp) @ se3.inverse(tool)  # part <- tool0
@@ -168,8 +168,8 @@ def _world_and_config(drop_right_m: float = 0.0):
     """The real cell collision world with both parts held as the planner holds them, and a joint
     configuration of both arms at a plate placement between the arms (handle towards the left arm)."""
     from twinfit_core.collision.world import CellCollisionWorld
+    from twinfit_core.grasps import grip_opening
     from twinfit_core.kinematics.ur5e import ik
-    from twinfit_core.pipeline import grip_opening
 
     a = builtin_assembly()
     grasps = builtin_grasps()

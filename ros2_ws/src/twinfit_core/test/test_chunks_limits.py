@@ -12,13 +12,13 @@ from twinfit_core.errors import InputError, TwinfitError
 from twinfit_core.execution.chunks import plan_chunks, takeover_deviation
 from twinfit_core.execution.limits import JointBounds, cell_bounds, check_motion, position_range_problem
 from twinfit_core.execution.operation import tool_z_line
+from twinfit_core.execution.path_timing import parameterize_path
 from twinfit_core.execution.preflight import joint_range_problem
 from twinfit_core.execution.stop import stop_along_path
 from twinfit_core.execution.timing import (
     Limits,
     TimedTrajectory,
     concatenate,
-    parameterize_path,
     point_to_point,
     stop_trajectory,
 )
@@ -80,7 +80,8 @@ def test_positions_are_checked_between_the_points_not_only_at_them():
 
 
 def test_a_straight_stop_that_fails_its_check_is_never_returned_as_passed():
-    """Today's last attempt: a state beyond the velocity limit has no straight stop within the limits."""
+    """A state beyond the velocity limit has no straight stop within the limits, not even the
+    gentlest profile tried: the stop is refused, never returned as passed."""
     limits = Limits(np.full(12, np.pi), np.full(12, 5.0), np.full(12, 50.0))
     v = np.full(12, 2 * np.pi)
     with pytest.raises(TwinfitError, match="no straight stop keeps the joint limits"):

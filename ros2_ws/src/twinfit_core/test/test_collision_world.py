@@ -417,7 +417,7 @@ def test_cached_mesh_verdicts_never_change_an_answer():
     colliding ones included, and they are really reused."""
     from twinfit_core.experiment import read_relative_path, resolve_assembly
     from twinfit_core.pathwise import PathwiseConfig, make_world, solve
-    from twinfit_core.pathwise.placement import default_region, sample_placement
+    from twinfit_core.pathwise.region import default_region, sample_placement
     from twinfit_core.pipeline import build_problem
 
     problem = build_problem(resolve_assembly("builtin"), read_relative_path(ROOT / "config/paths/builtin.csv"),
@@ -452,23 +452,23 @@ def test_cached_mesh_verdicts_never_change_an_answer():
 
 def test_mesh_verdicts_are_reused_only_within_their_slack():
     """A reference verdict applies to a pose only while no capsule point can have moved by the slack."""
-    from twinfit_core.collision.world import _MeshVerdicts
+    from twinfit_core.collision.verdicts import MeshVerdicts
 
-    v = _MeshVerdicts(slack=0.002)
+    v = MeshVerdicts(slack=0.002)
     ref = se3.make(se3.rot_z(0.3), [0.0101, 0.0203, 0.0305])
     key, verdict = v.lookup(("B1", 3), ref, 0.05)
     assert verdict is None
-    v.add(key, ref, _MeshVerdicts.FREE)
-    assert v.lookup(("B1", 3), ref, 0.05)[1] == _MeshVerdicts.FREE
+    v.add(key, ref, MeshVerdicts.FREE)
+    assert v.lookup(("B1", 3), ref, 0.05)[1] == MeshVerdicts.FREE
     assert v.lookup(("B2", 3), ref, 0.05)[1] is None  # another part or capsule: its own references
     moved = ref.copy()
     moved[:3, 3] += [0.0003, -0.0002, 0.0004]  # 0.54 mm
-    assert v.lookup(("B1", 3), moved, 0.05)[1] == _MeshVerdicts.FREE
+    assert v.lookup(("B1", 3), moved, 0.05)[1] == MeshVerdicts.FREE
     far = ref.copy()
     far[:3, 3] += [0.0, 0.0, 0.0025]
     assert v.lookup(("B1", 3), far, 0.05)[1] is None
     # a rotation about the capsule centre moves its far points by 2 sin(angle / 2) rho: 0.5 / 2.5 mm
-    assert v.lookup(("B1", 3), ref @ se3.make(se3.rot_x(0.01), [0, 0, 0]), 0.05)[1] == _MeshVerdicts.FREE
+    assert v.lookup(("B1", 3), ref @ se3.make(se3.rot_x(0.01), [0, 0, 0]), 0.05)[1] == MeshVerdicts.FREE
     assert v.lookup(("B1", 3), ref @ se3.make(se3.rot_x(0.05), [0, 0, 0]), 0.05)[1] is None
     v.clear()
     assert v.entries == 0 and v.lookup(("B1", 3), ref, 0.05)[1] is None

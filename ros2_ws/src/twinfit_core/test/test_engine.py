@@ -11,8 +11,8 @@ import trimesh
 from twinfit_core import se3
 from twinfit_core.freeflying import TightFitEngine, builtin_assembly
 from twinfit_core.freeflying.builtin_assembly import CLEARANCE
-from twinfit_core.freeflying.meshes import part_from_arrays
-from twinfit_core.freeflying.sdf import build_sparse_sdf
+from twinfit_core.freeflying.geometry.meshes import part_from_arrays
+from twinfit_core.freeflying.geometry.sdf import build_sparse_sdf
 
 H_BAYONET = 2e-4  # SDF spacing for the tests (m); the default is finer
 
@@ -120,7 +120,7 @@ def test_exact_sample_distance_matches_coal_and_the_known_depths(bayonet) -> Non
 
 
 def test_least_signed_is_the_all_triangles_minimum_even_with_sparse_candidates() -> None:
-    from twinfit_core.freeflying.sdf import MeshDistance
+    from twinfit_core.freeflying.geometry.mesh_distance import MeshDistance
 
     plate = builtin_assembly().static
     # sparse candidate samples (5 mm on a part with 3 mm features): the candidate search may
@@ -163,7 +163,7 @@ def test_signed_gradient_is_the_exact_distance_direction_and_certified_inside() 
     differences against every triangle), and the certified values inside the mesh are the
     all-triangles values even where the candidate search picks a farther triangle."""
     from twinfit_core.collision.bvh import bvh_mesh
-    from twinfit_core.freeflying.sdf import MeshDistance
+    from twinfit_core.freeflying.geometry.mesh_distance import MeshDistance
 
     plate = builtin_assembly().static
     md = MeshDistance.build(plate.vertices, plate.faces, spacing=5e-3, bvh=bvh_mesh(plate.vertices, plate.faces))
@@ -196,7 +196,7 @@ def test_dense_contacts_exact_are_each_samples_distance_to_the_other_part(bayone
     """``dense_contacts(exact=True)``: every contact inside the other part has its sample's
     signed distance to that part against all triangles, the others an upper bound of it, and
     the normals that distance's gradient."""
-    from twinfit_core.freeflying.sdf import MeshDistance
+    from twinfit_core.freeflying.geometry.mesh_distance import MeshDistance
 
     a, e = bayonet
     q = _shifted(a.q_start, [-(CLEARANCE + 0.15e-3), 0.05e-3, 0])

@@ -11,11 +11,10 @@ from twinfit_core.execution.operation import (
     OperationConfig,
     build_operation,
     representation_near,
-    route_candidates,
     tool_z_line,
-    transfer_route,
 )
 from twinfit_core.execution.preflight import preflight
+from twinfit_core.execution.routes import route_candidates, transfer_route
 from twinfit_core.execution.timing import check_limits, ur5e_limits
 
 Q0 = np.array([0.3, -1.2, 1.5, -1.9, -1.57, 0.2, -0.3, -1.3, 1.6, -1.8, -1.57, -0.1])

@@ -20,7 +20,7 @@ from twinfit_core.execution.relative_monitor import (
 )
 from twinfit_core.execution.timing import TimedTrajectory
 from twinfit_core.freeflying.builtin_assembly import builtin_assembly
-from twinfit_core.pipeline import assembly_grasps
+from twinfit_core.grasps import assembly_grasps
 
 Q = np.array([-0.07, -1.48, 1.81, -1.11, -1.79, 0.15, 0.2, -1.78, 1.07, -1.1, -1.77, -0.19])
 

@@ -115,7 +115,7 @@ def test_cli_experiment_says_when_no_placement_can_be_executed(capsys):
     root = datasets_root()
     if root is None or not (root / "general" / "06397").is_dir():
         pytest.skip("dataset ../shared/datasets/tight-assemblies not found")
-    path_file = Path(__file__).resolve().parents[4] / "bench" / "paths" / "06397.npy"
+    path_file = Path(__file__).resolve().parents[4] / "config" / "paths" / "06397.npy"
     rc = main(["experiment", "--assembly", "06397", "--path", str(path_file), "--algorithm", "dual_cpw",
                "--valid", "1", "--max-trials", "150", "--workers", "1", "--json", "--quiet", "--no-report"])
     out = json.loads(capsys.readouterr().out)

@@ -19,8 +19,9 @@ from typing import TypeVar
 
 import numpy as np
 import pytest
-from twinfit_core.freeflying import TightFitEngine, builtin_assembly, kernels
-from twinfit_core.freeflying.sliding import separating_twist
+from twinfit_core.freeflying import TightFitEngine, builtin_assembly
+from twinfit_core.freeflying.geometry import kernels
+from twinfit_core.freeflying.search.sliding import separating_twist
 
 T = TypeVar("T")
 
@@ -112,7 +113,8 @@ def test_separating_twist_compiled_matches_the_python_sweeps(numpy_only) -> None
 
 
 def test_environment_turns_the_compiled_loops_off() -> None:
-    code = ("from twinfit_core.freeflying import kernels, builtin_assembly, TightFitEngine;"
+    code = ("from twinfit_core.freeflying import builtin_assembly, TightFitEngine;"
+            "from twinfit_core.freeflying.geometry import kernels;"
             "import numpy as np;"
             "a = builtin_assembly(); e = TightFitEngine(a.static, a.moving, resolution=2e-4);"
             "print(kernels.available(), float(e.signed_distance(a.q_start[None])[0]), e.scale)")
@@ -162,14 +164,14 @@ def test_one_pose_steps_compiled_give_the_numpy_values(monkeypatch) -> None:
     loops and by numpy: equal to rounding (poses of unit size, so absolute tolerances), on
     twists from 1e-10 to 1 (tiny rotations take Rodrigues' series), near and far pose pairs, and
     one to eight rows (numpy's gemv sums two rows or more another way than one)."""
-    from twinfit_core.freeflying.sliding import (
+    from twinfit_core.freeflying.geometry.twists import (
         TwistFrame,
         apply_scaled_twist,
         pose_distance,
-        project_twist,
         twist_between,
     )
-    from twinfit_core.freeflying.tree import PoseTree
+    from twinfit_core.freeflying.search.sliding import project_twist
+    from twinfit_core.freeflying.search.tree import PoseTree
 
     rng = np.random.default_rng(11)
     frame = TwistFrame(center=rng.normal(size=3) * 0.3, rho=0.7)
@@ -207,7 +209,7 @@ def test_nearby_lookup_compiled_gives_the_numpy_values(monkeypatch) -> None:
     """``NearbyLookup``'s query on its kept samples by the compiled loop: the value, gradient and
     every sample's value of the numpy code to rounding, with the minimum on either part, and
     one-sample and empty sample sets; and at an anchor the same samples kept."""
-    from twinfit_core.freeflying.engine import NearbyLookup
+    from twinfit_core.freeflying.geometry.nearby import NearbyLookup
 
     a = builtin_assembly()
     engine = TightFitEngine(a.static, a.moving, resolution=2e-4)
@@ -264,14 +266,15 @@ def test_a_search_starts_the_same_with_and_without_the_compiled_loops() -> None:
     rounding. Further on, a last-bit difference may tip one of the search's comparisons the other
     way and the trees part, so only a prefix is compared; a search is the same bit for bit only
     with the same code on the same machine (``test_planner_search``)."""
-    code = ("import json; from twinfit_core.freeflying import builtin_assembly, TightFitEngine, kernels;"
-            "from twinfit_core.freeflying import planner as P;"
+    code = ("import json; from twinfit_core.freeflying import builtin_assembly, TightFitEngine;"
+            "from twinfit_core.freeflying.geometry import kernels;"
+            "from twinfit_core.freeflying import auto as P; from twinfit_core.freeflying.search import rrt;"
             "trees = [];"
-            "T = P.PoseTree\n"
+            "T = rrt.PoseTree\n"
             "class Rec(T):\n"
             "    def __init__(self, *a, **k):\n"
             "        super().__init__(*a, **k); trees.append(self)\n"
-            "P.PoseTree = Rec\n"
+            "rrt.PoseTree = Rec\n"
             "a = builtin_assembly(); e = TightFitEngine(a.static, a.moving, resolution=2e-4)\n"
             "r = P.plan_free_flying(e, a.q_start, a.q_goal, P.PlannerConfig(seed=3, algorithm='sliding', "
             "max_iterations=40, postprocess=False))\n"
@@ -297,7 +300,7 @@ def test_full_lookup_compiled_gives_the_numpy_values(monkeypatch) -> None:
     values to rounding on poses from grazing to deep and far, in batches and one at a time, on
     the search's coarser samples and the dense ones."""
     from twinfit_core import se3
-    from twinfit_core.freeflying.planner import search_engine
+    from twinfit_core.freeflying.geometry.engine import search_engine
 
     a = builtin_assembly()
     engine = TightFitEngine(a.static, a.moving, resolution=2e-4)

@@ -1,4 +1,4 @@
-"""Wire loops and whether two wires' loops are linked (twinfit_core.freeflying.loops), on two key
+"""Wire loops and whether two wires' loops are linked (twinfit_core.freeflying.geometry.loops), on two key
 rings made here (1.3 turns of wire coiled so that each end lies over the body: a loop at each
 end), on the dataset's wire puzzles, and in the planner's "not found" message."""
 
@@ -10,10 +10,10 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from test_threading import tube_mesh
+from test_wire_threading import tube_mesh
 from twinfit_core import se3
-from twinfit_core.freeflying.loops import assembly_linked_loops, piercings
-from twinfit_core.freeflying.meshes import part_from_arrays
+from twinfit_core.freeflying.geometry.loops import assembly_linked_loops, piercings
+from twinfit_core.freeflying.geometry.meshes import part_from_arrays
 
 R, r = 0.05, 0.004  # ring radius and wire radius (metres)
 PITCH = 3.0 * r  # the coil rises this much a turn: its layers 1 r apart where they overlap
@@ -57,8 +57,8 @@ def test_key_rings_are_linked_loops_only_where_each_passes_through_the_other(tmp
 
 
 def test_a_failed_plan_of_linked_key_rings_says_they_are_linked(tmp_path) -> None:
-    from twinfit_core.freeflying.engine import TightFitEngine
-    from twinfit_core.freeflying.planner import PlannerConfig, plan_free_flying
+    from twinfit_core.freeflying.auto import PlannerConfig, plan_free_flying
+    from twinfit_core.freeflying.geometry.engine import TightFitEngine
 
     ring = key_ring()
     engine = TightFitEngine(ring, ring, cache_dir=tmp_path)
@@ -76,8 +76,8 @@ def test_a_failed_plan_of_linked_key_rings_says_they_are_linked(tmp_path) -> Non
 
 
 def test_ride_pairs_take_the_crossed_pairs_first_with_each_wires_loop_end_as_waypoint() -> None:
-    from twinfit_core.freeflying.linked import ride_pairs
-    from twinfit_core.freeflying.loops import LinkedLoops, WireLoop
+    from twinfit_core.freeflying.geometry.loops import LinkedLoops, WireLoop
+    from twinfit_core.freeflying.search.linked import ride_pairs
 
     linked = LinkedLoops(WireLoop(tip=374, body=88, centre_gap=0.38), WireLoop(tip=0, body=313, centre_gap=0.34),
                          (311,), (165,))
@@ -101,8 +101,8 @@ def test_the_planner_takes_the_linked_puzzles_apart_by_the_coupled_ride(name: st
     if not (DATASET / name).is_dir():
         pytest.skip(f"the dataset is not at {DATASET} (../shared beside the repository)")
     from twinfit_core.freeflying.assembly import load_dataset_assembly
-    from twinfit_core.freeflying.engine import TightFitEngine
-    from twinfit_core.freeflying.planner import PlannerConfig, plan_free_flying
+    from twinfit_core.freeflying.auto import PlannerConfig, plan_free_flying
+    from twinfit_core.freeflying.geometry.engine import TightFitEngine
 
     a = load_dataset_assembly(DATASET / name)
     engine = TightFitEngine(a.static, a.moving, exact_depth="points")
@@ -131,9 +131,9 @@ def test_a_coupled_ride_cut_by_its_budget_fails_cleanly_with_what_it_rode() -> N
     if not (DATASET / "puzzle/alpha").is_dir():
         pytest.skip(f"the dataset is not at {DATASET} (../shared beside the repository)")
     from twinfit_core.freeflying.assembly import load_dataset_assembly
-    from twinfit_core.freeflying.engine import TightFitEngine
-    from twinfit_core.freeflying.linked import LinkedConfig, plan_linked
-    from twinfit_core.freeflying.planner import moving_twist_frame
+    from twinfit_core.freeflying.geometry.engine import TightFitEngine
+    from twinfit_core.freeflying.search.context import moving_twist_frame
+    from twinfit_core.freeflying.search.linked import LinkedConfig, plan_linked
 
     a = load_dataset_assembly(DATASET / "puzzle/alpha")
     engine = TightFitEngine(a.static, a.moving)
@@ -154,7 +154,7 @@ def test_the_datasets_linked_puzzles_are_az_and_alpha(name: str, linked: bool) -
     if not (DATASET / name).is_dir():
         pytest.skip(f"the dataset is not at {DATASET} (../shared beside the repository)")
     from twinfit_core.freeflying.assembly import load_dataset_assembly
-    from twinfit_core.freeflying.engine import default_cache_dir
+    from twinfit_core.freeflying.geometry.field_cache import default_cache_dir
 
     a = load_dataset_assembly(DATASET / name)
     parts = SimpleNamespace(static=a.static, moving=a.moving, cache_dir=default_cache_dir())

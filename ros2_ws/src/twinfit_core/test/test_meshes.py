@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import trimesh
 from twinfit_core.errors import InputError
-from twinfit_core.freeflying.meshes import load_part, part_from_arrays
+from twinfit_core.freeflying.geometry.meshes import load_part, part_from_arrays
 
 
 def _write_obj(path: Path, V: np.ndarray, F: np.ndarray) -> Path:

@@ -1,4 +1,4 @@
-"""Parallel seeds (:mod:`twinfit_core.freeflying.parallel`) on the built-in bayonet: the path is
+"""Parallel seeds (:mod:`twinfit_core.freeflying.search.parallel`) on the built-in bayonet: the path is
 the winning seed's own, the winner is the seed that needs the fewest iterations (not the first
 in time), the workers are gone afterwards, and a process with other threads starts them afresh."""
 
@@ -15,14 +15,14 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from twinfit_core.freeflying.parallel import Record, worker_seed
-from twinfit_core.freeflying.planner import PlannerConfig, plan_free_flying
+from twinfit_core.freeflying.auto import PlannerConfig, plan_free_flying
+from twinfit_core.freeflying.search.parallel import Record, worker_seed
 
 
 @pytest.fixture(scope="module")
 def builtin():
     from twinfit_core.freeflying.builtin_assembly import builtin_assembly
-    from twinfit_core.freeflying.engine import TightFitEngine
+    from twinfit_core.freeflying.geometry.engine import TightFitEngine
 
     assembly = builtin_assembly()
     return assembly, TightFitEngine(assembly.static, assembly.moving)
@@ -31,7 +31,7 @@ def builtin():
 @pytest.fixture(scope="module")
 def builtin_points(builtin):
     """The same assembly with the engine the product's entry points use: depth by points."""
-    from twinfit_core.freeflying.engine import TightFitEngine
+    from twinfit_core.freeflying.geometry.engine import TightFitEngine
 
     assembly, _ = builtin
     return assembly, TightFitEngine(assembly.static, assembly.moving, exact_depth="points")
@@ -110,7 +110,7 @@ def test_the_winner_is_the_seed_needing_fewest_iterations_whatever_its_speed(bui
 
 def test_two_workers_give_exactly_the_path_of_the_seed_that_won(builtin_points, tmp_path) -> None:
     # the CLI in a fresh process (this one may run other threads: then its workers would not be forked)
-    from twinfit_core.freeflying.path_io import read_path
+    from twinfit_core.freeflying.paths import read_path
 
     out = tmp_path / "path.npz"
     run = subprocess.run([sys.executable, "-m", "twinfit_core.cli", "plan-free", "builtin", "--seed", "0",
@@ -163,7 +163,7 @@ def test_cancel_stops_every_worker(builtin) -> None:
 def test_a_process_with_other_threads_starts_its_workers_afresh_with_the_same_result(builtin) -> None:
     """Forking a process with other threads (the planner node) is unsafe: its workers start from a
     fresh interpreter and build the engine from its recipe, and the result is still exactly the
-    winning seed's own (built-in seed 5: worker 1's seed needs 9 iterations, worker 0's 25)."""
+    winning seed's own (built-in seed 5: worker 1's seed needs fewer iterations than worker 0's)."""
     assembly, engine = builtin
     release = threading.Event()
     other = threading.Thread(target=release.wait, daemon=True)
@@ -186,7 +186,7 @@ def test_a_process_with_other_threads_starts_its_workers_afresh_with_the_same_re
 
 
 def test_the_engine_recipe_builds_the_same_engine(builtin, tmp_path) -> None:
-    from twinfit_core.freeflying.engine import TightFitEngine
+    from twinfit_core.freeflying.geometry.engine import TightFitEngine
 
     assembly, _ = builtin
     first = TightFitEngine(assembly.static, assembly.moving, cache_dir=tmp_path, exact_depth="points")
@@ -214,15 +214,14 @@ def test_workers_must_be_a_positive_integer(builtin) -> None:
 def test_a_first_path_that_fails_the_exact_check_does_not_stop_the_other_worker(builtin, monkeypatch) -> None:
     # Seed 3: worker 1 reaches the goal after 30 iterations, worker 0 after 57. Post-processing
     # is made to fail worker 1's path (its seed; the forked workers inherit the patch): the
-    # plan is worker 0's path. (09301, seed 2 was such a case until post-processing started
-    # each pose from its neighbour's move: now both of its workers' paths pass.)
+    # plan is worker 0's path.
     if threading.active_count() > 1:
         pytest.skip("another test left a thread running: its workers would not be forked (tested above)")
-    from twinfit_core.freeflying import postprocess
+    from twinfit_core.freeflying import auto
 
     assembly, engine = builtin
     loser = worker_seed(3, 1)
-    real = postprocess.postprocess_path
+    real = auto.postprocess_path
 
     def failing_for_the_loser(engine, path, config, *args, **kwargs):
         result = real(engine, path, config, *args, **kwargs)
@@ -230,7 +229,7 @@ def test_a_first_path_that_fails_the_exact_check_does_not_stop_the_other_worker(
             result.ok, result.message = False, "made to fail by the test"
         return result
 
-    monkeypatch.setattr(postprocess, "postprocess_path", failing_for_the_loser)
+    monkeypatch.setattr(auto, "postprocess_path", failing_for_the_loser)
     alone = [plan_free_flying(engine, assembly.q_start, assembly.q_goal, PlannerConfig(seed=worker_seed(3, k)))
              for k in range(2)]
     assert all(r.stats["found"] for r in alone)
@@ -251,12 +250,12 @@ def test_a_winner_still_post_processing_after_the_deadline_is_waited_for(builtin
     # so far then, and checked exactly) is the plan.
     if threading.active_count() > 1:
         pytest.skip("another test left a thread running: its workers would not be forked (tested above)")
-    from twinfit_core.freeflying import parallel
+    from twinfit_core.freeflying.search import parallel
 
     assembly, engine = builtin
     alone = plan_free_flying(engine, assembly.q_start, assembly.q_goal, PlannerConfig(seed=worker_seed(3, 1)))
     assert alone.success and alone.iterations == 30
-    budget = 1.6 * alone.planning_s + 0.2  # two searches at once run at 0.84-0.90x the speed of one
+    budget = 1.6 * alone.planning_s + 0.2  # two searches at once run a little slower than one
     assert alone.stats["postprocess_s"] > budget - alone.planning_s + 0.1, alone.stats["postprocess_s"]
     monkeypatch.setattr(parallel, "JOIN_S", 0.05)
     result = plan_free_flying(engine, assembly.q_start, assembly.q_goal,
@@ -272,8 +271,8 @@ def test_a_winner_still_post_processing_after_the_deadline_is_waited_for(builtin
 def test_an_assemblys_free_flying_path_with_two_searches_is_cached_apart(builtin_points, tmp_path,
                                                                          monkeypatch) -> None:
     """plan_assembly's free-flying stage with two searches: the winning seed's own path (built-in seed
-    5: worker 1's), cached under its own key (depth by points, the default; by the field, a path
-    keeps the key it was cached under before the depth could be chosen)."""
+    5: worker 1's), cached under its own key (the depth by points, the default, enters the key; a
+    path checked by the field keeps the plain key)."""
     from twinfit_core import pipeline
 
     monkeypatch.setenv("TWINFIT_CACHE", str(tmp_path))
@@ -294,19 +293,19 @@ def test_an_assemblys_free_flying_path_with_two_searches_is_cached_apart(builtin
 
 
 def test_a_found_path_that_fails_the_exact_check_is_not_blamed_on_the_budget(builtin, tmp_path, monkeypatch) -> None:
-    """16505's path is found in seconds and fails the exact check at its bends whatever the budget:
-    the error says so (here the built-in's path judged with an allowance below zero and no repair
-    rounds, so it fails at once)."""
+    """A path that is found but fails the exact check at its bends whatever the budget (as a sleeve
+    over a bent rod can): the error says so (here the built-in's path judged with an allowance
+    below zero and no repair rounds, so it fails at once)."""
     from dataclasses import replace
 
     from twinfit_core import pipeline
     from twinfit_core.errors import InputError
-    from twinfit_core.freeflying import planner
+    from twinfit_core.freeflying import auto
 
     monkeypatch.setenv("TWINFIT_CACHE", str(tmp_path))
     monkeypatch.setattr(pipeline, "_PATH_CACHE", {})
-    config_of = planner.postprocess_config
-    monkeypatch.setattr(planner, "postprocess_config",
+    config_of = auto.postprocess_config
+    monkeypatch.setattr(auto, "postprocess_config",
                         lambda *a, **k: replace(config_of(*a, **k), exact_tolerance=-1e-3, retract_rounds=0))
     assembly, _ = builtin
     with pytest.raises(InputError, match="was found but fails the exact check .*give a relative path file") as err:

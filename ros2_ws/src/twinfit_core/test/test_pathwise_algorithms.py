@@ -80,7 +80,7 @@ def test_two_arms_are_faster_than_one(results: dict) -> None:
     single = results["single_cpw"].metrics["makespan_deg"]
     dual = results["dual_cpw"].metrics["makespan_deg"]
     gpw = results["gpw"].metrics["makespan_deg"]
-    # the twist is all wrist 3 for one arm; split between two arms it halves (measured: 30 -> 15 deg)
+    # the twist is all wrist 3 for one arm; split between two arms it halves
     assert gpw < 0.75 * single and dual < 0.75 * single
     assert results["gpw"].metrics["predicted_makespan_deg"] == pytest.approx(gpw, rel=0.05)
 
@@ -89,7 +89,7 @@ def test_dual_world_poses_follow_the_midpoint_recursion() -> None:
     path = pull_out_path(12, 0.1, 70.0)
     p1, p2 = dual_world_poses(path, PLACEMENT.static_pose)
     a1, a2 = PLACEMENT.static_pose, PLACEMENT.static_pose @ path[0]
-    for i in range(len(path) - 1):  # the definition, step by step
+    for i in range(len(path) - 1):  # the definition of the dual-arm world poses, step by step
         a2 = se3.interpolate(a2, a1 @ path[i + 1], 0.5)
         a1 = a2 @ se3.inverse(path[i + 1])
         assert np.abs(p2[i + 1] - a2).max() < 1e-12 and np.abs(p1[i + 1] - a1).max() < 1e-12
@@ -215,7 +215,8 @@ def test_an_unreachable_start_is_named_per_arm(algorithm: str, pull_out: Pathwis
 
 def test_make_world_closes_the_grippers_to_the_parts() -> None:
     from twinfit_core.errors import InputError
-    from twinfit_core.pipeline import fitted_world, grip_opening
+    from twinfit_core.grasps import grip_opening
+    from twinfit_core.pipeline import fitted_world
 
     # parts held between the finger pads (TCP z = 0): the fitted opening is the part's width + 2 x 2 mm
     held = PathwiseProblem(pull_out_path(), CELL, se3.make(se3.rot_y(-np.pi / 2), [0.0, 0.0, 0.0]),

@@ -14,14 +14,9 @@ import numpy as np
 import pytest
 from twinfit_core import se3
 from twinfit_core.errors import InputError, TwinfitError
-from twinfit_core.pathwise.placement import (
-    PlacementRegion,
-    PlacementSearch,
-    SearchConfig,
-    part_centroid,
-    sample_placement,
-)
+from twinfit_core.pathwise.placement import PlacementSearch, SearchConfig
 from twinfit_core.pathwise.problem import PathwiseConfig, PathwiseProblem, PathwiseResult
+from twinfit_core.pathwise.region import PlacementRegion, part_centroid, sample_placement
 
 REGION = PlacementRegion(center=(0.0, 0.0, 0.4), half_extent=(0.2, 0.1, 0.05))
 
@@ -198,7 +193,7 @@ def box_problem() -> PathwiseProblem:
     """Two 4 cm cubes, B2 turned over B1 and lowered 7 cm while turning 0.5 rad (12 poses)."""
     import trimesh
     from twinfit_core.cell.config import default_cell_config
-    from twinfit_core.pipeline import default_grasp
+    from twinfit_core.grasps import default_grasp
 
     box = trimesh.creation.box((0.04, 0.04, 0.04))
     V, F = np.asarray(box.vertices), np.asarray(box.faces, dtype=np.int64)
@@ -293,7 +288,7 @@ def test_a_cap_about_another_axis_turns_the_chosen_part_axis():
 
 @pytest.mark.parametrize("algorithm", ["dual_cpw", "single_cpw"])
 def test_the_toward_moving_arm_region_points_b2s_approach_at_the_right_arm(tiny_problem, algorithm):
-    from twinfit_core.pathwise.placement import default_region, toward_moving_arm_region
+    from twinfit_core.pathwise.region import default_region, toward_moving_arm_region
 
     region = toward_moving_arm_region(tiny_problem, algorithm, math.radians(40.0))
     assert region.center == default_region(tiny_problem).center

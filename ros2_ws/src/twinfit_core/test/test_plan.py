@@ -111,7 +111,7 @@ def test_shape_validation():
 def _box_assembly():
     import trimesh
     from twinfit_core.freeflying.assembly import Assembly
-    from twinfit_core.freeflying.meshes import part_from_arrays
+    from twinfit_core.freeflying.geometry.meshes import part_from_arrays
 
     box = trimesh.creation.box((0.04, 0.04, 0.04))
     static = part_from_arrays(box.vertices, box.faces, name="box0")
@@ -130,8 +130,9 @@ def _box_path(assembly, n: int = 12) -> np.ndarray:
 @pytest.mark.parametrize("algorithm", ["dual_cpw", "gpw"])
 def test_plan_assembly_gives_a_coherent_plan(tmp_path, algorithm):
     from twinfit_core.cell.config import default_cell_config
+    from twinfit_core.grasps import default_grasps
     from twinfit_core.kinematics import fk
-    from twinfit_core.pipeline import default_grasps, plan_assembly
+    from twinfit_core.pipeline import plan_assembly
 
     asm = _box_assembly()
     path = _box_path(asm)
@@ -205,7 +206,7 @@ def test_cli_plan_writes_a_loadable_plan(tmp_path, box_dataset, capsys):
 
 
 def test_default_grasps_hold_each_part_at_its_far_end():
-    from twinfit_core.pipeline import GRASP_DEPTH_M, end_grasp, exit_direction
+    from twinfit_core.grasps import GRASP_DEPTH_M, end_grasp, exit_direction
 
     rng = np.random.default_rng(4)
     V = rng.uniform(-0.03, 0.05, (200, 3))
@@ -221,7 +222,7 @@ def test_default_grasps_hold_each_part_at_its_far_end():
     asm = _box_assembly()
     path = _box_path(asm)
     np.testing.assert_allclose(exit_direction(asm.moving.vertices, path), [0.0, 0.0, 1.0], atol=1e-12)
-    from twinfit_core.pipeline import default_grasps, grasps_clearance
+    from twinfit_core.grasps import default_grasps, grasps_clearance
 
     left, right = default_grasps(asm.static.vertices, asm.moving.vertices, path)
     chosen = grasps_clearance(asm.static.vertices, asm.moving.vertices, path, left, right)
@@ -240,7 +241,7 @@ def test_default_grasps_put_the_release_first_where_the_opened_fingers_must_clea
     assembled pose by the needed clearance comes first; where none can, the one that comes
     nearest."""
     from twinfit_core.cell.config import default_cell_config
-    from twinfit_core.pipeline import default_grasps, grasps_clearance, release_clearance, release_needs
+    from twinfit_core.grasps import default_grasps, grasps_clearance, release_clearance, release_needs
 
     asm = _box_assembly()
     path = _box_path(asm)
@@ -275,7 +276,7 @@ def test_gripper_events_default_round_trip_and_bad_input(tmp_path):
     for suffix in (".json", ".npz"):
         back = AssemblyPlan.load(own.save(tmp_path / f"own{suffix}"))
         assert back.gripper_events == own.gripper_events
-    # a plan file written before the field existed reads back with the default events
+    # a plan file without gripper events reads back with the default events
     d = plan.to_dict()
     del d["gripper_events"]
     assert AssemblyPlan.from_dict(d).gripper_events == plan.gripper_events
@@ -336,8 +337,8 @@ def test_no_search_when_home_itself_is_in_collision():
 def test_no_search_when_the_held_pair_would_return_home_into_the_table():
     """R1's home 4 cm above the table (TCP, tool down): free for the open, empty gripper, but the
     assembled pair R1 carries home sticks out further: every placement would be refused by the
-    streamer's check with the parts, so the planner refuses before searching; without the parts
-    (the check before R1 held the pair) the same home is fine."""
+    streamer's check with the parts, so the planner refuses before searching; checked without the
+    parts, the same home is fine."""
     from twinfit_core.cell.config import default_cell_config
     from twinfit_core.execution.operation import DEFAULT_HOME, OperationConfig
     from twinfit_core.pipeline import (
@@ -438,13 +439,13 @@ def test_searching_on_for_an_executable_placement_stays_within_the_budget(monkey
 
 def test_the_registrys_alpha_plans_with_a_grasp_that_releases():
     """The registry's alpha (the dataset's linked wire loops, in metres): the free-flying planner
-    (the coupled ride), default grasps and the placement search give an executable GPW-IK plan;
-    before the release counted in the grasps, R2's opened fingers came within 7 mm of B2 at the
-    assembled pose and no placement could release it."""
+    (the coupled ride), default grasps and the placement search give an executable GPW-IK plan
+    whose grasp of B2 leaves R2's opened fingers the release clearance at the assembled pose."""
     from pathlib import Path
 
     from twinfit_core.cell.config import default_cell_config
-    from twinfit_core.pipeline import plan_assembly, release_clearance, release_needs
+    from twinfit_core.grasps import release_clearance, release_needs
+    from twinfit_core.pipeline import plan_assembly
     from twinfit_core.registry import build_assembly, load_registry
 
     repo = Path(__file__).resolve().parents[4]

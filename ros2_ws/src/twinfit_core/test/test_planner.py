@@ -8,16 +8,14 @@ import json
 import numpy as np
 import pytest
 from twinfit_core import se3
-from twinfit_core.freeflying.kmeans import cluster_by_silhouette, kmeans, pairwise_distances, silhouette
-from twinfit_core.freeflying.sliding import (
-    TwistFrame,
-    apply_twist,
-    contact_screws,
-    pose_distance,
-    project_twist,
-    separating_twist,
-    twist_between,
+from twinfit_core.freeflying.geometry.twists import TwistFrame, apply_twist, pose_distance, twist_between
+from twinfit_core.freeflying.search.kmeans import (
+    cluster_by_silhouette,
+    kmeans,
+    pairwise_distances,
+    silhouette,
 )
+from twinfit_core.freeflying.search.sliding import contact_screws, project_twist, separating_twist
 
 
 # --------------------------------------------------------------------------- k-means / silhouette
@@ -131,14 +129,14 @@ def test_separating_twist_is_least_norm_and_satisfies_the_constraints() -> None:
 @pytest.fixture(scope="module")
 def builtin():
     from twinfit_core.freeflying.builtin_assembly import builtin_assembly
-    from twinfit_core.freeflying.engine import TightFitEngine
+    from twinfit_core.freeflying.geometry.engine import TightFitEngine
 
     assembly = builtin_assembly()
     return assembly, TightFitEngine(assembly.static, assembly.moving)
 
 
 def test_planner_solves_the_builtin_bayonet_with_an_exactly_checked_path(builtin) -> None:
-    from twinfit_core.freeflying.planner import PlannerConfig, plan_free_flying
+    from twinfit_core.freeflying.auto import PlannerConfig, plan_free_flying
 
     assembly, engine = builtin
     seen: list[dict] = []
@@ -168,7 +166,7 @@ def test_planner_solves_the_builtin_bayonet_with_an_exactly_checked_path(builtin
 
 
 def test_same_seed_same_tree_and_different_seed_differs(builtin) -> None:
-    from twinfit_core.freeflying.planner import PlannerConfig, plan_free_flying
+    from twinfit_core.freeflying.auto import PlannerConfig, plan_free_flying
 
     assembly, engine = builtin
 
@@ -184,11 +182,11 @@ def test_same_seed_same_tree_and_different_seed_differs(builtin) -> None:
 
 
 def test_time_budget_gives_a_clean_not_found_with_the_partial_best(builtin) -> None:
-    from twinfit_core.freeflying.planner import PlannerConfig, plan_free_flying
-    from twinfit_core.freeflying.sliding import pose_distance
+    from twinfit_core.freeflying.auto import PlannerConfig, plan_free_flying
+    from twinfit_core.freeflying.geometry.twists import pose_distance
 
     assembly, engine = builtin
-    # seed 0 needs 59 iterations, about 1 s here: a third of that stops it well before
+    # seed 0's search takes several times this budget: it is stopped well before the goal
     cfg = PlannerConfig(seed=0, time_budget_s=0.3)
     result = plan_free_flying(engine, assembly.q_start, assembly.q_goal, cfg)
     assert not result.success
@@ -197,7 +195,7 @@ def test_time_budget_gives_a_clean_not_found_with_the_partial_best(builtin) -> N
     assert result.planning_s < 0.3 + 3.0  # one slide step may run past the budget
     np.testing.assert_allclose(result.path[0], assembly.q_start)
     # the partial path ends at the node closest to the goal
-    from twinfit_core.freeflying.planner import moving_twist_frame
+    from twinfit_core.freeflying.search.context import moving_twist_frame
 
     frame = moving_twist_frame(engine)
     end = float(pose_distance(result.path[-1], assembly.q_goal, frame))
@@ -207,7 +205,7 @@ def test_time_budget_gives_a_clean_not_found_with_the_partial_best(builtin) -> N
 
 
 def test_goal_inside_the_static_part_fails_at_once_and_cancel_stops(builtin) -> None:
-    from twinfit_core.freeflying.planner import PlannerConfig, plan_free_flying
+    from twinfit_core.freeflying.auto import PlannerConfig, plan_free_flying
 
     assembly, engine = builtin
     inside = assembly.q_start.copy()
@@ -242,8 +240,8 @@ def test_plan_free_bad_input_is_a_one_line_error(tmp_path, capsys) -> None:
 def test_plan_free_depth_by_points_reports_exact_point_depths(tmp_path, capsys) -> None:
     from twinfit_core.cli import main
     from twinfit_core.freeflying.builtin_assembly import builtin_assembly
-    from twinfit_core.freeflying.engine import TightFitEngine
-    from twinfit_core.freeflying.path_io import read_path
+    from twinfit_core.freeflying.geometry.engine import TightFitEngine
+    from twinfit_core.freeflying.paths import read_path
 
     out_csv = tmp_path / "path.csv"
     code = main(["plan-free", "builtin", "--seed", "2", "--depth", "points", "--json", "--quiet",
@@ -262,7 +260,7 @@ def test_plan_free_depth_by_points_reports_exact_point_depths(tmp_path, capsys) 
 
 def test_plan_free_iteration_budget_stops_the_search_after_that_many_iterations(tmp_path, capsys) -> None:
     from twinfit_core.cli import main
-    from twinfit_core.freeflying.path_io import read_path
+    from twinfit_core.freeflying.paths import read_path
 
     # the built-in's seed 0 needs more than 3 sliding iterations: a clean "not found" after 3
     code = main(["plan-free", "builtin", "--algorithm", "sliding", "--max-iterations", "3", "--json", "--quiet"])
@@ -284,7 +282,7 @@ def test_plan_free_iteration_budget_stops_the_search_after_that_many_iterations(
 
 
 def test_goal_fade_is_one_until_the_stall_then_falls_to_its_floor() -> None:
-    from twinfit_core.freeflying.planner import goal_fade
+    from twinfit_core.freeflying.search.rrt import goal_fade
 
     assert goal_fade(0, 500, 0.2) == goal_fade(500, 500, 0.2) == 1.0
     assert goal_fade(1000, 500, 0.2) == 0.5
@@ -294,16 +292,15 @@ def test_goal_fade_is_one_until_the_stall_then_falls_to_its_floor() -> None:
 
 def test_abc_light_maze_way_out_is_found_once_the_dead_end_nearest_the_goal_stops_drawing_extensions() -> None:
     """abc_light's nodes nearest the goal sit in a dead end (the corner towards the goal) while
-    the way out is elsewhere: with the goal bias and frontier rate fading after 500 stalled
-    iterations, seed 1's search finds the way out in 1,698 iterations; without the fade
-    (``goal_stall_iterations=0``) it needs 8,678 (measured on one machine; not run here: 90 s).
-    Another machine's rounding sends a seed's search elsewhere (seeds 1-3 then all needed more than
-    2,500 with OpenBLAS's Sandybridge kernels), so what is asserted is the mechanism: the goal stalls
-    and the fade follows it; a way out found within the cap was found with the fade on."""
+    the way out is elsewhere: once the goal has not come closer for 500 iterations, the goal bias
+    and the frontier rate fade, so the dead end stops drawing the extensions. Where and when a
+    seed's search finds the way out depends on the machine's rounding, so what is asserted is the
+    mechanism: the goal stalls and the fade follows it; a way out found within the cap was found
+    with the fade on."""
     from twinfit_core.commands.plan_free import relative_problem
     from twinfit_core.freeflying import datasets_root, load_dataset_assembly
-    from twinfit_core.freeflying.engine import TightFitEngine
-    from twinfit_core.freeflying.planner import PlannerConfig, plan_free_flying
+    from twinfit_core.freeflying.auto import PlannerConfig, plan_free_flying
+    from twinfit_core.freeflying.geometry.engine import TightFitEngine
 
     root = datasets_root()
     if root is None or not (root / "puzzle" / "abc_light").is_dir():

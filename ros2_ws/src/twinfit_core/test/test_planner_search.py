@@ -1,4 +1,4 @@
-"""Tests of the search pieces added for the hard assemblies: screw interpolation, batched pose
+"""Tests of the search pieces for the hard assemblies: screw interpolation, batched pose
 validity, the bidirectional RRT-Connect (a bar that must turn to pass a window in a wall) and
 the channel-following direction and node choice of the sliding planner."""
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from twinfit_core import se3
 from twinfit_core.errors import InputError
-from twinfit_core.freeflying.sliding import TwistFrame, pose_distance
+from twinfit_core.freeflying.geometry.twists import TwistFrame, pose_distance
 
 
 # --------------------------------------------------------------------------- geometry
@@ -36,9 +36,9 @@ def window(tmp_path_factory):
     """A 0.3 m wall with a 0.12 x 0.06 window and a 0.09 x 0.025 x 0.025 bar lying along y:
     the bar passes only after turning about z (by 68 degrees at least)."""
     import trimesh
-    from twinfit_core.freeflying.engine import TightFitEngine
-    from twinfit_core.freeflying.meshes import part_from_arrays
-    from twinfit_core.freeflying.planner import moving_twist_frame
+    from twinfit_core.freeflying.geometry.engine import TightFitEngine
+    from twinfit_core.freeflying.geometry.meshes import part_from_arrays
+    from twinfit_core.freeflying.search.context import moving_twist_frame
 
     V, F = _frame_mesh(0.3, 0.12, 0.06, 0.02)
     wall = part_from_arrays(V, F, name="wall")
@@ -52,7 +52,7 @@ def window(tmp_path_factory):
 
 # --------------------------------------------------------------------------- screw interpolation
 def test_screw_interpolation_moves_the_centre_on_a_line_and_bounds_point_travel() -> None:
-    from twinfit_core.freeflying.connect import densify, screw_interpolate, subdivisions_for
+    from twinfit_core.freeflying.search.connect import densify, screw_interpolate, subdivisions_for
 
     frame = TwistFrame(center=np.array([0.1, 0.0, -0.05]), rho=0.2)
     q0 = se3.make(se3.euler_zyx(0.2, 0.1, -0.3), [0.3, -0.1, 0.2])
@@ -82,7 +82,7 @@ def test_screw_interpolation_moves_the_centre_on_a_line_and_bounds_point_travel(
 
 # --------------------------------------------------------------------------- validity and RRT-Connect
 def test_pose_validity_exact_and_with_a_depth_tolerance(window) -> None:
-    from twinfit_core.freeflying.connect import PoseValidity
+    from twinfit_core.freeflying.search.connect import PoseValidity
 
     engine, q_start, _, _ = window
     q_in_wall = se3.make(np.eye(3), [0.1, 0.0, 0.0])  # the bar inside the wall's solid part
@@ -95,7 +95,7 @@ def test_pose_validity_exact_and_with_a_depth_tolerance(window) -> None:
 
 
 def test_connect_turns_the_bar_through_the_window(window) -> None:
-    from twinfit_core.freeflying.connect import ConnectConfig, PoseValidity, _Mover, plan_connect
+    from twinfit_core.freeflying.search.connect import ConnectConfig, PoseValidity, _Mover, plan_connect
 
     engine, q_start, q_goal, frame = window
     valid = PoseValidity(engine, engine, None)
@@ -121,7 +121,7 @@ def test_connect_turns_the_bar_through_the_window(window) -> None:
     assert seen and {"iterations", "tree_size", "best_distance_to_goal"} <= set(seen[-1])
 
 def test_connect_is_deterministic_per_seed(window) -> None:
-    from twinfit_core.freeflying.connect import ConnectConfig, plan_connect
+    from twinfit_core.freeflying.search.connect import ConnectConfig, plan_connect
 
     engine, q_start, q_goal, frame = window
 
@@ -136,7 +136,7 @@ def test_connect_is_deterministic_per_seed(window) -> None:
 
 
 def test_connect_budget_gives_a_clean_not_found_with_a_partial_path(window) -> None:
-    from twinfit_core.freeflying.connect import ConnectConfig, plan_connect
+    from twinfit_core.freeflying.search.connect import ConnectConfig, plan_connect
 
     engine, q_start, q_goal, frame = window
     result = plan_connect(engine, q_start, q_goal, frame, ConnectConfig(seed=0, max_iterations=2,
@@ -151,8 +151,8 @@ def test_connect_budget_gives_a_clean_not_found_with_a_partial_path(window) -> N
 
 # --------------------------------------------------------------------------- channel following
 def test_follow_direction_bends_towards_the_step_made() -> None:
-    from twinfit_core.freeflying.planner import follow_direction
-    from twinfit_core.freeflying.sliding import apply_twist
+    from twinfit_core.freeflying.geometry.twists import apply_twist
+    from twinfit_core.freeflying.search.rrt import follow_direction
 
     frame = TwistFrame(center=np.zeros(3), rho=0.5)
     q0 = np.eye(4)
@@ -171,8 +171,8 @@ def test_follow_direction_bends_towards_the_step_made() -> None:
 
 
 def test_far_node_choice_prefers_the_channel_end() -> None:
-    from twinfit_core.freeflying.planner import _pick_far_from
-    from twinfit_core.freeflying.tree import PoseTree
+    from twinfit_core.freeflying.search.rrt import _pick_far_from
+    from twinfit_core.freeflying.search.tree import PoseTree
 
     frame = TwistFrame(center=np.zeros(3), rho=0.1)
     zs = np.linspace(0.0, 1.0, 30)
@@ -187,11 +187,10 @@ def test_far_node_choice_prefers_the_channel_end() -> None:
 
 
 def test_feel_step_keeps_the_straight_way_when_free_and_turns_or_stops_at_a_wall(window) -> None:
-    from twinfit_core.freeflying.planner import SlidingContext
+    from twinfit_core.freeflying.search.context import sliding_context
 
     engine, _, _, frame = window
-    ctx = SlidingContext(engine, frame, eta=0.002, contact_factor=0.25, tolerance=0.002,
-                         rng=np.random.default_rng(0))
+    ctx = sliding_context(engine, np.random.default_rng(0), frame=frame, step=0.002, tolerance=0.002)
     up = np.array([0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
     in_window = se3.make(se3.rot_z(np.pi / 2), [0.0, 0.0, 0.0])
     calls = ctx.engine_calls
@@ -208,12 +207,7 @@ def test_feel_step_keeps_the_straight_way_when_free_and_turns_or_stops_at_a_wall
 
 
 def test_plan_free_flying_with_connect_gives_a_checked_post_processed_path(window) -> None:
-    from twinfit_core.freeflying.planner import (
-        PlannerConfig,
-        plan_free_flying,
-        resolve_algorithm,
-        threads_first,
-    )
+    from twinfit_core.freeflying.auto import PlannerConfig, plan_free_flying, resolve_algorithm, threads_first
 
     engine, q_start, q_goal, _ = window
     cfg = PlannerConfig(seed=1, time_budget_s=120.0, algorithm="connect", sample_margin=0.1)
@@ -226,9 +220,9 @@ def test_plan_free_flying_with_connect_gives_a_checked_post_processed_path(windo
     # "auto" picks connect only with clearance at the assembled pose
     assert resolve_algorithm(PlannerConfig(algorithm="auto"), 0.02 * engine.scale, engine.scale) == "connect"
     assert resolve_algorithm(PlannerConfig(algorithm="auto"), 0.001 * engine.scale, engine.scale) == "sliding"
-    # abc_light's 0.01 L: the sliding search solves it, RRT-Connect does not (PlannerConfig's note)
+    # 0.01 L of clearance is still the sliding search's (PlannerConfig's note)
     assert resolve_algorithm(PlannerConfig(algorithm="auto"), 0.01 * engine.scale, engine.scale) == "sliding"
-    # threading first: under "auto" only below 0.005 L (16505, 06397), always when asked for
+    # threading first: under "auto" only below 0.005 L, always when asked for
     assert threads_first(PlannerConfig(algorithm="auto"), 0.004 * engine.scale, engine.scale)
     assert not threads_first(PlannerConfig(algorithm="auto"), 0.005 * engine.scale, engine.scale)
     assert threads_first(PlannerConfig(algorithm="threading"), 0.05 * engine.scale, engine.scale)
@@ -238,7 +232,7 @@ def test_plan_free_flying_with_connect_gives_a_checked_post_processed_path(windo
 
 
 def test_channel_following_is_on_by_default_only_when_the_parts_start_in_contact(window) -> None:
-    from twinfit_core.freeflying.planner import AUTO_FOLLOW_RATE, PlannerConfig, plan_free_flying
+    from twinfit_core.freeflying.auto import AUTO_FOLLOW_RATE, PlannerConfig, plan_free_flying
 
     engine, q_start, q_goal, _ = window
     touching = se3.make(np.eye(3), [0.0, 0.05, -(0.01 + 0.0125)])  # flat against the wall

@@ -8,11 +8,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from twinfit_core import se3
+from twinfit_core.freeflying.geometry.twists import twist_between
 from twinfit_core.freeflying.postprocess import (
     PostprocessConfig,
     greedy_shortcut,
-    maximize_clearance,
-    maximize_window_clearance,
     path_tangent,
     postprocess_path,
     reinterpolate,
@@ -20,20 +19,18 @@ from twinfit_core.freeflying.postprocess import (
     smooth,
     step_sizes,
 )
-from twinfit_core.freeflying.sliding import twist_between
+from twinfit_core.freeflying.search.clearance import maximize_clearance, maximize_window_clearance
 
 
 @pytest.fixture(scope="module")
 def builtin():
     from twinfit_core.freeflying.builtin_assembly import builtin_assembly
-    from twinfit_core.freeflying.engine import TightFitEngine
-    from twinfit_core.freeflying.planner import SlidingContext, moving_twist_frame
+    from twinfit_core.freeflying.geometry.engine import TightFitEngine
+    from twinfit_core.freeflying.search.context import sliding_context
 
     assembly = builtin_assembly()
     engine = TightFitEngine(assembly.static, assembly.moving)
-    frame = moving_twist_frame(engine)
-    L = engine.scale
-    ctx = SlidingContext(engine, frame, 0.005 * L, 0.25, 0.001 * L, np.random.default_rng(0))
+    ctx = sliding_context(engine, np.random.default_rng(0))
     return assembly, engine, ctx
 
 
@@ -285,7 +282,7 @@ def test_postprocess_optimizer_rounds_alone_make_the_path_valid(builtin) -> None
 # 16505: the moving part is a sleeve (round hole of radius ~0.06 along its mesh z axis through
 # HOLE_CENTRE, 0.24 long) on the static part, a round rod (radius ~0.048) bent near both ends: any
 # disassembly slides the sleeve over one of the two bends. BEND_POSE: a pose of a planner path
-# (seed 0) in the bend at the +z end, where the sleeve binds at three points.
+# in the bend at the +z end, where the sleeve binds at three points.
 HOLE_CENTRE = np.array([-0.051, 0.0037, 0.0])
 BEND_POSE = se3.make(se3.exp_so3(np.array([0.2975253064441442, 0.2728872791437771, 1.5874845007834542])),
                      [-0.0146297122765173, 0.050406670873171966, 0.6752208644115032])
@@ -294,7 +291,7 @@ BEND_POSE = se3.make(se3.exp_so3(np.array([0.2975253064441442, 0.272887279143777
 @pytest.fixture(scope="module")
 def dataset_16505(assembly_16505):
     from twinfit_core.freeflying import TightFitEngine
-    from twinfit_core.freeflying.planner import moving_twist_frame
+    from twinfit_core.freeflying.search.context import moving_twist_frame
 
     a = assembly_16505
     engine = TightFitEngine(a.static, a.moving)
@@ -331,23 +328,18 @@ def test_16505_bend_cannot_be_passed_within_the_goal_tolerance(dataset_16505) ->
 
 
 def test_dataset_06397_bend_is_passed_within_the_goal_tolerance() -> None:
-    """06397's threaded path (``data/06397_threaded_raw.npz``: the raw path of
-    ``plan_free_flying`` with ``PlannerConfig(seed=0)``, 308 poses, before post-processing) with
-    the planner's post-processing: one pose at its bend stayed 0.00107 deep when poses were freed
-    one at a time, each from where it was (their neighbours could not follow; windows of poses
-    bent together fixed it); started from the previous pose's move, the run of poses along the
-    bend is freed without windows. The whole path within the start's depth + 0.0005 (the issue's
-    goal), checked exactly, and not much more rotation than the raw path."""
+    """06397's threaded path (``data/06397_threaded_raw.npz``: a raw path of ``plan_free_flying``
+    before post-processing) with the planner's post-processing: each pose along the bend starts
+    from the previous pose's move, so the run of poses is freed together (freed one at a time,
+    each from where it is, a pose at the bend would stay too deep: its neighbours cannot follow).
+    The whole path within the start's depth + 0.0005 (the goal), checked exactly, and not much
+    more rotation than the raw path."""
     from pathlib import Path
 
     from twinfit_core.freeflying import datasets_root, load_dataset_assembly
-    from twinfit_core.freeflying.engine import TightFitEngine
-    from twinfit_core.freeflying.planner import (
-        PlannerConfig,
-        SlidingContext,
-        moving_twist_frame,
-        postprocess_config,
-    )
+    from twinfit_core.freeflying.auto import PlannerConfig, postprocess_config
+    from twinfit_core.freeflying.geometry.engine import TightFitEngine
+    from twinfit_core.freeflying.search.context import moving_twist_frame, sliding_context
 
     root = datasets_root()
     if root is None or not (root / "general" / "06397").is_dir():
@@ -361,17 +353,17 @@ def test_dataset_06397_bend_is_passed_within_the_goal_tolerance() -> None:
     frame = moving_twist_frame(engine, config.rotation_length)
     tol = 0.001 * L
     tol = max(tol, -float(engine.signed_distance(raw[:1])[0]) + 0.5 * tol)  # as the planner: the start touches
-    ctx = SlidingContext(engine, frame, 0.005 * L, config.contact_factor, tol, np.random.default_rng(0),
-                         config.retract_iterations, config.max_cluster_k, "sampled")
+    ctx = sliding_context(engine, np.random.default_rng(0), frame=frame, contact_factor=config.contact_factor,
+                          tolerance=tol, retract_iterations=config.retract_iterations,
+                          max_cluster_k=config.max_cluster_k, contact_model="sampled")
     post_config = postprocess_config(config, L, frame, ctx.threshold)
     result = postprocess_path(engine, raw, post_config, frame=frame, context=ctx)
     assert result.ok, result.message
     stats = result.stats
     assert stats["allowed_penetration"] == pytest.approx(stats["start_penetration"] + 0.0005)
     assert stats["max_penetration"] <= stats["allowed_penetration"]
-    # freed one by one, the poses along the bend once turned against each other (15.1 rad for the
-    # raw path's 10.3); each now starts from its neighbour's move, and the LP does not turn
-    # them in free directions
+    # each pose starts from its neighbour's move and the LP does not turn them in free directions,
+    # so the poses along the bend do not turn against each other
     raw_rotation = float(step_sizes(raw)[1].sum())
     assert stats["path_length_rotation"] <= 1.25 * raw_rotation
     pen = engine.penetration_exact(result.path)
@@ -384,17 +376,16 @@ def test_dataset_06397_bend_is_passed_within_the_goal_tolerance() -> None:
 
 
 def test_exact_clearance_lp_frees_a_09301_pose_its_uncertified_values_held_at_a_false_optimum() -> None:
-    """``data/09301_stalled_poses.npz``: poses 68-70 of 09301's post-processed path (seed 1,
-    depth by points), pose 69 0.00068 deep by exact point distances. With the candidate
-    search's values inside the part (one sample read -0.00275) and the fields' normals, the
-    exact clearance LP "converged" there without a step and the polish ended at 0.00068 > the
-    goal's 0.0005; with certified values and exact normals the same call frees it to the
-    target, its place along the path held."""
+    """``data/09301_stalled_poses.npz``: three consecutive poses of a post-processed path, the
+    middle one deeper than the goal's 0.0005 by exact point distances. With the candidate
+    search's values inside the part and the fields' normals, the exact clearance LP would stop
+    there without a step (a false optimum); with certified values and exact normals the same call
+    frees the pose to the target, its place along the path held."""
     from pathlib import Path
 
     from twinfit_core.freeflying import datasets_root, load_dataset_assembly
-    from twinfit_core.freeflying.engine import TightFitEngine
-    from twinfit_core.freeflying.planner import moving_twist_frame
+    from twinfit_core.freeflying.geometry.engine import TightFitEngine
+    from twinfit_core.freeflying.search.context import moving_twist_frame
 
     root = datasets_root()
     if root is None or not (root / "general" / "09301").is_dir():
@@ -419,7 +410,7 @@ def test_exact_clearance_lp_frees_a_09301_pose_its_uncertified_values_held_at_a_
 
 def test_row_generation_finds_the_optimum_of_all_rows() -> None:
     from scipy.optimize import linprog
-    from twinfit_core.freeflying.postprocess import _solve_by_row_generation
+    from twinfit_core.freeflying.search.clearance import _solve_by_row_generation
 
     rng = np.random.default_rng(3)
     for trial in range(20):

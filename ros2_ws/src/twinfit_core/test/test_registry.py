@@ -10,13 +10,8 @@ import numpy as np
 import pytest
 from twinfit_core import se3
 from twinfit_core.errors import InputError
-from twinfit_core.registry import (
-    check_mesh_path,
-    load_registry,
-    parse_pose,
-    parse_registry,
-    pose_from_xyz_quat,
-)
+from twinfit_core.registry import load_registry, parse_registry
+from twinfit_core.registry_checks import check_mesh_path, parse_pose, pose_from_xyz_quat
 
 REPO = Path(__file__).resolve().parents[4]
 CONFIG = REPO / "config" / "assemblies.yaml"

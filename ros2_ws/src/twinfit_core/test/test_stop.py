@@ -8,8 +8,9 @@ from twinfit_core.cell.config import default_cell_config
 from twinfit_core.collision.world import CellCollisionWorld
 from twinfit_core.execution.deviation import relative_deviation
 from twinfit_core.execution.operation import tool_z_line
+from twinfit_core.execution.path_timing import parameterize_path
 from twinfit_core.execution.stop import path_speed_ramp, stop_along_path
-from twinfit_core.execution.timing import check_limits, parameterize_path, stop_trajectory, ur5e_limits
+from twinfit_core.execution.timing import check_limits, stop_trajectory, ur5e_limits
 
 # collision-free in the default cell (as tests/test_execution_nodes.py's Q_START)
 Q_FREE = np.array([-0.07, -1.48, 1.81, -1.11, -1.79, 0.15, 0.2, -1.78, 1.07, -1.1, -1.77, -0.19])
@@ -82,7 +83,7 @@ def test_a_straight_ruckig_stop_leaves_the_path_the_path_stop_does_not(timed):
 
     q_path = stop.trajectory.spline().evaluate(np.arange(stop.t_start, stop.t_rest, 0.002))[0]
     step = float(np.max(np.abs(np.diff(dense, axis=0))))  # between the plan samples
-    assert off_path(straight.positions) > 1e-3 > 5 * step  # the old stop: millirad off the checked motion
+    assert off_path(straight.positions) > 1e-3 > 5 * step  # a straight stop: millirad off the checked motion
     assert off_path(q_path) < 0.5 * step + 1e-6
 
 

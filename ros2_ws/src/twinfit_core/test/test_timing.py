@@ -9,15 +9,17 @@ from twinfit_core.errors import InputError
 from twinfit_core.execution.deviation import relative_deviation
 from twinfit_core.execution.interpolation import controller_spline
 from twinfit_core.execution.operation import tool_z_line
-from twinfit_core.execution.timing import (
-    TimedTrajectory,
+from twinfit_core.execution.path_timing import (
     TimingConfig,
-    check_limits,
     constant_speed_bound,
     corner_angles,
     parameterize_path,
-    point_to_point,
     rest_to_rest_bound,
+)
+from twinfit_core.execution.timing import (
+    TimedTrajectory,
+    check_limits,
+    point_to_point,
     stop_trajectory,
     ur5e_limits,
 )

@@ -24,6 +24,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("twinfit_core.commands.bench", "benchmarks: printed tables, JSON under bench/results/"),
     "assemblies": ("twinfit_core.commands.assemblies", "list or export the known assemblies"),
     "bag": ("twinfit_core.commands.bag", "inspect a rosbag2 MCAP bag or recover one a crash left unreadable"),
+    "view": ("twinfit_core.commands.view", "a plan or a bag in the browser: cell, motion, clearance"),
 }
 
 

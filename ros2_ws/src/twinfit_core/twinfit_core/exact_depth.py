@@ -1,7 +1,7 @@
 """How the free-flying planner's final exact check measures a colliding pose's depth.
 
 A module of its own (no numpy, coal or mesh imports) so that a node can validate its parameter
-at start-up without loading the engine. :class:`~twinfit_core.freeflying.engine.TightFitEngine`
+at start-up without loading the engine. :class:`~twinfit_core.freeflying.geometry.engine.TightFitEngine`
 explains the two measures (``exact_depth``); ``points`` is what every entry point (``twinfit
 plan-free``, ``twinfit bench freeflying``, the planner node, ``pipeline.plan_assembly``) uses
 unless told otherwise.

@@ -1,7 +1,7 @@
 """The published placement-search experiments: one assembly x one algorithm per run.
 
-:func:`run_experiment` resolves an assembly (``builtin``, a dataset name such as ``16505`` or a
-dataset folder), gets its relative path (``path_file``, else the free-flying planner through the
+:func:`run_experiment` resolves an assembly (``builtin``, a registry name of a dataset assembly or
+a dataset folder), gets its relative path (``path_file``, else the free-flying planner through the
 pipeline's cache), runs the placement search until ``valid`` valid placements or the time budget,
 and returns one JSON-ready *record*: ``trials``, ``valid``, ``success_rate``, ``seconds``,
 ``seconds_per_valid``, ``trials_per_s`` and for ``makespan_deg``, ``makespan_s``, ``path_error_m``
@@ -12,8 +12,8 @@ the raw per-placement values (for the box plots) and the published numbers to co
 being path-wise IK's, but no plan is made (``best_plan_id`` '').
 :mod:`twinfit_core.experiment_report` turns records into JSON/CSV, a markdown table and plots.
 
-Dataset scales (mesh units -> metres) default to the reference work's: 16505 0.09, 06397 0.25,
-abc 0.1, az 0.07 (others 0.1).
+Dataset folders and scales (mesh units -> metres) are the assembly registry's
+(:mod:`twinfit_core.datasets`); the published numbers are package data (:data:`PAPER_RESULTS`).
 """
 
 from __future__ import annotations
@@ -25,34 +25,40 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
+from twinfit_core.algorithms import default_objective
+from twinfit_core.datasets import DATASET_DIRS, DATASET_SCALES, DEFAULT_SCALE, datasets_root, registry_name
 from twinfit_core.errors import InputError
 from twinfit_core.progress import ProgressCallback
 
-DATASET_DIRS = {"az": "puzzle/az", "abc": "puzzle/abc_light", "abc_light": "puzzle/abc_light",
-                "alpha": "puzzle/alpha", "16505": "general/16505", "06397": "general/06397",
-                "09301": "general/09301"}
-DATASET_SCALES = {"16505": 0.09, "06397": 0.25, "abc": 0.1, "abc_light": 0.1, "az": 0.07}
-DEFAULT_SCALE = 0.1
-PUBLISHED_ASSEMBLIES = ("az", "abc", "16505", "06397")
+PAPER_RESULTS = Path(__file__).resolve().parent / "data" / "paper_results.yaml"
+"""The published numbers (package data)."""
 
-PUBLISHED_SUCCESS_RATE = {
-    "single_cpw": {"az": 0.021, "abc": 0.124, "16505": 0.194, "06397": 0.033},
-    "dual_cpw": {"az": 0.225, "abc": 0.253, "16505": 0.286, "06397": 0.235},
-    "gpw": {"az": 0.156, "abc": 0.128, "16505": 0.245, "06397": 0.150},
-}
+
+def load_paper_results(path: str | Path = PAPER_RESULTS) -> dict[str, Any]:
+    """The published numbers of :data:`PAPER_RESULTS`: ``assemblies``, ``success_rate``
+    (algorithm -> assembly -> rate), ``reduction_pct`` (metric -> algorithm -> %) and
+    ``reference_code`` (one mapping per run with its ``assembly`` and ``algorithm``)."""
+    data = yaml.safe_load(Path(path).read_text())
+    if not isinstance(data, dict):
+        raise InputError(f"{path}: expected a mapping of the published numbers")
+    return data
+
+
+_PAPER = load_paper_results()
+PUBLISHED_ASSEMBLIES: tuple[str, ...] = tuple(str(a) for a in _PAPER["assemblies"])
+"""The assemblies of the published tables (registry names)."""
+PUBLISHED_SUCCESS_RATE: dict[str, dict[str, float]] = {
+    str(alg): {str(a): float(v) for a, v in rates.items()} for alg, rates in _PAPER["success_rate"].items()}
 """Success rates of the published two-arm results (valid placements / trials)."""
-PUBLISHED_REDUCTION_PCT = {
-    "makespan_mean": {"dual_cpw": 15.9, "gpw": 50.2},
-    "makespan_best": {"dual_cpw": 14.4, "gpw": 39.5},
-    "path_error_mean": {"dual_cpw": 30.2},
-}
-"""Published reductions (%) against single-arm CPW-IK, averaged over the four assemblies."""
-REFERENCE_CODE = {
-    ("16505", "dual_cpw"): {"success_rate": 0.122, "seconds_per_valid": 36.7, "makespan_best_deg": 92.8,
-                            "makespan_median_deg": 129.3, "waypoints": 1501},
-}
-"""The published reference code run on this machine (it found nothing with the other algorithms)."""
+PUBLISHED_REDUCTION_PCT: dict[str, dict[str, float]] = {
+    str(k): {str(alg): float(v) for alg, v in algs.items()} for k, algs in _PAPER["reduction_pct"].items()}
+"""Published reductions (%) against single-arm CPW-IK, averaged over the published assemblies."""
+REFERENCE_CODE: dict[tuple[str, str], dict[str, float]] = {
+    (str(r["assembly"]), str(r["algorithm"])): {k: v for k, v in r.items() if k not in ("assembly", "algorithm")}
+    for r in _PAPER["reference_code"]}
+"""The published reference code run on this code's development machine, by (assembly, algorithm)."""
 
 METRICS = ("makespan_deg", "makespan_s", "path_error_m", "path_error_bound_m")
 REGIONS = ("default", "toward_moving_arm")
@@ -61,13 +67,13 @@ the same box with B2 arriving from the moving arm's half-space (``toward_moving_
 
 
 def canonical_name(name_or_dir: str) -> str:
-    """``abc_light`` -> ``abc`` (the published name); a folder -> its last component."""
+    """The registry name of a dataset folder or of its own name; another folder -> its last component."""
     name = Path(name_or_dir).name if ("/" in name_or_dir or Path(name_or_dir).is_dir()) else name_or_dir
-    return "abc" if name == "abc_light" else name
+    return registry_name(name)
 
 
 def resolve_assembly(name_or_dir: str, scale: float | None = None) -> Any:
-    """``builtin``, a dataset name (az, abc, 16505, 06397, alpha, 09301) or a dataset folder."""
+    """``builtin``, a dataset assembly's registry name (or its folder's name) or a dataset folder."""
     if name_or_dir == "builtin":
         from dataclasses import replace
 
@@ -82,9 +88,7 @@ def resolve_assembly(name_or_dir: str, scale: float | None = None) -> Any:
         if rel is None:
             raise InputError(f"unknown assembly {name_or_dir!r}: give 'builtin', one of "
                              f"{', '.join(DATASET_DIRS)} or a dataset folder (0.obj, 1.obj, properties.json)")
-        from twinfit_core.registry import default_datasets_root
-
-        root = default_datasets_root()
+        root = datasets_root()
         if root is None or not (root / rel).is_dir():
             raise InputError(f"dataset folder for {name_or_dir!r} not found (set TWINFIT_DATASETS to the "
                              f"tight-assemblies folder)")
@@ -109,7 +113,8 @@ def resolve_assembly(name_or_dir: str, scale: float | None = None) -> Any:
 
 
 def read_relative_path(path_file: str | Path) -> np.ndarray:
-    """A relative path file: ``.npy`` holding an ``(N+1, 4, 4)`` array, else any ``path_io`` format."""
+    """A relative path file: ``.npy`` holding an ``(N+1, 4, 4)`` array, else any path file format
+    (:func:`twinfit_core.freeflying.read_path`)."""
     p = Path(path_file)
     if not p.is_file():
         raise InputError(f"path file {p} does not exist")
@@ -119,9 +124,9 @@ def read_relative_path(path_file: str | Path) -> np.ndarray:
         except (OSError, ValueError, EOFError) as exc:
             raise InputError(f"{p} is not a readable .npy array ({exc})") from None
     else:
-        from twinfit_core.freeflying import path_io
+        from twinfit_core.freeflying import read_path
 
-        data = path_io.read_path(p)
+        data = read_path(p)
         path = data[0] if isinstance(data, tuple) else getattr(data, "path", data)
     path = np.asarray(path, dtype=float)
     if path.ndim != 3 or path.shape[1:] != (4, 4) or len(path) < 2:
@@ -142,9 +147,12 @@ def run_experiment(assembly: str | Any, algorithm: str, *, valid: int = 100, tim
                    relative_path: np.ndarray | None = None, max_trials: int | None = None,
                    progress: ProgressCallback | None = None,
                    should_stop: Callable[[], bool] | None = None, pathwise: Any = None,
-                   freeflying_budget_s: float = 120.0, region: str = "default") -> dict[str, Any]:
+                   freeflying_budget_s: float = 120.0, region: str = "default",
+                   densify: bool = False) -> dict[str, Any]:
     """One experiment record (see the module doc). ``assembly``: a name/folder or an Assembly;
-    ``region``: one of :data:`REGIONS`."""
+    ``region``: one of :data:`REGIONS`. A ``path_file`` is checked (and with ``densify`` first
+    re-interpolated) by :func:`twinfit_core.path_import.check_imported_path`: its report is the
+    record's ``path_check``."""
     from twinfit_core import pipeline
 
     if region not in REGIONS:
@@ -154,9 +162,16 @@ def run_experiment(assembly: str | Any, algorithm: str, *, valid: int = 100, tim
     name = canonical_name(str(getattr(asm, "name", assembly)))
     t0 = time.monotonic()
     source = "given"
+    path_check = None
+    if densify and (path_file is None or relative_path is not None):
+        raise InputError("densify applies to an imported path: give a path file")
     if relative_path is None:
         if path_file is not None:
-            relative_path, source = read_relative_path(path_file), "file"
+            from twinfit_core.path_import import check_imported_path
+
+            relative_path, path_check = check_imported_path(read_relative_path(path_file), asm, pathwise=pathwise,
+                                                            densify_path=densify, where=str(path_file))
+            source = "file"
         else:
             relative_path = pipeline.free_flying_path(asm, seed=seed, time_budget_s=freeflying_budget_s)
             source = "free_flying"
@@ -164,7 +179,7 @@ def run_experiment(assembly: str | Any, algorithm: str, *, valid: int = 100, tim
     placement_region = None
     if region == "toward_moving_arm":
         from twinfit_core.cell.config import default_cell_config
-        from twinfit_core.pathwise.placement import toward_moving_arm_region
+        from twinfit_core.pathwise.region import toward_moving_arm_region
 
         problem = pipeline.build_problem(asm, relative_path, default_cell_config())
         placement_region = toward_moving_arm_region(problem, algorithm, math.radians(90.0))
@@ -180,11 +195,12 @@ def run_experiment(assembly: str | Any, algorithm: str, *, valid: int = 100, tim
         _, search = pipeline.plan_assembly(asm, algorithm, check_execution=False, **search_args)
         plan = None
     record = make_record(name, algorithm, search, waypoints=int(len(relative_path)), seed=seed,
-                         objective=objective or pipeline.default_objective(algorithm), path_source=source,
+                         objective=objective or default_objective(algorithm), path_source=source,
                          path_s=path_s, plan_id=plan.plan_id if plan else "")
     record["collisions"] = bool(getattr(pathwise, "check_collisions", True)) if pathwise is not None else True
     record["region"] = region
     record["not_executable"] = not_executable
+    record["path_check"] = path_check.to_dict() if path_check is not None else None
     return record
 
 

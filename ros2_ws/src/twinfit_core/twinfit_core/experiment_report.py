@@ -4,7 +4,8 @@ An output directory accumulates runs: ``runs.json`` holds the latest record per 
 algorithm); every update rewrites, atomically, ``results.json`` (all records), ``results.csv``
 (one row per record), ``table.md`` (ours beside the published numbers, and the reductions against
 single-arm CPW-IK measured in the same directory) and, when matplotlib is installed, the plots
-``makespan_box.png``, ``success_rate.png`` and ``path_error_box.png``.
+``makespan_box.png``, ``success_rate.png`` and ``path_error_box.png``. The published numbers are
+those of the package data file (:func:`twinfit_core.experiment.load_paper_results`).
 """
 
 from __future__ import annotations
@@ -17,12 +18,16 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from twinfit_core.experiment import PUBLISHED_REDUCTION_PCT, PUBLISHED_SUCCESS_RATE, REFERENCE_CODE
+from twinfit_core.algorithms import ALGORITHMS, LABELS, TWO_ARM_ALGORITHMS
+from twinfit_core.experiment import (
+    PUBLISHED_ASSEMBLIES,
+    PUBLISHED_REDUCTION_PCT,
+    PUBLISHED_SUCCESS_RATE,
+    REFERENCE_CODE,
+)
 from twinfit_core.fileio import atomic_write_bytes as _atomic_write
 from twinfit_core.fileio import to_jsonable
 
-ALGORITHM_ORDER = ("single_cpw", "dual_cpw", "gpw")
-LABELS = {"single_cpw": "single-arm CPW-IK", "dual_cpw": "dual CPW-IK", "gpw": "GPW-IK"}
 CSV_COLUMNS = ("assembly", "algorithm", "collisions", "objective", "waypoints", "workers", "trials", "valid", "success_rate",
                "published_success_rate", "seconds", "seconds_per_valid", "trials_per_s",
                "makespan_deg_best", "makespan_deg_median", "makespan_deg_mean", "path_error_m_best",
@@ -55,7 +60,7 @@ def _key(r: Mapping[str, Any]) -> tuple[str, str, bool]:
 
 
 def _alg_index(a: str) -> int:
-    return ALGORITHM_ORDER.index(a) if a in ALGORITHM_ORDER else len(ALGORITHM_ORDER)
+    return ALGORITHMS.index(a) if a in ALGORITHMS else len(ALGORITHMS)
 
 
 def write_report(out_dir: str | Path, runs: Sequence[Mapping[str, Any]]) -> dict[str, Path]:
@@ -114,7 +119,7 @@ def reductions(runs: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, dict[st
     for single in (r for r in runs if r["algorithm"] == "single_cpw"):
         col = bool(single.get("collisions", True))
         a = single["assembly"] if col else f"{single['assembly']} (kinematics only)"
-        for alg in ("dual_cpw", "gpw"):
+        for alg in TWO_ARM_ALGORITHMS:
             other = _get(runs, single["assembly"], alg, col)
             if other is None:
                 continue
@@ -179,9 +184,11 @@ def markdown_table(runs: Sequence[Mapping[str, Any]]) -> str:
         for alg, v in algs.items():
             lines.append(f"| {a} | {LABELS[alg]} | {_fmt(v['makespan_mean'], '.1f')}% | "
                          f"{_fmt(v['makespan_best'], '.1f')}% | {_fmt(v['path_error_mean'], '.1f')}% |")
-    for alg in ("dual_cpw", "gpw"):
+    for alg in TWO_ARM_ALGORITHMS:
         p = {k: PUBLISHED_REDUCTION_PCT[k].get(alg) for k in PUBLISHED_REDUCTION_PCT}
-        lines.append(f"| published (avg. of 4) | {LABELS[alg]} | {_fmt(p['makespan_mean'], '.1f')}% | "
+        if all(v is None for v in p.values()):  # not in the paper (the global split)
+            continue
+        lines.append(f"| published (avg. of {len(PUBLISHED_ASSEMBLIES)}) | {LABELS[alg]} | {_fmt(p['makespan_mean'], '.1f')}% | "
                      f"{_fmt(p['makespan_best'], '.1f')}% | {_fmt(p['path_error_mean'], '.1f')}% |")
     return "\n".join(lines) + "\n"
 
@@ -218,10 +225,10 @@ def plots(out: Path, runs: Sequence[Mapping[str, Any]]) -> dict[str, Path]:
     if runs:
         fig, ax = plt.subplots(figsize=(max(4.0, 1.6 * len(assemblies)), 4.0))
         width = 0.13
-        for j, alg in enumerate(ALGORITHM_ORDER):
+        for j, alg in enumerate(ALGORITHMS):
             ours = [_num((_get(runs, a, alg) or _get(runs, a, alg, False) or {}).get("success_rate"))
                     for a in assemblies]
-            pub = [_num(PUBLISHED_SUCCESS_RATE[alg].get(a)) for a in assemblies]
+            pub = [_num(PUBLISHED_SUCCESS_RATE.get(alg, {}).get(a)) for a in assemblies]
             xs = [i + (2 * j - 2.5) * width for i in range(len(assemblies))]
             ax.bar(xs, ours, width, label=f"{LABELS[alg]} (ours)")
             ax.bar([x + width for x in xs], pub, width, label=f"{LABELS[alg]} (published)", alpha=0.45)

@@ -14,8 +14,8 @@ id; any change of the motion gives another one.
 (``step``): by default both close on their parts at step 0 and R2 (right) opens at the last step
 (:func:`default_gripper_events`). The operation (``twinfit_core.execution.operation``) executes
 exactly these -- events at step 0 before the motion, at the last step after it -- and only adds
-opening both grippers at home before the transfer (to receive the parts). Plans written before
-the field existed read back with the default events.
+opening both grippers at home before the transfer (to receive the parts). A plan file without
+gripper events reads back with the default events.
 
 Files: ``.json`` (human-readable, lists of numbers) or ``.npz`` (anything else; numpy arrays and
 one JSON string of the scalar fields, read with ``allow_pickle=False``). Both are written to a

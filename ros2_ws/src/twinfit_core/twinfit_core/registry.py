@@ -1,26 +1,32 @@
 """The assembly registry: named two-part assemblies from ``config/assemblies.yaml``.
 
 An entry names either the built-in assembly (``builtin: true``), a folder of the tight-assemblies
-dataset (``dataset: puzzle/az``, relative to the datasets root) or two mesh files
+dataset (``dataset: CATEGORY/NAME``, relative to the datasets root) or two mesh files
 (``static_mesh``/``moving_mesh``). Each may give a ``scale`` (mesh units -> metres), the three poses
 of the method (``static_pose``, ``assembled_pose``, ``goal_pose``) and the two grasps
 (``left_grasp``: B1 in the left TCP frame; ``right_grasp``: B2 in the right TCP frame).
+
+The registry file is the one list of the dataset's assemblies and their scales
+(:mod:`twinfit_core.datasets` reads them for the code below the registry).
 
 A pose is written as six numbers ``[x, y, z, a, b, c]`` (the dataset form: R = Rx(c) Ry(b) Rz(a),
 radians), seven numbers ``[x, y, z, qx, qy, qz, qw]``, or a mapping ``{xyz: [...], quat: [...]}`` /
 ``{xyz: [...], euler_zyx: [...]}``.
 
 Mesh files are accepted only inside the configured ``allowed_mesh_dirs`` (after resolving symlinks,
-so neither ``..`` nor a link leads outside). Every field is validated; a bad one raises
-:class:`~twinfit_core.errors.InputError` naming the field.
+so neither ``..`` nor a link leads outside). Every field is validated
+(:mod:`twinfit_core.registry_checks`); a bad one raises :class:`~twinfit_core.errors.InputError`
+naming the field.
 
 ``mesh_limits:`` (top level; ``max_file_mb``, ``max_vertices``, ``max_faces``, ``max_field_mb``, see
-:class:`~twinfit_core.freeflying.meshes.MeshLimits`) bounds what every entry's and every request's
-meshes may cost; a mesh beyond a limit is refused with its numbers before the work it bounds.
+:class:`~twinfit_core.freeflying.geometry.meshes.MeshLimits`) bounds what every entry's and every
+request's meshes may cost; a mesh beyond a limit is refused with its numbers before the work it bounds.
 
-``relative_path: FILE`` (a path file of :mod:`twinfit_core.freeflying.path_io`, in the assembly
+``relative_path: FILE`` (a path file of :func:`twinfit_core.freeflying.read_path`, in the assembly
 direction: disassembled goal -> assembled) gives a checked relative path, so planning skips the
-free-flying planner; a request that changes the poses or the scale does not use it.
+free-flying planner; a request that changes the poses or the scale does not use it. Its steps are
+checked against the path-wise IK's bounds (:mod:`twinfit_core.path_import`); ``densify: true``
+re-interpolates it to them first.
 
 Usage::
 
@@ -32,9 +38,8 @@ Usage::
 
 from __future__ import annotations
 
-import math
 import os
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -42,24 +47,19 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from twinfit_core import se3
+from twinfit_core import datasets
 from twinfit_core.errors import InputError
+from twinfit_core.registry_checks import check_mesh_path, check_scale, check_transform, parse_pose
 
 if TYPE_CHECKING:
-    from twinfit_core.freeflying.meshes import MeshLimits
+    from twinfit_core.freeflying.geometry.meshes import MeshLimits
 
 FloatArray = NDArray[np.float64]
-
-MESH_SUFFIXES = (".obj", ".stl", ".ply", ".glb", ".gltf", ".off")
-"""Mesh file types trimesh reads that the planner accepts."""
-
-MAX_SCALE = 100.0
-"""Largest accepted mesh scale (mesh units -> metres); parts bigger than the cell make no sense."""
 
 POSE_FIELDS = ("static_pose", "assembled_pose", "goal_pose")
 GRASP_FIELDS = ("left_grasp", "right_grasp")
 _ENTRY_KEYS = frozenset(
-    {"builtin", "dataset", "static_mesh", "moving_mesh", "scale", "description", "relative_path",
+    {"builtin", "dataset", "static_mesh", "moving_mesh", "scale", "description", "relative_path", "densify",
      *POSE_FIELDS, *GRASP_FIELDS}
 )
 _NAME_CHARS = frozenset("abcdefghijklmnopqrstuvwxyz0123456789_-.")
@@ -86,6 +86,7 @@ class AssemblyEntry:
     left_grasp: FloatArray | None = None
     right_grasp: FloatArray | None = None
     relative_path_file: Path | None = None
+    densify: bool = False  # re-interpolate the relative path to the path-wise IK's step bounds
     description: str = ""
     available: bool = True
     unavailable_reason: str = ""
@@ -104,6 +105,7 @@ class AssemblyEntry:
             str(self.static_mesh),
             str(self.moving_mesh),
             str(self.relative_path_file),
+            self.densify,
             self.scale,
             arr(self.static_pose),
             arr(self.assembled_pose),
@@ -185,130 +187,7 @@ class AssemblyRegistry:
         return entry
 
 
-# --------------------------------------------------------------------------------------------- checks
-
-
-def check_scale(value: Any, field_name: str = "scale") -> float:
-    """A finite scale in (0, MAX_SCALE]."""
-    try:
-        scale = float(value)
-    except (TypeError, ValueError):
-        raise InputError(f"{field_name} must be a number, got {value!r}") from None
-    if not math.isfinite(scale) or scale <= 0.0 or scale > MAX_SCALE:
-        raise InputError(f"{field_name} must be a finite number in (0, {MAX_SCALE:g}], got {value!r}")
-    return scale
-
-
-def check_transform(T: Any, field_name: str) -> FloatArray:
-    """A finite (4, 4) rigid transform."""
-    arr = np.asarray(T, dtype=float)
-    if arr.shape != (4, 4):
-        raise InputError(f"{field_name} must be a 4x4 transform, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise InputError(f"{field_name} contains NaN or infinite numbers")
-    if not bool(se3.is_rigid(arr, tol=1e-5)):
-        raise InputError(f"{field_name} is not a rigid transform (rotation not orthonormal)")
-    return arr
-
-
-def pose_from_xyz_quat(xyz: Sequence[float], quat: Sequence[float], field_name: str) -> FloatArray:
-    """A (4, 4) pose from a position and an (x, y, z, w) quaternion; InputError if NaN or not unit."""
-    p = np.asarray(xyz, dtype=float).reshape(-1)
-    q = np.asarray(quat, dtype=float).reshape(-1)
-    if p.shape != (3,) or q.shape != (4,):
-        raise InputError(f"{field_name}: expected 3 position numbers and a 4-number quaternion")
-    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(q))):
-        raise InputError(f"{field_name} contains NaN or infinite numbers")
-    if np.any(np.abs(p) > 1e3):
-        raise InputError(f"{field_name}: position {p.tolist()} is farther than 1 km; units are metres")
-    norm = float(np.linalg.norm(q))
-    if abs(norm - 1.0) > 1e-3:
-        raise InputError(f"{field_name}: quaternion (x, y, z, w) must have unit length, got norm {norm:.6g}")
-    return se3.from_xyz_quat(p, q / norm)
-
-
-def parse_pose(value: Any, field_name: str) -> FloatArray:
-    """A pose of the YAML: 6 numbers (xyz + dataset Euler zyx), 7 numbers (xyz + quat) or a mapping."""
-    if isinstance(value, Mapping):
-        unknown = set(value) - {"xyz", "quat", "euler_zyx"}
-        if unknown or "xyz" not in value or ("quat" in value) == ("euler_zyx" in value):
-            raise InputError(f"{field_name}: expected {{xyz: [3], quat: [4]}} or {{xyz: [3], euler_zyx: [3]}}")
-        xyz = _numbers(value["xyz"], 3, f"{field_name}.xyz")
-        if "quat" in value:
-            return pose_from_xyz_quat(xyz, _numbers(value["quat"], 4, f"{field_name}.quat"), field_name)
-        return se3.from_xyz_euler_zyx(np.concatenate([xyz, _numbers(value["euler_zyx"], 3, field_name)]))
-    if isinstance(value, (list, tuple)):
-        if len(value) == 6:
-            return check_transform(se3.from_xyz_euler_zyx(_numbers(value, 6, field_name)), field_name)
-        if len(value) == 7:
-            v = _numbers(value, 7, field_name)
-            return pose_from_xyz_quat(v[:3], v[3:], field_name)
-    raise InputError(
-        f"{field_name}: a pose is [x, y, z, a, b, c], [x, y, z, qx, qy, qz, qw] or {{xyz: ..., quat: ...}}"
-    )
-
-
-def _numbers(value: Any, n: int, field_name: str) -> FloatArray:
-    if not isinstance(value, (list, tuple)) or len(value) != n:
-        raise InputError(f"{field_name}: expected a list of {n} numbers, got {value!r}")
-    try:
-        arr = np.array([float(v) for v in value])
-    except (TypeError, ValueError):
-        raise InputError(f"{field_name}: expected numbers, got {value!r}") from None
-    if not np.all(np.isfinite(arr)):
-        raise InputError(f"{field_name} contains NaN or infinite numbers")
-    return arr
-
-
-def check_mesh_path(
-    path: str | os.PathLike[str], allowed_dirs: Iterable[Path], field_name: str = "mesh"
-) -> Path:
-    """The resolved mesh ``path`` if it is an existing mesh file inside one of ``allowed_dirs``."""
-    text = os.fspath(path)
-    if not text or "\x00" in text:
-        raise InputError(f"{field_name}: empty or invalid path")
-    allowed = [Path(d) for d in allowed_dirs]
-    if not allowed:
-        raise InputError(f"{field_name}: mesh paths are disabled (no allowed_mesh_dirs configured)")
-    candidate = Path(text).expanduser()
-    if not candidate.is_absolute():
-        raise InputError(f"{field_name}: {text!r} must be an absolute path")
-    try:
-        resolved = candidate.resolve(strict=True)
-    except (OSError, RuntimeError):
-        raise InputError(f"{field_name}: {text!r} does not exist") from None
-    inside = False
-    for directory in allowed:
-        try:
-            root = directory.expanduser().resolve(strict=True)
-        except (OSError, RuntimeError):
-            continue
-        if resolved.is_relative_to(root):
-            inside = True
-            break
-    if not inside:
-        dirs = ", ".join(str(d) for d in allowed)
-        raise InputError(f"{field_name}: {text!r} is outside the allowed mesh directories ({dirs})")
-    if not resolved.is_file():
-        raise InputError(f"{field_name}: {text!r} is not a file")
-    if resolved.suffix.lower() not in MESH_SUFFIXES:
-        raise InputError(f"{field_name}: {text!r} is not a mesh file ({', '.join(MESH_SUFFIXES)})")
-    return resolved
-
-
 # --------------------------------------------------------------------------------------------- loading
-
-
-def default_datasets_root() -> Path | None:
-    """``$TWINFIT_DATASETS``, else ``<repo>/../shared/datasets/tight-assemblies`` if it exists."""
-    env = os.environ.get("TWINFIT_DATASETS")
-    if env:
-        return Path(env).expanduser()
-    for parent in Path(__file__).resolve().parents:
-        candidate = parent.parent / "shared" / "datasets" / "tight-assemblies"
-        if (parent / "ros2_ws").is_dir() and candidate.is_dir():
-            return candidate
-    return None
 
 
 def _expand(text: str, base_dir: Path, datasets_root: Path | None) -> Path | None:
@@ -336,7 +215,7 @@ def parse_registry(
     if unknown:
         raise InputError(f"assemblies.yaml: unknown keys {sorted(unknown)}")
     base = Path(base_dir)
-    root = datasets_root if datasets_root is not None else default_datasets_root()
+    root = datasets_root if datasets_root is not None else datasets.datasets_root()
     dirs_raw = data.get("allowed_mesh_dirs") or []
     if not isinstance(dirs_raw, list) or not all(isinstance(d, str) for d in dirs_raw):
         raise InputError("assemblies.yaml: allowed_mesh_dirs must be a list of directory paths")
@@ -348,7 +227,7 @@ def parse_registry(
     entries: dict[str, AssemblyEntry] = {}
     limits = None
     if data.get("mesh_limits") is not None:
-        from twinfit_core.freeflying.meshes import MeshLimits
+        from twinfit_core.freeflying.geometry.meshes import MeshLimits
 
         limits = MeshLimits.from_mapping(data["mesh_limits"], "assemblies.yaml: mesh_limits")
     for name, raw in raw_entries.items():
@@ -374,6 +253,12 @@ def _parse_entry(
     fields: dict[str, Any] = {"name": name, "description": str(raw.get("description", ""))}
     if raw.get("relative_path") is not None:
         fields["relative_path_file"] = _path_file(raw["relative_path"], base, f"{where}: relative_path")
+    if raw.get("densify") is not None:
+        if not isinstance(raw["densify"], bool):
+            raise InputError(f"{where}: densify must be true or false")
+        if raw.get("relative_path") is None:
+            raise InputError(f"{where}: densify applies to a relative_path; give one")
+        fields["densify"] = raw["densify"]
     if raw.get("scale") is not None:
         fields["scale"] = check_scale(raw["scale"], f"{where}: scale")
     for key in (*POSE_FIELDS, *GRASP_FIELDS):
@@ -437,7 +322,7 @@ def load_relative_path(entry: AssemblyEntry) -> FloatArray | None:
     """The entry's stored relative path (N, 4, 4), assembly direction (disassembled -> assembled)."""
     if entry.relative_path_file is None:
         return None
-    from twinfit_core.freeflying.path_io import read_path
+    from twinfit_core.freeflying import read_path
 
     poses, _meta = read_path(entry.relative_path_file)
     return np.asarray(poses, dtype=float)
@@ -489,7 +374,7 @@ def build_assembly(entry: AssemblyEntry) -> Any:
         result = builtin_assembly()
     elif entry.kind == "dataset":
         assert entry.dataset_dir is not None
-        scale = entry.scale if entry.scale else asm.DATASET_SCALES.get(entry.dataset_dir.name, 0.1)
+        scale = entry.scale or datasets.DATASET_SCALES.get(entry.dataset_dir.name, datasets.DEFAULT_SCALE)
         result = asm.load_dataset_assembly(entry.dataset_dir, scale, limits=entry.mesh_limits)
     else:
         result = _load_mesh_pair(asm, entry)
@@ -507,7 +392,7 @@ def build_assembly(entry: AssemblyEntry) -> Any:
 
 
 def _load_mesh_pair(asm: Any, entry: AssemblyEntry) -> Any:
-    from twinfit_core.freeflying.meshes import load_part
+    from twinfit_core.freeflying import load_part
 
     scale = entry.scale if entry.scale else 1.0
     if entry.assembled_pose is None or entry.goal_pose is None:

@@ -84,7 +84,7 @@ def skew(v: ArrayLike) -> FloatArray:
 
 def norm3(v: ArrayLike) -> FloatArray:
     """Lengths of 3-vectors ``(..., 3)``: ``np.linalg.norm(v, axis=-1)``'s sum in its order (the
-    same values to rounding), on whole columns: ~3x faster on the search tree's 100,000 centres."""
+    same values to rounding), on whole columns: cheaper than ``norm`` on large batches."""
     v = np.asarray(v, dtype=float)
     x, y, z = v[..., 0], v[..., 1], v[..., 2]
     return np.sqrt(x * x + y * y + z * z)
@@ -92,7 +92,7 @@ def norm3(v: ArrayLike) -> FloatArray:
 
 def cross3(a: ArrayLike, b: ArrayLike) -> FloatArray:
     """``np.cross`` of two 3-vectors on Python floats: the same products and differences (the
-    same values to rounding), without ``np.cross``'s axis handling (~10x cheaper on one pair)."""
+    same values to rounding), without ``np.cross``'s axis handling (cheaper on one pair)."""
     a0, a1, a2 = (float(v) for v in a)
     b0, b1, b2 = (float(v) for v in b)
     return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
@@ -115,8 +115,8 @@ def exp_so3(omega: ArrayLike) -> FloatArray:
 
 def _exp_so3_one(w: FloatArray) -> FloatArray:
     """:func:`exp_so3` of one rotation vector: the same operations on floats (the same values
-    to rounding, checked against the batched form on 100,000 vectors, tiny angles included), ~5x cheaper.
-    ``K @ K`` stays numpy's matrix product, whose rounding (BLAS, fused multiply-adds) it keeps."""
+    to rounding as the batched form, tiny angles included), cheaper than on arrays. ``K @ K`` stays
+    numpy's matrix product, whose rounding (BLAS, fused multiply-adds) it keeps."""
     x, y, z = (float(v) for v in w)
     theta = math.sqrt(x * x + y * y + z * z)  # np.linalg.norm's sum, in its order
     K = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
@@ -137,7 +137,7 @@ def rotation_angle(R: ArrayLike) -> FloatArray:
     """Angle (rad, [0, pi]) of rotation matrices."""
     # arccos of the trace is ill-conditioned near 0 and pi; the quaternion form is not.
     R = np.asarray(R, dtype=float)
-    if R.ndim == 2:  # one matrix: the same arithmetic on floats, ~10x cheaper than on arrays
+    if R.ndim == 2:  # one matrix: the same arithmetic on floats, cheaper than on arrays
         x, y, z, w = _matrix_to_quat_one(R)
         return np.float64(2.0 * np.arctan2(math.sqrt(x * x + y * y + z * z), abs(w)))
     q = matrix_to_quat(R)
@@ -185,7 +185,7 @@ def quat_to_matrix(q: ArrayLike) -> FloatArray:
 
 def _matrix_to_quat_one(m: FloatArray) -> tuple[float, float, float, float]:
     """:func:`matrix_to_quat` of one matrix on Python floats, operation for operation the same
-    (the same values to rounding; checked against it on 100,000 rotations, near 0 and pi included)."""
+    (the same values to rounding, near 0 and pi included)."""
     (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = (row[:3] for row in m.tolist()[:3])
     t = m00 + m11 + m22
     k, best = 0, m00  # np.argmax of (m00, m11, m22, t): the first of equal pivots

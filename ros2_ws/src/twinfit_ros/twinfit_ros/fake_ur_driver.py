@@ -169,7 +169,7 @@ class FakeURDriver(Node):
             now - self.first_start >= self.stall_after
         for k in range(steps):
             # a real-time controller takes a message up at its due time: a tick this process ran
-            # late (2 loaded cores) must not make it later, so it is accepted between the steps
+            # late (a loaded machine) must not make it later, so it is accepted between the steps
             self._accept_due(t_begin + k * h)
             scaling = self._scaling_step(t_begin + (k + 1) * h, h)
             if self.spline is not None:

@@ -8,9 +8,9 @@ TRIANGLE_LIST markers at their start poses (namespace ``parts``; faces are thinn
 
 :func:`plan_frames` gives ``geometry_msgs/TransformStamped`` of the frames a plan defines:
 ``world -> left_base_link``, ``world -> right_base_link``, ``world -> twinfit_static_part`` and
-``world -> twinfit_moving_part`` (start pose). tf2_msgs is not available as a wheel here, so the
-planner publishes them one per message on a latched ``/twinfit/frames`` topic; on a real cell a
-relay republishes them as ``tf2_msgs/TFMessage`` on ``/tf_static`` (the same TransformStamped).
+``world -> twinfit_moving_part`` (start pose). The planner publishes them all in one
+``tf2_msgs/TFMessage`` on ``/tf_static`` (latched, as tf2_ros' StaticTransformBroadcaster does) and
+also one per message on the latched ``/twinfit/frames`` topic.
 """
 
 from __future__ import annotations

@@ -22,9 +22,9 @@ from builtin_interfaces.msg import Duration
 from geometry_msgs.msg import Pose, PoseArray
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from twinfit_core import se3
-from twinfit_core.errors import InputError
 from twinfit_core.kinematics.ur5e import joint_names
 from twinfit_core.plan import AssemblyPlan
+from twinfit_core.plan_fields import plan_from_fields
 from twinfit_interfaces.msg import CellBounds, GripperEvent, Plan, PlanMetrics
 
 KNUCKLE_CLOSED_RAD = 0.7929
@@ -46,7 +46,7 @@ def pose_xyz_quat(msg: Pose) -> tuple[list[float], list[float]]:
 
 def pose_from_msg(msg: Pose, field_name: str = "pose") -> np.ndarray:
     """A 4x4 pose; InputError on NaN or a non-unit quaternion."""
-    from twinfit_core.registry import pose_from_xyz_quat
+    from twinfit_core.registry_checks import pose_from_xyz_quat
 
     xyz, q = pose_xyz_quat(msg)
     return pose_from_xyz_quat(xyz, q, field_name)
@@ -130,40 +130,4 @@ def plan_to_msg(plan: AssemblyPlan, velocity_limit: float = math.pi, frame_id: s
 
 def plan_from_msg(msg: Plan, seed: int = 0) -> AssemblyPlan:
     """A core plan from a ``Plan`` message (InputError if it is malformed)."""
-    left = np.array([p.positions for p in msg.left_trajectory.points], dtype=float)
-    right = np.array([p.positions for p in msg.right_trajectory.points], dtype=float)
-    if left.ndim != 2 or left.shape[1:] != (6,) or left.shape != right.shape:
-        raise InputError(f"plan {msg.plan_id!r}: left/right trajectories must have the same number of "
-                         f"6-joint points, got {left.shape} and {right.shape}")
-    for traj, prefix in ((msg.left_trajectory, "left_"), (msg.right_trajectory, "right_")):
-        if list(traj.joint_names) != joint_names(prefix):
-            raise InputError(f"plan {msg.plan_id!r}: joint names must be {joint_names(prefix)}")
-    rel = np.array([pose_from_msg(p, "plan.relative_path") for p in msg.relative_path.poses])
-    if rel.shape != (len(left), 4, 4):
-        raise InputError(f"plan {msg.plan_id!r}: relative_path must have one pose per trajectory point")
-    t_points = np.array([p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec
-                         for p in msg.left_trajectory.points], dtype=float)
-    events = [{"arm": e.arm, "position": e.position,
-               "step": int(np.argmin(np.abs(t_points - (e.time_from_start.sec + 1e-9 * e.time_from_start.nanosec))))}
-              for e in msg.gripper_events] if len(msg.gripper_events) and len(t_points) else None
-    m = msg.metrics
-    metrics = {k: getattr(m, k) for k in ("makespan_deg", "makespan_s", "path_error_m", "path_error_bound_m",
-                                           "trials", "valid", "success_rate", "planning_s", "waypoints")}
-    bounds = {k: getattr(m.cell_bounds, k) for k in ("base_distance", "parts_diameter", "cell_size",
-                                                     "cell_size_min", "single_side_deviation")}
-    return AssemblyPlan(
-        plan_id=msg.plan_id,
-        assembly=msg.assembly,
-        algorithm=msg.algorithm,
-        objective=msg.objective,
-        joint_path=np.hstack([left, right]),
-        relative_path=rel,
-        static_pose=pose_from_msg(msg.static_part_pose, "plan.static_part_pose"),
-        moving_pose=pose_from_msg(msg.moving_part_pose, "plan.moving_part_pose"),
-        left_grasp=pose_from_msg(msg.left_grasp, "plan.left_grasp"),
-        right_grasp=pose_from_msg(msg.right_grasp, "plan.right_grasp"),
-        metrics=metrics,
-        cell_bounds=bounds,
-        seed=seed,
-        gripper_events=events,
-    )
+    return plan_from_fields(msg, seed)

@@ -1,11 +1,15 @@
 """twinfit planner node: IK, free-flying and whole-assembly planning as ROS 2 services and an action.
 
+One module because every service and the action share the node's worker thread, its bounded queue
+and its caches; the message conversions and the markers are modules of their own.
+
 Services: ``/twinfit/get_info`` (GetInfo), ``/twinfit/compute_ik`` (ComputeIK),
 ``/twinfit/plan_free_flying`` (PlanFreeFlying), ``/twinfit/plan_assembly`` (PlanAssembly).
 Action: ``/twinfit/search_placement`` (SearchPlacement) -- one goal at a time: a goal sent while
 another runs is REJECTED (not queued); cancel stops the search and returns the best plan found so far.
 Latched (transient-local) topics: ``/twinfit/plan`` (Plan), ``/twinfit/markers`` (MarkerArray),
-``/twinfit/frames`` (TransformStamped, one per frame; see :mod:`twinfit_ros.markers`).
+``/tf_static`` (TFMessage: the plan's frames, all in one message, replaced by the next plan's) and
+``/twinfit/frames`` (the same frames, one TransformStamped each; see :mod:`twinfit_ros.markers`).
 
 Heavy work (mesh loading, planning) runs on one worker thread; the services and the action wait for
 it in a reentrant callback group on a multi-threaded executor, so get_info, parameter requests and
@@ -17,7 +21,7 @@ has enough threads that the waiting requests never take the last ones get_info, 
 parameters and cancels need. ``free_flying_workers`` > 1 adds search
 processes to free-flying planning (plan_free_flying, and planning an assembly without a stored
 path), started afresh, not forked, as this process runs threads
-(:mod:`twinfit_core.freeflying.parallel`). Bad requests never raise: the response says
+(:mod:`twinfit_core.freeflying.search.parallel`). Bad requests never raise: the response says
 ``success: false`` with a one-line message. Plans are stored as ``<plan_dir>/<plan_id>.npz``
 (:class:`twinfit_core.plan_store.PlanStore`: ids checked before any file access; damaged files
 skipped with a warning), which the trajectory streamer reads by id. The name of a request with
@@ -51,7 +55,10 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.serialization import serialize_message
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import String
+from tf2_msgs.msg import TFMessage
 from twinfit_core import __version__, se3
+from twinfit_core.algorithms import ALGORITHMS, OBJECTIVES
+from twinfit_core.datasets import default_registry_path
 from twinfit_core.errors import InputError, TwinfitError
 from twinfit_core.exact_depth import DEFAULT_EXACT_DEPTH, check_exact_depth
 from twinfit_core.plan import AssemblyPlan
@@ -73,8 +80,6 @@ from visualization_msgs.msg import MarkerArray
 from twinfit_ros.markers import plan_frames, plan_markers
 from twinfit_ros.plan_msgs import metrics_to_msg, plan_to_msg, pose_from_msg, pose_to_msg
 
-ALGORITHMS = ("single_cpw", "dual_cpw", "gpw")
-OBJECTIVES = ("minmax", "makespan")
 ASSEMBLY_CACHE_SIZE = 8
 SERVICE_REQUEST_DEPTH = 200  # requests a service keeps before they are taken (a burst of clients)
 
@@ -90,14 +95,6 @@ def searches_note(stats: dict[str, Any]) -> str:
 def default_plan_dir() -> Path:
     env = os.environ.get("TWINFIT_PLAN_DIR")
     return Path(env).expanduser() if env else Path.home() / ".cache" / "twinfit" / "plans"
-
-
-def default_registry_path() -> Path | None:
-    """``$TWINFIT_ROOT/config/assemblies.yaml``, else the repository's (found from this file)."""
-    root = os.environ.get("TWINFIT_ROOT")
-    candidates = [Path(root) / "config" / "assemblies.yaml"] if root else []
-    candidates += [p / "config" / "assemblies.yaml" for p in Path(__file__).resolve().parents]
-    return next((c for c in candidates if c.is_file()), None)
 
 
 def _resolved(path: str) -> str:
@@ -213,6 +210,7 @@ class PlannerNode(Node):
         self.plan_pub = self.create_publisher(Plan, "/twinfit/plan", latched())
         self.marker_pub = self.create_publisher(MarkerArray, "/twinfit/markers", latched())
         self.frames_pub = self.create_publisher(TransformStamped, "/twinfit/frames", latched(depth=16))
+        self.tf_static_pub = self.create_publisher(TFMessage, "/tf_static", latched())
         self.path_pub = self.create_publisher(PoseArray, "/twinfit/relative_path", latched())
         self.request_pub = self.create_publisher(String, "/twinfit/plan_request", latched(depth=10))
 
@@ -344,25 +342,32 @@ class PlannerNode(Node):
                 self._assemblies.popitem(last=False)
         return assembly
 
-    def _relative_path(self, entry: AssemblyEntry) -> np.ndarray | None:
-        """The registry's stored path of the entry (cached), else None (the pipeline plans one)."""
+    def _relative_path(self, entry: AssemblyEntry, assembly: Any) -> tuple[np.ndarray | None, str]:
+        """The registry's stored path of the entry, checked (densified with the entry's ``densify``;
+        :func:`~twinfit_core.path_import.check_imported_path`) and cached, with its report line;
+        else ``(None, "")`` (the pipeline plans one)."""
+        from twinfit_core.path_import import check_imported_path
+
         if entry.relative_path_file is None:
-            return None
-        key = ("path", str(entry.relative_path_file))
+            return None, ""
+        key = ("path", str(entry.relative_path_file), entry.densify, *entry.cache_key())
         with self._cache_lock:
             if key in self._assemblies:
                 return self._assemblies[key]
-        path = load_relative_path(entry)
+        path, check = check_imported_path(
+            load_relative_path(entry), assembly, cell=self.cell, densify_path=entry.densify,
+            where=f"assembly {entry.name!r}: relative_path {entry.relative_path_file}",
+            hint="densify: true in its registry entry", engine=self._engine(entry, assembly))
         with self._cache_lock:
-            self._assemblies[key] = path
-        return path
+            self._assemblies[key] = (path, check.summary())
+        return path, check.summary()
 
     def _free_flying_depth(self) -> str:
         """How the free-flying planner's exact check measures depth (``free_flying_depth``)."""
         return check_exact_depth(self.get_parameter("free_flying_depth").value, "parameter free_flying_depth")
 
     def _engine(self, entry: AssemblyEntry, assembly: Any) -> Any:
-        from twinfit_core.freeflying.engine import TightFitEngine
+        from twinfit_core.freeflying.geometry.engine import TightFitEngine
 
         depth = self._free_flying_depth()
         key = (*entry.cache_key(), depth)
@@ -382,8 +387,9 @@ class PlannerNode(Node):
     def _plan(self, spec: Any, algorithm: str, objective: str, valid: int, budget: float, seed: int,
               progress: Callable[[Any], None] | None = None,
               should_stop: Callable[[], bool] | None = None,
-              key: bytes | None = None) -> tuple[AssemblyPlan | None, Any, Any]:
-        """Validate the request, plan on the worker thread; (plan, search result, assembly)."""
+              key: bytes | None = None) -> tuple[AssemblyPlan | None, Any, Any, str]:
+        """Validate the request, plan on the worker thread; (plan, search result, assembly, the
+        report line of the imported path's checks or '')."""
         from twinfit_core.pathwise.problem import PathwiseConfig
         from twinfit_core.pipeline import plan_assembly
 
@@ -393,9 +399,9 @@ class PlannerNode(Node):
             raise InputError("valid_placements must be >= 1")
         entry = self._entry(spec)
 
-        def work() -> tuple[AssemblyPlan | None, Any, Any]:
+        def work() -> tuple[AssemblyPlan | None, Any, Any, str]:
             assembly = self._assembly(entry)
-            relative_path = self._relative_path(entry)
+            relative_path, path_note = self._relative_path(entry, assembly)
             pathwise = PathwiseConfig(check_collisions=bool(self.get_parameter("check_collisions").value))
             plan, search = plan_assembly(
                 assembly, algorithm, objective=objective_or_none, valid_target=int(valid),
@@ -410,7 +416,7 @@ class PlannerNode(Node):
             if plan is not None:
                 self.plans.save(plan)
                 self._publish(plan, assembly)
-            return plan, search, assembly
+            return plan, search, assembly, path_note
 
         return self._run(work, key)
 
@@ -421,7 +427,9 @@ class PlannerNode(Node):
         rel = msg.relative_path
         rel.header.stamp = stamp
         self.path_pub.publish(rel)
-        for frame in plan_frames(plan, self.cell, stamp, str(self.get_parameter("frame_id").value)):
+        frames = plan_frames(plan, self.cell, stamp, str(self.get_parameter("frame_id").value))
+        self.tf_static_pub.publish(TFMessage(transforms=frames))
+        for frame in frames:
             self.frames_pub.publish(frame)
         if self.get_parameter("publish_markers").value:
             self.marker_pub.publish(plan_markers(plan, assembly, self.cell, stamp,
@@ -472,7 +480,7 @@ class PlannerNode(Node):
 
     def on_plan_free_flying(self, request: PlanFreeFlying.Request,
                             response: PlanFreeFlying.Response) -> PlanFreeFlying.Response:
-        from twinfit_core.freeflying.planner import PlannerConfig, plan_free_flying
+        from twinfit_core.freeflying.auto import PlannerConfig, plan_free_flying
         from twinfit_core.pipeline import relative_poses
 
         try:
@@ -514,10 +522,10 @@ class PlannerNode(Node):
     def on_plan_assembly(self, request: PlanAssembly.Request,
                          response: PlanAssembly.Response) -> PlanAssembly.Response:
         try:
-            plan, search, assembly = self._plan(request.assembly, request.algorithm, request.objective,
-                                                int(request.valid_placements), request.time_budget_s, request.seed,
-                                                key=b"plan_assembly\0" + bytes(serialize_message(request)))
-            note = warnings_note(part_warnings(assembly))
+            plan, search, assembly, path_note = self._plan(
+                request.assembly, request.algorithm, request.objective, int(request.valid_placements),
+                request.time_budget_s, request.seed, key=b"plan_assembly\0" + bytes(serialize_message(request)))
+            note = warnings_note(part_warnings(assembly)) + (f"; {path_note}" if path_note else "")
             if plan is None:
                 response.success = False
                 response.message = (f"no valid placement in {search.trials} trials "
@@ -586,7 +594,7 @@ class PlannerNode(Node):
                     feedback.best_makespan_deg = float(state["best_makespan_deg"])
                 feedback.elapsed_s = time.monotonic() - t0
                 self._goal_call(goal_handle.publish_feedback, feedback)
-            plan, search, _ = future.result()
+            plan, search, _, path_note = future.result()
         except Exception as exc:  # noqa: BLE001 - the node must keep serving
             result.success = False
             result.message = str(exc) if isinstance(exc, TwinfitError) else f"internal error: {exc!r}"
@@ -606,6 +614,8 @@ class PlannerNode(Node):
         else:
             result.success = False
             result.message = f"no valid placement in {search.trials} trials ({search.stopped_reason})"
+        if path_note:
+            result.message += f"; {path_note}"
         if goal_handle.is_cancel_requested:
             result.message = "cancelled: " + result.message
             self._goal_call(goal_handle.canceled)
@@ -685,9 +695,8 @@ def main(args: list[str] | None = None) -> None:
     executor = MultiThreadedExecutor(num_threads=node.executor_threads)
     executor.add_node(node)
     # The executor blocks in its wait set on its own thread and the main thread sleeps until a
-    # signal: a main loop of spin_once(timeout_sec=0.1) made the planner's searches 1.2-1.4x
-    # slower on 2 cores (the same 1,500 iterations of the registry's abc: 16.3-20.3 s against
-    # 13.7-14.6 s in a script, or with the node pinned to one core).
+    # signal: a main loop of spin_once with a timeout would wake up all the time and take CPU
+    # from the searches on a machine with few cores.
     errors: list[BaseException] = []
     spinner = threading.Thread(target=_spin, args=(executor, stop, errors), name="twinfit-executor", daemon=True)
     spinner.start()

@@ -40,11 +40,14 @@ DEFAULT_TOPICS = (
     "/twinfit/plan_request|std_msgs/msg/String",
     "/twinfit/markers|visualization_msgs/msg/MarkerArray",
     "/twinfit/frames|geometry_msgs/msg/TransformStamped",
+    "/tf_static|tf2_msgs/msg/TFMessage",
     "/joint_states|sensor_msgs/msg/JointState",
     "/left/scaled_joint_trajectory_controller/joint_trajectory|trajectory_msgs/msg/JointTrajectory",
     "/right/scaled_joint_trajectory_controller/joint_trajectory|trajectory_msgs/msg/JointTrajectory",
 )
-DEFAULT_LATCHED = ("/twinfit/plan", "/twinfit/plan_request", "/twinfit/markers", "/twinfit/frames")
+DEFAULT_LATCHED = (
+    "/twinfit/plan", "/twinfit/plan_request", "/twinfit/markers", "/twinfit/frames", "/tf_static",
+)
 
 
 def parse_topic_list(entries: list[str]) -> dict[str, str]:

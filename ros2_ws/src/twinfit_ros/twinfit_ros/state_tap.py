@@ -3,12 +3,12 @@
 A UR5e driver publishes ``/joint_states`` at its control rate (500 Hz on a real e-series, 100 Hz
 on the stubs), the grippers add theirs, and each arm publishes its speed scaling: hundreds to
 thousands of messages a second, of which the monitor needs only the newest. Delivered as rclpy
-callbacks, each one costs the executor's Python dispatch; measured on the stubs, that kept the
-streamer at ~90% of a core and let the subscription go unserved for up to 2 s while the goal
-thread worked (stale-state aborts). Here the subscriptions are in a callback group that no
-executor waits on (:class:`TakenByHand`): :meth:`StateTap.poll` takes whatever is queued (a
-bounded queue: the middleware drops older messages, only the newest matter), in the thread
-that needs the state. The subscriptions stay on the node, so remappings apply to them.
+callbacks, each one costs the executor's Python dispatch, enough to keep a core busy and leave
+the subscription unserved while the goal thread works (stale-state aborts). Here the
+subscriptions are in a callback group that no executor waits on (:class:`TakenByHand`):
+:meth:`StateTap.poll` takes whatever is queued (a bounded queue: the middleware drops older
+messages, only the newest matter), in the thread that needs the state. The subscriptions stay
+on the node, so remappings apply to them.
 
 Taking uses ``Subscription.handle.take_message``, the call rclpy's own executors make.
 """

@@ -1,5 +1,8 @@
 """The trajectory streamer: executes plans on the two UR5e controllers and the grippers.
 
+One module because the goal thread, the monitors and the stop on exit share the node's running
+phase and its last message; the operation, the checks and the stops are twinfit_core's.
+
 Action ``/twinfit/execute_plan`` (twinfit_interfaces/ExecutePlan): the goal names a plan stored by
 the planner (``$TWINFIT_PLAN_DIR/<plan_id>.npz``, default ``~/.cache/twinfit/plans``) or carries it
 inline. The operation (``twinfit_core.execution.operation``) is built from the arms' current state,
@@ -48,6 +51,7 @@ from builtin_interfaces.msg import Duration, Time
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
+from rclpy.serialization import serialize_message
 from std_msgs.msg import Float64
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from twinfit_core.cell.config import default_cell_config, load_cell_config
@@ -74,6 +78,7 @@ from twinfit_core.execution.operation import (
     build_operation,
     operation_config_from_parameters,
 )
+from twinfit_core.execution.path_timing import TimingConfig
 from twinfit_core.execution.preflight import joint_range_problem, preflight
 from twinfit_core.execution.relative_monitor import (
     RelativePoseMonitor,
@@ -81,7 +86,7 @@ from twinfit_core.execution.relative_monitor import (
     relative_pose_bound,
 )
 from twinfit_core.execution.stop import StopPlan, stop_along_path
-from twinfit_core.execution.timing import Limits, TimedTrajectory, TimingConfig
+from twinfit_core.execution.timing import Limits, TimedTrajectory
 from twinfit_core.kinematics.ur5e import JOINT_NAMES
 from twinfit_core.pipeline import plan_after_release_world, plan_assembly_parts
 from twinfit_core.plan import AssemblyPlan
@@ -219,7 +224,7 @@ class TrajectoryStreamer(Node):
 
     def _load_cell(self):
         """The cell and its collision world, built once at start: a goal's pre-flight then only
-        checks (imports and building took seconds of the goal's time), and a bad cell file
+        checks (the imports and the build take seconds a goal should not wait), and a bad cell file
         stops the node with its reason at start instead of refusing every goal."""
         if not self.use_cell:
             return None, None
@@ -281,7 +286,7 @@ class TrajectoryStreamer(Node):
 
             path = self.registry_path
             if not path:
-                from twinfit_ros.planner_node import default_registry_path
+                from twinfit_core.datasets import default_registry_path
 
                 found = default_registry_path()
                 path = str(found) if found else ""
@@ -510,10 +515,9 @@ class TrajectoryStreamer(Node):
 
     def _await_fresh_states(self) -> None:
         """Waits (at most ``stale_s``) until both arms have reported since now: a phase, streamed
-        or held, must not start (nor be judged stale) on states from before it was ready (CI once
-        saw a hold right after a pre-flight judge 3.3 s old states, when states were still
-        executor callbacks). Truly stale states still abort: the monitor sees them once this
-        returns."""
+        or held, must not start (nor be judged stale) on states from before it was ready (a long
+        pre-flight leaves the newest states behind). Truly stale states still abort: the monitor
+        sees them once this returns."""
         ready = self._now()
         while self._now() - ready < self.monitor.stale_s:
             _, t_arms = self.measured_per_arm()
@@ -522,6 +526,9 @@ class TrajectoryStreamer(Node):
             time.sleep(0.002)
 
     def _send(self, tr: TimedTrajectory, stamp: float, first: int, last: int, t_offset: float = 0.0) -> None:
+        """Both arms' messages are built and serialized first, then published back to back: below
+        full speed a scaled controller starts as much later as it received its message later."""
+        wire: dict[str, bytes] = {}
         for k, arm in enumerate(ARMS):
             msg = JointTrajectory()
             msg.header.stamp = _time(stamp)
@@ -534,7 +541,9 @@ class TrajectoryStreamer(Node):
                 pt.accelerations = tr.accelerations[i, cols].tolist()
                 pt.time_from_start = _duration(tr.time[i] + t_offset)
                 msg.points.append(pt)
-            self.traj_pubs[arm].publish(msg)
+            wire[arm] = serialize_message(msg)
+        for arm in ARMS:
+            self.traj_pubs[arm].publish(wire[arm])
 
     def _send_gripper(self, arm: str, position: float) -> None:
         if self.gripper_type == "joint_trajectory":

@@ -12,7 +12,7 @@ synthetic path (10 rad, 2,000 points) shows the ratio where start/stop costs lit
 
 Stops (``stop_*`` in the summary): at ``STOP_INSTANTS`` decision instants spread over the assembly
 motion, the controlled stop of :func:`twinfit_core.execution.stop.stop_along_path` (lead 0.2 s)
-against the straight ruckig deceleration from the same state (the stop before the path stop):
+against the straight ruckig deceleration from the same state (the fallback off the plan):
 how far each leaves the planned motion (largest joint distance to the densely sampled plan,
 ``*_off_plan_rad``) and the parts' relative pose (``*_relative_deviation_m``, FK), the longest
 stop, and how many stops of each kind.
@@ -28,14 +28,9 @@ import numpy as np
 from twinfit_core.cell.config import default_cell_config
 from twinfit_core.execution.deviation import relative_deviation
 from twinfit_core.execution.operation import tool_z_line
+from twinfit_core.execution.path_timing import parameterize_path, rest_to_rest_bound
 from twinfit_core.execution.stop import stop_along_path
-from twinfit_core.execution.timing import (
-    check_limits,
-    parameterize_path,
-    rest_to_rest_bound,
-    stop_trajectory,
-    ur5e_limits,
-)
+from twinfit_core.execution.timing import check_limits, stop_trajectory, ur5e_limits
 
 STOP_INSTANTS = 16
 

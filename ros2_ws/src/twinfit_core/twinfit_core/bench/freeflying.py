@@ -1,44 +1,30 @@
 """``twinfit bench freeflying``: the tight free-flying planner on the dataset and built-in assemblies.
 
-One row per assembly and seed: ``found`` (the search reached the goal), ``success`` (and the
-post-processed path passed the exact check), ``seconds``: time to the first path (= ``planning_s``;
-engine build and post-processing not included), ``total_s`` (search + post-processing),
-iterations, tree size, poses, path length (translation in the assembly's units, rotation in
-rad), start penetration, max penetration before and after post-processing, min clearance after
-it (all exactly checked, input units), ``start_penetration_points`` / ``max_penetration_points``:
-the same depths with every pose that coal finds colliding re-measured by exact point-mesh
-distances at the dense samples (:meth:`TightFitEngine.sample_depth_exact`, free of the fields'
-interpolation error; ``points_check_s`` is its time),
-``local_optimum_depth``: the deepest pose that post-processing's 6-DOF clearance optimizer left
-at a local optimum still too deep, exact-check time and the peak RSS so far of this process
-or of the largest worker process (``ru_maxrss``: monotonic over the run, so a row shows the
-largest footprint up to and including it; forked workers share the engine's pages with this
-process, so two processes take less than twice that). ``goal_met`` is the issue's target: solved within 60 s with
-``max_penetration <= start_penetration + 0.0005`` in dataset units (the built-in, in metres:
-0.00025 of its size); ``goal_met_total``: that, with the whole plan (``total_s``: search,
-post-processing and exact checks) within 60 s; ``goal_met_points``: found within 60 s with
-``max_penetration_points <= start_penetration_points + 0.0005`` (both depths by exact point
-distances; the field's depth check need not pass). The summary also gives, per assembly, engine queries per CPU second with
-one pose per call and with 48 poses in one call (``sd_*``, ``sd_grad_*`` on the search engine's
-2,048 samples per part, ``penetration_exact_*`` on the full engine).
+One row per assembly and seed (:data:`COLUMNS`): whether the search found a path and whether the
+post-processed path passed the exact check, the time to the first path (``seconds`` = ``planning_s``,
+engine build and post-processing excluded) and in total (``total_s``), search sizes, path length,
+penetration depths before and after post-processing (exactly checked, input units; the ``*_points``
+columns re-measure every colliding pose by exact point-mesh distances), and the peak RSS of this
+process or of its largest worker (``ru_maxrss``, monotonic over the run). ``goal_met``: solved within
+60 s with ``max_penetration <= start_penetration + 0.0005`` dataset units (the built-in, in metres:
+0.00025 of its size); ``goal_met_total`` counts post-processing and exact checks in the 60 s too;
+``goal_met_points`` judges both depths by points. The summary adds, per assembly, engine queries
+per CPU second, one pose per call and batched.
 
-Assemblies: ``puzzle/az``, ``puzzle/abc_light``, ``general/16505``, ``general/06397``,
-``puzzle/alpha``, ``general/09301`` from ``$TWINFIT_DATASETS`` or
-``../shared/datasets/tight-assemblies`` (skipped with a note when absent) and ``builtin``;
-``args.assemblies`` (a list, when the caller provides it; ``16505`` stands for
-``general/16505``; ``NAME@SCALE`` loads it at that scale, e.g. ``abc_light@0.1`` is the
-planner node's registry entry ``abc`` in metres, planned as the node plans it: post-processing
-allows its default 0.00025 L, while ``goal_met`` asks for the goal's 0.0005 scaled alike) or
-``$TWINFIT_BENCH_ASSEMBLIES`` (comma-separated) selects some.
-``--seeds N`` (default 5, also for ``make bench``); ``--workers N``: each plan searches ``N``
-seeds at once, one process each (:mod:`twinfit_core.freeflying.parallel`; ``worker_seed`` is
-the seed of the path found, ``seed`` the plan's); ``--depth`` (default points, as
-``plan-free --depth``): how the plans' exact check measures depth, so ``goal_met`` is judged by
-it (with ``field``, ``goal_met_points`` still re-measures by points); ``--quick``: the built-in and
-``general/06397``, 1 seed, 20 s budget. ``$TWINFIT_BENCH_BUDGET`` overrides the 60 s budget;
-``--max-iterations N`` also stops every search after ``N`` iterations (a work budget: the rows'
-paths are then the same on any machine, only their times differ; ``goal_met`` still asks for
-60 s).
+Assemblies: ``builtin`` and :data:`DATASET` from ``$TWINFIT_DATASETS`` (skipped with a note when
+absent); ``args.assemblies`` or ``$TWINFIT_BENCH_ASSEMBLIES`` (comma-separated) select some (a short
+name stands for its dataset folder; ``NAME@SCALE`` loads it at that scale and plans it as the planner
+node does). ``--seeds N`` (default 5); ``--workers N``: seeds searched at once, one process each;
+``--depth``: how the exact check measures depth; ``--quick``: two assemblies, 1 seed, 20 s budget;
+``$TWINFIT_BENCH_BUDGET`` overrides the 60 s budget; ``--max-iterations N`` is a work budget (the
+paths are then the same on any machine, only their times differ).
+
+``--suite generated``: the generated instances (:func:`twinfit_core.freeflying.generated.suite`,
+``--families`` and ``--max-faces`` filter them, ``--max-instances N`` keeps the first N, spread
+over the families), then the built-in and the dataset assemblies; ``--quick`` there is the
+easiest instance alone. Generated rows meet the goal with ``0.0005 L``. The result's ``tables``
+add one row per family: runs, found, goal met, median time and depth above the start.
+``--suite shared`` (default): the built-in and the dataset assemblies.
 """
 
 from __future__ import annotations
@@ -51,10 +37,12 @@ from typing import Any
 
 import numpy as np
 
+from twinfit_core.datasets import DATASET_ASSEMBLIES
 from twinfit_core.exact_depth import DEFAULT_EXACT_DEPTH
 
-DATASET = ("puzzle/az", "puzzle/abc_light", "general/16505", "general/06397", "puzzle/alpha", "general/09301")
-COLUMNS = ["assembly", "seed", "worker_seed", "found", "success", "goal_met", "goal_met_total", "goal_met_points", "seconds", "total_s", "iterations",
+DATASET = DATASET_ASSEMBLIES
+"""The dataset folders of the assembly registry."""
+COLUMNS = ["assembly", "family", "seed", "worker_seed", "found", "success", "goal_met", "goal_met_total", "goal_met_points", "seconds", "total_s", "iterations",
            "tree_size", "poses",
            "path_length_translation", "path_length_rotation", "start_penetration", "max_penetration_before",
            "max_penetration", "start_penetration_points", "max_penetration_points", "min_clearance",
@@ -67,7 +55,37 @@ def _peak_rss_mb() -> float:
     return max(own, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss) / 1024.0
 
 
+QUICK_GENERATED = "peg_c0.01_f2k_s4"
+"""The generated suite's easiest instance: a peg in a blind hole at 1 % clearance."""
+
+
+def _generated_selection(args: Any) -> list[str]:
+    from twinfit_core.freeflying.generated import suite
+
+    if getattr(args, "quick", False):
+        return [QUICK_GENERATED]
+    names = suite(getattr(args, "families", None), getattr(args, "max_faces", None))
+    limit = getattr(args, "max_instances", None)
+    names = names[:int(limit)] if limit else names
+    return [*names, "builtin", *DATASET]
+
+
+def family_of(name: str) -> str:
+    """The family of a row: the generated family, ``builtin`` or ``shared`` (dataset)."""
+    from twinfit_core.errors import InputError
+    from twinfit_core.freeflying.generated import parse_name
+
+    if name == "builtin":
+        return "builtin"
+    try:
+        return parse_name(name)[0]
+    except InputError:
+        return "shared"
+
+
 def _selection(args: Any) -> list[str]:
+    if getattr(args, "suite", None) == "generated" and not getattr(args, "assemblies", None):
+        return _generated_selection(args)
     chosen = getattr(args, "assemblies", None)
     if not chosen and os.environ.get("TWINFIT_BENCH_ASSEMBLIES"):
         chosen = [s.strip() for s in os.environ["TWINFIT_BENCH_ASSEMBLIES"].split(",") if s.strip()]
@@ -79,9 +97,9 @@ def _selection(args: Any) -> list[str]:
 
 
 def _load(name: str) -> Any:
-    """The assembly of a row name: ``builtin``, a dataset folder (``general/16505`` or ``16505``),
-    the latter optionally with ``@SCALE`` (``abc_light@0.1`` is the registry's ``abc`` in metres,
-    as the planner node loads it); None when the dataset is absent."""
+    """The assembly of a row name: ``builtin``, a dataset folder (``general/NAME`` or ``NAME``),
+    the latter optionally with ``@SCALE`` (loaded at that scale, as the planner node loads its
+    registry entries); None when the dataset is absent."""
     from twinfit_core.errors import InputError
     from twinfit_core.freeflying.assembly import datasets_root, load_dataset_assembly
 
@@ -94,6 +112,10 @@ def _load(name: str) -> Any:
             raise InputError(f"assembly {name}@{scale_text}: the scale after '@' must be a number") from None
         if not (np.isfinite(scale) and scale > 0):
             raise InputError(f"assembly {name}@{scale_text}: the scale must be > 0")
+    if family_of(name) not in ("builtin", "shared"):
+        from twinfit_core.freeflying.generated import generated_assembly
+
+        return generated_assembly(name).assembly
     if name == "builtin":
         from twinfit_core.freeflying.builtin_assembly import builtin_assembly
 
@@ -103,7 +125,7 @@ def _load(name: str) -> Any:
     root = datasets_root()
     if root is None:
         return None
-    if not (root / name).is_dir():  # a short name: "16505" for "general/16505"
+    if not (root / name).is_dir():  # a short name: "NAME" for "general/NAME"
         matches = [d for d in DATASET if d.split("/")[-1] == name]
         if not matches or not (root / matches[0]).is_dir():
             return None
@@ -115,7 +137,7 @@ def _engine_rates(engine: Any, q_start: Any, count: int = 48) -> dict[str, float
     """Signed-distance queries per CPU second near the assembled pose (search engine's samples):
     one pose per call vs all ``count`` poses in one call, and the exact checks per pose."""
     from twinfit_core import se3
-    from twinfit_core.freeflying.planner import search_engine
+    from twinfit_core.freeflying.geometry.engine import search_engine
 
     rng = np.random.default_rng(0)
     xi = rng.normal(size=(count, 6)) * np.r_[[0.001 * engine.scale] * 3, [0.003] * 3]
@@ -149,8 +171,8 @@ def _engine_rates(engine: Any, q_start: Any, count: int = 48) -> dict[str, float
 
 def run(args: Any) -> dict[str, Any]:
     from twinfit_core.errors import InputError
-    from twinfit_core.freeflying.engine import TightFitEngine
-    from twinfit_core.freeflying.planner import PlannerConfig, plan_free_flying
+    from twinfit_core.freeflying.auto import PlannerConfig, plan_free_flying
+    from twinfit_core.freeflying.geometry.engine import TightFitEngine
 
     quick = bool(getattr(args, "quick", False))
     seeds = int(args.seeds) if getattr(args, "seeds", None) else (1 if quick else 5)
@@ -174,9 +196,11 @@ def run(args: Any) -> dict[str, Any]:
         rates[name] = _engine_rates(engine, assembly.q_start)
         # the goal's 0.0005 is in dataset units (meshes about 2 wide, loaded at their own scale);
         # the built-in (metres) gets the same fraction of its size, 0.00025 L
-        exact_tol = 0.00025 * engine.scale if name == "builtin" else 0.0005 * assembly.scale
+        family = family_of(name)
+        exact_tol = {"builtin": 0.00025 * engine.scale, "shared": 0.0005 * assembly.scale}.get(
+            family, 0.0005 * engine.scale)
         # a scaled row plans as the planner node does: its post-processing allows the default
-        # 0.00025 L (09301, az, alpha: less than the goal's 0.0005 scaled); the goal judges it
+        # 0.00025 L, which may be less than the goal's 0.0005 scaled; the goal judges it
         plan_tol = None if "@" in name else exact_tol
         for seed in range(seeds):
             print(f"[bench freeflying] {name} seed {seed} (budget {budget:g} s)", file=sys.stderr, flush=True)
@@ -197,7 +221,7 @@ def run(args: Any) -> dict[str, Any]:
                 points_depth, points_start = float(by_points[1:].max(initial=by_points[0])), float(by_points[0])
                 points_s = time.perf_counter() - c
             row = {
-                "assembly": name, "seed": seed, "workers": int(st.get("workers", 1)),
+                "assembly": name, "family": family, "seed": seed, "workers": int(st.get("workers", 1)),
                 "worker_seed": int(st.get("worker_seed", seed)), "found": bool(st.get("found", False)),
                 "success": bool(result.success),
                 "seconds": result.planning_s, "planning_s": result.planning_s, "total_s": total_s,
@@ -255,4 +279,22 @@ def run(args: Any) -> dict[str, Any]:
             summary[f"{key}[{name}]"] = value
     if notes:
         summary["notes"] = "; ".join(notes)
-    return {"summary": summary, "rows": rows, "columns": COLUMNS}
+    return {"summary": summary, "rows": rows, "columns": COLUMNS, "tables": {"per family": family_table(rows)}}
+
+
+def family_table(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per family: runs, found, goal met, median time to the first path (found runs) and the
+    median depth above the start (found runs; input units)."""
+    by_family: dict[str, list[dict[str, Any]]] = {}
+    for r in rows:
+        by_family.setdefault(r.get("family") or family_of(r["assembly"]), []).append(r)
+    out = []
+    for family, rs in by_family.items():
+        found = [r for r in rs if r["found"]]
+        depth = [max(0.0, (r.get("max_penetration") or 0.0) - (r.get("start_penetration") or 0.0)) for r in found]
+        out.append({"family": family, "runs": len(rs), "found": sum(r["found"] for r in rs),
+                    "goal_met": sum(r["goal_met"] for r in rs),
+                    "goal_met_rate": sum(r["goal_met"] for r in rs) / len(rs),
+                    "median_s": float(np.median([r["seconds"] for r in found])) if found else None,
+                    "median_depth": float(np.median(depth)) if depth else None})
+    return out

@@ -1,13 +1,15 @@
 """``twinfit bench pathwise``: placement search with the three path-wise IK algorithms.
 
-For the built-in assembly (and, without ``--quick``, the dataset assemblies whose relative path
-exists as a file ``<name>.npy`` (an ``(N+1, 4, 4)`` array) or a path_io file (``.npz``, ``.json``,
-``.csv``) under ``$TWINFIT_PATHS``, ``config/paths/`` or ``bench/paths/`` (first found), or that the free-flying planner solves within its budget),
-each algorithm searches until ``K`` valid placements or a time
-budget, on all cores. Rows: trials/s, success rate, seconds per valid placement, makespan best and
-median, path error; the summary holds the reductions against single-arm CPW-IK measured in the
-same run. The built-in assembly also runs without collision checks (``collisions: none``): the
-algorithms' own speed. ``--quick``: built-in only, 3 valid placements, 10 s budget per search. ``--seeds N`` repeats each search with seeds ``0..N-1`` (rows per seed).
+For the built-in assembly and, without ``--quick``, the dataset assemblies whose relative path
+exists as a file ``<name>.npy`` (an ``(N+1, 4, 4)`` array) or a path file (``.npz``, ``.json``,
+``.csv``, :mod:`twinfit_core.freeflying.paths`) under ``$TWINFIT_PATHS`` or ``config/paths/``
+(first found), or that the free-flying planner solves within its budget, each algorithm searches
+until ``K`` valid placements or a time budget, on all cores. Rows: trials/s, success rate, seconds
+per valid placement, makespan best and median, path error; the summary holds the reductions
+against single-arm CPW-IK measured in the same run. The built-in assembly also runs without
+collision checks (``collisions: none``): the algorithms' own speed. ``--quick``: built-in only,
+3 valid placements, 10 s budget per search. ``--seeds N`` repeats each search with seeds
+``0..N-1`` (rows per seed).
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ COLUMNS = ["assembly", "algorithm", "collisions", "seed", "waypoints", "workers"
 
 def path_dirs() -> list[Path]:
     dirs = [Path(p) for p in os.environ.get("TWINFIT_PATHS", "").split(os.pathsep) if p]
-    return dirs + [Path("config/paths"), Path("bench/paths")]
+    return [*dirs, Path("config/paths")]
 
 
 def _path_file(name: str) -> Path | None:
@@ -38,6 +40,7 @@ def _path_file(name: str) -> Path | None:
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
+    from twinfit_core.algorithms import ALGORITHMS
     from twinfit_core.errors import TwinfitError
     from twinfit_core.experiment import (
         PUBLISHED_ASSEMBLIES,
@@ -72,7 +75,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         # the built-in also kinematics-only: the algorithms' own speed without the collision model
         models = (True, False) if name == "builtin" else (True,)
         for collisions in models:
-            for algorithm in ("single_cpw", "dual_cpw", "gpw"):
+            for algorithm in ALGORITHMS:
                 for seed in range(seeds):
                     rec = run_experiment(asm, algorithm, valid=valid, time_budget_s=budget, seed=seed,
                                          relative_path=path,

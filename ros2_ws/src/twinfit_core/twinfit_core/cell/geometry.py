@@ -25,9 +25,9 @@ wrist 2     5    joint-6 housing along z5 in [-0.03, 0.03]                  0.04
 wrist 3     6    flange disc along z6 in [-0.02, 0]                         0.040
 ========  =====  =========================================================  ======
 
-The non-adjacent pairs of an arm alone keep >= 0.014 m of clearance at every configuration where
-the links cannot physically touch (wrist 1 vs wrist 3 and forearm vs wrist 2 are the tight ones), so
-a 0.01 m margin does not flag a self-collision that cannot happen.
+The radii leave the non-adjacent pairs of one arm more than the default 0.01 m margin apart at every
+configuration where the links cannot physically touch (wrist 1 vs wrist 3 and forearm vs wrist 2 are
+the tight ones), so the margin does not flag a self-collision that cannot happen.
 
 Gripper (Robotiq 2F-85), defined in the TCP frame (z from the flange towards the fingertips, TCP
 between the fingertips, fingers closing along the TCP y axis) and fixed in frame 6 through the tool

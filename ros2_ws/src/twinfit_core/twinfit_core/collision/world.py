@@ -1,5 +1,8 @@
 """Collision world of the dual-arm cell: both arms + grippers, the two parts, the table, obstacles.
 
+One module because the staged check (:meth:`CellCollisionWorld._check_chunk`) reads the pair tables
+that the set-up methods build and rebuild; the mesh verdicts and the edge checks are their own modules.
+
 Bodies and pairs
 ----------------
 - Arm and gripper shapes are the capsules of :mod:`twinfit_core.cell.geometry` (one source of truth
@@ -34,13 +37,11 @@ bound, then the exact segment-box distance; (3) capsule-capsule pairs: bounding-
 the exact segment-segment distance (closed form, verified against coal in the tests); (4) part-box
 pairs: bounding sphere, then coal (convex hull of the part vs box); (5) part-capsule pairs: bounding
 sphere, then the exact distance to the part's oriented bounding box, then coal GJK against the
-part's convex hull; for the capsules of the *other* arm's gripper (where a hull, which bulges by up to
-~5 % of a part's size, is too coarse) a hull hit is re-checked against the real mesh (coal BVH,
+part's convex hull; for the capsules of the *other* arm's gripper (where a hull, which bulges over
+a part's concavities, is too coarse) a hull hit is re-checked against the real mesh (coal BVH,
 ``collide`` with the margin as security margin, or the exact mesh distance when a horizon above the
-margin asks for it). Those mesh checks depend only on the capsule's pose in the part's frame, which
-a path-wise search revisits at every placement: verdicts certified with a slack
-(:class:`_MeshVerdicts`, ``NEAR_CACHE_SLACK_M``) answer them for poses within the slack of an earlier
-one -- the same answer as the direct check, proven by the motion bound, not approximated.
+margin asks for it), answered where possible by the certified verdicts of
+:mod:`twinfit_core.collision.verdicts` (the same answer as the direct check).
 Hull distances are lower bounds of mesh distances, so no stage misses a
 collision; the only approximation is conservative (hull vs far links).
 
@@ -50,19 +51,8 @@ along the chain fingers -> body -> coupling -> flange, so if a gripper capsule i
 either some capsule of that chain crosses the surface (found by the mesh check) or the whole chain,
 ``wrist_3`` included, is inside, and ``wrist_3`` is checked against the hull.
 
-Edge checks
------------
-:meth:`check_edges` samples the straight joint-space segment ``qa -> qb`` at ``n + 1`` evenly spaced
-configurations. A joint step ``dq`` moves any point of arm ``a`` by at most ``sum_j R_j |dq_j|`` where
-``R_j`` (:meth:`lever_arms`) bounds the distance from joint j's axis to any point of the bodies it
-moves (sum of the DH offsets beyond it plus the farthest shape point, held part included). With
-``L = 2 * max(L_left, L_right)`` the bound on the relative motion of any two bodies along the whole
-edge, ``n = ceil(L / (2 * tolerance))`` so that every intermediate configuration is within
-``tolerance`` of relative motion of a sample. A free edge therefore has clearance
-``>= margin - tolerance`` everywhere; with the default ``tolerance = margin`` no swept collision is
-missed at all, and in general none deeper than ``tolerance - margin``. A caller that has already
-found both ends of every edge free passes ``endpoints_free=True`` and only the interior samples
-are checked.
+Straight joint-space edges are checked by :meth:`CellCollisionWorld.check_edges`
+(:mod:`twinfit_core.collision.edges`).
 """
 
 from __future__ import annotations
@@ -78,12 +68,14 @@ from numpy.typing import ArrayLike, NDArray
 from twinfit_core import se3
 from twinfit_core.cell.config import ARMS, CellConfig
 from twinfit_core.cell.geometry import Capsule, arm_capsules, gripper_capsules
+from twinfit_core.collision import edges
 from twinfit_core.collision.bvh import bvh_mesh
 from twinfit_core.collision.primitives import (
     point_box_distance,
     segment_box_distance,
     segment_segment_distance,
 )
+from twinfit_core.collision.verdicts import NEAR_CACHE_SLACK_M, MeshVerdicts
 from twinfit_core.errors import InputError
 from twinfit_core.kinematics.ur5e import UR5E, URParams, fk_frames
 
@@ -91,64 +83,6 @@ FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
 _CHUNK = 2048
-
-NEAR_CACHE_SLACK_M = 0.002
-"""Slack of the certified capsule-vs-mesh verdicts that :class:`_MeshVerdicts` reuses (m)."""
-NEAR_CACHE_MAX_ENTRIES = 200_000
-"""At most this many reference poses are kept per world (then misses are no longer stored)."""
-
-
-class _MeshVerdicts:
-    """Capsule-vs-part-mesh verdicts certified with a slack at reference poses, reused nearby.
-
-    The mesh check of a gripper capsule against a part (``collide`` with the margin as security
-    margin) depends only on the capsule's pose ``Y`` in the part's frame. At a reference pose the
-    capsule is checked with the security margins ``margin + slack`` (no hit: *free*, its mesh distance
-    is at least ``margin + slack``) and ``margin - slack`` (hit: *hit*, the distance is below
-    ``margin - slack``); otherwise the reference is *band* (no verdict). A capsule point moves by at
-    most ``b = |t - t_ref| + ||R - R_ref||_2 rho`` between two poses (``rho``: its farthest point from
-    the capsule's centre; ``||R - R_ref||_2 = sqrt(3 - trace(R_ref^T R))``), and a distance changes
-    by at most the largest point move, so for ``b < slack`` a free (hit) reference proves the query
-    free (hit) at the margin: exactly what the direct check answers. Band references and poses with
-    no reference within the slack are checked directly. In a path-wise search every placement visits
-    the same relative poses of the grippers and the parts, so most checks become look-ups.
-    References are found through a grid of cell ``slack`` on the translation.
-    """
-
-    FREE, HIT, BAND = 0, 1, 2
-
-    def __init__(self, slack: float, max_entries: int = NEAR_CACHE_MAX_ENTRIES) -> None:
-        self.slack = float(slack)
-        self.max_entries = int(max_entries)
-        self._cells: dict[tuple[object, ...], list[tuple[FloatArray, int]]] = {}
-        self.entries = 0
-        self.reused = 0
-        self.checked = 0
-
-    def clear(self) -> None:
-        self._cells.clear()
-        self.entries = 0
-
-    def lookup(self, owner: tuple[str, int], Y: FloatArray, rho: float) -> tuple[tuple[object, ...], int | None]:
-        """``(cell key, verdict or None)`` for the capsule pose ``Y (4, 4)`` in the part frame."""
-        t = Y[:3, 3]
-        key = (owner, math.floor(t[0] / self.slack), math.floor(t[1] / self.slack), math.floor(t[2] / self.slack))
-        for ref, verdict in self._cells.get(key, ()):
-            tr = float(np.dot(ref[:9], Y[:3, :3].ravel()))
-            b = float(np.linalg.norm(t - ref[9:])) + math.sqrt(max(3.0 - tr, 0.0)) * rho + 1e-9
-            if b < self.slack:
-                if verdict != self.BAND:
-                    self.reused += 1
-                return key, verdict
-        return key, None
-
-    def add(self, key: tuple[object, ...], Y: FloatArray, verdict: int) -> None:
-        if self.entries >= self.max_entries:
-            return
-        ref = np.concatenate([Y[:3, :3].ravel(), Y[:3, 3]])
-        self._cells.setdefault(key, []).append((ref, verdict))
-        self.entries += 1
-
 
 @dataclass(frozen=True)
 class CollisionResult:
@@ -245,7 +179,7 @@ class CellCollisionWorld:
         self._openings = {arm: config.gripper.default_opening for arm in ARMS}
         self._parts: dict[str, _Part] = {}
         self._boxes: list[_Box] = []
-        self._verdicts = _MeshVerdicts(min(NEAR_CACHE_SLACK_M, m)) if m > 0 else None
+        self._verdicts = MeshVerdicts(min(NEAR_CACHE_SLACK_M, m)) if m > 0 else None
         t = config.table
         self._add_box("table", se3.make(np.eye(3), [0.0, 0.0, -t.height / 2]), (t.size_x, t.size_y, t.height))
         for ob in config.obstacles:
@@ -444,6 +378,19 @@ class CellCollisionWorld:
             return CollisionResult(colliding[:1], dmin[:1], pairs)
         return CollisionResult(colliding, dmin, pairs)
 
+    def closest_pairs(self, q: ArrayLike, horizon: float) -> tuple[FloatArray, list[tuple[str, str] | None]]:
+        """Clearance (m, clipped at 0) and the closest pair of bodies of each configuration ``(N, 12)``,
+        exact up to ``horizon`` (``None`` beyond it); :meth:`check` names pairs in collision only."""
+        q = np.atleast_2d(np.asarray(q, dtype=float))
+        if q.ndim != 2 or q.shape[1] != 12 or not np.isfinite(q).all():
+            raise InputError(f"configurations must be finite with shape (N, 12), got {q.shape}")
+        horizon = max(float(horizon), self.margin)
+        dmin = np.full(len(q), np.inf)
+        names: list[tuple[str, str] | None] = [None] * len(q)
+        for s in range(0, len(q), _CHUNK):
+            dmin[s:s + _CHUNK], names[s:s + _CHUNK] = self._check_chunk(q[s:s + _CHUNK], False, horizon, True)
+        return np.maximum(dmin, 0.0), names
+
     def check_arm(self, q_arm: ArrayLike, arm: str, other_fixed: ArrayLike, **kwargs: object) -> CollisionResult:
         """One arm moving (``(N, 6)``), the other held at ``other_fixed (6,)``."""
         self.config.arm(arm)
@@ -481,88 +428,13 @@ class CellCollisionWorld:
 
     def edge_segments(self, qa: ArrayLike, qb: ArrayLike, tolerance: float | None = None) -> NDArray[np.int64]:
         """Number of segments ``n`` each edge is cut into by :meth:`check_edges` (``n + 1`` samples)."""
-        qa, qb = self._edge_inputs(qa, qb)
-        tol = self._tolerance(tolerance)
-        dq = np.abs(qb - qa)
-        move = np.stack([dq[:, 0:6] @ self.lever_arms("left"), dq[:, 6:12] @ self.lever_arms("right")], axis=1)
-        rel = 2.0 * move.max(axis=1)
-        return np.maximum(np.ceil(rel / (2.0 * tol)).astype(np.int64), 1)
+        return edges.edge_segments(self, qa, qb, tolerance)
 
     def check_edges(self, qa: ArrayLike, qb: ArrayLike, tolerance: float | None = None,
                     endpoints_free: bool = False) -> BoolArray:
-        """``(N,)`` True where the straight joint-space edge ``qa[i] -> qb[i]`` is collision-free.
-
-        Samples are checked coarse to fine (endpoints, then halving strides) and an edge stops at its
-        first colliding sample. See the module docstring for the guarantee. With ``endpoints_free``
-        the caller has already found every ``qa[i]`` and ``qb[i]`` free (with :meth:`check`), so only
-        the interior samples are checked (the same answer, without re-checking the ends).
-        """
-        qa, qb = self._edge_inputs(qa, qb)
-        nseg = self.edge_segments(qa, qb, tolerance)
-        free = np.ones(len(qa), dtype=bool)
-        if not len(qa):
-            return free
-        # round 0: both endpoints; then strides top, top/2, ..., 1 (odd multiples only after the first)
-        stride = 1 << int(np.ceil(np.log2(max(int(nseg.max()), 1))))
-        rounds: list[int | None] = [] if endpoints_free else [None]
-        while stride >= 1:
-            rounds.append(stride)
-            stride //= 2
-        first_stride = True
-        for stride in rounds:
-            edges = np.flatnonzero(free)
-            if not len(edges):
-                break
-            ne = nseg[edges]
-            if stride is None:
-                owner = np.repeat(edges, 2)
-                idx = np.stack([np.zeros_like(ne), ne], axis=1).ravel()
-            else:
-                counts = (ne // stride + 1) if first_stride else (ne // stride + 1) // 2
-                owner = np.repeat(edges, counts)
-                starts = np.cumsum(counts) - counts
-                rank = np.arange(int(counts.sum())) - np.repeat(starts, counts)
-                idx = rank * stride if first_stride else (2 * rank + 1) * stride
-                fresh = (idx != 0) & (idx != nseg[owner])  # the endpoints were checked in round 0
-                owner, idx = owner[fresh], idx[fresh]
-                first_stride = False
-            if not len(idx):
-                continue
-            s = (idx / nseg[owner])[:, None]
-            hit = self.check(qa[owner] + s * (qb[owner] - qa[owner]), early_exit=True).colliding
-            free[np.unique(owner[hit])] = False
-        return free
-
-    def _edge_inputs(self, qa: ArrayLike, qb: ArrayLike) -> tuple[FloatArray, FloatArray]:
-        qa = np.atleast_2d(np.asarray(qa, dtype=float))
-        qb = np.atleast_2d(np.asarray(qb, dtype=float))
-        if qa.shape != qb.shape or qa.ndim != 2 or qa.shape[1] != 12:
-            raise InputError(f"edges need qa and qb of the same shape (N, 12), got {qa.shape} and {qb.shape}")
-        if not (np.isfinite(qa).all() and np.isfinite(qb).all()):
-            raise InputError("edge configurations contain NaN or inf")
-        return qa, qb
-
-    def _tolerance(self, tolerance: float | None) -> float:
-        tol = (self.margin if self.margin > 0 else 0.005) if tolerance is None else float(tolerance)
-        if not math.isfinite(tol) or tol <= 0:
-            raise InputError(f"edge tolerance must be a finite number > 0 m, got {tolerance!r}")
-        return tol
-
-    def _mesh_verdict(self, k: int, cap_tf: coal.Transform3s, part: _Part, part_tf: coal.Transform3s,
-                      slack: float) -> int:
-        """Verdict of capsule ``k`` against ``part``'s mesh with the slack (see :class:`_MeshVerdicts`)."""
-        self._verdicts.checked += 1
-        req, res = coal.CollisionRequest(), coal.CollisionResult()
-        req.security_margin = self.margin + slack
-        if not coal.collide(self._coal_caps[k], cap_tf, part.mesh, part_tf, req, res):
-            return _MeshVerdicts.FREE
-        if self.margin - slack <= 0:
-            return _MeshVerdicts.BAND
-        req, res = coal.CollisionRequest(), coal.CollisionResult()
-        req.security_margin = self.margin - slack
-        if coal.collide(self._coal_caps[k], cap_tf, part.mesh, part_tf, req, res):
-            return _MeshVerdicts.HIT
-        return _MeshVerdicts.BAND
+        """``(N,)`` True where the straight joint-space edge ``qa[i] -> qb[i]`` is collision-free
+        (:func:`twinfit_core.collision.edges.check_edges`, which states the guarantee)."""
+        return edges.check_edges(self, qa, qb, tolerance, endpoints_free)
 
     # ------------------------------------------------------------------ the stages
     def _frames(self, q: FloatArray) -> FloatArray:
@@ -707,13 +579,14 @@ class CellCollisionWorld:
                             key, verdict = verdicts.lookup((part.name, int(k)), Y_cap[t], self._half_extent_cap[k])
                             if verdict is None and verdicts.entries < verdicts.max_entries:
                                 # a new reference pose: certify it with the slack
-                                verdict = self._mesh_verdict(k, cap_tf, part, part_tf, verdicts.slack)
+                                verdict = verdicts.certify(self._coal_caps[k], cap_tf, part.mesh, part_tf,
+                                                           self.margin)
                                 verdicts.add(key, Y_cap[t], verdict)
-                        if verdict is None or verdict == _MeshVerdicts.BAND:
+                        if verdict is None or verdict == MeshVerdicts.BAND:
                             cres.clear()
                             hit = coal.collide(self._coal_caps[k], cap_tf, part.mesh, part_tf, creq, cres)
                         else:
-                            hit = verdict == _MeshVerdicts.HIT
+                            hit = verdict == MeshVerdicts.HIT
                         d = min(d, self.margin) if hit else max(d, np.nextafter(self.margin, np.inf))
                 if d < dmin[n]:
                     dmin[n] = d

@@ -1,7 +1,7 @@
 """``twinfit assemblies list|export``: the built-in assembly and the dataset's, as folders.
 
 ``list`` prints each known assembly (the built-in ``bayonet`` and, when the dataset is found,
-``general/16505`` ...) with its parts' sizes. ``export NAME OUT`` writes ``OUT/0.obj`` (static),
+its ``<group>/<name>`` folders) with its parts' sizes. ``export NAME OUT`` writes ``OUT/0.obj`` (static),
 ``OUT/1.obj`` (moving) and ``OUT/properties.json`` (``q1``, ``q2_start``, ``q2_end`` as
 ``x, y, z, a, b, c`` with ``R = Rx(c) Ry(b) Rz(a)``), the layout ``twinfit plan-free`` reads.
 """

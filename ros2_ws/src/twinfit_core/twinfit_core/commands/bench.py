@@ -49,6 +49,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="freeflying: how the plans' exact check measures depth (plan-free --depth; default points)")
     parser.add_argument("--assemblies", type=lambda v: [a for a in v.split(",") if a], default=None,
                         help="comma-separated assembly names where relevant (e.g. builtin,16505)")
+    parser.add_argument("--suite", choices=("shared", "generated"), default="shared",
+                        help="freeflying: the built-in and dataset assemblies (default) or the generated suite "
+                             "with them")
+    parser.add_argument("--families", type=lambda v: [a for a in v.split(",") if a], default=None,
+                        help="freeflying --suite generated: comma-separated families (e.g. peg,screw)")
+    parser.add_argument("--max-faces", type=int, default=None, metavar="N",
+                        help="freeflying --suite generated: only instances of at most N target faces")
+    parser.add_argument("--max-instances", type=int, default=None, metavar="N",
+                        help="freeflying --suite generated: the first N generated instances (spread over the families)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -57,6 +66,8 @@ def run(args: argparse.Namespace) -> int:
     check_count(args.seeds, "--seeds")
     check_count(args.workers, "--workers")
     check_count(args.max_iterations, "--max-iterations")
+    check_count(getattr(args, "max_instances", None), "--max-instances")
+    check_count(getattr(args, "max_faces", None), "--max-faces")
     names = BENCHMARKS if args.name == "all" else (args.name,)
     results = {}
     for name in names:
@@ -80,6 +91,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"\n== bench {name} ({result['wall_s']:.1f} s) -> {out / (name + '.json')}")
             if result.get("rows"):
                 print(format_table(result["rows"], result.get("columns")))
+            for title, table in result.get("tables", {}).items():
+                print(f"\n{title}:\n{format_table(table)}")
             for key, value in result.get("summary", {}).items():
                 print(f"  {key}: {value:.6g}" if isinstance(value, float) else f"  {key}: {value}")
     if args.json:

@@ -11,18 +11,20 @@ from __future__ import annotations
 import argparse
 import sys
 
+from twinfit_core.algorithms import ALGORITHMS, OBJECTIVES
 from twinfit_core.commands._output import dumps, format_table
 from twinfit_core.commands._search_args import add_search_arguments, check_search_arguments
-from twinfit_core.pathwise.placement import ALGORITHM_NAMES, OBJECTIVES
 from twinfit_core.progress import StderrProgress
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--assembly", required=True, help="builtin, az, abc, 16505, 06397, alpha, 09301 or a folder")
+    parser.add_argument("--assembly", required=True, help="a registry name (twinfit assemblies list) or a dataset folder")
     parser.add_argument("--path", default=None, help="relative path file (default: plan the free-flying path)")
+    parser.add_argument("--densify", action="store_true",
+                        help="re-interpolate --path in SE(3) so that every step is within the path-wise IK's bounds")
     parser.add_argument("--scale", type=float, default=None,
-                        help="mesh units -> m (defaults: 16505 0.09, 06397 0.25, abc 0.1, az 0.07)")
-    parser.add_argument("--algorithm", required=True, choices=ALGORITHM_NAMES)
+                        help="mesh units -> m (default: the registry's scale)")
+    parser.add_argument("--algorithm", required=True, choices=ALGORITHMS)
     parser.add_argument("--objective", choices=OBJECTIVES, default=None,
                         help="default: minmax for CPW-IK, makespan for GPW-IK")
     parser.add_argument("--valid", type=int, required=True, help="stop after this many valid placements")
@@ -49,7 +51,8 @@ def run(args: argparse.Namespace) -> int:
                             seed=args.seed, workers=args.workers, path_file=args.path, scale=args.scale,
                             objective=args.objective, max_trials=args.max_trials, progress=progress,
                             pathwise=PathwiseConfig(check_collisions=not args.no_collisions),
-                            freeflying_budget_s=args.free_flying_budget, region=args.region)
+                            freeflying_budget_s=args.free_flying_budget, region=args.region,
+                            densify=args.densify)
     files = {}
     if not args.no_report:
         from twinfit_core.experiment_report import update_runs, write_report
@@ -65,6 +68,10 @@ def run(args: argparse.Namespace) -> int:
                "trials/s": record["trials_per_s"], "makespan_best": record["makespan_deg"]["best"],
                "makespan_median": record["makespan_deg"]["median"],
                "path_error_mm": record["path_error_m"]["median"] * 1e3, "stop": record["stopped_reason"]}
+        if record.get("path_check"):
+            from twinfit_core.path_import import summary_line
+
+            print(summary_line(record["path_check"]))
         print(format_table([row]))
         if record.get("not_executable"):
             print(f"not executable: {record['not_executable']}", file=sys.stderr)

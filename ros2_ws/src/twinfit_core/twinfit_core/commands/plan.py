@@ -5,17 +5,20 @@ from __future__ import annotations
 import argparse
 import math
 
+from twinfit_core.algorithms import ALGORITHMS, OBJECTIVES
 from twinfit_core.commands._output import dumps
 from twinfit_core.commands._search_args import add_search_arguments, check_search_arguments
-from twinfit_core.pathwise.placement import ALGORITHM_NAMES, OBJECTIVES
+from twinfit_core.errors import InputError
 from twinfit_core.progress import StderrProgress
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--assembly", default="builtin", help="builtin, a dataset name or folder (default builtin)")
     parser.add_argument("--path", default=None, help="relative path file (default: plan the free-flying path)")
+    parser.add_argument("--densify", action="store_true",
+                        help="re-interpolate --path in SE(3) so that every step is within the path-wise IK's bounds")
     parser.add_argument("--scale", type=float, default=None, help="mesh units -> m of a dataset folder")
-    parser.add_argument("--algorithm", choices=ALGORITHM_NAMES, default="dual_cpw")
+    parser.add_argument("--algorithm", choices=ALGORITHMS, default="dual_cpw")
     parser.add_argument("--objective", choices=OBJECTIVES, default=None,
                         help="default: minmax for CPW-IK, makespan for GPW-IK")
     parser.add_argument("--valid", type=int, default=1, help="valid placements to collect (best one is kept)")
@@ -28,19 +31,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from twinfit_core.experiment import read_relative_path, resolve_assembly
+    from twinfit_core.pathwise.problem import PathwiseConfig
     from twinfit_core.pipeline import plan_assembly
 
     check_search_arguments(args)
+    if args.densify and not args.path:
+        raise InputError("--densify applies to an imported path: give --path FILE")
     assembly = resolve_assembly(args.assembly, args.scale)
-    path = read_relative_path(args.path) if args.path else None
-    progress = None if args.quiet else StderrProgress(f"plan {args.algorithm}")
-    from twinfit_core.pathwise.problem import PathwiseConfig
+    path, path_check = None, None
+    if args.path:
+        from twinfit_core.path_import import check_imported_path
 
+        path, path_check = check_imported_path(read_relative_path(args.path), assembly, densify_path=args.densify,
+                                               where=args.path)
+        if not args.json:
+            print(path_check.summary())
+    progress = None if args.quiet else StderrProgress(f"plan {args.algorithm}")
     plan, search = plan_assembly(assembly, args.algorithm, objective=args.objective, valid_target=args.valid,
                                  time_budget_s=args.time_budget, seed=args.seed, workers=args.workers,
                                  relative_path=path, progress=progress, freeflying_budget_s=args.free_flying_budget,
                                  pathwise=PathwiseConfig(check_collisions=not args.no_collisions))
     summary = {"success": plan is not None, **search.summary(), "failures": search.failures}
+    if path_check is not None:
+        summary["path_check"] = path_check.to_dict()
     if plan is not None:
         summary.update(plan_id=plan.plan_id, assembly=plan.assembly, algorithm=plan.algorithm,
                        objective=plan.objective, metrics=plan.metrics, cell_bounds=plan.cell_bounds)

@@ -10,7 +10,7 @@ length printed is in the scaled units (the built-in assembly is in metres and ta
 The path runs from the assembled pose to the goal (disassembly; the assembly motion is its
 reverse) and is post-processed and checked exactly (coal) before it is reported.
 Progress goes to stderr. ``--out PATH`` writes the path (``.csv``, ``.npz`` or ``.json``, see
-``twinfit_core.freeflying.path_io``) atomically, only when a path was found, unless
+``twinfit_core.freeflying.paths``) atomically, only when a path was found, unless
 ``--keep-partial`` asks for the partial best path too (then written with ``success: false``
 metadata where the format has metadata). Exit 0 when found, 1 when not found within the
 budget (a one-line reason on stderr), 2 on bad input.
@@ -45,7 +45,7 @@ from twinfit_core.progress import StderrProgress
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from twinfit_core.freeflying.planner import ALGORITHMS
+    from twinfit_core.freeflying.auto import ALGORITHMS
 
     parser.add_argument("dir", nargs="?", default=None,
                         help="assembly folder (0.obj, 1.obj, properties.json) or 'builtin'")
@@ -86,7 +86,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="with --out, also write the partial best path when none is found")
     parser.add_argument("--json", action="store_true", help="print the result as JSON on stdout")
     parser.add_argument("--quiet", action="store_true", help="no progress lines on stderr (warnings still)")
-    from twinfit_core.freeflying.meshes import DEFAULT_MESH_LIMITS as lim
+    from twinfit_core.freeflying.geometry.meshes import DEFAULT_MESH_LIMITS as lim
 
     parser.add_argument("--max-mesh-file-mb", type=float, default=None, metavar="MB",
                         help=f"largest mesh file read (default {lim.max_file_bytes / 2**20:g})")
@@ -100,8 +100,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def mesh_limits(args: argparse.Namespace) -> Any:
-    """The :class:`~twinfit_core.freeflying.meshes.MeshLimits` of the ``--max-*`` options."""
-    from twinfit_core.freeflying.meshes import MeshLimits
+    """The :class:`~twinfit_core.freeflying.geometry.meshes.MeshLimits` of the ``--max-*`` options."""
+    from twinfit_core.freeflying.geometry.meshes import MeshLimits
 
     return MeshLimits.from_mapping({"max_file_mb": args.max_mesh_file_mb, "max_vertices": args.max_mesh_vertices,
                                     "max_faces": args.max_mesh_faces, "max_field_mb": args.max_field_mb},
@@ -125,7 +125,7 @@ def load_problem(args: argparse.Namespace) -> Any:
             raise InputError("--static and --moving go together")
         if args.assembled_pose is None or args.goal_pose is None:
             raise InputError("--static/--moving need --assembled-pose and --goal-pose (x y z a b c)")
-        from twinfit_core.freeflying.meshes import load_part
+        from twinfit_core.freeflying.geometry.meshes import load_part
 
         s = 1.0 if scale is None else float(scale)
         poses = []
@@ -195,9 +195,9 @@ BUDGET_COVERS = "loading the meshes, the distance fields, the search, post-proce
 
 
 def run(args: argparse.Namespace) -> int:
+    from twinfit_core.freeflying.auto import PlannerConfig, plan_free_flying
     from twinfit_core.freeflying.budget import OutOfTime
-    from twinfit_core.freeflying.engine import TightFitEngine
-    from twinfit_core.freeflying.planner import PlannerConfig, plan_free_flying
+    from twinfit_core.freeflying.geometry.engine import TightFitEngine
 
     check_seed(args.seed)
     check_seconds(args.time_budget, "--time-budget")
@@ -247,7 +247,7 @@ def run(args: argparse.Namespace) -> int:
 def _out_of_time(args: argparse.Namespace, assembly: Any, q_start: np.ndarray, t0: float, why: str,
                  warnings: list[str], cut: list[str] | None = None) -> int:
     """The outcome of a run whose budget ended before the search could start."""
-    from twinfit_core.freeflying.planner import FreeFlyingResult
+    from twinfit_core.freeflying.auto import FreeFlyingResult
 
     result = FreeFlyingResult(False, f"no path found within the budget of {args.time_budget:g} s: {why}",
                               q_start[None], 0, 1, 0.0, float("nan"),
@@ -272,7 +272,7 @@ def _report(args: argparse.Namespace, result: Any, assembly: Any, t0: float, war
         "cut_short": list(result.stats.get("budget_cut", [])),
     }
     if args.out is not None and (result.success or args.keep_partial):
-        from twinfit_core.freeflying.path_io import write_path
+        from twinfit_core.freeflying.paths import write_path
 
         write_path(args.out, result.path, metadata={k: v for k, v in out.items() if k != "message"})
         out["out"] = str(args.out)

@@ -21,7 +21,7 @@ def holding_world(cell: Any, static_part: tuple[np.ndarray, np.ndarray], moving_
                   left_grasp: np.ndarray, right_grasp: np.ndarray) -> Any:
     """The cell's collision world of the assembly motion: R1 holding B1, R2 holding B2 (fitted)."""
     from twinfit_core.collision.world import CellCollisionWorld
-    from twinfit_core.pipeline import grip_opening
+    from twinfit_core.grasps import grip_opening
 
     world = CellCollisionWorld(cell)
     stroke = float(cell.gripper.stroke)

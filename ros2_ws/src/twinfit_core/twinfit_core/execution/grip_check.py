@@ -3,7 +3,7 @@
 A Robotiq 2F-85 commanded closed stops where its fingers meet the part; closing further (toward its
 fully closed angle) means the part is missing or slipped out, stopping well short means the fingers
 are blocked or the part sits wrong. The expected angle comes from the part's width between the
-finger pads at the plan's grasp (:func:`twinfit_core.pipeline.grip_opening` without margin) through
+finger pads at the plan's grasp (:func:`twinfit_core.grasps.grip_opening` without margin) through
 the cell's opening-to-knuckle map, or is the commanded angle where no part is known (driver stubs,
 which close fully).
 """
@@ -19,7 +19,7 @@ import numpy as np
 def knuckle_on_part(cell: Any, vertices: np.ndarray, grasp: np.ndarray, command: float) -> float:
     """The knuckle angle (rad) at which a close toward ``command`` stops on the part (``vertices``
     in the part's frame, ``grasp`` = the part in the TCP frame); never beyond ``command``."""
-    from twinfit_core.pipeline import grip_opening
+    from twinfit_core.grasps import grip_opening
 
     stroke = float(cell.gripper.stroke)
     width = grip_opening(np.asarray(vertices, dtype=np.float64), np.asarray(grasp, dtype=np.float64), stroke,

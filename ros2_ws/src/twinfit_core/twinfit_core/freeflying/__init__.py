@@ -8,11 +8,11 @@ from twinfit_core.freeflying.assembly import (
     datasets_root,
     load_dataset_assembly,
 )
+from twinfit_core.freeflying.auto import FreeFlyingResult, PlannerConfig, plan_free_flying
 from twinfit_core.freeflying.builtin_assembly import Grasp, builtin_assembly, builtin_grasps
-from twinfit_core.freeflying.engine import TightFitEngine
-from twinfit_core.freeflying.meshes import MeshReport, Part, load_part, part_from_arrays
-from twinfit_core.freeflying.path_io import PathReport, read_path, validate_path, write_path
-from twinfit_core.freeflying.planner import FreeFlyingResult, PlannerConfig, plan_free_flying
+from twinfit_core.freeflying.geometry.engine import TightFitEngine
+from twinfit_core.freeflying.geometry.meshes import MeshReport, Part, load_part, part_from_arrays
+from twinfit_core.freeflying.paths import PathReport, read_path, validate_path, write_path
 from twinfit_core.freeflying.postprocess import PostprocessConfig, PostprocessResult, postprocess_path
 
 __all__ = [

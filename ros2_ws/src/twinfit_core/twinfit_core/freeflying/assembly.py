@@ -6,14 +6,13 @@ frame): :attr:`Assembly.q_start` (assembled) and :attr:`Assembly.q_goal` (disass
 
 Dataset folders (``0.obj`` static, ``1.obj`` moving, ``properties.json`` with ``q1``,
 ``q2_start``, ``q2_end`` as ``x, y, z, a, b, c``, ``R = Rx(c) Ry(b) Rz(a)``) load with
-:func:`load_dataset_assembly`; :data:`DATASET_SCALES` holds the factors the reference work used
-to turn the (about 2 units wide) meshes into real parts in metres.
+:func:`load_dataset_assembly`. The dataset's root, folders and scales (mesh units -> metres) are the
+assembly registry's (:mod:`twinfit_core.datasets`), re-exported here.
 """
 
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -22,14 +21,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from twinfit_core import se3
+from twinfit_core.datasets import DATASET_ASSEMBLIES, DATASET_SCALES, datasets_root
 from twinfit_core.errors import InputError
-from twinfit_core.freeflying.meshes import MeshLimits, Part, load_part
+from twinfit_core.freeflying.geometry.meshes import MeshLimits, Part, load_part
 
 FloatArray = NDArray[np.float64]
 
-DATASET_SCALES: dict[str, float] = {"16505": 0.09, "06397": 0.25, "abc_light": 0.1, "az": 0.07}
-DATASET_ASSEMBLIES: tuple[str, ...] = (
-    "puzzle/az", "puzzle/abc_light", "general/16505", "general/06397", "puzzle/alpha", "general/09301")
+__all__ = ["DATASET_ASSEMBLIES", "DATASET_SCALES", "Assembly", "check_assembled", "datasets_root",
+           "load_dataset_assembly"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -56,18 +55,6 @@ class Assembly:
         return se3.inverse(self.static_pose) @ self.goal_pose
 
 
-def datasets_root() -> Path | None:
-    """``$TWINFIT_DATASETS`` or ``<repo>/../shared/datasets/tight-assemblies`` if it exists."""
-    env = os.environ.get("TWINFIT_DATASETS")
-    candidates = [Path(env)] if env else []
-    here = Path(__file__).resolve()
-    candidates += [p / "shared" / "datasets" / "tight-assemblies" for p in here.parents]
-    for c in candidates:
-        if c.is_dir():
-            return c
-    return None
-
-
 def _pose6(props: dict[str, Any], key: str, where: Path) -> FloatArray:
     if key not in props:
         raise InputError(f"{where}: missing '{key}' (x, y, z, a, b, c)")
@@ -84,8 +71,8 @@ def load_dataset_assembly(directory: str | Path, scale: float | None = None,
     """Load ``0.obj``, ``1.obj`` and ``properties.json`` from ``directory``.
 
     ``scale`` multiplies meshes and translations (default 1.0: the meshes' own units); use
-    ``DATASET_SCALES[name]`` for the reference work's metres. ``limits``: what the meshes may
-    cost (default :data:`~twinfit_core.freeflying.meshes.DEFAULT_MESH_LIMITS`).
+    ``DATASET_SCALES[name]`` for the registry's metres. ``limits``: what the meshes may
+    cost (default :data:`~twinfit_core.freeflying.geometry.meshes.DEFAULT_MESH_LIMITS`).
     """
     d = Path(directory)
     if not d.is_dir():

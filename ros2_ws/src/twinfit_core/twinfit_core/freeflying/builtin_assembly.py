@@ -30,9 +30,8 @@ plus 5 mm away from the other part and from the other gripper along the whole di
   18 mm diameter along the shaft's x, TCP 15 mm below the head's top (z = 41.35 mm): the pads
   end 17.35 mm above the plate's top at the assembled pose and only rise from there.
 
-Closest approaches along the disassembly (coal, grippers at the planner's openings of 44 and
-22 mm, see ``test_builtin_assembly.py``): right pad - left pad 15.7 mm, right pads - plate
-17.35 mm, left pads - shaft 21.7 mm.
+``test_builtin_assembly.py`` checks these clearances along the disassembly with the grippers at
+the planner's openings (:func:`twinfit_core.grasps.grip_opening`).
 
 All lengths in metres. Meshes are lofts of star-shaped profiles (rings of points at the same
 angles), so they are watertight without a boolean engine.
@@ -48,7 +47,7 @@ from numpy.typing import NDArray
 
 from twinfit_core import se3
 from twinfit_core.freeflying.assembly import Assembly
-from twinfit_core.freeflying.meshes import Part, part_from_arrays
+from twinfit_core.freeflying.geometry.meshes import Part, part_from_arrays
 
 FloatArray = NDArray[np.float64]
 

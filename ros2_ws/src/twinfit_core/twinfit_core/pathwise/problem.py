@@ -1,6 +1,6 @@
 """Data of a path-wise IK problem: what to realize, where, with which settings, and the outcome.
 
-Notation (the issue's): ``p1``, ``p2`` are world poses of the static part B1 (held by the LEFT arm
+Notation (the method's): ``p1``, ``p2`` are world poses of the static part B1 (held by the LEFT arm
 R1) and the moving part B2 (held by the RIGHT arm R2); the relative pose is ``q = p1^-1 p2``; the
 relative path is ``q_0 .. q_N``. A grasp is the pose of a part in its arm's TCP frame, so the TCP's
 world pose is ``part_pose @ inv(grasp)``. Joint vectors are 12 long: ``[left 6 | right 6]`` (rad).
@@ -13,18 +13,19 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from twinfit_core import se3
+from twinfit_core.algorithms import OBJECTIVES
 from twinfit_core.errors import InputError
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from twinfit_core.cell.config import CellConfig
 
 NORMS = ("max", "l1")
-OBJECTIVES = ("minmax", "makespan")
 
 
 @dataclass(frozen=True)
 class PathwiseConfig:
-    """Settings shared by the three algorithms.
+    """Settings shared by the algorithms.
 
     - ``joint_step_limit_rad`` (delta): largest joint distance allowed between consecutive layers, in
       the ``joint_norm`` ("max": largest joint difference, the reference code; "l1": sum, the paper).
@@ -36,6 +37,9 @@ class PathwiseConfig:
       largest distance of a point of the moving part from the moving arm's base (paper's bound).
     - ``path_error_points`` / ``path_error_samples``: surface points of B2 and samples per segment
       used for the ``path_error_m`` metric of a successful result (0 points: skip that metric).
+    - ``split_grid`` / ``split_rounds`` / ``split_time_budget_s`` (global split only): splits per
+      layer of its graph, refinement rounds, and its time per placement (GPW-IK included) after
+      which it returns the best path found so far (GPW-IK's at least).
     """
 
     joint_step_limit_rad: float = float(np.deg2rad(10.0))
@@ -45,6 +49,9 @@ class PathwiseConfig:
     deviation_tolerance_m: float | None = None
     path_error_points: int = 16
     path_error_samples: int = 4
+    split_grid: int = 11
+    split_rounds: int = 2
+    split_time_budget_s: float = 5.0
 
     def __post_init__(self) -> None:
         d = float(self.joint_step_limit_rad)
@@ -59,6 +66,10 @@ class PathwiseConfig:
             raise InputError(f"deviation_tolerance_m must be > 0 m or None, got {eps}")
         if int(self.path_error_points) < 0 or int(self.path_error_samples) < 1:
             raise InputError("path_error_points must be >= 0 and path_error_samples >= 1")
+        if int(self.split_grid) < 2 or int(self.split_rounds) < 0:
+            raise InputError("split_grid must be >= 2 and split_rounds >= 0")
+        if not float(self.split_time_budget_s) > 0:
+            raise InputError(f"split_time_budget_s must be > 0 s, got {self.split_time_budget_s}")
 
 
 @dataclass(frozen=True)
@@ -76,8 +87,6 @@ class PathwiseProblem:
     of the path error, ...), computed once on first use and kept with the problem (see ``metrics``)."""
 
     def __post_init__(self) -> None:
-        from twinfit_core import se3
-
         path = np.asarray(self.relative_path, dtype=float)
         if path.ndim != 3 or path.shape[1:] != (4, 4) or path.shape[0] < 1:
             raise InputError(f"relative_path must have shape (N+1, 4, 4), got {np.shape(self.relative_path)}")
@@ -103,8 +112,6 @@ class Placement:
     static_pose: np.ndarray
 
     def __post_init__(self) -> None:
-        from twinfit_core import se3
-
         T = np.asarray(self.static_pose, dtype=float)
         if T.shape != (4, 4) or not bool(se3.is_rigid(T)):
             raise InputError("placement static_pose must be a rigid 4x4 transform")

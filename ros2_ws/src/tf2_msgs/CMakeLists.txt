@@ -1,0 +1,17 @@
+# tf2_msgs/TFMessage only (the message of /tf and /tf_static), for ROS installs without tf2_msgs
+# (the PyPI wheels). Skipped by the workspace build when the underlay has tf2_msgs
+# (scripts/underlay_has.sh), so it never shadows the real package of an apt install.
+cmake_minimum_required(VERSION 3.8)
+project(tf2_msgs)
+
+find_package(ament_cmake REQUIRED)
+find_package(rosidl_default_generators REQUIRED)
+find_package(geometry_msgs REQUIRED)
+
+rosidl_generate_interfaces(${PROJECT_NAME}
+  "msg/TFMessage.msg"
+  DEPENDENCIES geometry_msgs
+)
+
+ament_export_dependencies(rosidl_default_runtime)
+ament_package()

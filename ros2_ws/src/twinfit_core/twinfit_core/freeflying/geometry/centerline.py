@@ -1,0 +1,277 @@
+"""The centre line of a wire-like part, with rotation-minimizing frames along it.
+
+Many tight assemblies are a ring (a loop, a sleeve, a hook) on a wire or a rod: the wire
+puzzles, a ring on a bent wire, a sleeve on a bent rod. The ring comes off by sliding along the
+wire to one of its free ends, like a bead. This module finds the wire's centre line from its
+mesh alone:
+
+1. *Medial points*: from surface samples, march inwards along the face normal; the first
+   point where another part of the surface is nearer than the distance marched lies on the
+   medial axis (for a tube: on its centre line, at the tube's radius).
+2. *Skeleton*: medial points averaged in voxels of about half the typical radius, joined to
+   their neighbours, a minimum spanning tree, and its longest (weighted) path: the wire from
+   one free end to the other.
+3. *Curve*: the path smoothed (moving average) and resampled at a uniform arc length, with
+   rotation-minimizing frames (the double-reflection method, Wang et al. 2008) so that a frame
+   carried along the curve does not spin about the tangent.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components, dijkstra, minimum_spanning_tree
+from scipy.spatial import cKDTree
+
+from twinfit_core.freeflying.geometry.mesh_distance import face_normals_and_areas, surface_samples_with_faces
+from twinfit_core.freeflying.geometry.meshes import mesh_digest
+
+FloatArray = NDArray[np.float64]
+MIN_MEDIAL_FRACTION = 0.5  # of the marches that must reach a medial axis within 0.1 of the extent
+CACHE_FILES = 500  # centre lines kept on disk (a few kB each), the newest first
+FORMAT_VERSION = 6  # bump when the centre line changes (part of the cache key)
+
+
+@dataclass(frozen=True)
+class Centerline:
+    """A polyline from one free end of a part to the other, in the part's frame."""
+
+    points: FloatArray  # (K, 3), uniform arc-length spacing ``step``
+    frames: FloatArray  # (K, 4, 4): origin on the curve, x = tangent, rotation-minimizing
+    step: float
+    radius: float  # median distance of the medial points from the surface (the wire's radius)
+    spread: float = 0.0  # median distance of the medial points from the curve, in radii (tube: ~0)
+    closed: bool = False  # the ends meet (a ring: nothing slides off it)
+
+    @property
+    def length(self) -> float:
+        return self.step * (len(self.points) - 1)
+
+
+def medial_points(vertices: FloatArray, faces: NDArray[np.int64], spacing: float, max_depth: float,
+                  seed: int = 0, marches: int = 6000) -> tuple[FloatArray, FloatArray, float]:
+    """Points on the medial axis, their distance to the surface, and the fraction of marches that
+    reached it: ``marches`` of the surface samples ``spacing`` apart march inwards."""
+    V = np.asarray(vertices, dtype=float)
+    F = np.asarray(faces, dtype=np.int64)
+    normals, _ = face_normals_and_areas(V, F)
+    samples, face = surface_samples_with_faces(V, F, spacing, seed)
+    n = normals[face]
+    ok = np.isfinite(n).all(axis=1) & (np.linalg.norm(n, axis=1) > 0.5)  # zero-area faces have no normal
+    samples, n = samples[ok], n[ok]
+    tree = cKDTree(samples)
+    if len(samples) > marches:
+        keep = np.random.default_rng(seed).choice(len(samples), marches, replace=False)
+        samples, n = samples[keep], n[keep]
+    dt = 0.5 * spacing
+    steps = int(np.ceil(max_depth / dt))
+    block = 8
+    depth = np.full(len(samples), np.nan)
+    active = np.arange(len(samples))
+    # march in blocks, dropping the samples that have crossed the medial axis (most do early)
+    for k0 in range(1, steps + 1, block):
+        if active.size == 0:
+            break
+        depths = np.arange(k0, min(k0 + block, steps + 1)) * dt
+        probes = samples[active, None, :] - depths[None, :, None] * n[active, None, :]
+        # only whether a sample is nearer than the march matters: bound the search by it
+        nearest, _ = tree.query(probes.reshape(-1, 3), distance_upper_bound=float(depths[-1]))
+        crossed = nearest.reshape(len(active), len(depths)) < depths[None, :] - spacing
+        hit = crossed.any(axis=1)
+        first = np.argmax(crossed, axis=1)[hit]
+        depth[active[hit]] = np.maximum(depths[first] - dt, dt)
+        if k0 > 2 * block and hit.sum() < 0.01 * len(active):
+            break  # the rest march through a thick body (not a wire) or out of a flipped face
+        active = active[~hit]
+    has = np.isfinite(depth)
+    return samples[has] - depth[has, None] * n[has], depth[has], float(np.mean(has)) if has.size else 0.0
+
+
+def _longest_tree_path(points: FloatArray, link: float) -> NDArray[np.int64]:
+    """Indices of the longest path of the minimum spanning tree of points joined within ``link``."""
+    tree = cKDTree(points)
+    pairs = np.array(sorted(tree.query_pairs(link)), dtype=np.int64).reshape(-1, 2)
+    if len(pairs) == 0:
+        return np.arange(min(1, len(points)))
+    w = np.linalg.norm(points[pairs[:, 0]] - points[pairs[:, 1]], axis=1) + 1e-12
+    n = len(points)
+    graph = coo_matrix((w, (pairs[:, 0], pairs[:, 1])), shape=(n, n)).tocsr()
+    # keep the largest connected piece (stray medial points of small features drop out)
+    _, label = connected_components(graph, directed=False)
+    main = np.flatnonzero(label == np.bincount(label).argmax())
+    sub = graph[main][:, main]
+    mst = minimum_spanning_tree(sub)
+    mst = mst + mst.T
+    d0 = dijkstra(mst, indices=0)
+    a = int(np.argmax(np.where(np.isfinite(d0), d0, -1.0)))
+    da, pred = dijkstra(mst, indices=a, return_predecessors=True)
+    b = int(np.argmax(np.where(np.isfinite(da), da, -1.0)))
+    path = [b]
+    while path[-1] != a:
+        path.append(int(pred[path[-1]]))
+    return main[np.array(path[::-1], dtype=np.int64)]
+
+
+def _resample(points: FloatArray, step: float) -> FloatArray:
+    seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    count = max(2, int(round(s[-1] / step)) + 1)
+    u = np.linspace(0.0, s[-1], count)
+    return np.stack([np.interp(u, s, points[:, i]) for i in range(3)], axis=1)
+
+
+def _smooth(points: FloatArray, window: int) -> FloatArray:
+    """Moving average with the ends held (and the window shrinking towards them)."""
+    if window <= 1 or len(points) < 3:
+        return points
+    out = points.copy()
+    c = np.concatenate([np.zeros((1, 3)), np.cumsum(points, axis=0)])
+    n = len(points)
+    i = np.arange(1, n - 1)
+    h = np.minimum(window // 2, np.minimum(i, n - 1 - i))
+    out[i] = (c[i + h + 1] - c[i - h]) / (2 * h + 1)[:, None]
+    return out
+
+
+def rotation_minimizing_frames(points: FloatArray) -> FloatArray:
+    """Frames along a polyline (x = tangent) that do not twist about it (double reflection)."""
+    P = np.asarray(points, dtype=float)
+    T = np.gradient(P, axis=0)
+    T /= np.maximum(np.linalg.norm(T, axis=1, keepdims=True), 1e-300)
+    # any normal to the first tangent
+    a = np.eye(3)[int(np.argmin(np.abs(T[0])))]
+    r = np.cross(T[0], a)
+    r /= np.linalg.norm(r)
+    frames = np.zeros((len(P), 4, 4))
+    frames[:, 3, 3] = 1.0
+    for i in range(len(P)):
+        if i > 0:
+            v1 = P[i] - P[i - 1]
+            c1 = float(v1 @ v1)
+            if c1 > 1e-300:
+                rL = r - (2.0 / c1) * float(v1 @ r) * v1
+                tL = T[i - 1] - (2.0 / c1) * float(v1 @ T[i - 1]) * v1
+            else:
+                rL, tL = r, T[i - 1]
+            v2 = T[i] - tL
+            c2 = float(v2 @ v2)
+            r = rL - (2.0 / c2) * float(v2 @ rL) * v2 if c2 > 1e-300 else rL
+            r -= float(r @ T[i]) * T[i]
+            r /= np.linalg.norm(r)
+        frames[i, :3, 0] = T[i]
+        frames[i, :3, 1] = r
+        frames[i, :3, 2] = np.cross(T[i], r)
+        frames[i, :3, 3] = P[i]
+    return frames
+
+
+def extend_straight(frames: FloatArray, length: float, step: float) -> FloatArray:
+    """The frames continued straight past both ends by ``length`` (tangent and roll held)."""
+    count = int(np.ceil(length / step))
+    if count <= 0:
+        return frames
+    k = np.arange(1, count + 1) * step
+    head = np.repeat(frames[:1], count, axis=0)
+    head[:, :3, 3] = frames[0, :3, 3] - k[::-1, None] * frames[0, :3, 0]
+    tail = np.repeat(frames[-1:], count, axis=0)
+    tail[:, :3, 3] = frames[-1, :3, 3] + k[:, None] * frames[-1, :3, 0]
+    return np.concatenate([head, frames, tail])
+
+
+def _ends_meet(curve: FloatArray, medial: FloatArray, radius: float) -> bool:
+    """Whether the curve's ends are joined through the wire: close, or the chord between them
+    runs inside the tube (every point of it within a radius of a medial point). A ring's
+    longest tree path leaves out a corner or so, its chord inside the tube; an open wire's
+    chord crosses free space."""
+    gap = float(np.linalg.norm(curve[-1] - curve[0]))
+    if gap < 2.0 * radius:
+        return True
+    chord = curve[0] + np.linspace(0.0, 1.0, max(3, int(np.ceil(2.0 * gap / radius))))[:, None] * (curve[-1] - curve[0])
+    return bool(np.max(cKDTree(medial).query(chord)[0]) <= radius)
+
+
+def centerline(vertices: FloatArray, faces: NDArray[np.int64], step: float | None = None,
+               seed: int = 0) -> Centerline | None:
+    """The centre line of a wire-like part (``None`` when the part has no elongated skeleton)."""
+    V = np.asarray(vertices, dtype=float)
+    extent = float(np.max(V.max(axis=0) - V.min(axis=0)))
+    spacing = 0.006 * extent
+    medial, depth, reached = medial_points(V, faces, spacing, 0.1 * extent, seed)  # wires are thinner
+    if len(medial) < 10 or reached < MIN_MEDIAL_FRACTION:
+        return None  # most of the surface is far from any medial axis: a thick body, not a wire
+    radius = float(np.median(depth))
+    cell = max(0.5 * radius, 2.0 * spacing)
+    keys = np.floor(medial / cell).astype(np.int64)
+    _, inverse, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.reshape(-1)
+    centroids = np.zeros((len(counts), 3))
+    np.add.at(centroids, inverse, medial)
+    centroids /= counts[:, None]
+    order = _longest_tree_path(centroids, 1.8 * cell)
+    if len(order) < 3:
+        return None
+    curve = centroids[order]
+    step = float(step) if step is not None else 0.005 * extent
+    # average over about one wire diameter: the skeleton of a flat section meanders inside it
+    curve = _resample(curve, 0.5 * cell)
+    curve = _smooth(_smooth(curve, max(3, int(round(4.0 * radius / (0.5 * cell))) | 1)), 5)
+    curve = _resample(curve, step)
+    # the medial points of the end caps bend the last wire radius or so: cut them off (the
+    # search continues straight past the ends anyway)
+    closed = _ends_meet(curve, medial, radius)  # a loop cut open by the tree
+    trim = int(np.ceil(3.0 * radius / step))
+    if len(curve) > 2 * trim + 3:
+        curve = curve[trim:-trim]
+    # how tube-like: the medial points of a wire lie on its centre line, those of a sleeve or a
+    # flat ring spread over a surface around it
+    spread = float(np.median(cKDTree(curve).query(medial)[0])) / radius
+    return Centerline(points=curve, frames=rotation_minimizing_frames(curve), step=step, radius=radius,
+                      spread=spread, closed=closed)
+
+
+def cached_centerline(vertices: FloatArray, faces: NDArray[np.int64], cache_dir: Path | None,
+                      max_files: int = CACHE_FILES) -> Centerline | None:
+    """:func:`centerline`, kept in ``cache_dir`` (keyed by the mesh; a few kB; the ``max_files``
+    newest are kept) when given."""
+    V = np.asarray(vertices, dtype=np.float64)
+    F = np.asarray(faces, dtype=np.int64)
+    if cache_dir is None:
+        return centerline(V, F)
+    path = Path(cache_dir) / f"centerline-{mesh_digest(V, F, f'centerline={FORMAT_VERSION}')[:32]}.npz"
+    if path.is_file():
+        try:
+            with np.load(path) as z:
+                if not bool(z["found"]):
+                    return None
+                points = z["points"]
+                return Centerline(points, rotation_minimizing_frames(points), float(z["step"]), float(z["radius"]),
+                                  float(z["spread"]), bool(z["closed"]))
+        except (OSError, ValueError, KeyError):
+            pass  # unreadable: compute again
+    curve = centerline(V, F)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")
+        if curve is None:
+            np.savez(tmp, found=False)
+        else:
+            np.savez(tmp, found=True, points=curve.points, step=curve.step, radius=curve.radius, spread=curve.spread,
+                     closed=curve.closed)
+        os.replace(tmp, path)
+        prune_centerlines(Path(cache_dir), path, max_files)
+    except OSError:
+        pass  # a read-only cache only costs time
+    return curve
+
+
+def prune_centerlines(cache_dir: Path, keep: Path, max_files: int) -> None:
+    """Keeps the cache bounded: the ``max_files`` newest centre lines (and ``keep``)."""
+    files = sorted(cache_dir.glob("centerline-*.npz"), key=lambda p: p.stat().st_mtime, reverse=True)
+    for p in files[max_files:]:
+        if p != keep:
+            p.unlink(missing_ok=True)

@@ -1,0 +1,28 @@
+"""Post-processing of a search's path into a free-flying path checked exactly (:mod:`.process`).
+
+:mod:`.stages` holds the single stages (shortcuts, smoothing, re-interpolation, exact pushes);
+:mod:`.process` runs them, repairs poses too deep and gives the exact check's verdict.
+"""
+
+from twinfit_core.freeflying.postprocess.process import (
+    POLISH_STALL_ROUNDS,
+    PostprocessConfig,
+    PostprocessResult,
+    polish_by_points,
+    postprocess_path,
+)
+from twinfit_core.freeflying.postprocess.stages import (
+    exact_clearance,
+    exact_push,
+    greedy_shortcut,
+    path_lengths,
+    path_tangent,
+    reinterpolate,
+    shortcut,
+    smooth,
+    step_sizes,
+)
+
+__all__ = ["POLISH_STALL_ROUNDS", "PostprocessConfig", "PostprocessResult", "exact_clearance", "exact_push",
+           "greedy_shortcut", "path_lengths", "path_tangent", "polish_by_points", "postprocess_path", "reinterpolate",
+           "shortcut", "smooth", "step_sizes"]

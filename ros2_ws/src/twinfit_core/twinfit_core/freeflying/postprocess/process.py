@@ -1,0 +1,342 @@
+"""Post-processing of one path: shortcut, smooth, re-interpolate, retract, check exactly.
+
+The searches tolerate a small penetration; this stage makes the output a free-flying path, with
+the exact (coal) checks as the final word. The first and last poses never move.
+
+1. *shortcut*: waypoints joined by their straight ``se3.interpolate`` segment where it is
+   certified (conservative advancement) to stay out of contact (``clearance_floor``) or no
+   closer than before: greedily (:func:`greedy_shortcut`), then random pairs (:func:`shortcut`);
+2. *smooth*: Laplacian passes (:func:`smooth`) where clearance holds and the new segments are
+   certified;
+3. *re-interpolate*: consecutive poses at most ``max_step_translation`` and ``max_step_rotation``
+   apart (``se3.distance``);
+4. *retract + exact check*: every pose deeper than the start's own depth plus ``exact_tolerance``
+   is pushed out (the field's contact retract for ``field_rounds`` rounds; then the clearance LP,
+   :mod:`~twinfit_core.freeflying.search.clearance`, with the path tangent held, random twists
+   judged by the exact check (:func:`exact_push`) and windows of neighbours optimized together),
+   the path re-interpolated and checked again, for up to ``retract_rounds`` rounds. A pose the LP
+   leaves at a local optimum still too deep is not tried again; the deepest such optimum is
+   ``stats["worst_local_optimum_depth"]``.
+
+``PostprocessResult.ok`` is True only when the final exact check passes. With a ``deadline``
+(:class:`~twinfit_core.freeflying.budget.Deadline`) every improving stage stops when it passes and
+keeps what it has; the exact check of the path as it then is always runs (``stats["budget_cut"]``
+names the stages cut; ``min_clearance`` is then NaN).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from twinfit_core import se3
+from twinfit_core.freeflying.budget import Deadline
+from twinfit_core.freeflying.geometry.protocol import Engine
+from twinfit_core.freeflying.geometry.twists import TwistFrame
+from twinfit_core.freeflying.postprocess.stages import (
+    exact_push,
+    greedy_shortcut,
+    path_tangent,
+    reinterpolate,
+    shortcut,
+    smooth,
+    step_sizes,
+)
+from twinfit_core.freeflying.search.clearance import maximize_clearance, maximize_window_clearance
+from twinfit_core.freeflying.search.context import SlidingContext, sliding_context
+from twinfit_core.progress import ProgressCallback
+
+FloatArray = NDArray[np.float64]
+
+EXACT_CHUNK = 256  # poses per exact-check call (progress between calls)
+POLISH_STALL_ROUNDS = 2  # the points polish stops after this many rounds in a row without progress
+
+
+@dataclass(frozen=True)
+class PostprocessConfig:
+    """Settings of :func:`postprocess_path`; lengths in the parts' units."""
+
+    max_step_translation: float
+    max_step_rotation: float
+    exact_tolerance: float  # exact depth allowed beyond the start pose's own
+    clearance_floor: float  # a change is always accepted while the path stays this far out
+    greedy_shortcut: bool = True  # first the farthest certified jumps from the start (greedy_shortcut)
+    shortcut_attempts: int = 60
+    smooth_iterations: int = 4
+    retract_rounds: int = 8
+    field_rounds: int = 3  # the first rounds retract with the field; later ones optimize (below)
+    optimize_iterations: int = 30  # maximize_clearance iterations per pose in the later rounds (0: off)
+    optimize_exact: bool = False  # maximize_clearance on exact point-mesh values (slower; see there);
+    # always so when the engine measures depth by points (TightFitEngine.exact_depth == "points")
+    window: int = 3  # a pose still too deep after that: its neighbours this far either way optimized with it
+    max_windows: int = 10  # window optimizations per path at most (each is costly)
+    window_continuity: float | None = None  # neighbours' total moves at most this apart (default 0.4 max_t)
+    # stop after this many optimizing rounds in a row that lower neither the deepest pose's depth
+    # nor the number of poses too deep (0: run every round)
+    stall_rounds: int = 0
+    seed: int = 0
+
+
+@dataclass
+class PostprocessResult:
+    """The post-processed path, whether it passed the exact check, a message and the numbers."""
+
+    path: FloatArray
+    ok: bool
+    message: str
+    stats: dict[str, Any] = field(default_factory=dict)
+
+
+def postprocess_path(engine: Engine, path: ArrayLike, config: PostprocessConfig, frame: TwistFrame | None = None,
+                     context: SlidingContext | None = None, depth: str | None = None, clearance: bool = True,
+                     deadline: Deadline | None = None, progress: ProgressCallback | None = None) -> PostprocessResult:
+    """Runs the four stages (module doc) on a raw path ``q_0 .. q_N`` and checks it exactly;
+    ``depth`` ("field" or "points") overrides how the engine's exact check measures depth.
+    ``clearance=False`` skips the exact distances of the final poses (``min_clearance`` is then
+    the least of minus the depths and 0): for a result that another stage post-processes again
+    (the coal distances of a long path take seconds). ``deadline``: the improving stages stop
+    there (module doc); ``progress`` is told the stage, round and poses too deep as it goes."""
+    t0 = time.perf_counter()
+    path = np.asarray(path, dtype=float)
+    rng = np.random.default_rng(config.seed + 7919)
+    if context is None:
+        context = sliding_context(engine, rng, frame=frame)
+    ctx = context
+    max_t, max_r = config.max_step_translation, config.max_step_rotation
+    exact_s = 0.0
+
+    known: dict[bytes, float] = {}
+    cut: list[str] = []  # the stages the deadline cut short
+    step = "exact check"
+
+    def out_of_time() -> bool:
+        return deadline is not None and deadline.passed()
+
+    def stop(stage: str) -> Callable[[], bool]:
+        def check() -> bool:
+            if not out_of_time():
+                return False
+            if stage not in cut:
+                cut.append(stage)
+            return True
+        return check
+
+    def tell(**info: Any) -> None:
+        if progress is not None:
+            left = {} if deadline is None else {"budget_left_s": round(deadline.left(), 1)}
+            progress({"stage": "post-processing", "step": step, **info, **left})
+
+    def exact_pen(poses: FloatArray) -> FloatArray:
+        """Exact penetration of every pose; poses already checked (bit-identical) are not redone."""
+        nonlocal exact_s
+        keys = [p.tobytes() for p in poses]
+        todo = [i for i, k in enumerate(keys) if k not in known]
+        for c in range(0, len(todo), EXACT_CHUNK):  # chunks: progress on long paths
+            part = todo[c:c + EXACT_CHUNK]
+            t = time.perf_counter()
+            vals = np.asarray(engine.penetration_exact(poses[part], depth), dtype=float)
+            exact_s += time.perf_counter() - t
+            known.update(zip((keys[i] for i in part), vals.tolist(), strict=True))
+            tell(checked=min(c + EXACT_CHUNK, len(todo)), of=len(todo))
+        return np.array([known[k] for k in keys])
+
+    raw_pen = exact_pen(reinterpolate(path, max_t, max_r))  # the raw path at the output's resolution
+    start_pen = float(raw_pen[0])
+    allowed = start_pen + config.exact_tolerance
+
+    waypoints = path
+    sd = ctx.signed_distance(waypoints)
+
+    def certify(q0: FloatArray, q1: FloatArray, floor: float, sd0: float, sd1: float) -> bool:
+        return ctx.certify_segment(q0, q1, floor, max_t, max_r, sd0=sd0, sd1=sd1)[0]
+
+    step = "shortcuts"
+    tell(waypoints=int(waypoints.shape[0]))
+    if config.greedy_shortcut:
+        # jumps no deeper than half the exact depth allowed (the fields' values are not exact)
+        waypoints, sd = greedy_shortcut(waypoints, sd, certify, config.clearance_floor, deepest=-0.5 * allowed,
+                                        stop=stop("shortcuts"))
+    waypoints, sd = shortcut(waypoints, sd, certify, config.shortcut_attempts, config.clearance_floor, rng,
+                             stop=stop("shortcuts"))
+    step = "smoothing"
+    tell(waypoints=int(waypoints.shape[0]))
+    waypoints, sd = smooth(waypoints, sd, ctx.signed_distance, config.smooth_iterations, config.clearance_floor,
+                           certify, stop=stop("smoothing"))
+    dense = reinterpolate(waypoints, max_t, max_r)
+
+    step = "exact check"
+    pen = exact_pen(dense)
+    retracted = 0
+    optimized = 0
+    windows = attempts = 0
+    continuity = config.window_continuity if config.window_continuity is not None else 0.4 * max_t
+    measure = depth if depth is not None else getattr(engine, "exact_depth", "field")
+    optimize_exact = config.optimize_exact or measure == "points"
+
+    def optimize_neighbourhood(k: int, p_k: float) -> tuple[float, bool]:
+        """Pose ``k`` with ``config.window`` neighbours either way optimized together, or twice as
+        many if that does not help (kept when the window's deepest exact depth decreases);
+        returns pose ``k``'s exact depth (``p_k`` now) and whether the path changed."""
+        nonlocal windows, attempts
+        for half in (config.window, 2 * config.window):
+            attempts += 1
+            J = np.arange(max(1, k - half), min(dense.shape[0] - 1, k + half + 1))
+            before = exact_pen(dense[J])
+            opt = maximize_window_clearance(
+                engine, dense[J], ctx.frame, tangents=np.array([path_tangent(dense, j, ctx.frame) for j in J]),
+                continuity=continuity, target=-0.5 * allowed, iterations=2 * config.optimize_iterations,
+                exact=optimize_exact, stop=stop("retract rounds"))
+            after = exact_pen(opt.pose)
+            if float(np.max(after)) < float(np.max(before)):
+                dense[J] = opt.pose
+                windows += 1
+                return float(after[k - J[0]]), True
+        return p_k, False
+    settled: dict[bytes, float] = {}  # poses at a local optimum of the clearance, with their depth
+    rounds = stalled = 0
+    worst_by_round: list[float] = []  # the deepest interior pose after each round
+    bad_by_round: list[int] = []  # how many interior poses were too deep after each round
+    stopped_stalled = False
+    for rounds in range(1, config.retract_rounds + 1):
+        bad = np.flatnonzero(pen > allowed)
+        bad = bad[(bad > 0) & (bad < dense.shape[0] - 1)]
+        if bad.size == 0:
+            break
+        if config.stall_rounds > 0 and stalled >= config.stall_rounds:
+            stopped_stalled = True
+            break
+        if stop("retract rounds")():
+            break
+        step = f"retract round {rounds}"
+        tell(too_deep=int(bad.size), worst=float(np.max(pen[bad])))
+        if rounds <= config.field_rounds:
+            base = ctx.target * (2.0 ** (rounds - 1))
+            sd_bad = ctx.signed_distance(dense[bad])
+            for k, sd_k in zip(bad, sd_bad, strict=True):
+                if stop("retract rounds")():
+                    break
+                # The field may miss what the exact check finds (thin features between samples):
+                # then push out by the exact depth beyond the field's own value.
+                target = max(base, float(sd_k) + float(pen[k]) + ctx.target)
+                q, _ = ctx.retract(dense[k], sd=float(sd_k), target=target, max_move=ctx.eta)
+                dense[k] = q
+                retracted += 1
+        else:
+            # Poses the contact retract cannot free: maximize their clearance over all 6 DOF
+            # (sequential LP on the dense contacts, the path tangent held so poses keep their
+            # place along the path) up to half the allowed depth, then random twists judged by
+            # the exact check itself (they also see overlaps between the fields' samples).
+            carried: tuple[int, FloatArray] | None = None  # the last pose freed and its move (body frame)
+            for done_k, k in enumerate(bad):
+                if stop("retract rounds")():
+                    break
+                tell(pose=done_k, too_deep=int(bad.size))
+                if dense[k].tobytes() in settled:
+                    continue  # tried: a local optimum that random twists did not improve either
+                p_k = float(pen[k])
+                converged = False
+                if config.optimize_iterations > 0:
+                    before = dense[k].copy()
+                    start = before
+                    if carried is not None and carried[0] == k - 1:
+                        # a run of poses too deep: start from the previous pose's move, so neighbours
+                        # move alike (optimized apart, they turn against each other)
+                        warm = before @ carried[1]
+                        sd_warm, sd_before = (float(v) for v in ctx.signed_distance(np.stack([warm, before])))
+                        if sd_warm >= sd_before:
+                            start = warm
+                    opt = maximize_clearance(engine, start, ctx.frame, fixed=path_tangent(dense, k, ctx.frame)[None],
+                                             target=-0.5 * allowed, iterations=config.optimize_iterations,
+                                             exact=optimize_exact, stop=stop("retract rounds"))
+                    converged = opt.converged
+                    if opt.signed_distance > -p_k:
+                        dense[k] = opt.pose
+                        optimized += 1
+                        p_k = float(exact_pen(dense[k:k + 1])[0])
+                        carried = (k, se3.inverse(before) @ dense[k])
+                if p_k > allowed:
+                    t = time.perf_counter()
+                    dense[k], p_k = exact_push(engine, dense[k], p_k, allowed, ctx.frame, rng, depth=depth)
+                    exact_s += time.perf_counter() - t
+                bent = False
+                if p_k > allowed and attempts < config.max_windows and config.optimize_iterations > 0:
+                    p_k, bent = optimize_neighbourhood(k, p_k)
+                if converged and p_k > allowed and not bent:
+                    settled[dense[k].tobytes()] = p_k
+                retracted += 1
+        dense = reinterpolate(dense, max_t, max_r)
+        step = "exact check"
+        pen = exact_pen(dense)  # moved and newly inserted poses: everything is checked again
+        worst_by_round.append(float(np.max(pen[1:-1])) if dense.shape[0] > 2 else 0.0)
+        bad_by_round.append(int(np.sum(pen[1:-1] > allowed)))
+        if rounds > config.field_rounds and len(worst_by_round) >= 2:
+            # an optimizing round that lowered neither measure: the next one starts where it did
+            improved = worst_by_round[-1] < worst_by_round[-2] or bad_by_round[-1] < bad_by_round[-2]
+            stalled = 0 if improved else stalled + 1
+    t = time.perf_counter()
+    measured = clearance and not stop("clearance")()
+    if measured:
+        step = "clearance"
+        tell(poses=int(dense.shape[0]))
+        dist = np.asarray(engine.distance_exact(dense), dtype=float)
+    else:  # not measured (NaN) when the deadline cut it, else 0 (another stage measures it)
+        dist = np.full(len(dense), np.nan if clearance else 0.0)
+    exact_s += time.perf_counter() - t
+    interior = pen[1:]
+    worst = float(np.max(interior)) if interior.size else 0.0
+    n_bad = int(np.sum(interior > allowed))
+    dt, dr = step_sizes(dense)
+    length_t, length_r = float(dt.sum()), float(dr.sum())
+    signed = np.where(pen > 0, -pen, dist)
+    stats = {
+        "poses": int(dense.shape[0]),
+        "start_penetration": start_pen,
+        "max_penetration_before": float(np.max(raw_pen)),
+        "max_penetration": max(worst, start_pen),
+        "allowed_penetration": allowed,
+        "min_clearance": float(np.min(signed)),
+        "path_length_translation": length_t,
+        "path_length_rotation": length_r,
+        "max_step_translation": float(dt.max()) if dt.size else 0.0,
+        "max_step_rotation": float(dr.max()) if dr.size else 0.0,
+        "retracted_poses": retracted,
+        "retract_rounds": rounds,
+        "worst_by_round": worst_by_round,
+        "bad_by_round": bad_by_round,
+        "stopped_stalled": stopped_stalled,
+        "optimized_poses": optimized,
+        "optimized_windows": windows,
+        "window_attempts": attempts,
+        "worst_local_optimum_depth": max((settled.get(q.tobytes(), 0.0) for q in dense[pen > allowed]),
+                                         default=0.0),
+        "exact_check_s": exact_s,
+        "postprocess_s": time.perf_counter() - t0,
+        "budget_cut": cut,
+    }
+    ok = n_bad == 0 and bool(np.all(dt <= max_t * (1 + 1e-9))) and bool(np.all(dr <= max_r * (1 + 1e-9)))
+    message = "path checked exactly" if ok else (
+        f"{n_bad} poses of the post-processed path penetrate deeper than allowed "
+        f"(worst {worst:.3g} > {allowed:.3g})")
+    if cut:
+        message += f"; the time budget cut short: {', '.join(cut)}"
+    return PostprocessResult(dense, ok, message, stats)
+
+
+def polish_by_points(engine: Engine, path: ArrayLike, config: PostprocessConfig, frame: TwistFrame | None = None,
+                     context: SlidingContext | None = None, deadline: Deadline | None = None,
+                     progress: ProgressCallback | None = None) -> PostprocessResult:
+    """A post-processed path checked, and where too deep repaired, by exact point-mesh depths:
+    :func:`postprocess_path` with ``depth="points"`` and no shortcut, smoothing or field rounds
+    (the clearance LP on exact values, random twists and windows only). The start depth and
+    the allowance are the points' too. Starting from the field's result leaves few poses to
+    repair (from the raw path, too many for ``retract_rounds``). It stops after ``POLISH_STALL_ROUNDS`` rounds in a row that lower neither the deepest depth nor the
+    number of poses too deep (its rounds cost seconds each and can all end alike)."""
+    polish = replace(config, greedy_shortcut=False, shortcut_attempts=0, smooth_iterations=0, field_rounds=0,
+                     stall_rounds=max(config.stall_rounds, POLISH_STALL_ROUNDS))
+    return postprocess_path(engine, path, polish, frame=frame, context=context, depth="points", deadline=deadline,
+                            progress=progress)

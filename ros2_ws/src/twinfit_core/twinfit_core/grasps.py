@@ -1,0 +1,332 @@
+"""Grasp geometry of the two grippers: where each part is held and whether the grippers stay clear.
+
+A grasp is the pose of a part's mesh frame in the TCP frame (``left_grasp``: B1 in the left TCP
+frame, ``right_grasp``: B2 in the right one); the TCP's z axis is the approach direction, the
+fingers close along its y axis. :func:`choose_grasps` gives a problem's grasps: the caller's, else
+the assembly's own (:func:`assembly_grasps`) unless those make the grippers collide along the
+relative path (capsule model, :func:`grasps_clearance`), else :func:`default_grasps`: each part held
+at one end, ``GRASP_DEPTH_M`` of it between the fingers, from the direction whose gripper stays
+clearest of both parts along the path (a capsule model of gripper and wrist; the placement search
+then checks the full collision model), B2's among those whose opened fingers clear both parts at
+the release (the cell's default opening and safety margin, :func:`release_needs`) where there are
+any. :func:`grip_opening` is how far a gripper closes on its part.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+from typing import Any
+
+import numpy as np
+
+from twinfit_core import se3
+from twinfit_core.cell.config import ToolConfig
+from twinfit_core.cell.geometry import gripper_capsules
+
+GRASP_DEPTH_M = 0.02
+"""Default grasps: how far (m) a part may reach behind the TCP, towards the gripper."""
+
+
+def end_grasp(vertices: np.ndarray, approach: np.ndarray, depth_m: float = GRASP_DEPTH_M,
+              spin: float = 0.0) -> np.ndarray:
+    """Grasp (pose of the part in the TCP frame) of a part held at one end.
+
+    The gripper comes along ``approach`` (a direction in the part's frame, from the gripper into the
+    part) = the TCP's z axis; the TCP lies on the line through the part's vertex centroid along that
+    axis, ``depth_m`` inside the part's first extreme in that direction (so ``depth_m`` of the part is
+    between the fingers and the rest sticks out beyond the fingertips). ``spin`` turns the TCP's x/y
+    (the fingers close along y) about z from a fixed orthonormal choice.
+    """
+    v = np.asarray(vertices, dtype=float)
+    a = np.asarray(approach, dtype=float)
+    a = a / np.linalg.norm(a)
+    c = v.mean(axis=0)
+    s_min = float((v @ a).min())
+    tcp_origin = c - (c @ a) * a + (s_min + depth_m) * a
+    helper = np.eye(3)[int(np.argmin(np.abs(a)))]
+    x = np.cross(helper, a)
+    x /= np.linalg.norm(x)
+    y = np.cross(a, x)
+    x, y = np.cos(spin) * x + np.sin(spin) * y, -np.sin(spin) * x + np.cos(spin) * y
+    R = np.column_stack([x, y, a])  # TCP axes in the part frame
+    return se3.inverse(se3.make(R, tcp_origin))
+
+
+def grip_opening(vertices: np.ndarray, grasp: np.ndarray, stroke: float = 0.085, margin_m: float = 0.002) -> float:
+    """Gripper opening (m) for a grasp: twice the part's largest |y| (TCP frame) between the finger
+    pads (TCP z in [-0.035, 0.005]) plus ``margin_m`` each side, at most ``stroke``."""
+    pts = se3.transform_points(np.asarray(grasp, dtype=float), np.asarray(vertices, dtype=float))
+    region = pts[(pts[:, 2] >= -0.035) & (pts[:, 2] <= 0.005)]
+    if len(region) == 0:
+        return float(stroke)
+    return float(min(stroke, 2.0 * np.abs(region[:, 1]).max() + 2.0 * margin_m))
+
+
+def default_grasp(vertices: np.ndarray, depth_m: float = GRASP_DEPTH_M) -> np.ndarray:
+    """:func:`end_grasp` approaching along the part's +z axis."""
+    return end_grasp(vertices, np.array([0.0, 0.0, 1.0]), depth_m)
+
+
+def exit_direction(moving_vertices: np.ndarray, relative_path: np.ndarray) -> np.ndarray:
+    """Unit direction (B1's frame) in which B2's centroid leaves: from the assembled pose (last) to the
+    first pose of the assembly-direction path; +z when the centroid does not move."""
+    c = np.asarray(moving_vertices, dtype=float).mean(axis=0)
+    path = np.asarray(relative_path, dtype=float)
+    d = se3.transform_points(path[0], c[None])[0] - se3.transform_points(path[-1], c[None])[0]
+    n = float(np.linalg.norm(d))
+    return d / n if n > 1e-9 else np.array([0.0, 0.0, 1.0])
+
+
+WRIST_CAPSULE = ((0.0, 0.0, -0.16), (0.0, 0.0, -0.26), 0.045)
+"""Default grasps: wrist 3 and the flange behind the gripper (TCP frame, m), added to the 2F-85 capsules."""
+SPINS = (0.0, 0.25 * np.pi, 0.5 * np.pi, 0.75 * np.pi)
+
+
+def _directions() -> np.ndarray:
+    """The 26 unit directions of a cube's faces, edges and corners."""
+    g = np.array([[x, y, z] for x in (-1, 0, 1) for y in (-1, 0, 1) for z in (-1, 0, 1) if (x, y, z) != (0, 0, 0)],
+                 dtype=float)
+    return g / np.linalg.norm(g, axis=1, keepdims=True)
+
+
+def _subsample(points: np.ndarray, count: int) -> np.ndarray:
+    if len(points) <= count:
+        return points
+    return points[np.random.default_rng(0).choice(len(points), count, replace=False)]
+
+
+def _segment_distances(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distances of ``points (P, 3)`` to the segments ``a[k] -> b[k]`` (``(K, 3)`` each) -> ``(P, K)``."""
+    ab = b - a  # (K, 3)
+    rel = points[:, None, :] - a[None]  # (P, K, 3)
+    t = np.clip(np.einsum("pkj,kj->pk", rel, ab) / np.maximum(np.einsum("kj,kj->k", ab, ab), 1e-18), 0.0, 1.0)
+    return np.linalg.norm(rel - t[..., None] * ab[None], axis=-1)
+
+
+@functools.lru_cache(maxsize=256)
+def _capsule_arrays(opening: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The 2F-85 of the cell geometry (at ``opening``) plus the wrist, in the TCP frame:
+    ``(p0 (K, 3), p1 (K, 3), radius (K,), is_finger (K,))``."""
+    tool0_tcp = ToolConfig().tool0_tcp  # the capsules come in the flange frame: bring them to the TCP's
+    to_tcp = se3.inverse(tool0_tcp)
+    caps = gripper_capsules(tool0_tcp, opening)
+    p0 = np.array([c.p0 for c in caps] + [WRIST_CAPSULE[0]], dtype=float)
+    p1 = np.array([c.p1 for c in caps] + [WRIST_CAPSULE[1]], dtype=float)
+    radius = np.array([c.radius for c in caps] + [WRIST_CAPSULE[2]], dtype=float)
+    finger = np.array([c.kind.startswith("finger") for c in caps] + [False])
+    return se3.transform_points(to_tcp, p0), se3.transform_points(to_tcp, p1), radius, finger
+
+
+def gripper_points(grasp: np.ndarray, opening: float, per_capsule: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    """Points along the axes of the gripper (+ wrist) capsules in the held PART's frame, and their radii."""
+    p0, p1, radius, _ = _capsule_arrays(round(float(opening), 6))
+    s = np.linspace(0.0, 1.0, per_capsule)[None, :, None]
+    pts = (p0[:, None, :] + s * (p1 - p0)[:, None, :]).reshape(-1, 3)
+    return se3.transform_points(se3.inverse(np.asarray(grasp, dtype=float)), pts), np.repeat(radius, per_capsule)
+
+
+def _grasp_clearance(own: np.ndarray, other: np.ndarray, grasp: np.ndarray, opening: float,
+                     other_gripper: tuple[np.ndarray, np.ndarray] | None = None) -> float:
+    """Smallest clearance (m) of the gripper at ``grasp`` to the held part ``own (M, 3)`` (fingers
+    excluded: they hold it), to the other part at every path pose ``other (N, M, 3)`` (own frame) and,
+    if given, to the other gripper's capsule points ``(N, K, 3)`` with radii ``(K,)``."""
+    p0, p1, radius, finger = _capsule_arrays(round(float(opening), 6))
+    best = _gripper_clearance(other.reshape(-1, 3), grasp, opening)
+    body = ~finger
+    own_d = _segment_distances(se3.transform_points(grasp, own), p0[body], p1[body]) - radius[body]
+    best = min(best, float(own_d.min()))
+    if other_gripper is not None:
+        pts, r = other_gripper
+        g_r = np.broadcast_to(r, pts.shape[:-1]).reshape(-1)
+        d = _segment_distances(se3.transform_points(grasp, pts.reshape(-1, 3)), p0, p1) - radius - g_r[:, None]
+        best = min(best, float(d.min()))
+    return best
+
+
+def _path_sample(relative_path: np.ndarray, count: int) -> np.ndarray:
+    path = np.asarray(relative_path, dtype=float)
+    return path[np.unique(np.linspace(0, len(path) - 1, min(len(path), count)).round().astype(int))]
+
+
+def grasps_clearance(static_vertices: np.ndarray, moving_vertices: np.ndarray, relative_path: np.ndarray,
+                     left_grasp: np.ndarray, right_grasp: np.ndarray, path_samples: int = 40,
+                     points: int = 120) -> float:
+    """Smallest clearance (m, capsule model) of the two grippers to the parts and to each other along
+    the relative path (negative: they collide wherever the placement is)."""
+    V1 = _subsample(np.asarray(static_vertices, dtype=float), points)
+    V2 = _subsample(np.asarray(moving_vertices, dtype=float), points)
+    q = _path_sample(relative_path, path_samples)
+    w1, w2 = grip_opening(V1, left_grasp), grip_opening(V2, right_grasp)
+    c1 = _grasp_clearance(V1, se3.transform_points(q, V2), left_grasp, w1)
+    g1_pts, g1_r = gripper_points(left_grasp, w1)
+    c2 = _grasp_clearance(V2, se3.transform_points(se3.inverse(q), V1), right_grasp, w2,
+                          (se3.transform_points(se3.inverse(q), g1_pts), g1_r))
+    return min(c1, c2)
+
+
+def release_clearance(static_vertices: np.ndarray, moving_vertices: np.ndarray, assembled: np.ndarray,
+                      right_grasp: np.ndarray, opening: float, points: int = 120) -> float:
+    """Smallest clearance (m, capsule model, fingers included) of R2's gripper at ``right_grasp``
+    opened to ``opening`` from both parts at the ``assembled`` relative pose: the release, where the
+    cell's collision world counts R2's opened fingers against B2 too (within its safety margin)."""
+    V1 = _subsample(np.asarray(static_vertices, dtype=float), points)
+    V2 = _subsample(np.asarray(moving_vertices, dtype=float), points)
+    return _gripper_clearance(_release_points(V1, V2, assembled), right_grasp, opening)
+
+
+def _release_points(V1: np.ndarray, V2: np.ndarray, assembled: np.ndarray) -> np.ndarray:
+    """Both parts' points at the ``assembled`` relative pose in B2's frame: what R2's opened
+    fingers must clear at the release."""
+    return np.vstack([V2, se3.transform_points(se3.inverse(np.asarray(assembled, dtype=float)), V1)])
+
+
+RELEASE_SLACK_M = 0.002
+"""Added to the cell's safety margin for the release clearance of :func:`default_grasps` (its
+vertices are subsampled; the collision world checks the whole meshes)."""
+
+
+def release_needs(cell: Any) -> tuple[float, float] | None:
+    """``(opening, clearance)`` of a cell's release for :func:`default_grasps`: the gripper's default
+    opening and the safety margin plus :data:`RELEASE_SLACK_M` (None for a cell without them)."""
+    gripper = getattr(cell, "gripper", None)
+    opening, margin = getattr(gripper, "default_opening", None), getattr(cell, "safety_margin", None)
+    if opening is None or margin is None:
+        return None
+    return float(opening), float(margin) + RELEASE_SLACK_M
+
+
+def _gripper_clearance(points: np.ndarray, grasp: np.ndarray, opening: float) -> float:
+    """Smallest clearance of all the gripper's capsules (fingers included) at ``opening`` from
+    ``points`` in the held part's frame."""
+    p0, p1, radius, _ = _capsule_arrays(round(float(opening), 6))
+    return float((_segment_distances(se3.transform_points(grasp, points), p0, p1) - radius).min())
+
+
+def default_grasps(static_vertices: np.ndarray, moving_vertices: np.ndarray, relative_path: np.ndarray,
+                   depth_m: float = GRASP_DEPTH_M, path_samples: int = 40, points: int = 120,
+                   left_grasp: np.ndarray | None = None,
+                   release: tuple[float, float] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(left, right) grasps for an assembly without its own: each part held at one end (:func:`end_grasp`).
+
+    First B1's grasp (unless ``left_grasp`` is given), then B2's: among 26 approach directions (cube
+    faces, edges, corners; part frame) x 4 finger orientations x 3 depths (``depth_m``, its half and
+    quarter), the grasp whose gripper (the cell's 2F-85 capsules at :func:`grip_opening`, plus the
+    wrist) keeps the largest clearance from the held part, from the other part and (for B2) from B1's
+    gripper over the relative path (``path_samples`` poses, ``points`` vertices); among those within
+    1 mm of the best, the deepest, then the one closest to the natural choice: B2 held from the side
+    it leaves towards (:func:`exit_direction`), B1 from the opposite side. With ``release``
+    (``(opening, clearance)``: the cell's default gripper opening and the clearance its collision
+    world needs, its safety margin and a little for the subsampled vertices), B2's grasps whose
+    :func:`release_clearance` reaches that clearance come first (ranked as above), the others
+    after them by the least of both clearances: opened at the assembled pose, R2's fingers must
+    clear both parts, or no placement can release B2.
+    """
+    V1 = _subsample(np.asarray(static_vertices, dtype=float), points)
+    V2 = _subsample(np.asarray(moving_vertices, dtype=float), points)
+    path = np.asarray(relative_path, dtype=float)
+    q = _path_sample(path, path_samples)
+    d = exit_direction(moving_vertices, path)
+    R_asm = path[-1, :3, :3]
+    dirs = _directions()
+
+    def ranked(own: np.ndarray, other: np.ndarray, natural: np.ndarray,
+               other_gripper: tuple[np.ndarray, np.ndarray] | None,
+               release_points: np.ndarray | None = None) -> list[tuple[float, bool, np.ndarray]]:
+        """Candidates best first: (score, releases, grasp of the subsampled part) -- releases (with
+        ``release_points``: the release clear), score, depth, naturalness."""
+        depths = [dp for dp in (depth_m, depth_m / 2, depth_m / 4) if dp > 0]
+        cands = [(natural, 0.0, dp) for dp in depths] + [(a, sp, dp) for dp in depths for a in dirs for sp in SPINS]
+        out = []
+        for i, (a, sp, dp) in enumerate(cands):
+            g = end_grasp(own, a, dp, sp)
+            score = _grasp_clearance(own, other, g, grip_opening(own, g), other_gripper)
+            releases = True
+            if release_points is not None and release is not None:
+                opened = _gripper_clearance(release_points, g, release[0])
+                releases = opened >= release[1]
+                score = score if releases else min(score, opened)
+            out.append((releases, round(score, 3), dp, float(a @ natural), -i, a, sp))
+        out.sort(key=lambda t: t[:5], reverse=True)
+        return [(t[1], t[0], (t[5], t[6], t[2])) for t in out]
+
+    inv_q = se3.inverse(q)
+    release_points = _release_points(V1, V2, path[-1]) if release is not None else None
+    if left_grasp is not None:
+        left_options = [left_grasp]
+    else:  # the three best distinct approach directions for B1; B2's choice decides between them
+        left_options, seen = [], []
+        for _, _, (a, sp, dp) in ranked(V1, se3.transform_points(q, V2), d, None):
+            if any(float(a @ b) > 0.99 for b in seen):
+                continue
+            seen.append(a)
+            left_options.append(end_grasp(static_vertices, a, dp, sp))
+            if len(left_options) == 3:
+                break
+    best: tuple[bool, float, np.ndarray, np.ndarray] | None = None
+    for left in left_options:
+        g1_pts, g1_r = gripper_points(left, grip_opening(V1, left))
+        score, releases, (a, sp, dp) = ranked(V2, se3.transform_points(inv_q, V1), -(R_asm.T @ d),
+                                              (se3.transform_points(inv_q, g1_pts), g1_r), release_points)[0]
+        right = end_grasp(moving_vertices, a, dp, sp)
+        total = min(score, grasps_clearance(V1, V2, path, left, right, path_samples, points))
+        if best is None or (releases and not best[0]) or (releases == best[0] and total > best[1] + 1e-3):
+            best = (releases, total, left, right)
+    assert best is not None
+    return best[2], best[3]
+
+
+def assembly_grasps(assembly: Any) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The grasps an Assembly suggests: ``metadata["grasps"]`` (``{"static": Grasp, "moving": Grasp}``
+    with ``part_in_tcp``, as the built-in assembly has) or attributes ``left_grasp``/``right_grasp``."""
+    left = getattr(assembly, "left_grasp", None)
+    right = getattr(assembly, "right_grasp", None)
+    grasps = (getattr(assembly, "metadata", None) or {}).get("grasps")
+    if isinstance(grasps, dict):
+        for key, side in (("static", "left"), ("moving", "right")):
+            g = grasps.get(key, grasps.get(side))
+            g = getattr(g, "part_in_tcp", g)
+            if g is not None:
+                if side == "left":
+                    left = g
+                else:
+                    right = g
+    return (None if left is None else np.asarray(left, dtype=float),
+            None if right is None else np.asarray(right, dtype=float))
+
+
+_GRASP_CACHE: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+"""Default grasps by a hash of the parts, the path, B1's grasp and the release needs."""
+
+
+def _cached_default_grasps(V1: np.ndarray, V2: np.ndarray, path: np.ndarray,
+                           left: np.ndarray | None, release: tuple[float, float] | None) -> tuple[np.ndarray, np.ndarray]:
+    h = hashlib.sha256()
+    for arr in (V1, V2, path) + ((left,) if left is not None else ()):
+        h.update(np.ascontiguousarray(arr, dtype=float).tobytes())
+    h.update(repr(release).encode())
+    key = h.hexdigest()
+    if key not in _GRASP_CACHE:
+        _GRASP_CACHE[key] = default_grasps(V1, V2, path, left_grasp=left, release=release)
+    return _GRASP_CACHE[key]
+
+
+def choose_grasps(assembly: Any, relative_path: np.ndarray, cell: Any, left_grasp: np.ndarray | None = None,
+                  right_grasp: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(left, right)`` grasps of a problem: the caller's, else the assembly's own, else the default
+    (see the module doc)."""
+    V1 = np.asarray(assembly.static.vertices, dtype=float)
+    V2 = np.asarray(assembly.moving.vertices, dtype=float)
+    path = np.asarray(relative_path, dtype=float)
+    own_left, own_right = assembly_grasps(assembly)
+    lg = left_grasp if left_grasp is not None else own_left
+    rg = right_grasp if right_grasp is not None else own_right
+    if lg is None or rg is None or (
+            (left_grasp is None or right_grasp is None)
+            and grasps_clearance(V1, V2, path, lg, rg) < 0.0):
+        # no grasps, or the assembly's own make the grippers collide along this path: choose B2's
+        # (and B1's if it has none) so that the grippers stay clear of each other and the parts
+        keep_left = left_grasp if left_grasp is not None else lg if rg is not None or right_grasp is None else None
+        lg, rg_auto = _cached_default_grasps(V1, V2, path, keep_left, release_needs(cell))
+        rg = right_grasp if right_grasp is not None else rg_auto
+    return lg, rg
