@@ -12,7 +12,6 @@ from twinfit_core.errors import InputError
 from twinfit_core.execution.operation import PHASES
 from twinfit_core.kinematics.ur5e import fk, fk_frames
 from twinfit_core.viewer import ViewerModel, load_source
-from twinfit_core.viewer.model import closest_pairs
 from twinfit_core.viewer.source import ARM_JOINTS
 
 REPO = Path(__file__).resolve().parents[4]
@@ -106,7 +105,7 @@ def test_clearance_is_positive_and_names_bodies_of_the_scene(model):
     # the closest pair's distance is the world's own exact minimum distance
     world = model.worlds["holding"]
     q = np.array([model.state(float(t)).q for t in c.times if model.state(float(t)).phase == "assembly"])
-    d, _ = closest_pairs(world, q, c.horizon)
+    d, _ = world.closest_pairs(q, c.horizon)
     np.testing.assert_allclose(d, world.check(q, early_exit=False, distance_horizon=c.horizon).min_distance)
 
 

@@ -30,13 +30,10 @@ import numpy as np
 
 from twinfit_core import se3
 from twinfit_core.errors import InputError
-from twinfit_core.exact_depth import DEFAULT_EXACT_DEPTH
+from twinfit_core.exact_depth import DEFAULT_EXACT_DEPTH, EXACT_TOLERANCE_FRACTION
 
 DENSIFY_FRACTION = 0.5
 """A densified step is at most this fraction of each admissible bound (margin for the joint steps)."""
-EXACT_TOLERANCE_FRACTION = 0.00025
-"""Depth the free-flying planner's exact check accepts, as a fraction of the parts' size
-(:attr:`TightFitEngine.scale`)."""
 
 
 @dataclass(frozen=True)

@@ -30,6 +30,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from twinfit_core import se3
 from twinfit_core.errors import InputError
+from twinfit_core.exact_depth import EXACT_TOLERANCE_FRACTION
 from twinfit_core.freeflying.budget import Deadline
 from twinfit_core.freeflying.geometry.engine import search_engine
 from twinfit_core.freeflying.geometry.loops import LinkedLoops, assembly_linked_loops
@@ -115,7 +116,7 @@ class PlannerConfig:
     postprocess: bool = True
     max_step_translation: float | None = None  # final path step bound (default 0.005 L)
     max_step_rotation: float | None = None  # rad (default: max_step_translation / rho)
-    exact_tolerance: float | None = None  # exact depth allowed beyond the start's (default 0.00025 L)
+    exact_tolerance: float | None = None  # exact depth allowed beyond the start's (default EXACT_TOLERANCE_FRACTION L)
     greedy_shortcut: bool = True  # post-processing's greedy pass of farthest certified jumps
     shortcut_attempts: int = 40
     smooth_iterations: int = 2
@@ -220,7 +221,7 @@ def postprocess_config(config: PlannerConfig, L: float, frame: TwistFrame, clear
     path of parts of size ``L`` (``None`` step bounds and tolerance derive from ``L``)."""
     max_t = config.max_step_translation if config.max_step_translation is not None else 0.005 * L
     max_r = config.max_step_rotation if config.max_step_rotation is not None else max_t / frame.rho
-    exact_tol = config.exact_tolerance if config.exact_tolerance is not None else 0.00025 * L
+    exact_tol = config.exact_tolerance if config.exact_tolerance is not None else EXACT_TOLERANCE_FRACTION * L
     return PostprocessConfig(max_step_translation=max_t, max_step_rotation=max_r, exact_tolerance=exact_tol,
                              clearance_floor=clearance_floor, greedy_shortcut=config.greedy_shortcut,
                              shortcut_attempts=config.shortcut_attempts,

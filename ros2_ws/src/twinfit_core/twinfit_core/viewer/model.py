@@ -393,7 +393,7 @@ class ViewerModel:
             idx = np.flatnonzero(np.array(worlds) == name)
             for s in range(0, len(idx), batch):
                 sel = idx[s:s + batch]
-                d, which = closest_pairs(world, Q[sel], h)
+                d, which = world.closest_pairs(Q[sel], h)
                 distance[sel] = d
                 for i, w in zip(sel, which, strict=True):
                     pairs[int(i)] = w
@@ -402,12 +402,6 @@ class ViewerModel:
                     progress({"samples": done, "of": n})
         self.clearance = ClearanceTrace(times, distance, pairs, h, time.monotonic() - t0)
         return self.clearance
-
-
-def closest_pairs(world: Any, q: np.ndarray, horizon: float) -> tuple[np.ndarray, list[tuple[str, str] | None]]:
-    """Clearance (m) and the closest pair of ``world`` (a ``CellCollisionWorld``) at configurations ``q (N, 12)``."""
-    d, names = world.closest_pairs(q, horizon)
-    return d, list(names)
 
 
 def capsule_pose(c: Capsule) -> np.ndarray:
