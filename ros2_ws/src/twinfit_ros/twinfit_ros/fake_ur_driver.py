@@ -83,19 +83,36 @@ class FakeURDriver(Node):
         self.last_step = self.t_start
         self.state_pub = self.create_publisher(JointState, "/joint_states", 50)
         self.scaling_pub = self.create_publisher(Float64, scaling_topic, 10)
-        self.create_subscription(JointTrajectory, topic, self._on_trajectory, 10)
+        self.traj_sub = self.create_subscription(JointTrajectory, topic, self._on_trajectory, 10)
         self.create_timer(1.0 / self.publish_hz, self._tick)
         self.get_logger().info(f"fake UR5e '{arm}' on {topic}")
 
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
-    def _on_trajectory(self, msg: JointTrajectory) -> None:
+    def _on_trajectory(self, msg: JointTrajectory, info: dict) -> None:
+        """A message takes effect ``latency_s`` after it was published (its source timestamp): a
+        real-time controller receives it on the wire, whenever this process gets to run."""
         self.received += 1
         if self.drop_every > 0 and self.received % self.drop_every == 0:
             self.get_logger().warn(f"dropping trajectory message {self.received} (fault injection)")
             return
-        self.pending.append((self._now() + self.latency, msg))
+        sent = int(info.get("source_timestamp", 0) or 0) * 1e-9
+        due = (sent if sent > 0.0 else self._now()) + self.latency
+        k = len(self.pending)
+        while k > 0 and self.pending[k - 1][0] > due:
+            k -= 1
+        self.pending.insert(k, (due, msg))
+
+    def _take_arrived(self) -> None:
+        """Messages already delivered are taken before a tick integrates past their due time (the
+        executor runs a late timer before the subscription that became ready during the delay)."""
+        while True:
+            with self.traj_sub.handle:
+                taken = self.traj_sub.handle.take_message(self.traj_sub.msg_type, self.traj_sub.raw)
+            if taken is None:
+                return
+            self._on_trajectory(taken[0], taken[1])
 
     def _accept(self, msg: JointTrajectory, now: float) -> None:
         try:
@@ -160,6 +177,7 @@ class FakeURDriver(Node):
 
     def _tick(self) -> None:
         now = self._now()
+        self._take_arrived()
         t_begin = self.last_step
         dt_total = max(now - t_begin, 0.0)
         self.last_step = now
