@@ -1,29 +1,23 @@
-"""Global split: the share of the relative motion between the arms chosen over the whole path.
+"""Global split: how the arms share the relative motion, chosen over the whole path.
 
-GPW-IK splits each segment greedily so that both arms' efforts of that segment are equal; in a
-linear model of the effort that is already the best split of the segment, so what a global choice
-can gain is what the greedy one cannot see: where the cumulative split puts the parts in the cell
-(the arms' joint effort of later segments depends on their configurations) and the IK branch
-sequence. Method:
+GPW-IK splits each segment greedily along the relative motion itself, so that both arms' efforts of
+the segment are equal; in a linear model that is already the best split *within that 1-D family*.
+The larger freedom is that only ``p1^-1 p2`` is prescribed: the pair's world motion is free. Method:
 
-1. GPW-IK runs first; its failure is the failure here, its success the fallback.
-2. A layered graph: layer ``i`` holds one node per cumulative split ``u`` of a grid
-   (:func:`split_poses`: B2 at the fraction ``1 - u`` of its single-arm displacement from its start
-   pose, B1 following so that ``p1^-1 p2 = q_i``; ``u = 0`` is single-arm, ``u = 1`` R2 holding
-   still) with each arm at the IK branch GPW-IK used at that layer, plus GPW-IK's own configuration
-   as one more node. An edge needs each arm within delta; its weight is the larger of the two arms'
-   largest joint moves, so a min-sum path (:func:`.solvers.solve_lazy`, with its lazy collision
-   checks) minimizes the makespan, and is never worse than GPW-IK on the kinematic graph, which
-   contains GPW-IK's path.
-3. Refinement: the grid is re-centred on the chosen split of every layer and narrowed
-   (``split_rounds`` times), a coarse-to-fine optimisation of the continuous splits that keeps the
-   current path in the graph (the makespan never increases).
+1. GPW-IK runs first; its failure is the failure here, its success the fallback (never worse).
+2. Pair motion (:mod:`.pair_motion`): every step's B1 twist is a free 6-D choice that minimizes the
+   step's makespan (a convex minimax, all steps at once), made exact by closed-form IK and
+   re-linearized at the new path for a few rounds; the best candidate that passes joint limits,
+   delta and the collision model wins. This is where the gain is: the 1-D family cannot move the
+   pair so that each arm's motion falls on its cheapest joints.
+3. Only when no pair-motion candidate is acceptable: the cumulative-split DP on a layered graph
+   (nodes: step x discretised split x the IK branches, edges: the larger arm's largest joint move;
+   :func:`.solvers.solve_lazy` with lazy collision checks), refined coarse-to-fine around the chosen
+   splits. It is exact on its graph (tests against brute force) and contains GPW-IK's path, but its
+   1-D family rarely beats GPW-IK by much.
 
-The DP is exact on its graph (the tests compare it with brute force on small graphs). A
-discretised cumulative split is a 1-D state per layer, so the graph stays small (``split_grid + 1``
-nodes) and its DP costs less than GPW-IK itself. Joint limits (representations) and delta are
-checked on the final joint path; GPW-IK's result is returned unless the optimised one is strictly
-shorter and valid, or when ``split_time_budget_s`` runs out.
+Everything after GPW-IK shares one deadline: ``split_time_budget_s`` and at most
+:data:`SPLIT_TIME_FACTOR` x GPW-IK's own time on the placement; GPW-IK's result stands when it ends.
 """
 
 from __future__ import annotations
@@ -37,6 +31,7 @@ from twinfit_core import se3
 from twinfit_core.pathwise import metrics
 from twinfit_core.pathwise.evaluators import CollisionEvaluator, joint_distance
 from twinfit_core.pathwise.gpw import solve_gpw
+from twinfit_core.pathwise.pair_motion import improve_pair_motion
 from twinfit_core.pathwise.problem import PathwiseConfig, PathwiseProblem, PathwiseResult, Placement
 from twinfit_core.pathwise.samplers import (
     arm_limits,
@@ -49,6 +44,11 @@ from twinfit_core.pathwise.samplers import (
 )
 from twinfit_core.pathwise.solvers import LayerEdges, solve_lazy
 
+SPLIT_TIME_FACTOR = 2.0
+"""The optimisation after GPW-IK may take this multiple of GPW-IK's time on the placement."""
+PAIR_MOTION_ROUNDS = 6
+"""Fixed-point rounds of the pair-motion stage (each re-linearizes at the best path so far; the
+makespan stops falling after a few)."""
 MAX_PAIRS = 4
 """Branch pairs whose kinematic optimum beats GPW-IK that are searched with collisions (cheapest
 first): a pair whose best path collides usually has no collision-free detour that still wins."""
@@ -115,7 +115,9 @@ def solve_global_split(problem: PathwiseProblem, placement: Placement, config: P
     gpw.metrics["split_rounds_done"] = 0
     if not gpw.success or gpw.joint_path is None:
         return gpw
-    deadline = t0 + float(config.split_time_budget_s)
+    # the stage after GPW-IK takes at most SPLIT_TIME_FACTOR x GPW-IK's own time (and its budget)
+    deadline = min(t0 + float(config.split_time_budget_s),
+                   time.perf_counter() + SPLIT_TIME_FACTOR * (time.perf_counter() - t0))
     cell = problem.cell
     q = problem.relative_path
     L = q.shape[0]
@@ -158,6 +160,19 @@ def solve_global_split(problem: PathwiseProblem, placement: Placement, config: P
 
         return solve_lazy("makespan", node_valid, edges, configs, assign, collisions)
 
+    def acceptable(path: np.ndarray) -> bool:
+        assigned, _ = assign(path)
+        if assigned is None or not _executable(assigned, delta, config.joint_norm, limits):
+            return False
+        states = collisions.states_free(assigned)
+        return bool(states.all() and collisions.edges_free(assigned[:-1], assigned[1:], endpoints_free=True).all())
+
+    moved, motion_rounds = improve_pair_motion(cell, q, (g1, g2), gpw.joint_path, acceptable,
+                                               rounds=PAIR_MOTION_ROUNDS, deadline=deadline)
+    if moved is not None:
+        assigned, _ = assign(moved)
+        if assigned is not None:
+            return _result(problem, config, gpw, assigned, collisions, t0, method="pair_motion", pair_motion_rounds=motion_rounds)
     # round 0: the whole range of splits, every branch pair (kinematic values first, cheapest first)
     u = np.broadcast_to(np.linspace(0.0, 1.0, M), (L, M))
     n1, v1, n2, v2 = layers(u)
@@ -199,20 +214,31 @@ def solve_global_split(problem: PathwiseProblem, placement: Placement, config: P
         best_path, best_value = out.joint_path, value
         chosen = (b1, b2, out.solution.nodes)
         half *= 2.0 / (M - 1)  # the next grid spans two cells of this one
-    counters = dict(states_checked=gpw.metrics.get("states_checked", 0) + collisions.states_checked,
-                    edges_checked=gpw.metrics.get("edges_checked", 0) + collisions.edges_checked,
-                    split_pairs_tried=tried, split_rounds_done=rounds)
     if chosen is None:
-        gpw.metrics.update(counters, seconds=time.perf_counter() - t0)
+        gpw.metrics.update(_counters(gpw, collisions), split_method="gpw", pair_motion_rounds=motion_rounds,
+                           split_pairs_tried=tried, split_rounds_done=rounds, seconds=time.perf_counter() - t0)
         return gpw
+    return _result(problem, config, gpw, best_path, collisions, t0, method="split_dp", pair_motion_rounds=motion_rounds,
+                   split_pairs_tried=tried, split_rounds_done=rounds, start_branch_left=int(chosen[0]),
+                   start_branch_right=int(chosen[1]))
+
+
+def _counters(gpw: PathwiseResult, collisions: CollisionEvaluator) -> dict[str, Any]:
+    return dict(states_checked=gpw.metrics.get("states_checked", 0) + collisions.states_checked,
+                edges_checked=gpw.metrics.get("edges_checked", 0) + collisions.edges_checked)
+
+
+def _result(problem: PathwiseProblem, config: PathwiseConfig, gpw: PathwiseResult, path: np.ndarray,
+            collisions: CollisionEvaluator, t0: float, *, method: str, **extra: Any) -> PathwiseResult:
+    """The result of ``path`` (which beat GPW-IK's, ``gpw``), with GPW-IK's search metrics kept."""
+    cell = problem.cell
     m = {k: v for k, v in gpw.metrics.items() if k != "predicted_makespan_deg"}
-    m.update(metrics.path_metrics(problem, best_path, velocity_limits(cell), config.joint_norm,
+    m.update(metrics.path_metrics(problem, path, velocity_limits(cell), config.joint_norm,
                                   config.path_error_points, config.path_error_samples))
-    m.update(counters, start_branch_left=int(chosen[0]), start_branch_right=int(chosen[1]),
-             seconds=time.perf_counter() - t0)
-    return PathwiseResult(success=True, reason="", failed_layer=None, joint_path=best_path,
-                          static_poses=part_poses(cell, "left", best_path[:, :6], g1),
-                          moving_poses=part_poses(cell, "right", best_path[:, 6:], g2), metrics=m)
+    m.update(_counters(gpw, collisions), split_method=method, **extra, seconds=time.perf_counter() - t0)
+    return PathwiseResult(success=True, reason="", failed_layer=None, joint_path=path,
+                          static_poses=part_poses(cell, "left", path[:, :6], problem.left_grasp),
+                          moving_poses=part_poses(cell, "right", path[:, 6:], problem.right_grasp), metrics=m)
 
 
 def _executable(joint_path: np.ndarray, delta: float, norm: str, limits: Any) -> bool:
