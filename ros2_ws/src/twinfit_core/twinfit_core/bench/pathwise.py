@@ -8,7 +8,7 @@ until ``K`` valid placements or a time budget, on all cores. Rows: trials/s, suc
 per valid placement, makespan best and median, path error; the summary holds the reductions
 against single-arm CPW-IK measured in the same run. The built-in assembly also runs without
 collision checks (``collisions: none``): the algorithms' own speed. ``--quick``: built-in only,
-3 valid placements, 10 s budget per search. ``--seeds N`` repeats each search with seeds
+3 valid placements, 10 s budget per search. ``--assemblies a,b``: only those. ``--seeds N`` repeats each search with seeds
 ``0..N-1`` (rows per seed).
 """
 
@@ -57,6 +57,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     valid = 3 if quick else 20
     budget = 10.0 if quick else 150.0
     names = ["builtin"] if quick else ["builtin", *PUBLISHED_ASSEMBLIES]
+    if getattr(args, "assemblies", None):
+        names = list(args.assemblies)
     rows: list[dict[str, Any]] = []
     records: list[dict[str, Any]] = []
     skipped: dict[str, str] = {}
