@@ -30,7 +30,8 @@ def path_dirs() -> list[Path]:
     return [*dirs, Path("config/paths")]
 
 
-def _path_file(name: str) -> Path | None:
+def path_file(name: str) -> Path | None:
+    """The first ``NAME.npy|npz|json|csv|txt`` under :func:`path_dirs`, or None."""
     for d in path_dirs():
         for suffix in (".npy", ".npz", ".json", ".csv", ".txt"):
             f = d / f"{name}{suffix}"
@@ -65,7 +66,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     for name in names:
         try:
             asm = resolve_assembly(name)
-            f = _path_file(name)
+            f = path_file(name)
             if f is not None:
                 path, source = read_relative_path(f), str(f)
             else:
