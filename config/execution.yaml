@@ -75,7 +75,11 @@ trajectory_streamer:
     settle_timeout_s: 2.0             # s after a phase's end to settle, else the goal is aborted
     state_wait_s: 3.0                 # s to wait for joint states before refusing a goal
     # --- the operation: home -> open -> transfer [-> approach] -> close -> assembly -> release
-    # (R2 opens) -> retreat (R2 back along its tool z) -> return (home)
+    # (R2 opens as far as its part needs) -> retreat (R2 along the first free direction of its
+    # fingers: back along its tool z, else in the plane of its pads) -> put_down (R1 carries the
+    # assembled pair to a pose chosen for its size: above the table, reachable, collision-free; its
+    # home where the pair hangs clear of the table there) -> return (R2 home). R1 ends at the
+    # put-down pose holding the pair: take it from the gripper before the next operation.
     # home (rad, [left 6 | right 6]): both arms folded back and up on their own side, tool down, clear
     # of each other and of the table; = OperationConfig().home (twinfit_core/execution/operation.py).
     # The planner reads home, pick and the approach/retreat distances from this file too (its
@@ -84,7 +88,10 @@ trajectory_streamer:
     pick: "handover"                  # "handover": parts handed over at the start of the assembly
                                       # motion; "approach": both TCPs come in along tool z, open
     approach_distance_m: 0.05         # m of the "approach" pick step along tool z
-    retreat_distance_m: 0.05          # m R2 retreats along its tool z after the release
+    retreat_distance_m: 0.05          # m R2 retreats at least after the release (further where its
+                                      # fingers need it to clear the part)
+    put_down_clearance_m: 0.05        # m the assembled pair's lowest point above the table at R1's
+                                      # put-down pose
     use_cell_config: true             # the cell (IK for approach/retreat, collision world)
     cell_config: ""                   # "" = built-in default cell; else e.g. config/cell.yaml
     check_collisions: true            # transfers, approach, retreat against CellCollisionWorld

@@ -502,18 +502,32 @@ def test_plan_of_an_unknown_assembly_is_refused_before_anything_is_sent(cell_nod
     assert "\n" not in reason
 
 
-def test_a_return_that_puts_the_held_pair_into_the_table_is_refused(cell_nodes, ros_node):
-    """Home with R1's TCP 4 cm above the table: free for the open, empty gripper (the operation
-    without parts goes through), but the assembled pair R1 carries home reaches 5 cm beyond its TCP."""
+def test_a_home_where_the_held_pair_would_touch_the_table_ends_with_the_pair_put_down_above_it(cell_nodes, ros_node):
+    """Home with R1's TCP 4 cm above the table: free for the open, empty gripper, but the assembled
+    pair reaches 5 cm beyond R1's TCP. R1 does not carry it there: it puts the pair down with its
+    lowest point at least put_down_clearance_m above the table, and R2 returns home."""
+    from twinfit_core.cell.config import default_cell_config
+    from twinfit_core.execution.operation import OperationConfig
+    from twinfit_core.execution.operation_end import pair_bottom
+    from twinfit_core.freeflying.builtin_assembly import builtin_assembly
+    from twinfit_core.grasps import assembly_grasps
+    from twinfit_core.pipeline import _part, held_pair_mesh, relative_poses
+
     start, rec, plan_dir = cell_nodes
     plan_id = make_plan(plan_dir)
     start(streamer={"home": LOW_HOME + HOME[6:]})
-    result, _ = send_goal(ros_node, plan_id)
-    assert not result.success
-    assert result.reason.startswith("refused"), result.reason
-    assert "the return motion collides" in result.reason, result.reason
-    time.sleep(0.3)
-    assert rec.controller_msgs == 0
+    result, feedback = send_goal(ros_node, plan_id, timeout=80.0)
+    assert result.success, result.reason
+    assert {"put_down", "return"} <= {f.phase for f in feedback}
+    _, ql = settled_arrays(rec, "left")
+    _, qr = settled_arrays(rec, "right")
+    np.testing.assert_allclose(qr[-1], HOME[6:], atol=0.01)  # R2 at home
+    assert np.max(np.abs(ql[-1] - np.array(LOW_HOME))) > 0.1  # R1 elsewhere, holding the pair
+    parts = builtin_assembly()
+    V, _ = held_pair_mesh(_part(parts.static), _part(parts.moving), relative_poses(parts)[0])
+    left_grasp = assembly_grasps(parts)[0]
+    pair = (left_grasp[:3, :3] @ V.T).T + left_grasp[:3, 3]
+    assert pair_bottom(default_cell_config(), ql[-1], pair)[0] >= OperationConfig().put_down_clearance_m - 0.005
 
 
 def test_a_bad_cell_config_stops_the_streamer_at_start_with_one_line(start_node, tmp_path):

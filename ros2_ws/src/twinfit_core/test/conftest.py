@@ -33,3 +33,21 @@ def assembly_16505():
     if root is None or not (root / "general" / "16505").is_dir():
         pytest.skip("dataset ../shared/datasets/tight-assemblies not found")
     return load_dataset_assembly(root / "general" / "16505")
+
+
+@pytest.fixture(scope="session")
+def demo_plan():
+    """The pipeline's own plan of the built-in bayonet in the default cell (GPW-IK, seed 0, the
+    stored built-in path config/paths/builtin.csv): the plan ``make demo`` executes."""
+    from pathlib import Path
+
+    from twinfit_core import pipeline
+    from twinfit_core.cell.config import default_cell_config
+    from twinfit_core.freeflying import paths as path_io
+    from twinfit_core.freeflying.builtin_assembly import builtin_assembly
+
+    relative_path = path_io.read_path(Path(__file__).resolve().parents[4] / "config" / "paths" / "builtin.csv")[0]
+    plan, _ = pipeline.plan_assembly(builtin_assembly(), "gpw", valid_target=1, time_budget_s=60.0, seed=0,
+                                     workers=1, cell=default_cell_config(), relative_path=relative_path)
+    assert plan is not None
+    return plan

@@ -35,7 +35,7 @@ def test_operation_phases_in_order_with_gripper_events(cell, path):
     limits = ur5e_limits()
     op = build_operation(path, limits, start=np.array(HOME), config=OperationConfig(home=HOME), cell=cell)
     assert [p.name for p in op.phases] == ["home", "open", "transfer", "close", "assembly", "release", "retreat",
-                                           "return"]
+                                           "put_down", "return"]
     assert {(c.arm, c.position) for c in op.phase("open").gripper} == {("left", 0.0), ("right", 0.0)}
     assert all(c.position > 0.7 for c in op.phase("close").gripper)
     assert [(c.arm, c.position) for c in op.phase("release").gripper] == [("right", 0.0)]

@@ -290,7 +290,7 @@ def test_gripper_events_default_round_trip_and_bad_input(tmp_path):
 
 def test_the_planner_returns_the_best_placement_the_streamer_will_execute():
     from twinfit_core.cell.config import default_cell_config
-    from twinfit_core.pipeline import execution_problem, plan_after_release_world, plan_assembly
+    from twinfit_core.pipeline import execution_problem, plan_assembly, plan_operation_end
 
     asm = _box_assembly()
     cell = default_cell_config()
@@ -299,7 +299,7 @@ def test_the_planner_returns_the_best_placement_the_streamer_will_execute():
     assert plan is not None
     # the streamer's own check, placement by placement (best first), with R1 holding the assembled
     # pair after the release: the plan is the first that passes
-    held = plan_after_release_world(plan, asm, cell)
+    held = plan_operation_end(plan, asm, cell)
     problems = [execution_problem(vp.result.joint_path, cell, after_release=held) for vp in search.placements]
     first = next(i for i, p in enumerate(problems) if not p)
     assert plan.metrics["trial"] == search.placements[first].trial
@@ -334,37 +334,52 @@ def test_no_search_when_home_itself_is_in_collision():
     assert "collides" in execution_problem(plan.joint_path, cell, operation=in_table)
 
 
-def test_no_search_when_the_held_pair_would_return_home_into_the_table():
+def test_a_home_where_the_held_pair_would_touch_the_table_is_not_where_r1_puts_it_down():
     """R1's home 4 cm above the table (TCP, tool down): free for the open, empty gripper, but the
-    assembled pair R1 carries home sticks out further: every placement would be refused by the
-    streamer's check with the parts, so the planner refuses before searching; checked without the
-    parts, the same home is fine."""
+    assembled pair sticks out further. R1 does not carry it home: the planner's plan (checked as the
+    streamer checks it) puts the pair down above the table elsewhere; only the world after the
+    release, without the pair's put-down poses, refuses it at R1's home."""
     from twinfit_core.cell.config import default_cell_config
     from twinfit_core.execution.operation import DEFAULT_HOME, OperationConfig
     from twinfit_core.pipeline import (
-        NotExecutableError,
         execution_problem,
         home_problem,
         plan_after_release_world,
         plan_assembly,
+        plan_operation_end,
     )
 
     asm = _box_assembly()
     cell = default_cell_config()
     low = OperationConfig(home=(0.0, -2.07, 2.72, -2.21, -1.5708, 0.0) + DEFAULT_HOME)
     assert home_problem(cell, low) == ""
-    with pytest.raises(NotExecutableError, match=r"with R1 holding the assembled pair is in collision "
-                                                 r"\(B1\+B2 with table\)"):
-        plan_assembly(asm, "gpw", valid_target=1, time_budget_s=30.0, seed=2, workers=1,
-                      relative_path=_box_path(asm), cell=cell, operation=low)
-    plan, search = plan_assembly(asm, "gpw", valid_target=1, time_budget_s=30.0, seed=2, workers=1,
-                                 relative_path=_box_path(asm), cell=cell, operation=low, check_execution=False)
-    vp = search.placements[0]
-    assert execution_problem(vp.result.joint_path, cell, operation=low) == ""
+    plan, _ = plan_assembly(asm, "gpw", valid_target=1, time_budget_s=30.0, seed=2, workers=1,
+                            relative_path=_box_path(asm), cell=cell, operation=low)
+    assert plan is not None
+    end = plan_operation_end(plan, asm, cell, low)
+    assert not end.home_first and len(end.put_down) and home_problem(cell, low, end) == ""
+    assert execution_problem(plan.joint_path, cell, operation=low, after_release=end) == ""
+    assert execution_problem(plan.joint_path, cell, operation=low) == ""  # without the parts
     held = plan_after_release_world(plan, asm, cell)
-    assert home_problem(cell, low, held).startswith("the home configuration with R1 holding the assembled pair")
-    assert "the return motion collides" in execution_problem(plan.joint_path, cell, operation=low,
-                                                             after_release=held)
+    assert "the put_down motion collides" in execution_problem(plan.joint_path, cell, operation=low,
+                                                               after_release=held)
+
+
+def test_no_search_when_no_put_down_pose_keeps_the_pair_above_the_table():
+    """A put-down clearance no arm reaches (2 m above the table): no operation can end, whatever the
+    placement; the planner says so at once, before searching."""
+    from twinfit_core.cell.config import default_cell_config
+    from twinfit_core.execution.operation import OperationConfig
+    from twinfit_core.pipeline import NotExecutableError, plan_assembly
+
+    asm = _box_assembly()
+    high = OperationConfig(put_down_clearance_m=2.0)
+    t0 = time.monotonic()
+    with pytest.raises(NotExecutableError, match=r"no plan of 'boxes' can be executed: no put-down pose for the "
+                                                 r"assembled pair: .* 2\.000 m above the table"):
+        plan_assembly(asm, "gpw", valid_target=1, time_budget_s=30.0, seed=2, workers=1,
+                      relative_path=_box_path(asm), cell=default_cell_config(), operation=high)
+    assert time.monotonic() - t0 < 25.0  # refused before the search, not after its budget
 
 
 def _refusing(monkeypatch, refuse: int | None) -> list[int]:

@@ -8,8 +8,12 @@ relative path (capsule model, :func:`grasps_clearance`), else :func:`default_gra
 at one end, ``GRASP_DEPTH_M`` of it between the fingers, from the direction whose gripper stays
 clearest of both parts along the path (a capsule model of gripper and wrist; the placement search
 then checks the full collision model), B2's among those whose opened fingers clear both parts at
-the release (the cell's default opening and safety margin, :func:`release_needs`) where there are
-any. :func:`grip_opening` is how far a gripper closes on its part.
+the release (opened to :func:`release_opening`, with the cell's safety margin:
+:func:`release_needs`) where there are any, and of those first the one whose opened gripper can
+also retreat (:func:`retreat_clear`). :func:`grip_opening` is how far a gripper closes on its part;
+:func:`release_opening` how far R2 opens at the release, :func:`retreat_distance` how far it must
+then move along a free direction of its fingers (:data:`RETREAT_DIRECTIONS`) to be clear of the
+assembled pair.
 """
 
 from __future__ import annotations
@@ -187,13 +191,118 @@ vertices are subsampled; the collision world checks the whole meshes)."""
 
 
 def release_needs(cell: Any) -> tuple[float, float] | None:
-    """``(opening, clearance)`` of a cell's release for :func:`default_grasps`: the gripper's default
-    opening and the safety margin plus :data:`RELEASE_SLACK_M` (None for a cell without them)."""
+    """``(stroke, clearance)`` of a cell's release for :func:`default_grasps`: the widest opening of
+    its gripper and the clearance its collision world needs at the release, the safety margin plus
+    :data:`RELEASE_SLACK_M` (None for a cell without them). R2 opens to :func:`release_opening`."""
     gripper = getattr(cell, "gripper", None)
-    opening, margin = getattr(gripper, "default_opening", None), getattr(cell, "safety_margin", None)
-    if opening is None or margin is None:
+    stroke, margin = getattr(gripper, "stroke", None), getattr(cell, "safety_margin", None)
+    if stroke is None or margin is None:
         return None
-    return float(opening), float(margin) + RELEASE_SLACK_M
+    return float(stroke), float(margin) + RELEASE_SLACK_M
+
+
+RETREAT_CHECK_M = 0.05
+""":func:`default_grasps`: how far R2's opened gripper must be able to retreat (the operation's default)."""
+RELEASE_OPENINGS = 5
+""":func:`release_opening` compares this many openings, from the part's width plus the clearance to the stroke."""
+
+
+def release_opening(static_vertices: np.ndarray, moving_vertices: np.ndarray, assembled: np.ndarray,
+                    right_grasp: np.ndarray, stroke: float, clearance: float) -> float:
+    """R2's opening (m) at the release: at least B2's width between the pads plus ``clearance`` each
+    side (:func:`grip_opening`), at most ``stroke``; of :data:`RELEASE_OPENINGS` openings in that
+    range, the one whose gripper stays clearest of both parts at the ``assembled`` relative pose
+    (capsule model, every vertex), the smallest among those within 1 mm of the best. Opening wider
+    than the part needs only moves the fingers towards whatever lies beside them."""
+    V2 = np.asarray(moving_vertices, dtype=float)
+    points = _release_points(np.asarray(static_vertices, dtype=float), V2, assembled)
+    openings = _release_openings(V2, right_grasp, stroke, clearance)
+    clear = np.array([_gripper_clearance(points, right_grasp, w) for w in openings])
+    return float(openings[int(np.flatnonzero(clear >= clear.max() - 1e-3)[0])])
+
+
+def _release_openings(moving_vertices: np.ndarray, grasp: np.ndarray, stroke: float, clearance: float) -> np.ndarray:
+    """The openings :func:`release_opening` compares, narrowest first."""
+    narrow = grip_opening(moving_vertices, grasp, stroke, margin_m=clearance)
+    return np.unique(np.linspace(narrow, float(stroke), RELEASE_OPENINGS).round(6))
+
+
+RETREAT_DIRECTIONS: tuple[tuple[str, tuple[float, float, float]], ...] = (
+    ("back along its tool z", (0.0, 0.0, -1.0)),
+    ("along its tool x", (1.0, 0.0, 0.0)),
+    ("along its tool -x", (-1.0, 0.0, 0.0)),
+    ("back and along its tool x", (0.5 ** 0.5, 0.0, -(0.5 ** 0.5))),
+    ("back and along its tool -x", (-(0.5 ** 0.5), 0.0, -(0.5 ** 0.5))),
+)
+"""Free directions of an opened parallel gripper (its TCP frame), in the order R2's retreat tries
+them: back along the tool axis, then in the plane of the finger pads (normal to the closing axis y,
+so the part slides out between the pads), then both at once. Along y a pad would push into the part."""
+RETREAT_MAX_M = 0.3
+
+
+def retreat_distance(points_tcp: np.ndarray, opening: float, direction: np.ndarray, clearance: float,
+                     max_m: float = RETREAT_MAX_M) -> float | None:
+    """How far (m, rounded up to the mm) a gripper opened to ``opening`` must move along
+    ``direction`` (its TCP frame) until no point of ``points_tcp`` (the assembled pair in its TCP
+    frame, e.g. :func:`surface_points`) lies between or beside its fingers any more: inside the box
+    around both fingers (pads and linkages, capsule model) grown by ``clearance``, now or later on
+    the way. None if farther than ``max_m``. However wide the gripper opened, a part between its
+    fingers is not released until it is out of that box: the arm holding it could not move it away."""
+    p0, p1, radius, finger = _capsule_arrays(round(float(opening), 6))
+    ends = np.vstack([p0[finger], p1[finger]])
+    grow = float(radius[finger].max()) + float(clearance)
+    lo, hi = ends.min(axis=0) - grow, ends.max(axis=0) + grow
+    u = np.asarray(direction, dtype=float)
+    u = u / np.linalg.norm(u)
+    pts = np.asarray(points_tcp, dtype=float)
+    # the gripper moved by d u = the points moved by -d u: point p is in the box for d in [d_in, d_out]
+    d_in, d_out = np.zeros(len(pts)), np.full(len(pts), np.inf)
+    for i in range(3):
+        if abs(u[i]) < 1e-12:
+            inside = (pts[:, i] >= lo[i]) & (pts[:, i] <= hi[i])
+            d_out = np.where(inside, d_out, -np.inf)
+            continue
+        a, b = (pts[:, i] - hi[i]) / u[i], (pts[:, i] - lo[i]) / u[i]
+        d_in, d_out = np.maximum(d_in, np.minimum(a, b)), np.minimum(d_out, np.maximum(a, b))
+    crossing = d_out >= d_in
+    if not np.any(crossing):
+        return 0.0
+    d = float(np.ceil(d_out[crossing].max() * 1000.0 - 1e-9) / 1000.0)
+    return d if d <= max_m else None
+
+
+def retreat_clear(points: np.ndarray, grasp: np.ndarray, opening: float, distance_m: float, clearance: float,
+                  samples: int = 4) -> bool:
+    """Whether the gripper at ``grasp`` opened to ``opening`` can move ``distance_m`` along one of
+    :data:`RETREAT_DIRECTIONS` keeping ``clearance`` from ``points`` (the parts at the release, in the
+    held part's frame; capsule model, ``samples`` positions along each direction)."""
+    pts = se3.transform_points(np.asarray(grasp, dtype=float), np.asarray(points, dtype=float))
+    p0, p1, radius, _ = _capsule_arrays(round(float(opening), 6))
+    steps = np.linspace(0.0, float(distance_m), samples + 1)[1:]
+    for _, u in RETREAT_DIRECTIONS:
+        moved = pts[None, :, :] - steps[:, None, None] * np.asarray(u)[None, None, :]
+        if float((_segment_distances(moved.reshape(-1, 3), p0, p1) - radius).min()) >= clearance:
+            return True
+    return False
+
+
+def surface_points(vertices: np.ndarray, faces: np.ndarray, spacing_m: float = 0.005,
+                   max_points: int = 50_000) -> np.ndarray:
+    """Points on a mesh's surface about ``spacing_m`` apart (area-weighted random samples, seeded,
+    at most ``max_points``) plus its vertices: what a vertex-only test misses on large faces."""
+    V = np.asarray(vertices, dtype=float)
+    F = np.asarray(faces, dtype=np.int64)
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    count = int(min(max_points, np.ceil(area.sum() / spacing_m ** 2)))
+    if count <= 0 or area.sum() <= 0.0:
+        return V
+    rng = np.random.default_rng(0)
+    face = rng.choice(len(F), size=count, p=area / area.sum())
+    r1, r2 = rng.random(count), rng.random(count)
+    s = np.sqrt(r1)
+    w = np.column_stack([1.0 - s, s * (1.0 - r2), s * r2])
+    return np.vstack([V, w[:, :1] * a[face] + w[:, 1:2] * b[face] + w[:, 2:] * c[face]])
 
 
 def _gripper_clearance(points: np.ndarray, grasp: np.ndarray, opening: float) -> float:
@@ -216,11 +325,13 @@ def default_grasps(static_vertices: np.ndarray, moving_vertices: np.ndarray, rel
     gripper over the relative path (``path_samples`` poses, ``points`` vertices); among those within
     1 mm of the best, the deepest, then the one closest to the natural choice: B2 held from the side
     it leaves towards (:func:`exit_direction`), B1 from the opposite side. With ``release``
-    (``(opening, clearance)``: the cell's default gripper opening and the clearance its collision
+    (``(stroke, clearance)``: the cell's widest gripper opening and the clearance its collision
     world needs, its safety margin and a little for the subsampled vertices), B2's grasps whose
-    :func:`release_clearance` reaches that clearance come first (ranked as above), the others
-    after them by the least of both clearances: opened at the assembled pose, R2's fingers must
-    clear both parts, or no placement can release B2.
+    :func:`release_clearance` reaches that clearance at one of the openings :func:`release_opening`
+    compares come first (ranked as above), the others after them by the least of both clearances:
+    opened at the assembled pose, R2's fingers must clear both parts, or no placement can release
+    B2; of those, the first whose opened gripper also moves :data:`RETREAT_CHECK_M` along one of
+    :data:`RETREAT_DIRECTIONS` with that clearance (:func:`retreat_clear`) comes first.
     """
     V1 = _subsample(np.asarray(static_vertices, dtype=float), points)
     V2 = _subsample(np.asarray(moving_vertices, dtype=float), points)
@@ -241,13 +352,27 @@ def default_grasps(static_vertices: np.ndarray, moving_vertices: np.ndarray, rel
         for i, (a, sp, dp) in enumerate(cands):
             g = end_grasp(own, a, dp, sp)
             score = _grasp_clearance(own, other, g, grip_opening(own, g), other_gripper)
-            releases = True
+            releases, opening = True, 0.0
             if release_points is not None and release is not None:
-                opened = _gripper_clearance(release_points, g, release[0])
+                # releases where one of release_opening's openings (narrowest first) clears both parts
+                opened = -np.inf
+                for opening in _release_openings(own, g, release[0], release[1]):
+                    opened = max(opened, _gripper_clearance(release_points, g, opening))
+                    if opened >= release[1]:
+                        break
                 releases = opened >= release[1]
                 score = score if releases else min(score, opened)
-            out.append((releases, round(score, 3), dp, float(a @ natural), -i, a, sp))
+            out.append((releases, round(score, 3), dp, float(a @ natural), -i, a, sp, g, opening))
         out.sort(key=lambda t: t[:5], reverse=True)
+        if release_points is not None and release is not None:
+            # of the grasps that release, the first whose opened gripper can also retreat comes first
+            # (checked best first, so mostly once)
+            for k, t in enumerate(out):
+                if not t[0]:
+                    break
+                if retreat_clear(release_points, t[7], t[8], RETREAT_CHECK_M, release[1]):
+                    out.insert(0, out.pop(k))
+                    break
         return [(t[1], t[0], (t[5], t[6], t[2])) for t in out]
 
     inv_q = se3.inverse(q)

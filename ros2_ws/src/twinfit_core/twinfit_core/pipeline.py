@@ -9,13 +9,14 @@
 3. the best valid placement that the trajectory streamer will execute, as an :class:`AssemblyPlan`
    with the search's metrics and the cell bounds. The search checks the assembly motion with the
    grippers fitted to the parts; the whole operation from home (transfers with open grippers, the
-   release, the retreat and return with R1 holding the assembled pair) is checked as the streamer
-   checks it (:func:`execution_problem`) and placements it refuses are skipped
-   (``metrics["skipped_not_executable"]``). When none is executable, the search continues from its
-   next trial for as many again (at most ``MAX_SEARCH_EXTENSIONS`` times, within the one budget),
-   so the planner never returns a plan the streamer refuses. What no placement can change (the
-   home configuration, :func:`home_problem`) is checked first: :class:`NotExecutableError` says
-   why at once. The search's statistics (valid, success rate) stay those of path-wise IK.
+   release, R2's retreat, R1 carrying the assembled pair to its put-down pose and R2's return:
+   :func:`operation_end`) is checked as the streamer checks it (:func:`execution_problem`) and
+   placements it refuses are skipped (``metrics["skipped_not_executable"]``). When none is
+   executable, the search continues from its next trial for as many again (at most
+   ``MAX_SEARCH_EXTENSIONS`` times, within the one budget), so the planner never returns a plan the
+   streamer refuses. What no placement can change (the home configuration, a put-down pose for the
+   pair: :func:`home_problem`) is checked first: :class:`NotExecutableError` says why at once. The
+   search's statistics (valid, success rate) stay those of path-wise IK.
 
 Objectives: see :mod:`twinfit_core.algorithms` (``None`` or "" picks the algorithm's default).
 """
@@ -37,7 +38,15 @@ from twinfit_core import se3
 from twinfit_core.algorithms import ALGORITHMS, OBJECTIVES, default_objective
 from twinfit_core.errors import InputError, TwinfitError
 from twinfit_core.exact_depth import DEFAULT_EXACT_DEPTH
-from twinfit_core.grasps import choose_grasps, grip_opening
+from twinfit_core.grasps import (
+    RELEASE_SLACK_M,
+    RETREAT_DIRECTIONS,
+    choose_grasps,
+    grip_opening,
+    release_opening,
+    retreat_distance,
+    surface_points,
+)
 from twinfit_core.pathwise.placement import PlacementSearch, SearchConfig, SearchResult, default_workers
 from twinfit_core.pathwise.problem import PathwiseConfig, PathwiseProblem
 from twinfit_core.pathwise.region import PlacementRegion
@@ -80,12 +89,21 @@ def held_pair_mesh(static_part: tuple[np.ndarray, np.ndarray], moving_part: tupl
 
 def after_release_world(cell: Any, static_part: tuple[np.ndarray, np.ndarray],
                         moving_part: tuple[np.ndarray, np.ndarray], left_grasp: np.ndarray,
-                        assembled_relative: np.ndarray) -> Any:
-    """The cell's collision world of the operation after R2 released B2 (its ``retreat`` and
-    ``return``): R1 (left) holds the assembled pair (:func:`held_pair_mesh`, part ``"B1+B2"``) at
-    ``left_grasp`` with its gripper closed on B1 as in the plan (:func:`grip_opening`); the pair may
-    touch only R1's fingers. R2's gripper is open (the cell's default opening) and empty, so its
-    fingers count against B2 like any other body (within the world's margin)."""
+                        assembled_relative: np.ndarray, right_grasp: np.ndarray | None = None) -> Any:
+    """The cell's collision world of the operation after R2 released B2 (its ``retreat``,
+    ``put_down`` and ``return``): R1 (left) holds the assembled pair (:func:`held_pair_mesh`, part
+    ``"B1+B2"``) at ``left_grasp`` with its gripper closed on B1 as in the plan (:func:`grip_opening`);
+    the pair may touch only R1's fingers. R2's gripper is open and empty, so its fingers count
+    against B2 like any other body (within the world's margin): opened to its release opening
+    (:func:`twinfit_core.grasps.release_opening`) at ``right_grasp``, else the cell's default opening."""
+    opening = None if right_grasp is None else _release_opening(cell, static_part, moving_part, right_grasp,
+                                                                assembled_relative)
+    return _after_release_world(cell, static_part, moving_part, left_grasp, assembled_relative, opening)
+
+
+def _after_release_world(cell: Any, static_part: tuple[np.ndarray, np.ndarray],
+                         moving_part: tuple[np.ndarray, np.ndarray], left_grasp: np.ndarray,
+                         assembled_relative: np.ndarray, right_opening: float | None) -> Any:
     from twinfit_core.collision.world import CellCollisionWorld
 
     world = CellCollisionWorld(cell)
@@ -93,14 +111,69 @@ def after_release_world(cell: Any, static_part: tuple[np.ndarray, np.ndarray],
     grasp = np.asarray(left_grasp, dtype=float)
     world.set_part("left", V, F, grasp, name="B1+B2",
                    opening=grip_opening(np.asarray(static_part[0], dtype=float), grasp, float(cell.gripper.stroke)))
+    if right_opening is not None:
+        world.set_gripper_opening("right", right_opening)
     return world
 
 
+def _release_opening(cell: Any, static_part: tuple[np.ndarray, np.ndarray], moving_part: tuple[np.ndarray, np.ndarray],
+                     right_grasp: np.ndarray, assembled_relative: np.ndarray) -> float:
+    """R2's opening at the release (:func:`twinfit_core.grasps.release_opening`, the cell's margin)."""
+    return release_opening(static_part[0], moving_part[0], assembled_relative, right_grasp,
+                           float(cell.gripper.stroke), _release_clearance(cell))
+
+
+def _release_clearance(cell: Any) -> float:
+    return float(cell.safety_margin) + RELEASE_SLACK_M
+
+
+def operation_end(cell: Any, static_part: tuple[np.ndarray, np.ndarray], moving_part: tuple[np.ndarray, np.ndarray],
+                  left_grasp: np.ndarray, right_grasp: np.ndarray, assembled_relative: np.ndarray,
+                  operation: Any = None) -> Any:
+    """The end of the operation for these parts and grasps
+    (:class:`~twinfit_core.execution.operation_end.OperationEnd`), the same for every placement: the
+    world after the release (:func:`after_release_world`, R2 at its release opening), R2's release
+    knuckle angle, its retreat moves (:data:`twinfit_core.grasps.RETREAT_DIRECTIONS`, each as far as
+    its fingers need to clear the pair, :func:`twinfit_core.grasps.retreat_distance`; directions
+    that do not clear within reach are left out) and R1's put-down poses
+    (:func:`~twinfit_core.execution.operation_end.put_down_candidates`, R2 at ``operation``'s home;
+    an ``OperationConfig``, default its default)."""
+    from twinfit_core.execution.operation import OperationConfig
+    from twinfit_core.execution.operation_end import OperationEnd, RetreatMove, put_down_candidates
+
+    cfg = operation or OperationConfig()
+    opening = _release_opening(cell, static_part, moving_part, right_grasp, assembled_relative)
+    world = _after_release_world(cell, static_part, moving_part, left_grasp, assembled_relative, opening)
+    clearance = _release_clearance(cell)
+    V, F = held_pair_mesh(static_part, moving_part, assembled_relative)
+    # the pair in R2's TCP frame at the release (B1's frame -> B2's -> R2's TCP)
+    in_b2 = se3.inverse(np.asarray(assembled_relative, dtype=float))
+    pair_r2 = se3.transform_points(np.asarray(right_grasp, dtype=float) @ in_b2, surface_points(V, F))
+    retreats = []
+    for label, direction in RETREAT_DIRECTIONS:
+        d = retreat_distance(pair_r2, opening, np.asarray(direction), clearance)
+        if d is not None:
+            retreats.append(RetreatMove(label, direction, d))
+    pair_r1 = se3.transform_points(np.asarray(left_grasp, dtype=float), V)
+    put_down, home_first, why = put_down_candidates(cell, lambda q: world.check(q).colliding, pair_r1,
+                                                    np.asarray(cfg.home, dtype=float), cfg.put_down_clearance_m)
+    return OperationEnd(collision_free=world.check_edges, release_opening_m=opening,
+                        release_position=float(cell.gripper.knuckle_angle(opening)), retreats=tuple(retreats),
+                        put_down=put_down, home_first=home_first, no_put_down=why,
+                        clearance_m=float(cfg.put_down_clearance_m), world=world)
+
+
 def plan_after_release_world(plan: AssemblyPlan, assembly: Any, cell: Any) -> Any:
-    """:func:`after_release_world` of a plan: its ``left_grasp`` and the last pose of its relative
-    path, with the meshes of ``assembly`` (the plan's, e.g. from :func:`plan_assembly_parts`)."""
+    """:func:`after_release_world` of a plan: its grasps and the last pose of its relative path,
+    with the meshes of ``assembly`` (the plan's, e.g. from :func:`plan_assembly_parts`)."""
     return after_release_world(cell, _part(assembly.static), _part(assembly.moving), plan.left_grasp,
-                               plan.relative_path[-1])
+                               plan.relative_path[-1], plan.right_grasp)
+
+
+def plan_operation_end(plan: AssemblyPlan, assembly: Any, cell: Any, operation: Any = None) -> Any:
+    """:func:`operation_end` of a plan (its grasps and assembled pose, the meshes of ``assembly``)."""
+    return operation_end(cell, _part(assembly.static), _part(assembly.moving), plan.left_grasp, plan.right_grasp,
+                         plan.relative_path[-1], operation)
 
 
 def plan_assembly_parts(plan: AssemblyPlan, registry: Any = None) -> Any:
@@ -233,8 +306,8 @@ def plan_assembly(assembly: Any, algorithm: str, *, objective: str | None = None
 
     ``check_execution`` (default: when the search checks collisions): skip valid placements the
     trajectory streamer would refuse (:func:`execution_problem` with ``operation``, an
-    ``OperationConfig``; default home and pick step; the retreat and return with R1 holding the
-    assembled pair, :func:`after_release_world`)."""
+    ``OperationConfig``; default home and pick step; the release, retreat, put-down and return with
+    R1 holding the assembled pair, :func:`operation_end`)."""
     t0 = time.monotonic()
     if algorithm not in ALGORITHMS:
         raise InputError(f"unknown algorithm {algorithm!r}; expected one of {', '.join(ALGORITHMS)}")
@@ -263,14 +336,13 @@ def plan_assembly(assembly: Any, algorithm: str, *, objective: str | None = None
     check = check_execution if check_execution is not None else pathwise.check_collisions
     after_release = None
     if check and problem.static_part is not None and problem.moving_part is not None:
-        after_release = after_release_world(cell, problem.static_part, problem.moving_part, problem.left_grasp,
-                                            problem.relative_path[-1])
+        after_release = operation_end(cell, problem.static_part, problem.moving_part, problem.left_grasp,
+                                      problem.right_grasp, problem.relative_path[-1], operation)
     if check:
         why = home_problem(cell, operation, after_release)
         if why:
             raise NotExecutableError(f"no plan of {getattr(assembly, 'name', 'this assembly')!r} can be executed: "
-                                     f"{why}, and every operation passes through home (another home or "
-                                     f"another grasp of the parts is needed)")
+                                     f"{why}")
     search_t0 = time.monotonic()
     search = PlacementSearch(problem, config, world_factory=world_factory).run(progress=progress,
                                                                               should_stop=should_stop)
@@ -318,24 +390,23 @@ def plan_assembly(assembly: Any, algorithm: str, *, objective: str | None = None
     return plan, search
 
 
-def home_problem(cell: Any, operation: Any = None, after_release: Any = None) -> str:
-    """Why no operation can pass through home ('' if one can): every operation starts at home with
-    open, empty grippers and returns there with R1 holding the assembled pair (``after_release``,
-    :func:`after_release_world`; not checked without it). ``operation``: an ``OperationConfig``
-    (default: its default home)."""
+def home_problem(cell: Any, operation: Any = None, end: Any = None) -> str:
+    """Why no operation of this assembly can run ('' if one can), whatever the placement: every
+    operation starts at home with open, empty grippers, and (with ``end``, :func:`operation_end`)
+    ends with R1 holding the assembled pair at one of its put-down poses and R2 at home: none of
+    those may be missing. ``operation``: an ``OperationConfig`` (default: its default home)."""
     from twinfit_core.collision.world import CellCollisionWorld
     from twinfit_core.execution.operation import OperationConfig
 
     home = np.asarray((operation or OperationConfig()).home, dtype=float)
-    for world, when in ((CellCollisionWorld(cell), "with open, empty grippers"),
-                        (after_release, "with R1 holding the assembled pair")):
-        if world is None:
-            continue
-        result = world.check(home, report_pairs=True)
-        if bool(result.colliding[0]):
-            pair = result.pairs[0] if result.pairs else None
-            what = f" ({pair[0]} with {pair[1]})" if pair else ""
-            return f"the home configuration {when} is in collision{what}"
+    result = CellCollisionWorld(cell).check(home, report_pairs=True)
+    if bool(result.colliding[0]):
+        pair = result.pairs[0] if result.pairs else None
+        what = f" ({pair[0]} with {pair[1]})" if pair else ""
+        return (f"the home configuration with open, empty grippers is in collision{what}, and every operation "
+                f"passes through home (another home is needed)")
+    if end is not None and end.no_put_down:
+        return f"{end.no_put_down} (another grasp of the parts or a smaller put-down clearance is needed)"
     return ""
 
 
@@ -344,23 +415,27 @@ def execution_problem(joint_path: np.ndarray, cell: Any, limits: Any = None, ope
     """Why the trajectory streamer would refuse to execute ``joint_path`` (N, 12) from home ('' if
     it would not): the operation (:func:`twinfit_core.execution.operation.build_operation`, config
     ``operation``) with the transfers and the approach checked against the cell's collision world
-    with open grippers and no parts, and the release pose, retreat and return against
-    ``after_release`` (a collision world, :func:`after_release_world` / :func:`plan_after_release_world`:
-    R1 holding the assembled pair, R2 open and empty) -- the streamer's own check. Without
-    ``after_release`` those are checked without the parts. ``limits``: default the cell's joint limits."""
+    with open grippers and no parts, and what follows the release as ``after_release`` decides and
+    checks it -- the streamer's own check: an ``OperationEnd`` (:func:`operation_end` /
+    :func:`plan_operation_end`: R2's release and retreat, R1's put-down pose), or only a collision
+    world (:func:`after_release_world`; R1's put-down pose is then its home). Without it those are
+    checked without the parts. ``limits``: default the cell's joint limits."""
     from twinfit_core.collision.world import CellCollisionWorld
     from twinfit_core.errors import TwinfitError
     from twinfit_core.execution.operation import build_operation
+    from twinfit_core.execution.operation_end import OperationEnd
     from twinfit_core.execution.timing import ur5e_limits
 
     if limits is None:
         lim = cell.limits
         limits = ur5e_limits(velocity=float(lim.velocity[0]), acceleration=float(lim.acceleration[0]),
                              jerk=float(lim.jerk[0]))
+    end = after_release if isinstance(after_release, OperationEnd) else None
+    world = None if after_release is None or end is not None else after_release
     try:
         build_operation(np.asarray(joint_path, dtype=float), limits, config=operation, cell=cell,
-                        collision_free=CellCollisionWorld(cell).check_edges,
-                        collision_free_after_release=None if after_release is None else after_release.check_edges)
+                        collision_free=CellCollisionWorld(cell).check_edges, after_release=end,
+                        collision_free_after_release=None if world is None else world.check_edges)
     except TwinfitError as exc:  # InputError included
         return str(exc)
     return ""

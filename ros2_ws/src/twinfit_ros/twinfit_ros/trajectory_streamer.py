@@ -8,9 +8,10 @@ the planner (``$TWINFIT_PLAN_DIR/<plan_id>.npz``, default ``~/.cache/twinfit/pla
 inline. The operation (``twinfit_core.execution.operation``) is built from the arms' current state,
 checked before anything is sent (limits on the controllers' splines, joint ranges, continuity,
 start state; every transfer and approach against ``CellCollisionWorld`` (arms, open grippers,
-table; parameter ``check_collisions``), the release pose, retreat and return with R1 holding the
-assembled pair and R2 open and empty (``twinfit_core.pipeline.plan_after_release_world``, the parts
-of the plan's ``assembly`` from the assembly registry, parameter ``registry_path``) -- the assembly
+table; parameter ``check_collisions``), the release pose, retreat, put-down and return with R1
+holding the assembled pair and R2 open and empty (``twinfit_core.pipeline.plan_operation_end``, which
+also chooses R2's release opening and retreat and R1's put-down pose for the parts of the plan's
+``assembly`` from the assembly registry, parameter ``registry_path``) -- the assembly
 motion itself was checked with the parts by the planner) and refused with the reason otherwise. A
 plan whose assembly the registry does not know (or cannot load) is refused when collisions are
 checked: its parts cannot be checked after the release.
@@ -72,6 +73,7 @@ from twinfit_core.execution.monitor import (
     tracking_error,
 )
 from twinfit_core.execution.operation import (
+    AFTER_RELEASE_PHASES,
     OPERATION_PARAMETERS,
     OperationConfig,
     Phase,
@@ -88,7 +90,7 @@ from twinfit_core.execution.relative_monitor import (
 from twinfit_core.execution.stop import StopPlan, stop_along_path
 from twinfit_core.execution.timing import Limits, TimedTrajectory
 from twinfit_core.kinematics.ur5e import JOINT_NAMES
-from twinfit_core.pipeline import plan_after_release_world, plan_assembly_parts
+from twinfit_core.pipeline import plan_assembly_parts, plan_operation_end
 from twinfit_core.plan import AssemblyPlan
 from twinfit_interfaces.action import ExecutePlan
 
@@ -354,17 +356,17 @@ class TrajectoryStreamer(Node):
             if bad_state:
                 return self._result(handle, False, f"refused: {bad_state}", float("nan"), 0.0)
             cell = self.cell
-            collision_free = after_release = holding = None
+            collision_free = end = holding = None
             if self.cell_world is not None:
                 parts = self._plan_parts(plan)
                 collision_free = self.cell_world.check_edges
-                after_release = plan_after_release_world(plan, parts, cell).check_edges
+                end = plan_operation_end(plan, parts, cell, self.op_config)
                 holding = plan_holding_world(plan, parts, cell).check_edges
             self.collision_free = collision_free  # also checks a straight stop (off the plan)
-            self.phase_checkers = {"retreat": after_release, "return": after_release} if after_release else {}
+            self.phase_checkers = {name: end.collision_free for name in AFTER_RELEASE_PHASES} if end else {}
             op = build_operation(plan.joint_path, limits, start=q_now, config=self.op_config, timing=self.timing,
                                  cell=cell, collision_free=collision_free, gripper_events=plan.gripper_events,
-                                 collision_free_after_release=after_release)
+                                 after_release=end)
             check = preflight(op, limits, start_state=q_now, start_tolerance_rad=self.start_tolerance,
                               lower=self.bounds.lower, upper=self.bounds.upper)
             # the assembly motion with both parts held: the planner checked its own plans so, but an

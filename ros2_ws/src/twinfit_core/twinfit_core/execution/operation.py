@@ -2,21 +2,30 @@
 
 home -> grippers open -> transfer to the start of the assembly motion (optionally a straight
 approach of both TCPs along their tool z: the "pick step") -> grippers close -> assembly motion ->
-R2 (right) opens -> R2 retreats along its tool z -> both arms home. The close and release commands
-are the plan's own gripper events (``AssemblyPlan.gripper_events``, :func:`gripper_phases`); only
-opening both grippers at home is the operation's.
+R2 (right) opens -> R2 retreats along a free direction of its fingers -> R1 carries the assembled
+pair to its put-down pose (``put_down``) -> R2 returns home (``return``; where that order collides,
+R2 returns first, or both move in one ``return``); R1 ends at the put-down pose, holding the pair.
+The close and release commands are the plan's own gripper events (``AssemblyPlan.gripper_events``,
+:func:`gripper_phases`; R2's "open" at the release becomes its release opening where the parts are
+known); only opening both grippers at home is the operation's.
 
-Transfers (``home``, ``transfer``, ``return``) are routes of ruckig point-to-point segments
-(straight lines in joint space, rest to rest; :mod:`twinfit_core.execution.routes`): the first
-collision-free route is taken, else the operation is refused with "the <phase> motion collides".
-Before that, the assembly path is shifted by whole turns per joint (same poses) into the
-representation reachable from home (:func:`representation_near`). Where R2's straight tool-z retreat
-passes a singularity or collides, R2 retraces its own assembly joint path instead.
+Transfers (``home``, ``transfer``, ``put_down``, ``return``) are routes of ruckig point-to-point
+segments (straight lines in joint space, rest to rest; :mod:`twinfit_core.execution.routes`): the
+first collision-free route is taken, else the operation is refused with "the <phase> motion
+collides". Before that, the assembly path is shifted by whole turns per joint (same poses) into the
+representation reachable from home (:func:`representation_near`).
 
-What follows the release (the release pose itself, ``retreat``, ``return``) is checked in the world
-after R2 let go, given as ``collision_free_after_release``: R1 carrying the assembled pair with its
-gripper closed on B1, R2 open and empty (``twinfit_core.pipeline.after_release_world``). A release
-pose in collision there (R2's fingers opened into B2) is refused as "the release collides".
+What follows the release (the release pose itself, ``retreat``, ``put_down``, ``return``:
+:data:`AFTER_RELEASE_PHASES`) is checked in the world after R2 let go: R1 carrying the assembled
+pair with its gripper closed on B1, R2 open and empty. Given as an
+:class:`~twinfit_core.execution.operation_end.OperationEnd` (``twinfit_core.pipeline.operation_end``),
+the parts also decide R2's release opening, its retreat (the first of the fingers' free directions
+whose straight TCP line is free, as far as the fingers need to clear the pair) and R1's put-down pose
+(chosen for the pair's size: above the table, reachable, free; R1's home first where the pair hangs
+clear of the table there). Given only as a checker (``collision_free_after_release``), R2 retreats
+``retreat_distance_m`` back along its tool z and R1's put-down pose is its home. Where no straight
+retreat is free, R2 retraces its own assembly joint path. A release pose in collision (R2's fingers
+opened into the pair) is refused as "the release collides".
 
 Every trajectory is in the 12-joint order [left 6 | right 6] on its own time base starting at 0;
 phases follow each other, the next starting where the previous one ends.
@@ -32,12 +41,23 @@ from typing import Any
 import numpy as np
 
 from twinfit_core.errors import InputError, TwinfitError
+from twinfit_core.execution.operation_end import (
+    PUT_DOWN_CLEARANCE_M,
+    OperationEnd,
+    RetreatMove,
+    put_down_and_return,
+    retreat_motion,
+    tcp_line,
+)
 from twinfit_core.execution.path_timing import PathTiming, TimingConfig, parameterize_path
 from twinfit_core.execution.routes import EdgeChecker, require_collision_free, transfer_route
 from twinfit_core.execution.timing import Limits, TimedTrajectory
 from twinfit_core.plan import GripperEvent
 
-PHASES = ("home", "open", "transfer", "approach", "close", "assembly", "release", "retreat", "return")
+PHASES = ("home", "open", "transfer", "approach", "close", "assembly", "release", "retreat", "put_down",
+          "return")
+AFTER_RELEASE_PHASES = ("retreat", "put_down", "return")
+"""The phases that move after R2 let go: checked in the world after the release (R1 holding the pair)."""
 #: one arm's home: upper arm tilted back 0.73 rad from the vertical, forearm level, tool down. The
 #: bases face each other across the table (x = -/+0.45 m): each arm stays on its own side, clear of
 #: the other arm and of the table in the default cell.
@@ -88,12 +108,16 @@ class Operation:
 class OperationConfig:
     """``pick``: ``"handover"`` (the parts are handed to the grippers at the start of the assembly
     motion) or ``"approach"`` (both TCPs come in along their tool z over ``approach_distance_m``
-    with open grippers). ``home``: 12 joint values [left | right]."""
+    with open grippers). ``home``: 12 joint values [left | right]. ``retreat_distance_m``: R2's
+    retreat at least this far (further where its fingers need it to clear the pair).
+    ``put_down_clearance_m``: the assembled pair's lowest point this far above the table where R1
+    puts it down."""
 
     home: tuple[float, ...] = DEFAULT_HOME + DEFAULT_HOME
     pick: str = "handover"
     approach_distance_m: float = 0.05
     retreat_distance_m: float = 0.05
+    put_down_clearance_m: float = PUT_DOWN_CLEARANCE_M
     gripper_wait_s: float = 1.0
     open_position: float = KNUCKLE_OPEN
     closed_position: float = KNUCKLE_CLOSED
@@ -104,9 +128,14 @@ class OperationConfig:
             raise InputError(f"pick step must be 'handover' or 'approach', got {self.pick!r}")
         if len(self.home) != 12:
             raise InputError("home needs 12 joint values [left 6 | right 6]")
+        for name in ("approach_distance_m", "retreat_distance_m", "put_down_clearance_m"):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value < 0.0:
+                raise InputError(f"{name} must be a finite distance >= 0 m, got {value!r}")
 
 
-OPERATION_PARAMETERS = ("home", "pick", "approach_distance_m", "retreat_distance_m", "gripper_wait_s")
+OPERATION_PARAMETERS = ("home", "pick", "approach_distance_m", "retreat_distance_m", "put_down_clearance_m",
+                        "gripper_wait_s")
 """The trajectory streamer's parameters that make its :class:`OperationConfig` (same names)."""
 STREAMER_NODE = "trajectory_streamer"
 
@@ -164,7 +193,8 @@ def build_operation(joint_path: np.ndarray, limits: Limits, *, start: np.ndarray
                     config: OperationConfig | None = None, timing: TimingConfig | None = None,
                     cell=None, collision_free: EdgeChecker | None = None,
                     gripper_events: Sequence[GripperEvent] | None = None,
-                    collision_free_after_release: EdgeChecker | None = None) -> Operation:
+                    collision_free_after_release: EdgeChecker | None = None,
+                    after_release: OperationEnd | None = None) -> Operation:
     """Phases of the whole operation for an assembly motion ``joint_path`` (N, 12).
 
     ``start``: the arms' current joint vector (12,) (default: home). ``cell`` (a ``CellConfig``)
@@ -175,20 +205,25 @@ def build_operation(joint_path: np.ndarray, limits: Limits, *, start: np.ndarray
     ``config``'s positions): the events at step 0 are the ``close`` phase, those at the last step
     the ``release`` phase (:func:`gripper_phases`).
 
-    ``collision_free_after_release`` checks what follows the release -- the release pose itself
-    (R2's fingers just opened around B2), the ``retreat`` and the ``return`` -- in the world after
-    R2 let go: R1 holding the assembled pair, R2 open and empty
-    (``twinfit_core.pipeline.after_release_world``). None: those phases are checked with
-    ``collision_free`` (no parts) and the operation notes "retreat/return checked without the parts"."""
+    ``after_release`` (an :class:`OperationEnd`, ``twinfit_core.pipeline.operation_end``) decides and
+    checks what follows the release -- the release pose itself (R2's fingers just opened around B2),
+    the ``retreat``, the ``put_down`` and the ``return`` -- in the world after R2 let go: R1 holding
+    the assembled pair, R2 open and empty (see the module doc). ``collision_free_after_release``:
+    that world's checker alone (R1's put-down pose is then its home). Neither: those phases are
+    checked with ``collision_free`` (no parts) and the operation notes "retreat/return checked
+    without the parts"."""
     cfg = config or OperationConfig()
     path = np.asarray(joint_path, dtype=np.float64)
     if path.ndim != 2 or path.shape[1] != 12 or path.shape[0] < 1:
         raise InputError(f"assembly joint path must be (N, 12), got {path.shape}")
+    if after_release is not None and collision_free_after_release is not None:
+        raise InputError("give the world after the release once: after_release or collision_free_after_release")
     close_cmds, release_cmds = gripper_phases(gripper_events, path.shape[0], cfg)
     home = np.asarray(cfg.home, dtype=np.float64)
     q_now = home if start is None else np.asarray(start, dtype=np.float64).reshape(12)
     notes: list[str] = []
-    path, shifts = representation_near(path, representation_reference(home), _position_limits(cell))
+    lower, upper = _position_limits(cell)
+    path, shifts = representation_near(path, representation_reference(home), (lower, upper))
     if np.any(shifts):
         joints = ", ".join(f"{j} by {shifts[j] / np.pi:+.0f} pi" for j in np.flatnonzero(shifts))
         notes.append(f"assembly path shifted by whole turns (same poses) into the representation of home: "
@@ -196,11 +231,13 @@ def build_operation(joint_path: np.ndarray, limits: Limits, *, start: np.ndarray
     phases: list[Phase] = []
     both_open = [GripperCommand("left", cfg.open_position), GripperCommand("right", cfg.open_position)]
 
-    def transfer(name: str, qa: np.ndarray, qb: np.ndarray, checker: EdgeChecker | None = collision_free) -> Phase:
+    def transfer(name: str, qa: np.ndarray, qb: np.ndarray, checker: EdgeChecker | None = collision_free,
+                 into: list[str] = notes, search_iterations: int | None = None) -> Phase:
+        extra = {} if search_iterations is None else {"search_iterations": search_iterations}
         tr, route = transfer_route(name, qa, qb, limits, checker, home=home,
-                                   output_dt=(timing or TimingConfig()).output_dt, notes=notes)
+                                   output_dt=(timing or TimingConfig()).output_dt, notes=into, **extra)
         if route != "direct":
-            notes.append(f"{name}: route '{route}' (the direct joint line collides)")
+            into.append(f"{name}: route '{route}' (the direct joint line collides)")
         return Phase(name, tr)
 
     phases.append(transfer("home", q_now, home))
@@ -222,37 +259,27 @@ def build_operation(joint_path: np.ndarray, limits: Limits, *, start: np.ndarray
     assembly = parameterize_path(path, limits, timing)
     phases.append(Phase("assembly", assembly.trajectory))
     q_end = path[-1]
+    if after_release is not None and after_release.release_position is not None:
+        # R2 opens as far as its part needs (the release opening), not wider into what lies beside it
+        release_cmds = [GripperCommand(c.arm, after_release.release_position, c.time_s)
+                        if c.arm == "right" and c.position <= cfg.open_position + 0.05 else c for c in release_cmds]
     phases.append(Phase("release", TimedTrajectory.hold(q_end), release_cmds, cfg.gripper_wait_s))
-    after_release = collision_free_after_release
-    if after_release is None:
-        after_release = collision_free
+    checker = after_release.collision_free if after_release is not None else collision_free_after_release
+    if checker is None:
+        checker = collision_free
         if collision_free is not None:
             notes.append("retreat/return checked without the parts")
     else:
         # R2's fingers opened around B2 while R1 holds the pair: a contact here is a finding, not a detail
-        if not bool(np.asarray(after_release(q_end[None], q_end[None]), dtype=bool)[0]):
+        if not bool(np.asarray(checker(q_end[None], q_end[None]), dtype=bool)[0]):
             raise TwinfitError("the release collides: with R2's gripper open and R1 holding the assembled pair, "
                                "the end of the assembly motion is in collision")
-    if cell is not None:
-        # R2's TCP straight back along its tool z; where that line passes a singularity or collides,
-        # R2 retraces its own assembly joint path instead (the way its gripper came in)
-        try:
-            retreat_path = tool_z_line(q_end, cell, -cfg.retreat_distance_m, cfg.cartesian_steps_per_m,
-                                        arms=("right",))
-            rt = parameterize_path(retreat_path, limits, timing)
-            require_collision_free("retreat", rt.trajectory, after_release, notes)
-        except TwinfitError as exc:
-            retreat_path = _reverse_right_tcp(path, cell, cfg.retreat_distance_m)
-            rt = parameterize_path(retreat_path, limits, timing)
-            require_collision_free("retreat", rt.trajectory, after_release, notes)
-            notes.append(f"retreat: R2 back along its own assembly joint path ({exc})")
-    else:
-        retreat_path = _reverse_right(path, cfg.retreat_distance_m)
-        notes.append("retreat: R2 back along its own assembly joint path (no cell config for IK)")
-        rt = parameterize_path(retreat_path, limits, timing)
-        require_collision_free("retreat", rt.trajectory, after_release, notes)
+    moves = after_release.retreats if after_release is not None and after_release.retreats else (
+        RetreatMove("back along its tool z", (0.0, 0.0, -1.0), cfg.retreat_distance_m),)
+    retreat_path, rt = retreat_motion(path, cell, cfg.retreat_distance_m, cfg.cartesian_steps_per_m, limits,
+                                      timing, checker, moves, notes)
     phases.append(Phase("retreat", rt.trajectory))
-    phases.append(transfer("return", retreat_path[-1], home, after_release))
+    phases += put_down_and_return(retreat_path[-1], home, after_release, (lower, upper), checker, transfer, notes)
     return Operation(phases, assembly, notes)
 
 
@@ -339,56 +366,4 @@ def tool_z_line(q: np.ndarray, cell, distance: float, steps_per_m: float,
                  arms: tuple[str, ...]) -> np.ndarray:
     """Joint path (K, 12) moving the TCPs of ``arms`` along their own tool z by ``distance`` (m)
     from ``q``; the other arm stands still. IK branch and representation follow ``q``."""
-    from twinfit_core.kinematics.ur5e import closest_representation, fk, ik
-
-    n = max(int(np.ceil(abs(distance) * steps_per_m)), 2)
-    tcp = cell.tool.tool0_tcp
-    out = np.repeat(q[None, :], n + 1, axis=0)
-    for arm in arms:
-        cols = slice(0, 6) if arm == "left" else slice(6, 12)
-        q_arm = q[cols]
-        T0 = fk(q_arm[None], tool=tcp)[0]
-        offs = np.linspace(0.0, distance, n + 1)
-        T = np.repeat(T0[None], n + 1, axis=0)
-        T[:, :3, 3] = T0[:3, 3] + offs[:, None] * T0[:3, 2]
-        sols, valid = ik(T, tool=tcp)
-        prev = q_arm
-        for k in range(n + 1):
-            cand = sols[k][valid[k]]
-            if cand.shape[0] == 0:
-                raise TwinfitError(f"the {arm} TCP cannot move {abs(distance):.3f} m along its tool z "
-                                   f"(no IK at step {k})")
-            cand = closest_representation(cand, prev[None, :])
-            best = cand[int(np.argmin(np.max(np.abs(cand - prev), axis=1)))]
-            if np.max(np.abs(best - prev)) > 0.2:
-                raise TwinfitError(f"the {arm} TCP line passes a singularity (joint jump at step {k})")
-            out[k, cols] = best
-            prev = best
-    return out
-
-
-def _reverse_right(path: np.ndarray, distance_rad: float) -> np.ndarray:
-    """R2 back along its assembly joint path until it moved ``distance`` (rad, largest joint)."""
-    q_end = path[-1]
-    right = path[::-1, 6:]
-    moved = np.max(np.abs(right - right[0]), axis=1)
-    k = int(np.searchsorted(moved, distance_rad)) + 1
-    k = min(max(k, 2), right.shape[0])
-    out = np.repeat(q_end[None], k, axis=0)
-    out[:, 6:] = right[:k]
-    return out
-
-
-def _reverse_right_tcp(path: np.ndarray, cell, distance_m: float) -> np.ndarray:
-    """R2 back along its assembly joint path (R1 still at the end) until its TCP is ``distance_m``
-    from where it ended (or the whole path back)."""
-    from twinfit_core.kinematics.ur5e import fk
-
-    right = path[::-1, 6:]
-    tcp = fk(right, tool=cell.tool.tool0_tcp)[:, :3, 3]
-    moved = np.linalg.norm(tcp - tcp[0], axis=1)
-    k = int(np.argmax(moved >= distance_m)) + 1 if np.any(moved >= distance_m) else right.shape[0]
-    k = min(max(k, 2), right.shape[0])
-    out = np.repeat(path[-1][None], k, axis=0)
-    out[:, 6:] = right[:k]
-    return out
+    return tcp_line(q, cell, np.array([0.0, 0.0, 1.0]), distance, steps_per_m, arms)

@@ -4,14 +4,14 @@
 both UR5e and their Robotiq 2F-85 as the capsules of :mod:`twinfit_core.cell.geometry`, the two
 parts (the plan's assembly meshes) -- and the plan's whole operation as the trajectory streamer
 builds it (:func:`twinfit_core.execution.operation.build_operation`: home, open, transfer,
-[approach], close, assembly, release, retreat, return). For a time ``t`` it gives the pose of
+[approach], close, assembly, release, retreat, put_down, return). For a time ``t`` it gives the pose of
 every body, the phase, and the clearance with the closest pair of bodies (:meth:`state`), for the
 plan and, from a bag, for the executed joint states (:meth:`executed_state`).
 
 Clearance is that of the collision world the streamer and the planner check each phase in: the
 transfers (and the approach) with open, empty grippers; the close and the assembly motion with
-both parts held and the grippers closed on them; the release, the retreat and the return with R1
-holding the assembled pair and R2 open and empty. Part-part contact is not part of it (the tight
+both parts held and the grippers closed on them; the release, the retreat, the put-down and the
+return with R1 holding the assembled pair and R2 open and empty. Part-part contact is not part of it (the tight
 fit is the free-flying planner's). It is computed once at ``samples`` times spread evenly over
 the operation (:meth:`compute_clearance`, a bounded cost) and is exact up to ``horizon``; a larger
 value means "at least the horizon".
@@ -44,9 +44,10 @@ MAX_SAMPLES = 5000
 DEFAULT_HORIZON_M = 0.3
 #: the collision world each phase of the operation is checked in (see the module doc)
 PHASE_WORLDS = {"home": "open", "open": "open", "transfer": "open", "approach": "open", "close": "holding",
-                "assembly": "holding", "release": "released", "retreat": "released", "return": "released"}
+                "assembly": "holding", "release": "released", "retreat": "released", "put_down": "released",
+                "return": "released"}
 HELD_PHASES = ("close", "assembly")
-RELEASED_PHASES = ("release", "retreat", "return")
+RELEASED_PHASES = ("release", "retreat", "put_down", "return")
 KNUCKLE_HALF_CLOSED = 0.7929 / 2  # above: a gripper counts as closed
 
 
@@ -154,18 +155,19 @@ class ViewerModel:
         from twinfit_core.execution.operation import OperationConfig, build_operation
         from twinfit_core.execution.path_timing import TimingConfig
         from twinfit_core.grasps import grip_opening
-        from twinfit_core.pipeline import after_release_world, plan_assembly_parts
+        from twinfit_core.pipeline import operation_end, plan_assembly_parts
 
         cell = cell or default_cell_config()
         assembly = assembly if assembly is not None else plan_assembly_parts(plan)
         static = (np.asarray(assembly.static.vertices, dtype=float), np.asarray(assembly.static.faces, dtype=np.int64))
         moving = (np.asarray(assembly.moving.vertices, dtype=float), np.asarray(assembly.moving.faces, dtype=np.int64))
+        config = operation or OperationConfig()
+        end = operation_end(cell, static, moving, plan.left_grasp, plan.right_grasp, plan.relative_path[-1], config)
         worlds = {
             "open": CellCollisionWorld(cell),
             "holding": holding_world(cell, static, moving, plan.left_grasp, plan.right_grasp),
-            "released": after_release_world(cell, static, moving, plan.left_grasp, plan.relative_path[-1]),
+            "released": end.world,
         }
-        config = operation or OperationConfig()
         stroke = float(cell.gripper.stroke)
         openings = {"left": {"open": float(cell.gripper.default_opening),
                              "closed": grip_opening(static[0], plan.left_grasp, stroke)},
@@ -177,7 +179,7 @@ class ViewerModel:
         try:
             op = build_operation(plan.joint_path, limits, config=config, timing=timing, cell=cell,
                                  collision_free=worlds["open"].check_edges, gripper_events=plan.gripper_events,
-                                 collision_free_after_release=worlds["released"].check_edges)
+                                 after_release=end)
         except InputError:
             raise
         except TwinfitError as exc:
