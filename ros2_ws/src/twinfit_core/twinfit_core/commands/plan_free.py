@@ -15,12 +15,20 @@ Progress goes to stderr. ``--out PATH`` writes the path (``.csv``, ``.npz`` or `
 metadata where the format has metadata). Exit 0 when found, 1 when not found within the
 budget (a one-line reason on stderr), 2 on bad input.
 
-``--time-budget`` covers the whole run: loading the meshes, building (or loading) the distance
-fields, the search, post-processing and the exact check. The search gets what the loading leaves;
-post-processing what the search leaves, and it stops improving at the deadline and keeps the best
-path so far, which is then checked exactly (that check, and the step under way when the deadline
-passes, are the only work after it). ``--json`` reports each stage's time and the stages cut
-short (``budget``). The parts' warnings (an open mesh) go to stderr and into ``warnings``.
+``--time-budget`` covers the whole run, from the process's start (from the call when another
+program runs the command, ``cli.main([...])``): the interpreter's start-up and imports, loading the meshes, building (or loading) the distance fields, the search,
+post-processing, the exact check and writing the path. A field build stops at the deadline
+(nothing is cached; the run fails with that reason). The search gets what is left less a quarter
+of it (``PlannerConfig.postprocess_share``), which post-processing and the exact check get at
+least; post-processing is anytime and stops at the deadline with the last path it checked in
+full, or the search's path marked unchecked (``exact_check``: ``unchecked``, not a success) when
+the deadline came before any check was complete. Past the deadline only the step under way runs
+to its end (``RUNS_TO_ITS_END``), then the interpreter's exit (about half a second, after the
+report). ``--json``'s ``budget`` gives each stage's seconds (``stages``, adding up to
+``total_s``), the seconds each ran past the deadline (``outside_budget``, ``ran_outside``) and the
+stages cut short. Progress lines (stage, time used of the budget, the stage's own numbers) go to
+stderr every few seconds, and at once when a stage starts; ``--quiet`` silences them. The
+parts' warnings (an open mesh) go to stderr and into ``warnings``.
 Mesh limits (file size, counts, the distance fields' build memory estimated from their grid)
 refuse a part before the work they bound: ``--max-mesh-file-mb``, ``--max-mesh-vertices``,
 ``--max-mesh-faces``, ``--max-field-mb``.
@@ -41,7 +49,7 @@ from twinfit_core.commands._output import dumps
 from twinfit_core.commands._types import check_seconds, check_seed
 from twinfit_core.errors import InputError
 from twinfit_core.exact_depth import DEFAULT_EXACT_DEPTH, EXACT_DEPTHS
-from twinfit_core.progress import StderrProgress
+from twinfit_core.progress import StageProgress
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -61,9 +69,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="unit factor for meshes and poses (default 1; builtin: its own units)")
     parser.add_argument("--seed", type=int, default=0, help="random seed, an integer >= 0 (default 0)")
     parser.add_argument("--time-budget", type=float, default=60.0,
-                        help="budget in s of the whole run: loading, distance fields, search, post-processing and "
-                             "the exact check (default 60; post-processing stops improving at the deadline and the "
-                             "path it has is checked exactly, the one step that runs over)")
+                        help="budget in s of the whole run from the process's start: start-up, loading, distance "
+                             "fields, search, post-processing, the exact check and writing (default 60; the search "
+                             "leaves a quarter of what is left for post-processing, which keeps the last path it "
+                             "checked in full; a path the budget left unchecked is reported so)")
     parser.add_argument("--max-iterations", type=int, default=None, metavar="N",
                         help="also stop the search after N iterations (each worker's, with --workers): unlike "
                              "a time budget, the same result on any machine (default: time budget only)")
@@ -191,12 +200,20 @@ def summary(result: Any, assembly: Any, seconds: float) -> dict[str, Any]:
     }
 
 
-BUDGET_COVERS = "loading the meshes, the distance fields, the search, post-processing and the exact check"
+BUDGET_COVERS = ("the process's start-up (interpreter and imports), loading the meshes, the distance fields, the "
+                 "search, post-processing, the exact check and writing the result")
+RUNS_TO_ITS_END = ("the step under way at the deadline: start-up, loading the meshes (bounded by the --max-mesh-* "
+                   "limits), one step of a distance field's build or of the exact check's setup (a kd-tree of "
+                   "surface samples, the band's dilation or a block of exact distances: up to a few seconds on "
+                   "parts of 100k faces), one search iteration, one post-processing step or exact-check call "
+                   "(about 0.5 s), writing the path; then the interpreter's exit, after the report (about half "
+                   "a second)")
+SEARCH_STAGES = ("search", "waiting for workers")
 
 
 def run(args: argparse.Namespace) -> int:
     from twinfit_core.freeflying.auto import PlannerConfig, plan_free_flying
-    from twinfit_core.freeflying.budget import OutOfTime
+    from twinfit_core.freeflying.budget import OutOfTime, RunClock, process_age_s
     from twinfit_core.freeflying.geometry.engine import TightFitEngine
 
     check_seed(args.seed)
@@ -213,69 +230,102 @@ def run(args: argparse.Namespace) -> int:
             raise InputError(f"--out must end in .csv, .npz or .json, got {args.out}")
         if not Path(args.out).parent.exists() and str(Path(args.out).parent) not in ("", "."):
             raise InputError(f"folder of --out {args.out} does not exist")
-    t0 = time.perf_counter()
+    # the budget counts from the process's start (its start-up and imports are part of the run)
+    # when this process is the command; from here when it runs inside another program (main([...]))
+    age = process_age_s() if sys.argv[1:2] == ["plan-free"] else None
+    clock = RunClock(args.time_budget, started_ago=age or 0.0,
+                     origin="process start" if age is not None else "command start")
+    progress = None
+    if not args.quiet:
+        progress = StageProgress("plan-free", clock.elapsed, args.time_budget, stage=lambda: clock.stage_name)
+        clock.on_stage = lambda name, c: progress.stage_started(name, c.left())
+    log = None if progress is None else progress.log
 
-    def log(line: str) -> None:
-        if not args.quiet:
-            print(f"[plan-free {time.perf_counter() - t0:6.1f}s] {line}", file=sys.stderr, flush=True)
-
+    clock.enter("loading meshes")
     assembly = load_problem(args)
     warnings = [*assembly.static.report.warnings, *assembly.moving.report.warnings]
     for w in warnings:  # even with --quiet: they qualify the result
         print(f"twinfit plan-free: warning: {w}", file=sys.stderr, flush=True)
+    if log is not None:
+        log(f"{getattr(assembly, 'name', '')}: {len(assembly.static.faces)} + {len(assembly.moving.faces)} faces")
     q_start, q_goal = relative_problem(assembly)
+    clock.enter("distance fields")
+    built = time.perf_counter()
     try:
         engine = TightFitEngine(assembly.static, assembly.moving, exact_depth=args.depth, log=log,
-                                should_stop=lambda: time.perf_counter() - t0 >= args.time_budget)
+                                should_stop=clock.deadline.passed)
     except OutOfTime as exc:
-        return _out_of_time(args, assembly, q_start, t0, str(exc), warnings, ["distance fields"])
-    build_s = time.perf_counter() - t0
-    progress = None if args.quiet else StderrProgress("plan-free")
-    log(f"{getattr(assembly, 'name', '')}: engine ready in {build_s:.2f} s, scale {float(engine.scale):.4g}; "
-        f"{max(0.0, args.time_budget - build_s):.1f} s of the budget left for the search and post-processing")
-    left = args.time_budget - (time.perf_counter() - t0)
+        return _out_of_time(args, assembly, q_start, clock, str(exc), warnings, ["distance fields"])
+    if args.depth == "points":  # what the exact check by points needs (else its first call builds it)
+        clock.enter("exact-check setup")
+        if log is not None:
+            log("building the exact point-mesh distances of both parts (for the exact check by points)")
+        try:
+            took = engine.prepare_exact(should_stop=clock.deadline.passed)
+        except OutOfTime as exc:
+            return _out_of_time(args, assembly, q_start, clock, str(exc), warnings, ["exact-check setup"])
+        if log is not None:
+            log(f"exact point-mesh distances of both parts ready in {took:.2f} s")
+    if log is not None:
+        log(f"{getattr(assembly, 'name', '')}: engine ready, scale {float(engine.scale):.4g}; "
+            f"{max(0.0, clock.left()):.1f} s of the budget left for the search and post-processing")
+    left = clock.left()
     if left <= 0:
-        return _out_of_time(args, assembly, q_start, t0, f"loading and the distance fields took {build_s:.1f} s",
-                            warnings)
+        return _out_of_time(args, assembly, q_start, clock,
+                            f"start-up, loading and the engine took {clock.elapsed():.1f} s", warnings)
     config = PlannerConfig(seed=args.seed, time_budget_s=left, step=args.step, algorithm=args.algorithm,
                            workers=args.workers, max_iterations=args.max_iterations)
-    result = plan_free_flying(engine, q_start, q_goal, config, progress=progress)
+    build_s = time.perf_counter() - built  # the fields, and the exact check's setup
+    result = plan_free_flying(engine, q_start, q_goal, config, progress=progress, clock=clock)
     result.stats["engine_build_s"] = build_s
-    return _report(args, result, assembly, t0, warnings)
+    return _report(args, result, assembly, clock, warnings)
 
 
-def _out_of_time(args: argparse.Namespace, assembly: Any, q_start: np.ndarray, t0: float, why: str,
+def _out_of_time(args: argparse.Namespace, assembly: Any, q_start: np.ndarray, clock: Any, why: str,
                  warnings: list[str], cut: list[str] | None = None) -> int:
     """The outcome of a run whose budget ended before the search could start."""
     from twinfit_core.freeflying.auto import FreeFlyingResult
 
     result = FreeFlyingResult(False, f"no path found within the budget of {args.time_budget:g} s: {why}",
                               q_start[None], 0, 1, 0.0, float("nan"),
-                              {"budget_cut": [*(cut or []), "search", "post-processing"],
-                               "engine_build_s": time.perf_counter() - t0})
-    return _report(args, result, assembly, t0, warnings, searched=False)
+                              {"budget_cut": [*(cut or []), "search", "post-processing"]})
+    return _report(args, result, assembly, clock, warnings)
 
 
-def _report(args: argparse.Namespace, result: Any, assembly: Any, t0: float, warnings: list[str],
-            searched: bool = True) -> int:
+def budget_report(args: argparse.Namespace, result: Any, clock: Any) -> dict[str, Any]:
+    """The ``budget`` of the output: the clock's seconds per stage (they add up to ``total_s``),
+    the seconds each stage ran past the deadline (``outside_budget``, ``ran_outside``), what the
+    budget covers and what runs to its end at the deadline, and the stages it cut short."""
+    rep = clock.report()
+    stages = rep["stages"]
+    return {
+        "time_budget_s": args.time_budget, "counted_from": clock.origin,
+        "covers": BUDGET_COVERS, "runs_to_its_end": RUNS_TO_ITS_END,
+        "stages": stages, "outside_budget": rep["outside_budget"], "ran_outside": list(rep["outside_budget"]),
+        "loading_s": sum(stages.get(k, 0.0) for k in ("loading meshes", "distance fields", "exact-check setup")),
+        "search_s": sum(stages.get(k, 0.0) for k in SEARCH_STAGES),
+        "postprocess_s": stages.get("post-processing", 0.0) + stages.get("exact check", 0.0),
+        "total_s": rep["total_s"], "over_s": rep["over_s"],
+        "cut_short": list(dict.fromkeys(result.stats.get("budget_cut", []))),
+    }
+
+
+def _report(args: argparse.Namespace, result: Any, assembly: Any, clock: Any, warnings: list[str]) -> int:
     """Prints (and with ``--out`` writes) the outcome; the exit code."""
-    build_s = float(result.stats.get("engine_build_s", 0.0))
-    seconds = time.perf_counter() - t0
-    out = summary(result, assembly, seconds)
+    clock.enter("writing the result")
+    out = summary(result, assembly, clock.elapsed())
     out["depth_measure"] = args.depth
     out["seed"] = int(result.stats.get("worker_seed", args.seed))  # the seed of the path given (see --workers)
+    out["exact_check"] = result.stats.get("exact_check")  # passed, failed, unchecked (None: no path to check)
     out["warnings"] = warnings
-    out["budget"] = {
-        "time_budget_s": args.time_budget, "covers": BUDGET_COVERS, "loading_s": build_s,
-        "search_s": result.planning_s if searched else 0.0, "postprocess_s": result.stats.get("postprocess_s", 0.0),
-        "total_s": seconds, "over_s": max(0.0, seconds - args.time_budget),
-        "cut_short": list(result.stats.get("budget_cut", [])),
-    }
+    out["budget"] = budget_report(args, result, clock)
     if args.out is not None and (result.success or args.keep_partial):
         from twinfit_core.freeflying.paths import write_path
 
         write_path(args.out, result.path, metadata={k: v for k, v in out.items() if k != "message"})
         out["out"] = str(args.out)
+    out["budget"] = budget_report(args, result, clock)  # writing included
+    out["seconds"] = out["budget"]["total_s"]
     if args.json:
         print(dumps(out))
     else:
@@ -305,10 +355,15 @@ def _print_summary(out: dict[str, Any]) -> None:
         print(f"  exact checks {f('exact_check_s', '.2f')} s")
     else:
         print(f"  best distance to goal {f('best_distance_to_goal')}")
+    if out.get("exact_check") == "unchecked":
+        print("  exact check: NOT DONE (the budget ended first): the path is unchecked")
     budget = out.get("budget") or {}
     if budget:
         cut = ", ".join(budget["cut_short"]) or "nothing"
-        print(f"  budget {budget['time_budget_s']:g} s ({budget['covers']}): used {budget['total_s']:.1f} s, "
-              f"cut short: {cut}")
+        print(f"  budget {budget['time_budget_s']:g} s from the {budget['counted_from']}: used "
+              f"{budget['total_s']:.1f} s, cut short: {cut}")
+        print("  stages: " + ", ".join(f"{k} {v:.2f} s" for k, v in budget["stages"].items()))
+        outside = budget["outside_budget"]
+        print("  ran outside the budget: " + (", ".join(f"{k} {v:.2f} s" for k, v in outside.items()) or "nothing"))
     if out.get("out"):
         print(f"  written to {out['out']}")

@@ -12,17 +12,22 @@ A path found is post-processed (:mod:`.postprocess`) and checked exactly on the 
 searches run on a copy with ``search_samples`` surface samples per part (cheaper queries).
 ``config.workers > 1`` runs several seeds at once (:mod:`.search.parallel`).
 
+One deadline (:class:`~twinfit_core.freeflying.budget.RunClock`) bounds the run: the searches
+(and the wire analysis before them) stop ``postprocess_share`` of the time left before it, which
+post-processing and its exact check get at least (all that the search leaves, when it ends
+sooner); post-processing stops there too, with the last path it checked in full, or the search's
+path marked unchecked when it could check none (``stats["exact_check"]``).
+
 Deterministic for a given seed (one ``numpy`` generator drives every random choice of the sliding
 search; only the time budget, the iteration limit or ``should_stop`` can cut a run short).
 """
 
 from __future__ import annotations
 
-import functools
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -31,7 +36,7 @@ from numpy.typing import ArrayLike, NDArray
 from twinfit_core import se3
 from twinfit_core.errors import InputError
 from twinfit_core.exact_depth import EXACT_TOLERANCE_FRACTION
-from twinfit_core.freeflying.budget import Deadline
+from twinfit_core.freeflying.budget import Deadline, OutOfTime, RunClock
 from twinfit_core.freeflying.geometry.engine import search_engine
 from twinfit_core.freeflying.geometry.loops import LinkedLoops, assembly_linked_loops
 from twinfit_core.freeflying.geometry.protocol import Engine, SearchEngine
@@ -41,7 +46,9 @@ from twinfit_core.freeflying.postprocess import (
     PostprocessResult,
     polish_by_points,
     postprocess_path,
+    reinterpolate,
 )
+from twinfit_core.freeflying.postprocess.process import CHECK_MARGIN
 from twinfit_core.freeflying.search.connect import ConnectConfig, plan_connect
 from twinfit_core.freeflying.search.context import (
     CONTACT_FACTOR,
@@ -63,6 +70,7 @@ ALGORITHMS = ("auto", "connect", "linked", "sliding", "threading")
 AUTO_FOLLOW_RATE = 0.5  # channel-following rate where the parts start in contact (follow_rate None)
 THREADING_SHARE = 0.5  # of the budget for threading under "auto" (it ends early when it applies)
 THREADING_MAX_S = 30.0  # and at most this: the rest goes to the search that follows where threading fails
+POINTS_PROBE = 4  # poses of a found path whose exact point depths estimate the points check's time
 
 
 @dataclass(frozen=True)
@@ -70,9 +78,11 @@ class PlannerConfig:
     """Planner settings; ``None`` lengths are derived from ``engine.scale`` (``L``)."""
 
     seed: int = 0
-    # the whole run of plan_free_flying: search, post-processing and the exact check (post-processing
-    # gets what the search leaves and stops improving at the end; the path as it then is is checked)
+    # the whole run of plan_free_flying: search, post-processing and the exact check (module doc)
     time_budget_s: float = 60.0
+    # of the time left when the search starts, what it leaves for post-processing and the exact
+    # check (they also get what the search does not use)
+    postprocess_share: float = 0.25
     max_iterations: int | None = None
     step: float | None = None  # eta, scaled-twist length of one slide step (default 0.005 L)
     max_slide_steps: int = 50  # longest extension, in slide steps
@@ -163,7 +173,7 @@ def threads_first(config: PlannerConfig, start_signed_distance: float, scale: fl
 
 
 def _connect_config(config: PlannerConfig, t0: float, max_iterations: int | None) -> ConnectConfig:
-    """The RRT-Connect settings of this plan for what is left of its budget."""
+    """The RRT-Connect settings for what is left of ``config``'s budget (the search's, from ``t0``)."""
     return ConnectConfig(seed=config.seed, time_budget_s=max(0.0, config.time_budget_s - (time.perf_counter() - t0)),
                          max_iterations=max_iterations, progress_hz=config.progress_hz,
                          sample_margin=config.sample_margin)
@@ -249,7 +259,8 @@ def plan_free_flying(engine: Engine, q_start: ArrayLike, q_goal: ArrayLike, conf
                      should_stop: Callable[[], bool] | None = None,
                      on_found: Callable[[int], bool] | None = None,
                      iteration_limit: Callable[[], int | None] | None = None,
-                     on_checked: Callable[[int, bool], None] | None = None) -> FreeFlyingResult:
+                     on_checked: Callable[[int, bool], None] | None = None,
+                     clock: RunClock | None = None) -> FreeFlyingResult:
     """Plans a relative path from the assembled pose ``q_start`` to the disassembled ``q_goal`` (module doc).
 
     ``engine`` is a :class:`~twinfit_core.freeflying.geometry.engine.TightFitEngine` (or anything
@@ -262,7 +273,9 @@ def plan_free_flying(engine: Engine, q_start: ArrayLike, q_goal: ArrayLike, conf
     ``on_checked(iterations, ok)`` is told after post-processing whether the path passed the
     exact check; ``iteration_limit()`` can end the search early
     (:func:`~twinfit_core.freeflying.budget.stop_reason`). All three are for
-    :mod:`~twinfit_core.freeflying.search.parallel`.
+    :mod:`~twinfit_core.freeflying.search.parallel`. ``clock``: the run's budget (default one of
+    ``config.time_budget_s`` from now): its deadline bounds the run (module doc), and the stages
+    "search", "post-processing" and "exact check" are booked on it.
     """
     config = config or PlannerConfig()
     if not (math.isfinite(config.time_budget_s) and config.time_budget_s >= 0):
@@ -272,13 +285,30 @@ def plan_free_flying(engine: Engine, q_start: ArrayLike, q_goal: ArrayLike, conf
     if config.goal_stall_iterations < 0 or not 0.0 <= config.stalled_goal_scale <= 1.0:
         raise InputError(f"goal_stall_iterations must be >= 0 and stalled_goal_scale in [0, 1], got "
                          f"{config.goal_stall_iterations!r} and {config.stalled_goal_scale!r}")
+    if not 0.0 <= config.postprocess_share < 1.0:
+        raise InputError(f"postprocess_share must be in [0, 1), got {config.postprocess_share!r}")
     if config.workers > 1:
         return plan_in_parallel(plan_free_flying, engine, q_start, q_goal, config, progress=progress,
-                                should_stop=should_stop)
+                                should_stop=should_stop, clock=clock)
     q_start = _check_pose("q_start", q_start)
     q_goal = _check_pose("q_goal", q_goal)
     t0 = time.perf_counter()
-    deadline = Deadline(t0 + config.time_budget_s)
+    clock = clock if clock is not None else RunClock(config.time_budget_s)
+    deadline = clock.deadline
+    clock.enter("search")
+    left = max(0.0, deadline.left())
+    reserve = config.postprocess_share * left if config.postprocess else 0.0  # post-processing's at least
+    search_config = replace(config, time_budget_s=max(0.0, left - reserve))
+    search_deadline = t0 + search_config.time_budget_s
+
+    def search_over() -> bool:
+        return time.perf_counter() >= search_deadline or (should_stop is not None and bool(should_stop()))
+
+    def wire_analysis_over() -> bool:  # the centre lines take seconds on large parts: progress
+        if progress is not None:
+            progress({"iterations": 0, "tree_size": 1, "best_distance_to_goal": best_d,
+                      "elapsed_s": time.perf_counter() - t0, "phase": "centre lines"})
+        return search_over()
     L = float(engine.scale)
     frame = moving_twist_frame(engine, config.rotation_length)
     exact_engine = engine
@@ -299,16 +329,24 @@ def plan_free_flying(engine: Engine, q_start: ArrayLike, q_goal: ArrayLike, conf
     best_d = float(pose_distance(q_start, q_goal, frame))  # the partial best until a search improves on it
     start_only = q_start[None].copy()  # the path of a plan that found nothing: the assembled pose
 
-    @functools.cache
-    def start_loops() -> LinkedLoops | None:
+    found_loops: list[LinkedLoops | None] = []
+
+    def start_loops(stop: Callable[[], bool]) -> LinkedLoops | None:
         """The parts' linked wire loops at the assembled pose, or None (found once: the coupled
-        ride's dispatch and a failure's diagnosis share it; centre lines from the cache)."""
-        return assembly_linked_loops(exact_engine, q_start)
+        ride's dispatch and a failure's diagnosis share it; centre lines from the cache).
+        :class:`~twinfit_core.freeflying.budget.OutOfTime` when ``stop()`` ends the centre lines."""
+        if not found_loops:
+            found_loops.append(assembly_linked_loops(exact_engine, q_start, should_stop=stop))
+        return found_loops[0]
 
     def finish(success: bool, message: str, path: FloatArray, iterations: int,
                nodes: int = 1) -> FreeFlyingResult:
         result = _finish(success, message, path, iterations, nodes)
         result.stats["time_budget_s"] = config.time_budget_s
+        result.stats["search_budget_s"] = search_config.time_budget_s
+        if not result.success and not stats.get("found") and search_config.time_budget_s < config.time_budget_s:
+            result.message = (f"{result.message}; the search had {search_config.time_budget_s:.3g} s of the "
+                              f"{config.time_budget_s:g} s budget, the rest was kept for post-processing")
         result.stats["run_s"] = time.perf_counter() - t0  # search, post-processing and the exact check
         warnings = mesh_warnings(exact_engine)
         if warnings:  # the parts' own caveats (an open mesh): the user sees them with the outcome
@@ -321,8 +359,8 @@ def plan_free_flying(engine: Engine, q_start: ArrayLike, q_goal: ArrayLike, conf
         stats["found"] = success  # the search found a path (before the exact check of post-processing)
         if not success:
             try:
-                loops = start_loops()
-            except Exception:  # noqa: BLE001 - a diagnosis must not turn "not found" into an error
+                loops = start_loops(deadline.passed)
+            except Exception:  # noqa: BLE001 - a diagnosis must not turn "not found" into an error (nor the budget)
                 loops = None
             if loops is not None:
                 linked = loops.describe()
@@ -339,7 +377,8 @@ def plan_free_flying(engine: Engine, q_start: ArrayLike, q_goal: ArrayLike, conf
             result.message = "another worker's path, found in fewer iterations, passed the exact check"
             return result
         if success and config.postprocess:
-            post = _postprocess(exact_engine, engine, ctx, path, config, L, frame, rng, deadline, progress, stats)
+            clock.enter("post-processing")
+            post = _postprocess(exact_engine, engine, ctx, path, config, L, frame, rng, clock, progress, stats)
             result.path = post.path
             stats.update(post.stats)
             if not post.ok:
@@ -364,9 +403,13 @@ def plan_free_flying(engine: Engine, q_start: ArrayLike, q_goal: ArrayLike, conf
     algorithm = resolve_algorithm(config, sd_start, L)
     if config.algorithm in ("auto", "linked"):
         # linked wire loops come apart only by the coupled ride: try it first
-        loops = start_loops()
-        linked = None if loops is None else _linked_plan(exact_engine, engine, loops, q_start, q_goal, frame, config,
-                                                         t0, tol, should_stop, progress, stats)
+        try:
+            loops = start_loops(wire_analysis_over)
+        except OutOfTime as exc:  # unknown: not tried again (a failure's diagnosis would redo the same work)
+            loops, stats["wire_analysis"] = None, str(exc)
+            found_loops.append(None)
+        linked = None if loops is None else _linked_plan(exact_engine, engine, loops, q_start, q_goal, frame,
+                                                         search_config, t0, tol, should_stop, progress, stats)
         if linked is not None:
             stats["algorithm"] = "linked"
             return finish(True, linked[1], linked[0], 0)
@@ -375,8 +418,8 @@ def plan_free_flying(engine: Engine, q_start: ArrayLike, q_goal: ArrayLike, conf
             return finish(False, f"no path found: {why}", start_only, 0)
     if threads_first(config, sd_start, L):
         # a ring tight on a wire comes off like a bead: try that first (it ends soon where it applies)
-        threaded = _thread_then_connect(exact_engine, engine, ctx, q_start, q_goal, sd_goal, frame, config, t0,
-                                        tol, progress, should_stop, stats)
+        threaded = _thread_then_connect(exact_engine, engine, ctx, q_start, q_goal, sd_goal, frame, search_config,
+                                        t0, tol, progress, should_stop, stats)
         if threaded is not None:
             stats["algorithm"] = "threading"
             return finish(True, threaded[1], threaded[0], 0)
@@ -389,14 +432,14 @@ def plan_free_flying(engine: Engine, q_start: ArrayLike, q_goal: ArrayLike, conf
     stats["follow_rate"] = follow_rate
     if algorithm == "connect":
         found = plan_connect(exact_engine, q_start, q_goal, frame,
-                             _connect_config(config, t0, max_iterations=config.max_iterations), search=engine,
+                             _connect_config(search_config, t0, max_iterations=config.max_iterations), search=engine,
                              tolerance=tol, progress=progress, should_stop=should_stop,
                              iteration_limit=iteration_limit)
         stats.update({f"connect_{k}": v for k, v in found.stats.items()})
         best_d = found.best_distance_to_goal
         return finish(found.success, found.message, found.path, found.iterations, sum(found.tree_sizes))
 
-    slid = plan_sliding(ctx, q_start, q_goal, sd_start, sd_goal, _sliding_config(config, follow_rate, margin), rng,
+    slid = plan_sliding(ctx, q_start, q_goal, sd_start, sd_goal, _sliding_config(search_config, follow_rate, margin), rng,
                         t0, stats, progress=progress, should_stop=should_stop, iteration_limit=iteration_limit)
     best_d = slid.best_distance_to_goal
     return finish(slid.success, slid.message, slid.path, slid.iterations, slid.tree_size)
@@ -415,11 +458,14 @@ def _sliding_config(config: PlannerConfig, follow_rate: float, sample_margin: fl
 
 
 def _postprocess(exact_engine: Engine, engine: Engine, ctx: SlidingContext, path: FloatArray, config: PlannerConfig,
-                 L: float, frame: TwistFrame, rng: np.random.Generator, deadline: Deadline,
+                 L: float, frame: TwistFrame, rng: np.random.Generator, clock: RunClock,
                  progress: ProgressCallback | None, stats: dict[str, Any]) -> PostprocessResult:
-    """Post-processing of a path found, on the full-resolution engine; with depth measured by
-    points, the field's rounds first (cheap), then exact point depths where still too deep.
-    ``stats`` gets the field rounds' numbers in that case."""
+    """Post-processing of a path found, on the full-resolution engine, until ``clock``'s deadline;
+    with depth measured by points, the field's rounds first (cheap), then exact point depths where
+    still too deep. The field's pass stops early enough for the points' check of the path (its
+    seconds per pose measured on a few poses), by at most half of the time left. ``stats`` gets
+    the field rounds' numbers in that case."""
+    deadline = clock.deadline
     post_cfg = postprocess_config(config, L, frame, ctx.threshold)
     post_ctx = ctx
     if exact_engine is not engine:  # post-processing works on the full-resolution engine
@@ -428,11 +474,23 @@ def _postprocess(exact_engine: Engine, engine: Engine, ctx: SlidingContext, path
                                    max_cluster_k=config.max_cluster_k, contact_model="sampled")
     if getattr(exact_engine, "exact_depth", "field") != "points":
         return postprocess_path(exact_engine, path, post_cfg, frame=frame, context=post_ctx, deadline=deadline,
-                                progress=progress)
+                                progress=progress, clock=clock)
+    poses = reinterpolate(path, post_cfg.max_step_translation, post_cfg.max_step_rotation).shape[0]
+    probe = path[:: max(1, len(path) // POINTS_PROBE)][:POINTS_PROBE]
+    prepare = getattr(exact_engine, "prepare_exact", None)
+    if callable(prepare):  # built once (the command line builds it before the search)
+        with clock.stage("exact check"):
+            prepare()
+    t = time.perf_counter()
+    with clock.stage("exact check"):
+        exact_engine.penetration_exact(probe, "points")
+    # at most half of what is left: skipped, the field's pass would leave the points the raw path
+    points_check_s = min(CHECK_MARGIN * poses * (time.perf_counter() - t) / len(probe), 0.5 * max(0.0, deadline.left()))
     by_field = postprocess_path(exact_engine, path, post_cfg, frame=frame, context=post_ctx, depth="field",
-                                clearance=False, deadline=deadline, progress=progress)
+                                clearance=False, deadline=Deadline(deadline.at - points_check_s), progress=progress,
+                                clock=clock)
     post = polish_by_points(exact_engine, by_field.path, post_cfg, frame=frame, context=post_ctx,
-                            deadline=deadline, progress=progress)
+                            deadline=deadline, progress=progress, clock=clock)
     post.stats["budget_cut"] = list(dict.fromkeys(by_field.stats["budget_cut"] + post.stats["budget_cut"]))
     stats.update({f"{k}_field": v for k, v in by_field.stats.items()
                   if k in ("max_penetration", "allowed_penetration", "postprocess_s")})

@@ -19,6 +19,7 @@ mesh alone:
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -28,12 +29,14 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra, minimum_spanning_tree
 from scipy.spatial import cKDTree
 
+from twinfit_core.freeflying.budget import OutOfTime
 from twinfit_core.freeflying.geometry.mesh_distance import face_normals_and_areas, surface_samples_with_faces
 from twinfit_core.freeflying.geometry.meshes import mesh_digest
 
 FloatArray = NDArray[np.float64]
 MIN_MEDIAL_FRACTION = 0.5  # of the marches that must reach a medial axis within 0.1 of the extent
 CACHE_FILES = 500  # centre lines kept on disk (a few kB each), the newest first
+MARCH_CHUNK = 16_384  # probes per kd-tree query of the march (a stop request is looked at between them)
 FORMAT_VERSION = 6  # bump when the centre line changes (part of the cache key)
 
 
@@ -54,9 +57,12 @@ class Centerline:
 
 
 def medial_points(vertices: FloatArray, faces: NDArray[np.int64], spacing: float, max_depth: float,
-                  seed: int = 0, marches: int = 6000) -> tuple[FloatArray, FloatArray, float]:
+                  seed: int = 0, marches: int = 6000,
+                  should_stop: Callable[[], bool] | None = None) -> tuple[FloatArray, FloatArray, float]:
     """Points on the medial axis, their distance to the surface, and the fraction of marches that
-    reached it: ``marches`` of the surface samples ``spacing`` apart march inwards."""
+    reached it: ``marches`` of the surface samples ``spacing`` apart march inwards (seconds on
+    parts of 100k faces). ``should_stop()`` true between two queries of the march raises
+    :class:`~twinfit_core.freeflying.budget.OutOfTime`."""
     V = np.asarray(vertices, dtype=float)
     F = np.asarray(faces, dtype=np.int64)
     normals, _ = face_normals_and_areas(V, F)
@@ -78,9 +84,13 @@ def medial_points(vertices: FloatArray, faces: NDArray[np.int64], spacing: float
         if active.size == 0:
             break
         depths = np.arange(k0, min(k0 + block, steps + 1)) * dt
-        probes = samples[active, None, :] - depths[None, :, None] * n[active, None, :]
+        probes = (samples[active, None, :] - depths[None, :, None] * n[active, None, :]).reshape(-1, 3)
         # only whether a sample is nearer than the march matters: bound the search by it
-        nearest, _ = tree.query(probes.reshape(-1, 3), distance_upper_bound=float(depths[-1]))
+        nearest = np.empty(len(probes))
+        for c in range(0, len(probes), MARCH_CHUNK):  # chunks: the same distances, a stop between
+            if should_stop is not None and should_stop():
+                raise OutOfTime("the time budget ended while finding a part's centre line")
+            nearest[c:c + MARCH_CHUNK] = tree.query(probes[c:c + MARCH_CHUNK], distance_upper_bound=float(depths[-1]))[0]
         crossed = nearest.reshape(len(active), len(depths)) < depths[None, :] - spacing
         hit = crossed.any(axis=1)
         first = np.argmax(crossed, axis=1)[hit]
@@ -196,12 +206,14 @@ def _ends_meet(curve: FloatArray, medial: FloatArray, radius: float) -> bool:
 
 
 def centerline(vertices: FloatArray, faces: NDArray[np.int64], step: float | None = None,
-               seed: int = 0) -> Centerline | None:
-    """The centre line of a wire-like part (``None`` when the part has no elongated skeleton)."""
+               seed: int = 0, should_stop: Callable[[], bool] | None = None) -> Centerline | None:
+    """The centre line of a wire-like part (``None`` when the part has no elongated skeleton);
+    ``should_stop`` as for :func:`medial_points`, the one step that takes long."""
     V = np.asarray(vertices, dtype=float)
     extent = float(np.max(V.max(axis=0) - V.min(axis=0)))
     spacing = 0.006 * extent
-    medial, depth, reached = medial_points(V, faces, spacing, 0.1 * extent, seed)  # wires are thinner
+    medial, depth, reached = medial_points(V, faces, spacing, 0.1 * extent, seed,  # wires are thinner
+                                           should_stop=should_stop)
     if len(medial) < 10 or reached < MIN_MEDIAL_FRACTION:
         return None  # most of the surface is far from any medial axis: a thick body, not a wire
     radius = float(np.median(depth))
@@ -235,13 +247,15 @@ def centerline(vertices: FloatArray, faces: NDArray[np.int64], step: float | Non
 
 
 def cached_centerline(vertices: FloatArray, faces: NDArray[np.int64], cache_dir: Path | None,
-                      max_files: int = CACHE_FILES) -> Centerline | None:
+                      max_files: int = CACHE_FILES,
+                      should_stop: Callable[[], bool] | None = None) -> Centerline | None:
     """:func:`centerline`, kept in ``cache_dir`` (keyed by the mesh; a few kB; the ``max_files``
-    newest are kept) when given."""
+    newest are kept) when given; ``should_stop`` as for :func:`centerline` (nothing is cached
+    then)."""
     V = np.asarray(vertices, dtype=np.float64)
     F = np.asarray(faces, dtype=np.int64)
     if cache_dir is None:
-        return centerline(V, F)
+        return centerline(V, F, should_stop=should_stop)
     path = Path(cache_dir) / f"centerline-{mesh_digest(V, F, f'centerline={FORMAT_VERSION}')[:32]}.npz"
     if path.is_file():
         try:
@@ -253,7 +267,7 @@ def cached_centerline(vertices: FloatArray, faces: NDArray[np.int64], cache_dir:
                                   float(z["spread"]), bool(z["closed"]))
         except (OSError, ValueError, KeyError):
             pass  # unreadable: compute again
-    curve = centerline(V, F)
+    curve = centerline(V, F, should_stop=should_stop)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_suffix(f".{os.getpid()}.tmp.npz")

@@ -115,12 +115,14 @@ class TightFitEngine:
     def __init__(self, static: Part, moving: Part, *, resolution: float | None = None,
                  cache_dir: Path | None = None, surface_samples: int | None = None,
                  exact_depth: str = "field", log: Callable[[str], None] | None = None,
-                 should_stop: Callable[[], bool] | None = None) -> None:
+                 should_stop: Callable[[], bool] | None = None, share: TightFitEngine | None = None) -> None:
         """Each part's field is built under its :attr:`Part.limits` (``max_field_bytes``, checked
         from the grid before anything is allocated: an :class:`InputError` beyond it). ``log``
         is told a line before and after each field's build and every few seconds during it
         (minutes for large parts); ``should_stop()`` true abandons a build under way
-        (:class:`~twinfit_core.freeflying.budget.OutOfTime`; nothing is cached)."""
+        (:class:`~twinfit_core.freeflying.budget.OutOfTime`; nothing is cached). ``share``: an
+        engine of the same parts and resolution whose fields and coal meshes this one uses
+        (the same objects the disk cache would give again, without reading them)."""
         check_exact_depth(exact_depth, "exact_depth")  # an InputError, a ValueError
         self._asked = (None if resolution is None else float(resolution),
                        None if surface_samples is None else int(surface_samples))
@@ -136,6 +138,12 @@ class TightFitEngine:
         for role, part in (("static", static), ("moving", moving)):
             h = float(resolution) if resolution is not None else auto_resolution(part, self.scale)
             t0 = time.perf_counter()
+            if share is not None and getattr(share, role) is part and share.resolution.get(role) == h:
+                field = share.sdf_static if role == "static" else share.sdf_moving
+                self.build_seconds[role], self.loaded_from_cache[role] = 0.0, share.loaded_from_cache[role]
+                self.resolution[role] = h
+                fields.append(field)
+                continue
             field, cached = cached_field(part, h, self.cache_dir, log, should_stop)
             self.build_seconds[role] = time.perf_counter() - t0
             if log is not None:
@@ -162,10 +170,16 @@ class TightFitEngine:
         self.dense_moving = sample_surface(moving, min(DENSE_SAMPLE_LIMIT, 2 * counts["moving"]), seed=4)
         self.dense_tree_static = SampleTree.build(self.dense_static)
         self.dense_tree_moving = SampleTree.build(self.dense_moving)
-        self._bvh_static = bvh_mesh(static.vertices, static.faces)
-        self._bvh_moving = bvh_mesh(moving.vertices, moving.faces)
+        if share is not None and share.static is static and share.moving is moving:
+            self._bvh_static, self._bvh_moving = share._bvh_static, share._bvh_moving
+        else:
+            self._bvh_static = bvh_mesh(static.vertices, static.faces)
+            self._bvh_moving = bvh_mesh(moving.vertices, moving.faces)
         self._identity = coal.Transform3s()
         self._exact_distances: tuple[MeshDistance, MeshDistance] | None = None
+        # the engine whose exact point-mesh distances this one uses (same parts and coal meshes)
+        self._share = (share if share is not None and self._bvh_static is share._bvh_static
+                       and self.resolution == share.resolution else None)
 
     @property
     def recipe(self) -> EngineRecipe:
@@ -334,12 +348,26 @@ class TightFitEngine:
         ``(N,) >= 0`` (0 when every sample is outside): ``max(0, -sample_distance_exact(q))``."""
         return np.maximum(-self.sample_distance_exact(q), 0.0)
 
-    def _mesh_distances(self) -> tuple[MeshDistance, MeshDistance]:
+    def prepare_exact(self, should_stop: Callable[[], bool] | None = None) -> float:
+        """Builds, once, what the exact depths by points (:meth:`sample_distance_exact`) need: both
+        parts' exact point-mesh distances (seconds on parts of 100k faces; else the first call
+        builds them). ``should_stop()`` true between the steps of the build raises
+        :class:`~twinfit_core.freeflying.budget.OutOfTime` (nothing is kept). Returns the seconds
+        it took."""
+        t = time.perf_counter()
+        self._mesh_distances(should_stop)
+        return time.perf_counter() - t
+
+    def _mesh_distances(self, should_stop: Callable[[], bool] | None = None) -> tuple[MeshDistance, MeshDistance]:
+        if self._exact_distances is None and self._share is not None:  # the same parts, spacing and meshes
+            self._exact_distances = self._share._mesh_distances(should_stop)
         if self._exact_distances is None:
             spacing = min(self.resolution.values())  # candidates only: least_signed certifies the minimum
-            self._exact_distances = (
-                MeshDistance.build(self.static.vertices, self.static.faces, spacing, bvh=self._bvh_static),
-                MeshDistance.build(self.moving.vertices, self.moving.faces, spacing, bvh=self._bvh_moving))
+            static = MeshDistance.build(self.static.vertices, self.static.faces, spacing, bvh=self._bvh_static,
+                                        should_stop=should_stop)
+            moving = MeshDistance.build(self.moving.vertices, self.moving.faces, spacing, bvh=self._bvh_moving,
+                                        should_stop=should_stop)
+            self._exact_distances = (static, moving)
         return self._exact_distances
 
     # ----------------------------------------------------------------- exact queries
@@ -436,9 +464,9 @@ def search_engine(engine: SearchEngine, samples: int | None) -> SearchEngine:
     """A copy of a :class:`TightFitEngine` with ``samples`` surface samples per part for the search.
 
     The search's signed distances are approximate anyway (post-processing and the exact checks
-    use the full engine); fewer samples make each query several times cheaper. The fields come
-    from the same disk cache (same resolution). Other engines, and engines with no more samples
-    than that, are used as given.
+    use the full engine); fewer samples make each query several times cheaper. The fields and
+    coal meshes are the engine's own (same resolution; ``share``). Other engines, and engines
+    with no more samples than that, are used as given.
     """
     if samples is None or not isinstance(engine, TightFitEngine):
         return engine
@@ -447,4 +475,4 @@ def search_engine(engine: SearchEngine, samples: int | None) -> SearchEngine:
     resolution = getattr(engine, "resolution", {})
     h = max(resolution.values()) if resolution and len(set(resolution.values())) == 1 else None
     return TightFitEngine(engine.static, engine.moving, resolution=h, cache_dir=engine.cache_dir,
-                          surface_samples=samples)
+                          surface_samples=samples, share=engine)

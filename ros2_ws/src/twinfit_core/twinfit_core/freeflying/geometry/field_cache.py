@@ -18,7 +18,7 @@ from twinfit_core.freeflying.geometry.meshes import Part, mesh_digest
 from twinfit_core.freeflying.geometry.sdf import FORMAT_VERSION, SparseSDF, build_sparse_sdf, field_grid
 
 BRICK = 2  # fine steps per SDF cell edge: thinner narrow band than 4, half the exact distances
-FIELD_LOG_PERIOD_S = 3.0  # progress lines of a field build at most this often
+FIELD_LOG_PERIOD_S = 2.0  # progress lines of a field build at most this often
 
 
 def default_cache_dir() -> Path:
@@ -50,13 +50,14 @@ def cached_field(part: Part, h: float, cache_dir: Path, log: Callable[[str], Non
 
     def tick(step: str, done: int, total: int) -> None:
         now = time.perf_counter()
+        what = f"{step} {done} of {total} nodes" if step == "exact distances" else step
         if should_stop is not None and should_stop():
             raise OutOfTime(f"the distance field of {part.name} was not finished within the budget "
-                            f"({step}: {done} of {total} nodes after {now - started:.1f} s; a finished field "
-                            "is cached, so a run with a larger budget builds it once)")
+                            f"({what} after {now - started:.1f} s of its build; a finished field is cached, "
+                            "so a run with a larger budget builds it once)")
         if log is not None and now - last[0] >= FIELD_LOG_PERIOD_S:
             last[0] = now
-            log(f"distance field of {part.name}: {step} {done} of {total} nodes ({now - started:.0f} s)")
+            log(f"distance field of {part.name}: {what} ({now - started:.0f} s)")
 
     field = build_sparse_sdf(part.vertices, part.faces, h=h, brick=BRICK, max_bytes=part.limits.max_field_bytes,
                              name=part.name, tick=tick)

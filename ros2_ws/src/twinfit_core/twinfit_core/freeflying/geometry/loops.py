@@ -16,6 +16,7 @@ the gap. A segment of the other centre line crossing that fan pierces the loop.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -153,12 +154,14 @@ def linked_loops(static: Centerline | None, moving: Centerline | None, q: FloatA
                        tuple(h - static_pad for h in moving_hit[0][1]))
 
 
-def assembly_linked_loops(engine: object, q: FloatArray) -> LinkedLoops | None:
+def assembly_linked_loops(engine: object, q: FloatArray,
+                          should_stop: Callable[[], bool] | None = None) -> LinkedLoops | None:
     """:func:`linked_loops` of an engine's parts (``engine.static``, ``engine.moving``: vertices
-    and faces; their centre lines cached in ``engine.cache_dir`` when it has one)."""
+    and faces; their centre lines cached in ``engine.cache_dir`` when it has one); ``should_stop``
+    as for :func:`~twinfit_core.freeflying.geometry.centerline.cached_centerline`."""
     cache: Path | None = getattr(engine, "cache_dir", None)
     parts = (getattr(engine, "static", None), getattr(engine, "moving", None))
     if any(p is None or not hasattr(p, "vertices") for p in parts):
         return None
-    static, moving = (cached_centerline(p.vertices, p.faces, cache) for p in parts)
+    static, moving = (cached_centerline(p.vertices, p.faces, cache, should_stop=should_stop) for p in parts)
     return linked_loops(static, moving, np.asarray(q, dtype=float))

@@ -8,12 +8,15 @@ feature (face, edge or vertex; Baerentzen & Aanaes 2005). The distance fields
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import coal
 import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
+
+from twinfit_core.freeflying.budget import OutOfTime
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -34,14 +37,25 @@ class MeshDistance:
 
     @classmethod
     def build(cls, vertices: FloatArray, faces: IntArray, spacing: float, seed: int = 0,
-              bvh: coal.BVHModelOBBRSS | None = None) -> MeshDistance:
+              bvh: coal.BVHModelOBBRSS | None = None,
+              should_stop: Callable[[], bool] | None = None) -> MeshDistance:
         """``bvh``: a coal BVH of exactly these triangles in this order (:func:`bvh_mesh`);
-        with it :meth:`least_signed` certifies minima with :meth:`signed_nearest`."""
+        with it :meth:`least_signed` certifies minima with :meth:`signed_nearest`. The build
+        takes seconds on parts of 100k faces (samples at ``spacing``, their kd-tree);
+        ``should_stop()`` true between its steps raises
+        :class:`~twinfit_core.freeflying.budget.OutOfTime`."""
+        def check() -> None:
+            if should_stop is not None and should_stop():
+                raise OutOfTime("the time budget ended while building the exact point-mesh distances")
         V = np.asarray(vertices, dtype=np.float64)
         F = np.asarray(faces, dtype=np.int64)
         normals = feature_pseudo_normals(V, F)
+        check()
         samples, sample_face = surface_samples_with_faces(V, F, spacing, seed)
-        return cls(V, F, normals, samples, sample_face, cKDTree(samples), face_neighbors(F), bvh)
+        check()
+        tree = cKDTree(samples)
+        check()
+        return cls(V, F, normals, samples, sample_face, tree, face_neighbors(F), bvh)
 
     def signed(self, points: FloatArray, k: int = 3, chunk: int = 40_000,
                max_distance: float = np.inf) -> FloatArray:

@@ -51,7 +51,8 @@ _INSIDE = -2
 BYTES_PER_CELL = 80
 BYTES_PER_BRICK = 4000
 BYTES_PER_SAMPLE = 120
-NODE_BLOCK = 160_000  # brick nodes per call of the exact distances in a build (ticks between)
+NODE_BLOCK = 40_000  # brick nodes per call of the exact distances in a build (ticks between: about a
+# second apart at most on parts of 100k faces, so a deadline stops a build that soon)
 
 
 @dataclass(frozen=True)
@@ -261,8 +262,10 @@ def build_sparse_sdf(vertices: FloatArray, faces: IntArray, h: float, brick: int
     """Build the field of a closed mesh at fine spacing ``h`` (see the module docstring);
     :class:`InputError` before the allocations when the build would need more than ``max_bytes``
     (:class:`FieldGrid`; ``name`` is the mesh in the message). ``tick(step, done, total)`` is
-    called between the blocks of exact distances (most of the time) and the dense steps; it may
-    raise to abandon the build (a deadline)."""
+    called between the steps of the build and the blocks of exact distances (most of the time); it
+    may raise to abandon the build (a deadline). Between two ticks at most one step runs, whose
+    time grows with the part's surface samples (its area over ``h^2``): the kd-tree of the samples,
+    the band's dilation, one block of ``NODE_BLOCK`` exact distances."""
     V = np.asarray(vertices, dtype=np.float64)
     F = np.asarray(faces, dtype=np.int64)
     B = int(brick)
@@ -271,6 +274,8 @@ def build_sparse_sdf(vertices: FloatArray, faces: IntArray, h: float, brick: int
     grid = field_grid(V, F, h, B, band)
     grid.check(max_bytes, name)
     exact = MeshDistance.build(V, F, spacing=h, seed=seed)
+    if tick is not None:  # the steps before the exact distances take seconds on large parts
+        tick("surface samples", 0, len(exact.samples))
     pad = band + 2.0 * H
     lo = V.min(axis=0) - pad
     hi = V.max(axis=0) + pad
@@ -281,6 +286,8 @@ def build_sparse_sdf(vertices: FloatArray, faces: IntArray, h: float, brick: int
     occ[ci[:, 0], ci[:, 1], ci[:, 2]] = True
     reach = int(np.ceil((band + h) / H))
     occ = ndimage.binary_dilation(occ, structure=np.ones((3, 3, 3), bool), iterations=reach)
+    if tick is not None:
+        tick("narrow band", 0, int(occ.size))
     # flood fill of the free cells from the border: not connected to it = inside
     labels, _ = ndimage.label(~occ)
     border = np.unique(np.concatenate([
@@ -303,6 +310,8 @@ def build_sparse_sdf(vertices: FloatArray, faces: IntArray, h: float, brick: int
         keys[s:s + step] = (nodes[..., 0] * fdims[1] + nodes[..., 1]) * fdims[2] + nodes[..., 2]
     ukeys, inv = np.unique(keys.ravel(), return_inverse=True)
     del keys
+    if tick is not None:
+        tick("exact distances", 0, len(ukeys))
     node_ijk = np.stack(np.unravel_index(ukeys, tuple(fdims)), axis=1)
     values = np.empty(len(node_ijk))
     for s in range(0, len(node_ijk), NODE_BLOCK):  # blocks: the same values, with ticks between

@@ -19,13 +19,19 @@ the exact (coal) checks as the final word. The first and last poses never move.
    ``stats["worst_local_optimum_depth"]``.
 
 ``PostprocessResult.ok`` is True only when the final exact check passes. With a ``deadline``
-(:class:`~twinfit_core.freeflying.budget.Deadline`) every improving stage stops when it passes and
-keeps what it has; the exact check of the path as it then is always runs (``stats["budget_cut"]``
-names the stages cut; ``min_clearance`` is then NaN).
+(:class:`~twinfit_core.freeflying.budget.Deadline`) post-processing is anytime: the improving
+stages stop early enough to leave the time that checking what they changed needs (the exact
+check's seconds per pose, measured as it goes); the exact checks stop at the deadline (calls
+sized by :class:`Chunks`); a round whose path cannot be checked in full by then is undone,
+so the result is the last path checked in full. When none was (the deadline came first), the
+input path is returned unchanged and ``PostprocessResult.checked`` is False: the path is
+unchecked, and says so. ``stats["budget_cut"]`` names the stages cut; ``min_clearance`` is NaN
+where the clearance was not measured.
 """
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -35,7 +41,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from twinfit_core import se3
-from twinfit_core.freeflying.budget import Deadline
+from twinfit_core.freeflying.budget import Deadline, RunClock
 from twinfit_core.freeflying.geometry.protocol import Engine
 from twinfit_core.freeflying.geometry.twists import TwistFrame
 from twinfit_core.freeflying.postprocess.stages import (
@@ -53,8 +59,39 @@ from twinfit_core.progress import ProgressCallback
 
 FloatArray = NDArray[np.float64]
 
-EXACT_CHUNK = 256  # poses per exact-check call (progress between calls)
+EXACT_CHUNK = 256  # most poses per exact-check call (progress and the deadline between calls)
+EXACT_CHUNK_S = 0.1  # an exact call is planned to take about this long (:class:`Chunks`)
+FIRST_EXACT_CHUNK = 8  # poses of the first call, before any time per pose is known
+CHECK_MARGIN = 1.5  # the time an improving stage leaves for checking its changes, over the estimate
+ROUND_CHECK_POSES = 2  # poses a retract round leaves time to check per pose it moved (and those inserted)
+PUSH_CANDIDATES = 16  # poses one iteration of exact_push checks (its default candidates)
 POLISH_STALL_ROUNDS = 2  # the points polish stops after this many rounds in a row without progress
+
+
+class Chunks:
+    """How many poses the next call of an exact query takes: about ``EXACT_CHUNK_S`` seconds at
+    the costlier of the last call's seconds per pose and the mean so far, at most twice the last
+    call's poses (a pose's cost varies along a path, ten times over between free poses and deep
+    contact on large parts) and, with a deadline, at most half the time left. A call started
+    before the deadline ends past it by at most its own poses at their real cost."""
+
+    def __init__(self, first: int = FIRST_EXACT_CHUNK, most: int = EXACT_CHUNK) -> None:
+        self.first, self.most = first, most
+        self.poses, self.seconds, self.last = 0, 0.0, (0, 0.0)
+
+    def size(self, deadline: Deadline | None) -> int:
+        if not self.last[0]:
+            return self.first
+        rate = max(self.last[1] / self.last[0], self.seconds / self.poses, 1e-6)
+        n = min(int(EXACT_CHUNK_S / rate), 2 * self.last[0], self.most)
+        if deadline is not None:
+            n = min(n, int(0.5 * deadline.left() / rate))
+        return max(n, 1)
+
+    def record(self, poses: int, seconds: float) -> None:
+        self.poses += poses
+        self.seconds += seconds
+        self.last = (poses, seconds)
 
 
 @dataclass(frozen=True)
@@ -84,45 +121,66 @@ class PostprocessConfig:
 
 @dataclass
 class PostprocessResult:
-    """The post-processed path, whether it passed the exact check, a message and the numbers."""
+    """The post-processed path, whether it passed the exact check, a message and the numbers;
+    ``checked`` False: the deadline came before any path was checked in full (``path`` is then
+    the input, unchanged, and ``ok`` False)."""
 
     path: FloatArray
     ok: bool
     message: str
     stats: dict[str, Any] = field(default_factory=dict)
+    checked: bool = True
 
 
 def postprocess_path(engine: Engine, path: ArrayLike, config: PostprocessConfig, frame: TwistFrame | None = None,
                      context: SlidingContext | None = None, depth: str | None = None, clearance: bool = True,
-                     deadline: Deadline | None = None, progress: ProgressCallback | None = None) -> PostprocessResult:
+                     deadline: Deadline | None = None, progress: ProgressCallback | None = None,
+                     clock: RunClock | None = None) -> PostprocessResult:
     """Runs the four stages (module doc) on a raw path ``q_0 .. q_N`` and checks it exactly;
     ``depth`` ("field" or "points") overrides how the engine's exact check measures depth.
     ``clearance=False`` skips the exact distances of the final poses (``min_clearance`` is then
     the least of minus the depths and 0): for a result that another stage post-processes again
-    (the coal distances of a long path take seconds). ``deadline``: the improving stages stop
-    there (module doc); ``progress`` is told the stage, round and poses too deep as it goes."""
+    (the coal distances of a long path take seconds). ``deadline``: where it ends (module doc;
+    default ``clock.deadline`` when a clock is given, else none); ``progress`` is told the stage,
+    round and poses too deep as it goes; ``clock`` books the exact queries as its stage
+    "exact check"."""
     t0 = time.perf_counter()
     path = np.asarray(path, dtype=float)
+    if deadline is None and clock is not None:
+        deadline = clock.deadline
     rng = np.random.default_rng(config.seed + 7919)
     if context is None:
         context = sliding_context(engine, rng, frame=frame)
     ctx = context
     max_t, max_r = config.max_step_translation, config.max_step_rotation
     exact_s = 0.0
+    exact_poses = 0  # poses the exact check measured (its seconds per pose: exact_s / exact_poses)
+    depth_chunks, distance_chunks = Chunks(), Chunks()
 
     known: dict[bytes, float] = {}
     cut: list[str] = []  # the stages the deadline cut short
     step = "exact check"
 
-    def out_of_time() -> bool:
-        return deadline is not None and deadline.passed()
+    def note_cut(stage: str) -> None:
+        if stage not in cut:
+            cut.append(stage)
 
-    def stop(stage: str) -> Callable[[], bool]:
+    def per_pose_s() -> float:
+        return exact_s / exact_poses if exact_poses else 0.0
+
+    def out_of_time(check_poses: int = 0) -> bool:
+        """The deadline has passed, or is nearer than checking ``check_poses`` poses takes."""
+        if deadline is None:
+            return False
+        return deadline.left() <= CHECK_MARGIN * per_pose_s() * check_poses
+
+    def stop(stage: str, check_poses: int | Callable[[], int] = 0) -> Callable[[], bool]:
+        """A stop for ``stage`` that leaves time to check ``check_poses`` poses (a count, or a
+        function giving the count so far)."""
         def check() -> bool:
-            if not out_of_time():
+            if not out_of_time(check_poses() if callable(check_poses) else check_poses):
                 return False
-            if stage not in cut:
-                cut.append(stage)
+            note_cut(stage)
             return True
         return check
 
@@ -131,23 +189,54 @@ def postprocess_path(engine: Engine, path: ArrayLike, config: PostprocessConfig,
             left = {} if deadline is None else {"budget_left_s": round(deadline.left(), 1)}
             progress({"stage": "post-processing", "step": step, **info, **left})
 
-    def exact_pen(poses: FloatArray) -> FloatArray:
-        """Exact penetration of every pose; poses already checked (bit-identical) are not redone."""
-        nonlocal exact_s
+    def exact_stage() -> Any:
+        return clock.stage("exact check") if clock is not None else contextlib.nullcontext()
+
+    def exact_pen(poses: FloatArray, bounded: bool = True) -> FloatArray:
+        """Exact penetration of every pose, NaN where the deadline stopped the check first
+        (``bounded``); poses already checked (bit-identical) are not redone."""
+        nonlocal exact_s, exact_poses
         keys = [p.tobytes() for p in poses]
         todo = [i for i, k in enumerate(keys) if k not in known]
-        for c in range(0, len(todo), EXACT_CHUNK):  # chunks: progress on long paths
-            part = todo[c:c + EXACT_CHUNK]
+        c = 0
+        while c < len(todo):  # chunks of about EXACT_CHUNK_S: progress, and the deadline between them
+            if bounded and out_of_time():
+                break
+            part = todo[c:c + depth_chunks.size(deadline if bounded else None)]
             t = time.perf_counter()
-            vals = np.asarray(engine.penetration_exact(poses[part], depth), dtype=float)
-            exact_s += time.perf_counter() - t
+            with exact_stage():
+                vals = np.asarray(engine.penetration_exact(poses[part], depth), dtype=float)
+            took = time.perf_counter() - t
+            exact_s += took
+            exact_poses += len(part)
+            depth_chunks.record(len(part), took)
             known.update(zip((keys[i] for i in part), vals.tolist(), strict=True))
-            tell(checked=min(c + EXACT_CHUNK, len(todo)), of=len(todo))
-        return np.array([known[k] for k in keys])
+            c += len(part)
+            tell(checked=c, of=len(todo))
+        return np.array([known.get(k, np.nan) for k in keys])
 
-    raw_pen = exact_pen(reinterpolate(path, max_t, max_r))  # the raw path at the output's resolution
+    def unchecked(why: str) -> PostprocessResult:
+        """The input path unchanged: no path was checked in full before the deadline."""
+        note_cut("exact check")
+        n_checked = sum(1 for q in reinterpolate(path, max_t, max_r) if q.tobytes() in known)
+        first = known.get(path[0].tobytes())
+        stats = {"poses": int(path.shape[0]), "exact_check": "unchecked", "checked_poses": n_checked,
+                 "start_penetration": first, "max_penetration_before": None, "max_penetration": None,
+                 "allowed_penetration": None if first is None else first + config.exact_tolerance,
+                 "min_clearance": float("nan"), "exact_check_s": exact_s,
+                 "postprocess_s": time.perf_counter() - t0, "budget_cut": cut}
+        return PostprocessResult(path.copy(), False, f"the path is unchecked: {why}", stats, checked=False)
+
+    if out_of_time():
+        return unchecked("the time budget ended before post-processing")
+    raw_dense = reinterpolate(path, max_t, max_r)  # the raw path at the output's resolution
+    raw_pen = exact_pen(raw_dense)
+    if np.isnan(raw_pen).any():  # every later stage would stop at once
+        return unchecked("the time budget ended during the exact check")
     start_pen = float(raw_pen[0])
     allowed = start_pen + config.exact_tolerance
+    checked_state = (raw_dense, raw_pen)  # the last path checked in full: what a round cut short falls back to
+    check_all = int(raw_dense.shape[0])  # poses the check after the shortcuts and smoothing may need
 
     waypoints = path
     sd = ctx.signed_distance(waypoints)
@@ -160,17 +249,21 @@ def postprocess_path(engine: Engine, path: ArrayLike, config: PostprocessConfig,
     if config.greedy_shortcut:
         # jumps no deeper than half the exact depth allowed (the fields' values are not exact)
         waypoints, sd = greedy_shortcut(waypoints, sd, certify, config.clearance_floor, deepest=-0.5 * allowed,
-                                        stop=stop("shortcuts"))
+                                        stop=stop("shortcuts", check_all))
     waypoints, sd = shortcut(waypoints, sd, certify, config.shortcut_attempts, config.clearance_floor, rng,
-                             stop=stop("shortcuts"))
+                             stop=stop("shortcuts", check_all))
     step = "smoothing"
     tell(waypoints=int(waypoints.shape[0]))
     waypoints, sd = smooth(waypoints, sd, ctx.signed_distance, config.smooth_iterations, config.clearance_floor,
-                           certify, stop=stop("smoothing"))
+                           certify, stop=stop("smoothing", check_all))
     dense = reinterpolate(waypoints, max_t, max_r)
 
     step = "exact check"
     pen = exact_pen(dense)
+    if np.isnan(pen).any():  # not checked in full by the deadline: the raw path, if it was
+        note_cut("shortcuts and smoothing (undone: their path was not checked in time)")
+        dense, pen = (a.copy() for a in checked_state)
+    checked_state = (dense.copy(), pen.copy())
     retracted = 0
     optimized = 0
     windows = attempts = 0
@@ -190,13 +283,23 @@ def postprocess_path(engine: Engine, path: ArrayLike, config: PostprocessConfig,
             opt = maximize_window_clearance(
                 engine, dense[J], ctx.frame, tangents=np.array([path_tangent(dense, j, ctx.frame) for j in J]),
                 continuity=continuity, target=-0.5 * allowed, iterations=2 * config.optimize_iterations,
-                exact=optimize_exact, stop=stop("retract rounds"))
+                exact=optimize_exact, stop=round_stop)
             after = exact_pen(opt.pose)
+            if np.isnan(before).any() or np.isnan(after).any():
+                break  # the deadline: not judged, so not taken
             if float(np.max(after)) < float(np.max(before)):
                 dense[J] = opt.pose
+                moved[0] += len(J)
                 windows += 1
                 return float(after[k - J[0]]), True
         return p_k, False
+    moved = [0]  # poses the round under way has moved so far: it leaves the time to check them
+
+    def round_check_poses() -> int:
+        return ROUND_CHECK_POSES * (moved[0] + 1)
+
+    def push_check_poses() -> int:
+        return round_check_poses() + PUSH_CANDIDATES
     settled: dict[bytes, float] = {}  # poses at a local optimum of the clearance, with their depth
     rounds = stalled = 0
     worst_by_round: list[float] = []  # the deepest interior pose after each round
@@ -210,7 +313,10 @@ def postprocess_path(engine: Engine, path: ArrayLike, config: PostprocessConfig,
         if config.stall_rounds > 0 and stalled >= config.stall_rounds:
             stopped_stalled = True
             break
-        if stop("retract rounds")():
+        moved[0] = 0
+        round_stop = stop("retract rounds", round_check_poses)
+        push_stop = stop("retract rounds", push_check_poses)  # and one iteration's candidates
+        if round_stop():
             break
         step = f"retract round {rounds}"
         tell(too_deep=int(bad.size), worst=float(np.max(pen[bad])))
@@ -218,7 +324,7 @@ def postprocess_path(engine: Engine, path: ArrayLike, config: PostprocessConfig,
             base = ctx.target * (2.0 ** (rounds - 1))
             sd_bad = ctx.signed_distance(dense[bad])
             for k, sd_k in zip(bad, sd_bad, strict=True):
-                if stop("retract rounds")():
+                if round_stop():
                     break
                 # The field may miss what the exact check finds (thin features between samples):
                 # then push out by the exact depth beyond the field's own value.
@@ -226,6 +332,7 @@ def postprocess_path(engine: Engine, path: ArrayLike, config: PostprocessConfig,
                 q, _ = ctx.retract(dense[k], sd=float(sd_k), target=target, max_move=ctx.eta)
                 dense[k] = q
                 retracted += 1
+                moved[0] += 1
         else:
             # Poses the contact retract cannot free: maximize their clearance over all 6 DOF
             # (sequential LP on the dense contacts, the path tangent held so poses keep their
@@ -233,12 +340,13 @@ def postprocess_path(engine: Engine, path: ArrayLike, config: PostprocessConfig,
             # the exact check itself (they also see overlaps between the fields' samples).
             carried: tuple[int, FloatArray] | None = None  # the last pose freed and its move (body frame)
             for done_k, k in enumerate(bad):
-                if stop("retract rounds")():
+                if round_stop():
                     break
                 tell(pose=done_k, too_deep=int(bad.size))
                 if dense[k].tobytes() in settled:
                     continue  # tried: a local optimum that random twists did not improve either
                 p_k = float(pen[k])
+                moved[0] += 1
                 converged = False
                 if config.optimize_iterations > 0:
                     before = dense[k].copy()
@@ -252,16 +360,18 @@ def postprocess_path(engine: Engine, path: ArrayLike, config: PostprocessConfig,
                             start = warm
                     opt = maximize_clearance(engine, start, ctx.frame, fixed=path_tangent(dense, k, ctx.frame)[None],
                                              target=-0.5 * allowed, iterations=config.optimize_iterations,
-                                             exact=optimize_exact, stop=stop("retract rounds"))
+                                             exact=optimize_exact, stop=round_stop)
                     converged = opt.converged
                     if opt.signed_distance > -p_k:
                         dense[k] = opt.pose
                         optimized += 1
-                        p_k = float(exact_pen(dense[k:k + 1])[0])
+                        p_k = float(exact_pen(dense[k:k + 1], bounded=False)[0])  # one pose
                         carried = (k, se3.inverse(before) @ dense[k])
-                if p_k > allowed:
+                if p_k > allowed and not push_stop():
                     t = time.perf_counter()
-                    dense[k], p_k = exact_push(engine, dense[k], p_k, allowed, ctx.frame, rng, depth=depth)
+                    with exact_stage():
+                        dense[k], p_k = exact_push(engine, dense[k], p_k, allowed, ctx.frame, rng, depth=depth,
+                                                   stop=push_stop)
                     exact_s += time.perf_counter() - t
                 bent = False
                 if p_k > allowed and attempts < config.max_windows and config.optimize_iterations > 0:
@@ -272,6 +382,11 @@ def postprocess_path(engine: Engine, path: ArrayLike, config: PostprocessConfig,
         dense = reinterpolate(dense, max_t, max_r)
         step = "exact check"
         pen = exact_pen(dense)  # moved and newly inserted poses: everything is checked again
+        if np.isnan(pen).any():  # the deadline came first: this round is undone
+            note_cut("retract rounds (the last one undone: not checked in time)")
+            dense, pen = (a.copy() for a in checked_state)
+            break
+        checked_state = (dense.copy(), pen.copy())
         worst_by_round.append(float(np.max(pen[1:-1])) if dense.shape[0] > 2 else 0.0)
         bad_by_round.append(int(np.sum(pen[1:-1] > allowed)))
         if rounds > config.field_rounds and len(worst_by_round) >= 2:
@@ -279,13 +394,20 @@ def postprocess_path(engine: Engine, path: ArrayLike, config: PostprocessConfig,
             improved = worst_by_round[-1] < worst_by_round[-2] or bad_by_round[-1] < bad_by_round[-2]
             stalled = 0 if improved else stalled + 1
     t = time.perf_counter()
-    measured = clearance and not stop("clearance")()
-    if measured:
+    if clearance:  # NaN where the deadline cut it; without (another stage measures it) 0
         step = "clearance"
-        tell(poses=int(dense.shape[0]))
-        dist = np.asarray(engine.distance_exact(dense), dtype=float)
-    else:  # not measured (NaN) when the deadline cut it, else 0 (another stage measures it)
-        dist = np.full(len(dense), np.nan if clearance else 0.0)
+        dist = np.full(len(dense), np.nan)
+        c = 0
+        while c < len(dense) and not stop("clearance")():
+            tell(poses=int(dense.shape[0]), measured=c)
+            n = distance_chunks.size(deadline)
+            t_call = time.perf_counter()
+            with exact_stage():
+                dist[c:c + n] = np.asarray(engine.distance_exact(dense[c:c + n]), dtype=float)
+            distance_chunks.record(len(dense[c:c + n]), time.perf_counter() - t_call)
+            c += n
+    else:
+        dist = np.zeros(len(dense))
     exact_s += time.perf_counter() - t
     interior = pen[1:]
     worst = float(np.max(interior)) if interior.size else 0.0
@@ -293,6 +415,7 @@ def postprocess_path(engine: Engine, path: ArrayLike, config: PostprocessConfig,
     dt, dr = step_sizes(dense)
     length_t, length_r = float(dt.sum()), float(dr.sum())
     signed = np.where(pen > 0, -pen, dist)
+    ok = n_bad == 0 and bool(np.all(dt <= max_t * (1 + 1e-9))) and bool(np.all(dr <= max_r * (1 + 1e-9)))
     stats = {
         "poses": int(dense.shape[0]),
         "start_penetration": start_pen,
@@ -317,8 +440,9 @@ def postprocess_path(engine: Engine, path: ArrayLike, config: PostprocessConfig,
         "exact_check_s": exact_s,
         "postprocess_s": time.perf_counter() - t0,
         "budget_cut": cut,
+        "exact_check": "passed" if ok else "failed",
+        "checked_poses": int(dense.shape[0]),
     }
-    ok = n_bad == 0 and bool(np.all(dt <= max_t * (1 + 1e-9))) and bool(np.all(dr <= max_r * (1 + 1e-9)))
     message = "path checked exactly" if ok else (
         f"{n_bad} poses of the post-processed path penetrate deeper than allowed "
         f"(worst {worst:.3g} > {allowed:.3g})")
@@ -329,7 +453,7 @@ def postprocess_path(engine: Engine, path: ArrayLike, config: PostprocessConfig,
 
 def polish_by_points(engine: Engine, path: ArrayLike, config: PostprocessConfig, frame: TwistFrame | None = None,
                      context: SlidingContext | None = None, deadline: Deadline | None = None,
-                     progress: ProgressCallback | None = None) -> PostprocessResult:
+                     progress: ProgressCallback | None = None, clock: RunClock | None = None) -> PostprocessResult:
     """A post-processed path checked, and where too deep repaired, by exact point-mesh depths:
     :func:`postprocess_path` with ``depth="points"`` and no shortcut, smoothing or field rounds
     (the clearance LP on exact values, random twists and windows only). The start depth and
@@ -339,4 +463,4 @@ def polish_by_points(engine: Engine, path: ArrayLike, config: PostprocessConfig,
     polish = replace(config, greedy_shortcut=False, shortcut_attempts=0, smooth_iterations=0, field_rounds=0,
                      stall_rounds=max(config.stall_rounds, POLISH_STALL_ROUNDS))
     return postprocess_path(engine, path, polish, frame=frame, context=context, depth="points", deadline=deadline,
-                            progress=progress)
+                            progress=progress, clock=clock)

@@ -151,13 +151,14 @@ def smooth(path: FloatArray, sd: FloatArray, signed_distance: Any, iterations: i
 
 
 def exact_push(engine: Engine, q: FloatArray, pen: float, allowed: float, frame: TwistFrame, rng: np.random.Generator,
-               candidates: int = 16, iterations: int = 3, depth: str | None = None) -> tuple[FloatArray, float]:
+               candidates: int = 16, iterations: int = 3, depth: str | None = None,
+               stop: Callable[[], bool] | None = None) -> tuple[FloatArray, float]:
     """Moves ``q`` by the best of ``candidates`` random scaled twists (lengths 1-3x the depth),
     judged by ``engine.penetration_exact`` (``depth``: its measure, None the engine's); a few
-    greedy iterations. Returns the pose and depth."""
+    greedy iterations (``stop()`` true ends them, the best so far kept). Returns the pose and depth."""
     best_q, best_p = q, pen
     for _ in range(iterations):
-        if best_p <= allowed:
+        if best_p <= allowed or (stop is not None and stop()):
             break
         dirs = rng.normal(size=(candidates, 6))
         dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)

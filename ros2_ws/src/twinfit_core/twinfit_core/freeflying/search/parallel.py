@@ -176,10 +176,11 @@ def start_method() -> str:
 
 def plan_in_parallel(plan: PlanFunction, engine: Any, q_start: ArrayLike, q_goal: ArrayLike, config: Any,
                      progress: Callable[[dict[str, Any]], None] | None = None,
-                     should_stop: Callable[[], bool] | None = None) -> Any:
+                     should_stop: Callable[[], bool] | None = None, clock: Any = None) -> Any:
     """``plan`` (:func:`~twinfit_core.freeflying.auto.plan_free_flying`) with ``config.workers``
     searches at once (module docstring); ``config`` is a dataclass with ``seed``, ``workers`` and
-    ``time_budget_s``."""
+    ``time_budget_s``. ``clock`` (a :class:`~twinfit_core.freeflying.budget.RunClock`) goes to
+    this process's own search, and books the wait for the other workers' results."""
     n = int(config.workers)
     single = dataclasses.replace(config, workers=1)
     t0 = time.monotonic()
@@ -212,9 +213,12 @@ def plan_in_parallel(plan: PlanFunction, engine: Any, q_start: ArrayLike, q_goal
             progress({**p, "worker": 0, "workers": n})
 
     own = plan(engine, q_start, q_goal, single, progress=with_worker, should_stop=cancelled,
-                           on_found=found, iteration_limit=lambda: record.limit(0),
-                           on_checked=lambda iterations, ok: record.checked(0, iterations, ok))
+               on_found=found, iteration_limit=lambda: record.limit(0),
+               on_checked=lambda iterations, ok: record.checked(0, iterations, ok),
+               **({} if clock is None else {"clock": clock}))
     record.ended(0)
+    if clock is not None:
+        clock.enter("waiting for workers")
     chosen, won, notes = _collect(own, procs, record, results, t0 + float(config.time_budget_s),
                                   lambda: should_stop is not None and bool(should_stop()))
     chosen.stats.update({"workers": n, "worker": max(won, 0), "worker_seed": worker_seed(config.seed, max(won, 0)),

@@ -29,6 +29,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from twinfit_core import se3
+from twinfit_core.freeflying.budget import OutOfTime
 from twinfit_core.freeflying.geometry.centerline import Centerline, cached_centerline, extend_straight
 from twinfit_core.freeflying.geometry.protocol import Engine
 from twinfit_core.freeflying.geometry.twists import pose_distance
@@ -79,10 +80,16 @@ def _swap(wire: str, X: FloatArray) -> FloatArray:
     return X.copy() if wire == "static" else se3.inverse(X)
 
 
+ROUTE_CHUNK = 512  # poses per signed-distance query while scoring the routes' starts
+
+
 def _routes(curve: Centerline, wire: str, q_start: FloatArray, signed_distance: Callable[[FloatArray], FloatArray],
-            extension: float, candidates: int) -> list[tuple[float, _Route]]:
+            extension: float, candidates: int,
+            should_stop: Callable[[], bool] | None = None) -> list[tuple[float, _Route]]:
     """Candidate routes: for every centre-line sample as ``s0``, how deep the ring carried a few
-    steps either way goes; the best ``candidates`` starts, each towards both ends."""
+    steps either way goes; the best ``candidates`` starts, each towards both ends. The poses are
+    queried in chunks (seconds in all on large parts), ``should_stop()`` looked at between them
+    (:class:`~twinfit_core.freeflying.budget.OutOfTime`)."""
     frames = extend_straight(curve.frames, extension, curve.step)
     pad = (len(frames) - len(curve.frames)) // 2
     K = len(frames)
@@ -91,8 +98,12 @@ def _routes(curve: Centerline, wire: str, q_start: FloatArray, signed_distance: 
     offsets = np.array([3, 6, -3, -6])  # two steps each way: forward routes, backward routes
     ks = np.clip(inner[:, None] + offsets[None, :], 0, K - 1)
     X = frames[ks] @ (se3.inverse(frames[inner]) @ x0)[:, None]
-    X = X.reshape(-1, 4, 4)
-    sd = np.asarray(signed_distance(_swap(wire, X)), dtype=float)
+    X = _swap(wire, X.reshape(-1, 4, 4))
+    sd = np.empty(len(X))
+    for c in range(0, len(X), ROUTE_CHUNK):  # each pose's value alone: the same values as one query
+        if should_stop is not None and should_stop():
+            raise OutOfTime("the time budget ended while scoring the threading routes")
+        sd[c:c + ROUTE_CHUNK] = np.asarray(signed_distance(X[c:c + ROUTE_CHUNK]), dtype=float)
     sd = sd.reshape(len(inner), len(offsets))
     scores = (sd[:, :2].min(axis=1), sd[:, 2:].min(axis=1))  # forward, backward
     out: list[tuple[float, _Route]] = []
@@ -261,19 +272,33 @@ def plan_threading(engine: Engine, q_start: ArrayLike, config: ThreadingConfig |
     if ctx is None:  # retracts like the sliding planner's
         ctx = sliding_context(engine, np.random.default_rng(0), tolerance=-floor)
     routes: list[tuple[float, float, _Route]] = []
-    for wire, part, other in (("static", engine.static, engine.moving), ("moving", engine.moving, engine.static)):
-        curve = cached_centerline(part.vertices, part.faces, getattr(engine, "cache_dir", None))
-        if curve is None or curve.closed or curve.spread > config.max_spread:
-            continue  # not a wire with free ends
-        extension = float(np.max(other.vertices.max(axis=0) - other.vertices.min(axis=0)))
-        found = _routes(curve, wire, q_start, engine.signed_distance, extension, config.s0_candidates)
-        routes += [(curve.spread, -score, route) for score, route in found]
-        stats[f"{wire}_spread"] = curve.spread
+    deadline = t0 + config.time_budget_s
+
+    def out_of_time() -> bool:
+        """The threading's deadline or a stop request; ``progress`` told (the centre lines and the
+        routes' scores take seconds on large parts)."""
+        if progress is not None:  # the searches' counters, none yet
+            progress({"iterations": 0, "tree_size": 0, "best_distance_to_goal": math.inf,
+                      "elapsed_s": time.perf_counter() - t0, "phase": "threading routes"})
+        return (should_stop is not None and should_stop()) or time.perf_counter() >= deadline
+    try:
+        for wire, part, other in (("static", engine.static, engine.moving), ("moving", engine.moving, engine.static)):
+            curve = cached_centerline(part.vertices, part.faces, getattr(engine, "cache_dir", None),
+                                      should_stop=out_of_time)
+            if curve is None or curve.closed or curve.spread > config.max_spread:
+                continue  # not a wire with free ends
+            extension = float(np.max(other.vertices.max(axis=0) - other.vertices.min(axis=0)))
+            found = _routes(curve, wire, q_start, engine.signed_distance, extension, config.s0_candidates,
+                            should_stop=out_of_time)
+            routes += [(curve.spread, -score, route) for score, route in found]
+            stats[f"{wire}_spread"] = curve.spread
+    except OutOfTime as exc:
+        stats["seconds"] = stats["centerline_s"] = time.perf_counter() - t0
+        return ThreadingResult(False, f"no threading route: {exc}", q_start[None].copy(), stats)
     stats["centerline_s"] = time.perf_counter() - t0
     radii = sum(float(np.max(np.linalg.norm(p.vertices - p.vertices.mean(axis=0), axis=1)))
                 for p in (engine.static, engine.moving))
     routes.sort(key=lambda r: r[:2])  # the most tube-like wire first, then the freest start
-    deadline = t0 + config.time_budget_s
     # A loose ring is threaded with clearance first (no post-processing work, a safer path);
     # a route that needs the ring in contact is searched again at the tight floor.
     floors = [floor]
