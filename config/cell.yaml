@@ -4,6 +4,13 @@
 # tool.tcp_* = TCP in tool0 (flange).
 # Loaded by twinfit_core.cell.config.load_cell_config; config/cell.urdf is generated from it
 # (twinfit_core.cell.urdf.write_cell_urdf) and must be regenerated after a change.
+# the arms' model (both arms): standard DH lengths (m) of kinematics.ur5e's fk/ik
+# (Universal_Robots_ROS2_Description config/ur5e/default_kinematics.yaml) and the capsule model's
+# upper-arm / forearm tube planes along the joint axes (physical_parameters.yaml)
+kinematics: {model: ur5e, d1: 0.1625, a2: -0.425, a3: -0.3922, d4: 0.1333, d5: 0.0997, d6: 0.0996,
+  shoulder_offset: 0.138, elbow_offset: 0.007}
+# full: arms, grippers, parts, table and obstacles; arms_only: the arm links only (config/cell_paper.yaml)
+collision_model: full
 arms:
   left:                               # R1, holds the static part B1
     base_xyz: [-0.45, 0.0, 0.0]       # m

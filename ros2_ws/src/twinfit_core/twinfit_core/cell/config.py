@@ -11,6 +11,19 @@ Frames (REP 103, metres, radians):
   DH frame 6), ``T_tool0_tcp``.
 - rpy angles are URDF's fixed-axis roll-pitch-yaw: ``R = Rz(yaw) Ry(pitch) Rx(roll)``.
 
+Arm model and collision model (both optional in the YAML; absent = the UR5e + 2F-85 cell):
+
+- ``kinematics``: ``model`` (a name recorded with plans) and the standard-DH lengths ``d1 a2 a3 d4 d5
+  d6`` (m) that :func:`~twinfit_core.kinematics.ur5e.fk` / ``ik`` take, plus ``shoulder_offset`` /
+  ``elbow_offset``, the physical offsets of the upper-arm and forearm tubes along the parallel joint
+  axes that place the capsule model (:mod:`twinfit_core.cell.geometry`). Both arms are the same model.
+- ``collision_model``: ``full`` (arms, grippers, parts, table, obstacles) or ``arms_only`` (the arm
+  links only, the published simulation's model: no gripper, part, table or obstacle contact counts).
+- ``tool.gripper``: ``robotiq_2f85`` or ``none`` (no gripper bodies: the part is held at the TCP).
+  ``tool.part_d6`` (registry name -> m) and ``tool.part_d6_clearance`` (m) place the TCP per
+  assembly on the tool axis (:func:`twinfit_core.cell.choice.cell_for_assembly`); ``tcp_xyz`` is
+  the TCP without an assembly.
+
 Default layout: the two bases face each other across the table at distance ``base_distance`` along
 world x (left at ``-B/2``, right at ``+B/2``), each arm's ``base_link`` x-axis pointing at the table
 centre, so at q = 0 each arm stretches towards the other.
@@ -29,8 +42,9 @@ import yaml
 from numpy.typing import NDArray
 
 from twinfit_core import se3
+from twinfit_core.cell.geometry import ELBOW_OFFSET, SHOULDER_OFFSET
 from twinfit_core.errors import InputError
-from twinfit_core.kinematics.ur5e import JointLimits
+from twinfit_core.kinematics.ur5e import UR5E, JointLimits, URParams
 
 Vec3 = tuple[float, float, float]
 Vec6 = tuple[float, float, float, float, float, float]
@@ -38,6 +52,11 @@ Vec6 = tuple[float, float, float, float, float, float]
 ARMS: tuple[str, str] = ("left", "right")
 DEFAULT_BASE_DISTANCE = 0.9  # m
 DEFAULT_TABLE_HEIGHT = 0.75  # m (top surface above the floor)
+COLLISION_MODELS: tuple[str, str] = ("full", "arms_only")
+"""``full``: arms, grippers, parts, table, obstacles; ``arms_only``: the arm links only."""
+GRIPPERS: tuple[str, str] = ("robotiq_2f85", "none")
+"""Tool bodies: the Robotiq 2F-85 capsules, or none (the part held at the TCP, nothing between)."""
+DH_NAMES: tuple[str, ...] = ("d1", "a2", "a3", "d4", "d5", "d6")
 
 
 def rpy_matrix(rpy: Vec3 | NDArray[np.float64]) -> NDArray[np.float64]:
@@ -78,15 +97,37 @@ class TableConfig:
 
 
 @dataclass(frozen=True)
+class KinematicsConfig:
+    """The arms' model: a name, the standard-DH lengths of ``kinematics.ur5e`` and the two tube
+    offsets that place the capsule model (defaults: the UR5e)."""
+
+    model: str = "ur5e"
+    params: URParams = UR5E
+    shoulder_offset: float = SHOULDER_OFFSET  # m, upper-arm tube plane along the joint-2 axis
+    elbow_offset: float = ELBOW_OFFSET  # m, forearm tube plane along the joint-3 axis
+
+
+@dataclass(frozen=True)
 class ToolConfig:
-    """Flange (``tool0``) -> TCP: Robotiq 2F-85 + coupling, TCP between the fingertips."""
+    """Flange (``tool0``) -> TCP: Robotiq 2F-85 + coupling, TCP between the fingertips.
+
+    ``gripper="none"``: no gripper bodies, the part is held at the TCP. ``part_d6`` (pairs
+    ``(registry name, d6)``, m) and ``part_d6_clearance`` (m): the TCP per assembly on the tool axis,
+    ``d6 - kinematics.d6`` beyond the flange (:func:`twinfit_core.cell.choice.cell_for_assembly`)."""
 
     tcp_xyz: Vec3 = (0.0, 0.0, 0.16)
     tcp_rpy: Vec3 = (0.0, 0.0, 0.0)
+    gripper: str = "robotiq_2f85"
+    part_d6: tuple[tuple[str, float], ...] = ()
+    part_d6_clearance: float | None = None
 
     @property
     def tool0_tcp(self) -> NDArray[np.float64]:
         return pose_from_xyz_rpy(self.tcp_xyz, self.tcp_rpy)
+
+    @property
+    def has_gripper(self) -> bool:
+        return self.gripper != "none"
 
 
 @dataclass(frozen=True)
@@ -142,6 +183,13 @@ class CellConfig:
     limits: JointLimitsConfig = field(default_factory=JointLimitsConfig)
     safety_margin: float = 0.01  # m: minimum clearance between bodies
     obstacles: tuple[BoxObstacle, ...] = ()
+    kinematics: KinematicsConfig = field(default_factory=KinematicsConfig)
+    collision_model: str = "full"
+
+    def __post_init__(self) -> None:
+        if self.collision_model not in COLLISION_MODELS:
+            raise InputError(f"collision_model must be one of {', '.join(COLLISION_MODELS)}, "
+                             f"got {self.collision_model!r}")
 
     def arm(self, name: str) -> ArmMount:
         if name not in ARMS:
@@ -174,11 +222,22 @@ def cell_config_to_dict(config: CellConfig) -> dict[str, Any]:
         return {"base_xyz": list(a.base_xyz), "base_rpy": list(a.base_rpy)}
 
     lim = config.limits
+    k = config.kinematics
+    tool: dict[str, Any] = {"tcp_xyz": list(config.tool.tcp_xyz), "tcp_rpy": list(config.tool.tcp_rpy)}
+    if config.tool.gripper != ToolConfig.gripper:
+        tool["gripper"] = config.tool.gripper
+    if config.tool.part_d6:
+        tool["part_d6"] = dict(config.tool.part_d6)
+    if config.tool.part_d6_clearance is not None:
+        tool["part_d6_clearance"] = config.tool.part_d6_clearance
     return {
+        "kinematics": {"model": k.model, **{n: getattr(k.params, n) for n in DH_NAMES},
+                       "shoulder_offset": k.shoulder_offset, "elbow_offset": k.elbow_offset},
+        "collision_model": config.collision_model,
         "arms": {"left": arm(config.left), "right": arm(config.right)},
         "table": {"size_x": config.table.size_x, "size_y": config.table.size_y,
                   "height": config.table.height},
-        "tool": {"tcp_xyz": list(config.tool.tcp_xyz), "tcp_rpy": list(config.tool.tcp_rpy)},
+        "tool": tool,
         "gripper": {"stroke": config.gripper.stroke, "default_opening": config.gripper.default_opening,
                     "knuckle_closed_rad": config.gripper.knuckle_closed_rad},
         "joint_limits": {"lower": list(lim.lower), "upper": list(lim.upper), "velocity": list(lim.velocity),
@@ -193,7 +252,7 @@ def write_cell_config(config: CellConfig, path: str | Path) -> Path:
     """Write ``config`` as YAML (temp file + rename: never a half-written file)."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp")
-    text = ("# twinfit cell: two UR5e + Robotiq 2F-85 across a table. SI units (m, rad).\n"
+    text = (f"# twinfit cell: two {config.kinematics.model} arms across a table. SI units (m, rad).\n"
             "# Frames: world z up at the table-top centre; arms.<arm>.base_* = pose of the arm's 'base'\n"
             "# frame (DH frame 0; base_link = base turned by pi about z); rpy = URDF Rz(y) Ry(p) Rx(r);\n"
             "# tool.tcp_* = TCP in tool0 (flange).\n")
@@ -233,9 +292,8 @@ def cell_config_from_dict(data: Any) -> CellConfig:
     table = TableConfig(size_x=_positive(_key(t, "size_x", "table."), "table.size_x"),
                         size_y=_positive(_key(t, "size_y", "table."), "table.size_y"),
                         height=_positive(_key(t, "height", "table."), "table.height"))
-    tl = _mapping(_key(root, "tool", ""), "tool")
-    tool = ToolConfig(tcp_xyz=_vec(_key(tl, "tcp_xyz", "tool."), 3, "tool.tcp_xyz"),
-                      tcp_rpy=_vec(_key(tl, "tcp_rpy", "tool."), 3, "tool.tcp_rpy"))
+    kinematics = _kinematics(root.get("kinematics"))
+    tool = _tool(_mapping(_key(root, "tool", ""), "tool"))
     g = _mapping(_key(root, "gripper", ""), "gripper")
     stroke = _positive(_key(g, "stroke", "gripper."), "gripper.stroke")
     opening = _float(_key(g, "default_opening", "gripper."), "gripper.default_opening")
@@ -274,7 +332,55 @@ def cell_config_from_dict(data: Any) -> CellConfig:
         obstacles.append(BoxObstacle(name=name, size=size, xyz=_vec(_key(o, "xyz", f"{where}."), 3, f"{where}.xyz"),
                                      rpy=_vec(o.get("rpy", [0.0, 0.0, 0.0]), 3, f"{where}.rpy")))
     return CellConfig(left=mounts["left"], right=mounts["right"], table=table, tool=tool, gripper=gripper,
-                      limits=limits, safety_margin=margin, obstacles=tuple(obstacles))
+                      limits=limits, safety_margin=margin, obstacles=tuple(obstacles), kinematics=kinematics,
+                      collision_model=root.get("collision_model", "full"))  # checked by CellConfig
+
+
+def _kinematics(raw: Any) -> KinematicsConfig:
+    """The ``kinematics`` block (absent: the UR5e). d1, d4, d5, d6 > 0 and a2, a3 < 0 (UR convention:
+    the arm stretches along -x of its base at q = 0); the tube offsets >= 0."""
+    if raw is None:
+        return KinematicsConfig()
+    k = _mapping(raw, "kinematics")
+    model = _key(k, "model", "kinematics.")
+    if not isinstance(model, str) or not model.strip():
+        raise InputError(f"kinematics.model must be a non-empty name, got {model!r}")
+    dh = {}
+    for name in DH_NAMES:
+        value = _float(_key(k, name, "kinematics."), f"kinematics.{name}")
+        if name in ("a2", "a3") and value >= 0:
+            raise InputError(f"kinematics.{name} must be < 0 m (UR convention), got {value}")
+        if name not in ("a2", "a3") and value <= 0:
+            raise InputError(f"kinematics.{name} must be > 0 m, got {value}")
+        dh[name] = value
+    offsets = {}
+    for name, default in (("shoulder_offset", SHOULDER_OFFSET), ("elbow_offset", ELBOW_OFFSET)):
+        offsets[name] = _float(k.get(name, default), f"kinematics.{name}")
+        if offsets[name] < 0:
+            raise InputError(f"kinematics.{name} must be >= 0 m, got {offsets[name]}")
+    unknown = sorted(set(k) - {"model", *DH_NAMES, *offsets})
+    if unknown:
+        raise InputError(f"kinematics: unknown key(s) {', '.join(unknown)} (expected model, "
+                         f"{', '.join(DH_NAMES)}, shoulder_offset, elbow_offset)")
+    return KinematicsConfig(model=model.strip(), params=URParams(**dh), **offsets)
+
+
+def _tool(tl: Mapping[str, Any]) -> ToolConfig:
+    gripper = tl.get("gripper", ToolConfig.gripper)
+    if gripper not in GRIPPERS:
+        raise InputError(f"tool.gripper must be one of {', '.join(GRIPPERS)}, got {gripper!r}")
+    raw_d6 = tl.get("part_d6", {}) or {}
+    if not isinstance(raw_d6, Mapping):
+        raise InputError(f"tool.part_d6 must map assembly names to d6 (m), got {type(raw_d6).__name__}")
+    part_d6 = tuple((str(name), _positive(v, f"tool.part_d6.{name}")) for name, v in raw_d6.items())
+    clearance = tl.get("part_d6_clearance")
+    if clearance is not None:
+        clearance = _float(clearance, "tool.part_d6_clearance")
+        if clearance < 0:
+            raise InputError(f"tool.part_d6_clearance must be >= 0 m, got {clearance}")
+    return ToolConfig(tcp_xyz=_vec(_key(tl, "tcp_xyz", "tool."), 3, "tool.tcp_xyz"),
+                      tcp_rpy=_vec(_key(tl, "tcp_rpy", "tool."), 3, "tool.tcp_rpy"),
+                      gripper=gripper, part_d6=part_d6, part_d6_clearance=clearance)
 
 
 # ----------------------------------------------------------------------------- validation helpers

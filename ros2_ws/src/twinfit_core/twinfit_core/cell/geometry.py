@@ -29,6 +29,14 @@ The radii leave the non-adjacent pairs of one arm more than the default 0.01 m m
 configuration where the links cannot physically touch (wrist 1 vs wrist 3 and forearm vs wrist 2 are
 the tight ones), so the margin does not flag a self-collision that cannot happen.
 
+Another UR model (the cell's ``kinematics`` block, e.g. the UR5 CB of ``config/cell_paper.yaml``)
+keeps these sizes and moves the shapes with its lengths: the tubes span ``a2`` / ``a3`` at the
+model's ``shoulder_offset`` / ``elbow_offset``, the wrist-1 housing ends ``0.045`` m before ``d4``,
+the wrists sit at their DH frames (``d5``, ``d6``), and the base and shoulder housings keep their
+height below the shoulder axis (shifted by ``d1 - 0.1625``). The UR5 CB and the UR5e have the same
+link diameters within millimetres, so sizes stay; positions are what the lengths change.
+:func:`cell_arm_capsules` gives one arm's capsules of a cell (its kinematics, tool and collision model).
+
 Gripper (Robotiq 2F-85), defined in the TCP frame (z from the flange towards the fingertips, TCP
 between the fingertips, fingers closing along the TCP y axis) and fixed in frame 6 through the tool
 transform: a coupling from the flange to the body (r 0.04), the body (r 0.05, its palm 0.045 m
@@ -39,12 +47,16 @@ above the TCP), and per finger a knuckle/linkage capsule from the body to the pa
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from twinfit_core.errors import InputError
 from twinfit_core.kinematics.ur5e import UR5E, URParams
+
+if TYPE_CHECKING:  # pragma: no cover - typing only
+    from twinfit_core.cell.config import CellConfig
 
 Vec3 = tuple[float, float, float]
 
@@ -87,12 +99,15 @@ def _v(*x: float) -> Vec3:
     return (float(x[0]), float(x[1]), float(x[2]))
 
 
-def ur5e_link_capsules(params: URParams = UR5E) -> tuple[Capsule, ...]:
-    """The arm's own links (no gripper), see the module table."""
-    so, eo = SHOULDER_OFFSET, ELBOW_OFFSET
+def ur5e_link_capsules(params: URParams = UR5E, shoulder_offset: float = SHOULDER_OFFSET,
+                       elbow_offset: float = ELBOW_OFFSET) -> tuple[Capsule, ...]:
+    """The arm's own links (no gripper), see the module table (placed by ``params`` and the offsets)."""
+    so, eo = shoulder_offset, elbow_offset
+    lift = params.d1 - UR5E.d1  # the base housing keeps its height below the shoulder axis
+    base_top = 0.09 + lift
     return (
-        Capsule("base", "base_link_inertia", 0, _v(0, 0, 0.03), _v(0, 0, 0.09), 0.076),
-        Capsule("shoulder", "shoulder_link", 1, _v(0, -(params.d1 - 0.09), 0), _v(0, 0, 0), 0.075),
+        Capsule("base", "base_link_inertia", 0, _v(0, 0, 0.03 + lift), _v(0, 0, base_top), 0.076),
+        Capsule("shoulder", "shoulder_link", 1, _v(0, -(params.d1 - base_top), 0), _v(0, 0, 0), 0.075),
         Capsule("shoulder_joint2", "shoulder_link", 1, _v(0, 0, 0), _v(0, 0, so), 0.075),
         Capsule("upper_arm", "upper_arm_link", 2, _v(-params.a2, 0, so), _v(0, 0, so), 0.060),
         Capsule("elbow", "upper_arm_link", 2, _v(0, 0, so), _v(0, 0, eo), 0.060),
@@ -140,6 +155,16 @@ def arm_capsules(tool0_tcp: ArrayLike, opening: float, params: URParams = UR5E,
                  stroke: float = 0.085) -> tuple[Capsule, ...]:
     """All capsules of one arm with its gripper (links first, then gripper)."""
     return ur5e_link_capsules(params) + gripper_capsules(tool0_tcp, opening, stroke)
+
+
+def cell_arm_capsules(config: CellConfig, opening: float, collision_model: str | None = None) -> tuple[Capsule, ...]:
+    """One arm's capsules in a cell: its links (placed by ``config.kinematics``), then the gripper's
+    at ``opening`` when the tool has one and the collision model (default the config's) is ``full``."""
+    k = config.kinematics
+    links = ur5e_link_capsules(k.params, k.shoulder_offset, k.elbow_offset)
+    if (collision_model or config.collision_model) != "full" or not config.tool.has_gripper:
+        return links
+    return links + gripper_capsules(config.tool.tool0_tcp, opening, config.gripper.stroke)
 
 
 def capsule_endpoints(caps: tuple[Capsule, ...]) -> tuple[NDArray[np.float64], NDArray[np.float64],

@@ -51,6 +51,14 @@ along the chain fingers -> body -> coupling -> flange, so if a gripper capsule i
 either some capsule of that chain crosses the surface (found by the mesh check) or the whole chain,
 ``wrist_3`` included, is inside, and ``wrist_3`` is checked against the hull.
 
+Cell model
+----------
+The arms move by the cell's kinematics (``config.kinematics``: DH lengths for ``fk_frames`` and the
+capsules' placement). ``config.collision_model == "arms_only"`` (the published simulation's model)
+keeps only the arm links: no gripper capsules, no table or obstacle boxes, and parts are accepted
+(``set_part``, ``set_fixed_part``) but have no checked pair, so only self- and arm-arm contacts count.
+A tool without a gripper (``tool.gripper: none``) has no gripper capsules in either model.
+
 Straight joint-space edges are checked by :meth:`CellCollisionWorld.check_edges`
 (:mod:`twinfit_core.collision.edges`).
 """
@@ -67,7 +75,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from twinfit_core import se3
 from twinfit_core.cell.config import ARMS, CellConfig
-from twinfit_core.cell.geometry import Capsule, arm_capsules, gripper_capsules
+from twinfit_core.cell.geometry import Capsule, cell_arm_capsules, gripper_capsules
 from twinfit_core.collision import edges
 from twinfit_core.collision.bvh import bvh_mesh
 from twinfit_core.collision.primitives import (
@@ -77,7 +85,7 @@ from twinfit_core.collision.primitives import (
 )
 from twinfit_core.collision.verdicts import NEAR_CACHE_SLACK_M, MeshVerdicts
 from twinfit_core.errors import InputError
-from twinfit_core.kinematics.ur5e import UR5E, URParams, fk_frames
+from twinfit_core.kinematics.ur5e import fk_frames
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -167,9 +175,10 @@ def _z_to(direction: FloatArray) -> FloatArray:
 class CellCollisionWorld:
     """Batched collision checks of the cell (see the module docstring for what is checked)."""
 
-    def __init__(self, config: CellConfig, margin: float | None = None, params: URParams = UR5E) -> None:
+    def __init__(self, config: CellConfig, margin: float | None = None) -> None:
         self.config = config
-        self.params = params
+        self.params = config.kinematics.params
+        self.collision_model = config.collision_model
         m = config.safety_margin if margin is None else float(margin)
         if not math.isfinite(m) or m < 0:
             raise InputError(f"collision margin must be a finite number >= 0 m, got {margin!r}")
@@ -180,11 +189,17 @@ class CellCollisionWorld:
         self._parts: dict[str, _Part] = {}
         self._boxes: list[_Box] = []
         self._verdicts = MeshVerdicts(min(NEAR_CACHE_SLACK_M, m)) if m > 0 else None
-        t = config.table
-        self._add_box("table", se3.make(np.eye(3), [0.0, 0.0, -t.height / 2]), (t.size_x, t.size_y, t.height))
-        for ob in config.obstacles:
-            self._add_box(f"obstacle/{ob.name}", ob.pose, ob.size)
+        if self.checks_environment:
+            t = config.table
+            self._add_box("table", se3.make(np.eye(3), [0.0, 0.0, -t.height / 2]), (t.size_x, t.size_y, t.height))
+            for ob in config.obstacles:
+                self._add_box(f"obstacle/{ob.name}", ob.pose, ob.size)
         self._build_capsules()
+
+    @property
+    def checks_environment(self) -> bool:
+        """Whether grippers, parts, the table and obstacles count (``full``), or the arm links only."""
+        return self.collision_model == "full"
 
     # ------------------------------------------------------------------ set-up
     def _add_box(self, name: str, pose: FloatArray, size: Iterable[float]) -> None:
@@ -196,7 +211,7 @@ class CellCollisionWorld:
         caps: list[Capsule] = []
         arm_of: list[int] = []
         for a, arm in enumerate(ARMS):
-            cs = arm_capsules(self._tool, self._openings[arm], self.params, self.config.gripper.stroke)
+            cs = cell_arm_capsules(self.config, self._openings[arm])
             caps += cs
             arm_of += [a] * len(cs)
         self.capsules: tuple[Capsule, ...] = tuple(caps)
@@ -229,8 +244,8 @@ class CellCollisionWorld:
                                                                                          strict=True)]
         self._cb_names = [(self.capsule_names[c], self._boxes[b].name) for c, b in zip(self._cb_c, self._cb_b,
                                                                                        strict=True)]
-        self._box_inv = np.array([b.inv for b in self._boxes])[self._cb_b]  # (P, 4, 4)
-        self._box_half = np.array([b.half for b in self._boxes])[self._cb_b]
+        self._box_inv = np.array([b.inv for b in self._boxes]).reshape(-1, 4, 4)[self._cb_b]  # (P, 4, 4)
+        self._box_half = np.array([b.half for b in self._boxes]).reshape(-1, 3)[self._cb_b]
         self._half_extent_cap = self._half_len + self._r  # farthest capsule point from its centre
         if getattr(self, "_verdicts", None) is not None:
             self._verdicts.clear()  # capsules changed: cached mesh verdicts are void
@@ -315,8 +330,13 @@ class CellCollisionWorld:
         return part
 
     def _index_part(self, part: _Part) -> None:
-        """Split the part's pairs into constant ones (computed now) and per-configuration ones."""
+        """Split the part's pairs into constant ones (computed now) and per-configuration ones
+        (none with the ``arms_only`` model)."""
         caps, near, static = [], [], []
+        if not self.checks_environment:
+            part.caps, part.near, part.boxes, part.static = (np.zeros(0, np.intp), np.zeros(0, bool),
+                                                             np.zeros(0, np.intp), [])
+            return
         req, res = coal.DistanceRequest(), coal.DistanceResult()
         holder = None if part.arm is None else ARMS.index(part.arm)
         for k, cname in enumerate(self.capsule_names):
@@ -418,7 +438,7 @@ class CellCollisionWorld:
                 ext = np.maximum(np.linalg.norm(self._p0[m], axis=1), np.linalg.norm(self._p1[m], axis=1)) + self._r[m]
                 reach_in_frame[f] = ext.max()
         for part in self._parts.values():
-            if part.arm == arm:
+            if part.arm == arm and self.checks_environment:
                 c6 = (self._tool @ part.pose)[:3, :3] @ part.center + (self._tool @ part.pose)[:3, 3]
                 reach_in_frame[6] = max(reach_in_frame[6], float(np.linalg.norm(c6)) + part.radius)
         out = np.zeros(6)

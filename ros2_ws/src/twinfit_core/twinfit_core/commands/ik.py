@@ -3,8 +3,9 @@
 The pose is given in the arm's ``base`` frame (DH frame 0, the UR controller's Base; use
 ``--frame base_link`` for the REP-103 ``<prefix>base_link``, turned by pi about z). It is the TCP
 pose (``T_base_tcp = T_base_tool0 @ T_tool0_tcp``) unless ``--flange`` is given, in which case it is
-the pose of ``tool0`` itself. The tool transform comes from ``--cell config/cell.yaml`` if given,
-else it is a translation of 0.16 m along tool0's z axis (the Robotiq 2F-85 fingertip centre).
+the pose of ``tool0`` itself. The tool transform and the arm's DH parameters come from ``--cell
+config/cell.yaml`` if given, else they are a translation of 0.16 m along tool0's z axis (the Robotiq
+2F-85 fingertip centre) and the UR5e.
 Exit code 0 if at least one solution exists, 1 if the pose is unreachable, 2 on bad input.
 """
 
@@ -67,15 +68,16 @@ def _parse_pose(args: argparse.Namespace) -> np.ndarray:
     return se3.from_xyz_quat(np.array(values[:3]), quat / norm)
 
 
-def _tool_from_cell(path: str) -> np.ndarray:
+def _cell_tool_and_params(path: str) -> tuple[np.ndarray, ur5e.URParams]:
+    """The cell's TCP transform and arm kinematics (``kinematics`` block; default the UR5e)."""
     try:
         config_module = importlib.import_module("twinfit_core.cell.config")
     except ModuleNotFoundError:
         print("twinfit ik: note: cell configuration support is not available in this build; "
               f"using the default TCP ({DEFAULT_TCP_Z} m along tool0 z)", file=sys.stderr)
-        return default_tool()
+        return default_tool(), ur5e.UR5E
     config = config_module.load_cell_config(path)  # raises InputError on a bad file
-    return np.asarray(config.tool.tool0_tcp, dtype=float)
+    return np.asarray(config.tool.tool0_tcp, dtype=float), config.kinematics.params
 
 
 def solve(args: argparse.Namespace) -> dict[str, Any]:
@@ -83,8 +85,10 @@ def solve(args: argparse.Namespace) -> dict[str, Any]:
     pose = _parse_pose(args)
     if args.frame == "base_link":
         pose = se3.inverse(ur5e.T_BASE_LINK_BASE) @ pose
-    tool = None if args.flange else (_tool_from_cell(args.cell) if args.cell else default_tool())
-    solutions, valid = ur5e.ik(pose, tool=tool)
+    tool, params = _cell_tool_and_params(args.cell) if args.cell else (default_tool(), ur5e.UR5E)
+    if args.flange:
+        tool = None
+    solutions, valid = ur5e.ik(pose, params, tool=tool)
     names = ur5e.joint_names(f"{args.arm}_")
     found = []
     for k in np.flatnonzero(valid):

@@ -7,7 +7,7 @@ import math
 
 from twinfit_core.algorithms import ALGORITHMS, OBJECTIVES
 from twinfit_core.commands._output import dumps
-from twinfit_core.commands._search_args import add_search_arguments, check_search_arguments
+from twinfit_core.commands._search_args import add_search_arguments, check_search_arguments, resolve_cell
 from twinfit_core.errors import InputError
 from twinfit_core.progress import StderrProgress
 
@@ -38,20 +38,22 @@ def run(args: argparse.Namespace) -> int:
     if args.densify and not args.path:
         raise InputError("--densify applies to an imported path: give --path FILE")
     assembly = resolve_assembly(args.assembly, args.scale)
+    cell, cell_info = resolve_cell(args, assembly)
     path, path_check = None, None
     if args.path:
         from twinfit_core.path_import import check_imported_path
 
-        path, path_check = check_imported_path(read_relative_path(args.path), assembly, densify_path=args.densify,
-                                               where=args.path)
+        path, path_check = check_imported_path(read_relative_path(args.path), assembly, cell=cell,
+                                               densify_path=args.densify, where=args.path)
         if not args.json:
             print(path_check.summary())
     progress = None if args.quiet else StderrProgress(f"plan {args.algorithm}")
     plan, search = plan_assembly(assembly, args.algorithm, objective=args.objective, valid_target=args.valid,
                                  time_budget_s=args.time_budget, seed=args.seed, workers=args.workers,
-                                 relative_path=path, progress=progress, freeflying_budget_s=args.free_flying_budget,
+                                 cell=cell, relative_path=path, progress=progress,
+                                 freeflying_budget_s=args.free_flying_budget,
                                  pathwise=PathwiseConfig(check_collisions=not args.no_collisions))
-    summary = {"success": plan is not None, **search.summary(), "failures": search.failures}
+    summary = {"success": plan is not None, **search.summary(), "failures": search.failures, "cell": cell_info}
     if path_check is not None:
         summary["path_check"] = path_check.to_dict()
     if plan is not None:
@@ -67,6 +69,8 @@ def run(args: argparse.Namespace) -> int:
     else:
         m = plan.metrics
         print(f"plan {plan.plan_id}: {plan.assembly} with {plan.algorithm} ({plan.objective})")
+        print(f"  cell model: {cell_info['name']} ({cell_info['model']}, collision model {cell_info['collision_model']}, "
+              f"gripper {cell_info['gripper']}, TCP {cell_info['tcp_xyz'][2]:.4f} m beyond the flange)")
         print(f"  placements: {search.valid} valid of {search.trials} trials "
               f"({100 * search.success_rate:.1f}%) in {search.seconds:.1f} s, stopped: {search.stopped_reason}")
         print(f"  makespan: {m['makespan_deg']:.1f} deg = {m['makespan_s']:.2f} s; path error "

@@ -30,7 +30,7 @@ from __future__ import annotations
 import numpy as np
 
 from twinfit_core import se3
-from twinfit_core.kinematics import UR5E, fk_frames
+from twinfit_core.kinematics import fk_frames
 from twinfit_core.pathwise.problem import PathwiseProblem
 from twinfit_core.pathwise.samplers import part_poses
 
@@ -223,7 +223,7 @@ def path_error_bound_m(problem: PathwiseProblem, joint_path: np.ndarray,
     world_pts = se3.transform_points(p2, pts)  # (L, P, 3)
     radius = []
     for arm, sl in (("left", slice(0, 6)), ("right", slice(6, 12))):
-        frames = fk_frames(q[:, sl], UR5E)
+        frames = fk_frames(q[:, sl], problem.arm_params)
         r = _arm_radius(world_pts, frames, problem.cell.arm(arm).base_pose)  # (L,)
         radius.append(np.maximum(r[:-1], r[1:]))
     steps = joint_steps(q)

@@ -19,6 +19,7 @@ from twinfit_core.errors import InputError
 
 if TYPE_CHECKING:  # pragma: no cover - typing only
     from twinfit_core.cell.config import CellConfig
+    from twinfit_core.kinematics.ur5e import URParams
 
 NORMS = ("max", "l1")
 
@@ -74,7 +75,10 @@ class PathwiseConfig:
 
 @dataclass(frozen=True)
 class PathwiseProblem:
-    """What to realize: a relative path of B2 in B1's frame, the cell, the grasps and the part meshes."""
+    """What to realize: a relative path of B2 in B1's frame, the cell, the grasps and the part meshes.
+
+    The cell decides the arms' kinematics (:attr:`arm_params`, used by the samplers' IK and the
+    metrics' FK) and, through :func:`twinfit_core.pathwise.make_world`, the collision model."""
 
     relative_path: np.ndarray
     cell: CellConfig
@@ -103,6 +107,11 @@ class PathwiseProblem:
     @property
     def waypoints(self) -> int:
         return int(self.relative_path.shape[0])
+
+    @property
+    def arm_params(self) -> URParams:
+        """The DH parameters every ``fk``/``ik`` of this problem uses: the cell's kinematics (both arms)."""
+        return self.cell.kinematics.params
 
 
 @dataclass(frozen=True)

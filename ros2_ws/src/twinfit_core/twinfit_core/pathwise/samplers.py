@@ -11,7 +11,8 @@ around a joint that would have to wind beyond its range -- such a path fails wit
 
 Frames: ``part world pose = T_world_base @ fk(q) @ T_tool0_tcp @ grasp`` with ``grasp`` the pose of
 the part in the TCP frame, so the IK target of a part pose ``P`` is
-``inv(T_world_base) @ P @ inv(grasp)`` (a TCP pose in the arm's base frame).
+``inv(T_world_base) @ P @ inv(grasp)`` (a TCP pose in the arm's base frame). ``fk``/``ik`` use the
+cell's kinematics (``cell.kinematics.params``: the UR5e by default).
 """
 
 from __future__ import annotations
@@ -19,12 +20,13 @@ from __future__ import annotations
 import functools
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
 from twinfit_core import se3
 from twinfit_core.cell.config import CellConfig
-from twinfit_core.kinematics import UR5E, JointLimits, fk, ik
+from twinfit_core.kinematics import JointLimits, fk, ik
 
 TWO_PI = 2.0 * math.pi
 ARM_INDEX = {"left": 0, "right": 1}
@@ -59,13 +61,14 @@ def wrapped_difference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return d
 
 
-_LAST_FRAMES: list[tuple[CellConfig, dict[str, np.ndarray]]] = []
+_LAST_FRAMES: list[tuple[CellConfig, dict[str, Any]]] = []
 """The most recent cell and its frames: an identity check is much cheaper than hashing the config
 (GPW-IK asks for the frames of the same cell thousands of times per placement)."""
 
 
-def _frames(cell: CellConfig) -> dict[str, np.ndarray]:
-    """Base poses, their inverses and the tool of a cell (memoized: ``CellConfig`` is frozen)."""
+def _frames(cell: CellConfig) -> dict[str, Any]:
+    """Base poses, their inverses, the tool and the DH parameters of a cell (memoized: ``CellConfig``
+    is frozen)."""
     if _LAST_FRAMES and _LAST_FRAMES[0][0] is cell:
         return _LAST_FRAMES[0][1]
     try:
@@ -76,8 +79,8 @@ def _frames(cell: CellConfig) -> dict[str, np.ndarray]:
     return frames
 
 
-def _compute_frames(cell: CellConfig) -> dict[str, np.ndarray]:
-    out = {"tool": cell.tool.tool0_tcp}
+def _compute_frames(cell: CellConfig) -> dict[str, Any]:
+    out: dict[str, Any] = {"tool": cell.tool.tool0_tcp, "params": cell.kinematics.params}
     for arm in ARM_INDEX:
         base = cell.arm(arm).base_pose
         out[arm] = base
@@ -104,7 +107,7 @@ def tcp_targets(cell: CellConfig, arm: str, part_poses: np.ndarray, grasp: np.nd
 def part_poses(cell: CellConfig, arm: str, q: np.ndarray, grasp: np.ndarray) -> np.ndarray:
     """World poses of the part held by ``arm`` at joint configurations ``q (..., 6)``."""
     f = _frames(cell)
-    return f[arm] @ fk(np.asarray(q, dtype=float), UR5E, f["tool"]) @ np.asarray(grasp, dtype=float)
+    return f[arm] @ fk(np.asarray(q, dtype=float), f["params"], f["tool"]) @ np.asarray(grasp, dtype=float)
 
 
 def has_representation(q: np.ndarray, limits: JointLimits) -> np.ndarray:
@@ -127,7 +130,7 @@ def sample_ik(cell: CellConfig, requests: Sequence[tuple[str, np.ndarray, np.nda
     targets = [tcp_targets(cell, arm, np.asarray(p, dtype=float).reshape(-1, 4, 4), g) for arm, p, g in requests]
     sizes = [t.shape[0] for t in targets]
     allt = np.concatenate(targets, axis=0) if len(targets) > 1 else targets[0]
-    sol, valid = ik(allt, UR5E, f["tool"], singular_q6=singular_q6)
+    sol, valid = ik(allt, f["params"], f["tool"], singular_q6=singular_q6)
     if sol.shape[0] and not bool(f["wide"]):
         valid = valid & has_representation(sol, arm_limits(cell))
     out = []

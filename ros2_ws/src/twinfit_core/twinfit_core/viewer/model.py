@@ -248,7 +248,7 @@ class ViewerModel:
     def frames(self, q: np.ndarray) -> np.ndarray:
         """World DH frames ``(2, 7, 4, 4)`` of both arms at ``q`` (12,)."""
         q = np.asarray(q, dtype=float).reshape(12)
-        return np.stack([self.cell.arm(arm).base_pose @ fk_frames(q[6 * a:6 * a + 6][None])[0]
+        return np.stack([self.cell.arm(arm).base_pose @ fk_frames(q[6 * a:6 * a + 6][None], self.cell.kinematics.params)[0]
                          for a, arm in enumerate(ARMS)])
 
     def _state(self, t: float, q: np.ndarray, phase: str, grip: dict[str, str]) -> SceneState:
