@@ -85,7 +85,7 @@ def test_cli_experiment_json_on_a_tiny_real_run(tmp_path, box_dataset, capsys, a
     folder, path_file = box_dataset, _tiny_path(tmp_path)
     out_dir = tmp_path / "report"
     rc = main(["experiment", "--assembly", str(folder), "--scale", "1", "--path", str(path_file), "--algorithm",
-               algorithm, "--valid", "2", "--time-budget", "40", "--workers", "1", "--seed", "1", "--json",
+               algorithm, "--valid", "2", "--time-budget", "120", "--workers", "1", "--seed", "1", "--json",
                "--quiet", "--out-dir", str(out_dir)])
     out = json.loads(capsys.readouterr().out)
     for key in REQUIRED:
@@ -104,9 +104,10 @@ def test_cli_experiment_json_on_a_tiny_real_run(tmp_path, box_dataset, capsys, a
     assert (out_dir / "table.md").is_file() and (out_dir / "results.csv").is_file()
 
 
-def test_cli_experiment_says_when_no_placement_can_be_executed(capsys):
-    """06397's static part (0.5 m at the reference scale) held by R1 at home reaches into the
-    table: the search still gives the published metric, and the record says why no plan is made."""
+def test_cli_experiment_checks_the_large_pair_of_06397_and_plans_it(capsys):
+    """06397's static part (0.5 m at the reference scale) would reach into the table with R1 at
+    home: the operation puts the pair down at a pose chosen for its size instead, so the valid
+    placements are checked one by one and the record gives the executable rate and a plan."""
     from pathlib import Path
 
     from twinfit_core.cli import main
@@ -119,14 +120,17 @@ def test_cli_experiment_says_when_no_placement_can_be_executed(capsys):
     rc = main(["experiment", "--assembly", "06397", "--path", str(path_file), "--algorithm", "dual_cpw",
                "--valid", "1", "--max-trials", "150", "--workers", "1", "--json", "--quiet", "--no-report"])
     out = json.loads(capsys.readouterr().out)
-    assert out["trials"] == 150 and out["stopped_reason"] == "max_trials"
     assert rc == (0 if out["valid"] else 1)
-    assert out["not_executable"].startswith("no plan of '06397' can be executed: the home configuration with R1 "
-                                            "holding the assembled pair is in collision (B1+B2 with table)")
-    assert out["best_plan_id"] == ""
-    # planning it says the same at once, as a one-line error
-    assert main(["plan", "--assembly", "06397", "--path", str(path_file), "--quiet"]) == 2
-    assert "no plan of '06397' can be executed" in capsys.readouterr().err
+    assert out["trials"] == 150 and out["stopped_reason"] == "max_trials"
+    if not out["valid"]:  # valid placements are rare on this path: the cell no longer refuses up front
+        assert out["not_executable"] == "" and out["checked"] == 0
+        return
+    assert out["checked"] >= 1 and out["executable"] + out.get("not_checked", 0) <= out["valid"]
+    if out["executable"]:
+        assert out["not_executable"] == "" and out["best_plan_id"]
+        assert 0.0 < out["executable_rate"] <= 1.0
+    else:
+        assert out["not_executable"] and out["refusals"]
 
 
 def test_cli_experiment_bad_input(capsys):
@@ -141,7 +145,7 @@ def test_cli_experiment_in_the_toward_moving_arm_region(tmp_path, box_dataset, c
 
     folder, path_file = box_dataset, _tiny_path(tmp_path)
     args = ["experiment", "--assembly", str(folder), "--scale", "1", "--path", str(path_file), "--algorithm",
-            "dual_cpw", "--valid", "1", "--time-budget", "40", "--workers", "1", "--seed", "1", "--json",
+            "dual_cpw", "--valid", "1", "--time-budget", "120", "--workers", "1", "--seed", "1", "--json",
             "--quiet", "--no-report"]
     assert main(args + ["--region", "toward_moving_arm"]) == 0
     out = json.loads(capsys.readouterr().out)

@@ -98,3 +98,25 @@ def test_report_pools_the_seeds_and_writes_table_json_and_plots(pool_records: li
     assert len(data["cells"]) == 4 and len(data["rows"]) == 2 and "collisions=False" in data["reductions_pct"]
     for name in ("makespan_box", "path_error_box", "success_rate"):
         assert name in files and files[name].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_cli_sweep_writes_the_report_and_refuses_mixed_arguments(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    f = tmp_path / "sweep.yaml"
+    f.write_text("assemblies: [builtin]\nalgorithms: [gpw]\nseeds: [0]\nvalid: 1\nmax_trials: 4\n"
+                 "time_budget_s: 60\noptions: [{collisions: false}]\n")
+    run = subprocess.run([sys.executable, "-m", "twinfit_core.cli", "experiment", "--sweep", str(f),
+                          "--out-dir", str(tmp_path / "out"), "--json", "--quiet"],
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-2000:]
+    out = json.loads(run.stdout)
+    assert out["rows"][0]["algorithm"] == "gpw" and out["rows"][0]["valid"] == 1
+    assert (tmp_path / "out" / "table.md").is_file() and (tmp_path / "out" / "results.json").is_file()
+    bad = subprocess.run([sys.executable, "-m", "twinfit_core.cli", "experiment", "--sweep", str(f),
+                          "--assembly", "builtin"], capture_output=True, text=True, timeout=120)
+    assert bad.returncode != 0 and "not with --sweep" in bad.stderr and "Traceback" not in bad.stderr
+    lone = subprocess.run([sys.executable, "-m", "twinfit_core.cli", "experiment", "--assembly", "builtin"],
+                          capture_output=True, text=True, timeout=120)
+    assert lone.returncode != 0 and "required (or --sweep FILE)" in lone.stderr and "Traceback" not in lone.stderr

@@ -6,6 +6,10 @@ algorithm); every update rewrites, atomically, ``results.json`` (all records), `
 single-arm CPW-IK measured in the same directory) and, when matplotlib is installed, the plots
 ``makespan_box.png``, ``success_rate.png`` and ``path_error_box.png``. The published numbers are
 those of the package data file (:func:`twinfit_core.experiment.load_paper_results`).
+
+Beside each success rate (valid / trials, with its 95 % interval) the table gives the executable
+count and rate (executable / checked valid placements, 95 % Wilson interval, and how many were not
+checked), and under the table the refusal reasons, with counts, of the runs where none is executable.
 """
 
 from __future__ import annotations
@@ -29,6 +33,9 @@ from twinfit_core.fileio import atomic_write_bytes as _atomic_write
 from twinfit_core.fileio import to_jsonable
 
 CSV_COLUMNS = ("assembly", "algorithm", "collisions", "objective", "waypoints", "workers", "trials", "valid", "success_rate",
+               "success_rate_ci95_low", "success_rate_ci95_high", "executable", "checked", "not_checked",
+               "executable_rate", "executable_rate_ci95_low", "executable_rate_ci95_high", "check_s_mean",
+               "budget_s", "wall_s",
                "published_success_rate", "seconds", "seconds_per_valid", "trials_per_s",
                "makespan_deg_best", "makespan_deg_median", "makespan_deg_mean", "path_error_m_best",
                "path_error_m_median", "path_error_m_mean", "stopped_reason")
@@ -47,11 +54,15 @@ def load_runs(out_dir: str | Path) -> list[dict[str, Any]]:
 
 def update_runs(out_dir: str | Path, record: Mapping[str, Any]) -> list[dict[str, Any]]:
     """Add ``record`` (replacing the previous one of its assembly and algorithm) and rewrite all outputs."""
+    return update_report(out_dir, record)[0]
+
+
+def update_report(out_dir: str | Path, record: Mapping[str, Any]) -> tuple[list[dict[str, Any]], dict[str, Path]]:
+    """:func:`update_runs`, also returning the files written (:func:`write_report`)."""
     runs = [r for r in load_runs(out_dir) if _key(r) != _key(record)]
     runs.append(dict(to_jsonable(record)))
     runs.sort(key=lambda r: (not r.get("collisions", True), str(r["assembly"]), _alg_index(r["algorithm"])))
-    write_report(out_dir, runs)
-    return runs
+    return runs, write_report(out_dir, runs)
 
 
 def _key(r: Mapping[str, Any]) -> tuple[str, str, bool]:
@@ -84,6 +95,10 @@ def _flat(r: Mapping[str, Any]) -> dict[str, Any]:
     for m in ("makespan_deg", "path_error_m"):
         for s in ("best", "median", "mean"):
             row[f"{m}_{s}"] = (r.get(m) or {}).get(s)
+    for key in ("success_rate", "executable_rate"):
+        ci = r.get(f"{key}_ci95") or [None, None]
+        row[f"{key}_ci95_low"], row[f"{key}_ci95_high"] = ci[0], ci[1]
+    row["check_s_mean"] = (r.get("check_s") or {}).get("mean")
     return row
 
 
@@ -141,24 +156,63 @@ def _fmt(v: Any, spec: str = ".3g", pct: bool = False) -> str:
     return f"{100 * f:.1f}%" if pct else format(f, spec)
 
 
+def _rate(rate: Any, ci: Any) -> str:
+    """``12.3% [8.1, 17.0]`` (the interval in %), or the rate alone."""
+    text = _fmt(rate, pct=True)
+    if isinstance(ci, Sequence) and len(ci) == 2 and all(math.isfinite(_num(x)) for x in ci):
+        text += f" [{100 * _num(ci[0]):.1f}, {100 * _num(ci[1]):.1f}]"
+    return text
+
+
+def executable_cell(r: Mapping[str, Any]) -> str:
+    """``executable/checked = rate [interval]`` (and how many were not checked), or why there is none."""
+    if r.get("executable") is None:
+        if not r.get("collisions", True):
+            return "not checked (kinematics)"
+        return "not checked" + (" (nothing executable)" if r.get("not_executable", "").startswith("no plan of") else "")
+    text = f"{r['executable']}/{r.get('checked', 0)}"
+    if r.get("checked"):
+        text += f" = {_rate(r.get('executable_rate'), r.get('executable_rate_ci95'))}"
+    if r.get("not_checked"):
+        text += f", {r['not_checked']} not checked"
+    return text
+
+
+def _cell_text(text: str) -> str:
+    return str(text).replace("|", "/").replace("\n", " ")
+
+
 def markdown_table(runs: Sequence[Mapping[str, Any]]) -> str:
     lines = ["# Placement-search experiments", "",
              "Ours: this code on this machine (full collision model: arms, grippers, parts, table). "
              "Published: the two-arm paper's success rates; reference code: the published code run here.", "",
-             "| assembly | algorithm | collisions | waypoints | trials | valid | success | published | s / valid | "
-             "trials/s | makespan best / median / mean (deg) | path error median (mm) | stop |",
-             "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---|---:|---|"]
+             "Success: valid / trials [95 % interval]. Executable: placements the trajectory streamer would "
+             "execute, of the checked valid ones [95 % Wilson interval]; check: mean seconds per placement; "
+             "wall: the whole run against its budget.", "",
+             "| assembly | algorithm | collisions | waypoints | trials | valid | success | published | executable | "
+             "check (s) | s / valid | trials/s | makespan best / median / mean (deg) | path error median (mm) | "
+             "wall / budget (s) | stop |",
+             "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|---|"]
     for r in runs:
         mk = r.get("makespan_deg") or {}
         pe = r.get("path_error_m") or {}
         lines.append(
             f"| {r['assembly']} | {LABELS.get(r['algorithm'], r['algorithm'])} | "
             f"{'full' if r.get('collisions', True) else 'none (kinematics)'} | {r.get('waypoints', '')} | "
-            f"{r.get('trials')} | {r.get('valid')} | {_fmt(r.get('success_rate'), pct=True)} | "
-            f"{_fmt(r.get('published_success_rate'), pct=True)} | {_fmt(r.get('seconds_per_valid'))} | "
+            f"{r.get('trials')} | {r.get('valid')} | {_rate(r.get('success_rate'), r.get('success_rate_ci95'))} | "
+            f"{_fmt(r.get('published_success_rate'), pct=True)} | {executable_cell(r)} | "
+            f"{_fmt((r.get('check_s') or {}).get('mean'), '.2f')} | {_fmt(r.get('seconds_per_valid'))} | "
             f"{_fmt(r.get('trials_per_s'))} | {_fmt(mk.get('best'), '.1f')} / {_fmt(mk.get('median'), '.1f')} / "
             f"{_fmt(mk.get('mean'), '.1f')} | {_fmt(_num(pe.get('median')) * 1e3, '.3g')} | "
-            f"{r.get('stopped_reason', '')} |")
+            f"{_fmt(r.get('wall_s'), '.1f')} / {_fmt(r.get('budget_s'), 'g')} | {r.get('stopped_reason', '')} |")
+    refused = [r for r in runs if r.get("executable") == 0 and r.get("refusals")]
+    if refused:
+        lines += ["", "## Why none is executable (refusals of the checked valid placements)", "",
+                  "| assembly | algorithm | refusals | reason (numbers as #) |", "|---|---|---:|---|"]
+        for r in refused:
+            for reason, n in r["refusals"].items():
+                lines.append(f"| {r['assembly']} | {LABELS.get(r['algorithm'], r['algorithm'])} | {n} | "
+                             f"{_cell_text(reason)} |")
     refs = [(r, REFERENCE_CODE[(r["assembly"], r["algorithm"])]) for r in runs
             if (r["assembly"], r["algorithm"]) in REFERENCE_CODE]
     if refs:

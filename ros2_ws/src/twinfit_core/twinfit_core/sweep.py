@@ -5,7 +5,7 @@ A sweep file (YAML) names the axes and the settings every cell shares::
     assemblies: [az, abc, "16505", "06397"]
     algorithms: [single_cpw, dual_cpw, gpw]
     seeds: [0, 1, 2]
-    options: [{}, {collisions: false}]   # optional: one entry per variant (keyword arguments)
+    options: [{}, {cell: paper, collision_model: arms_only}]   # optional: one entry per variant
     valid: 100                           # valid placements per cell
     time_budget_s: 120                   # per cell
     max_trials: null                     # optional trial cap per cell
@@ -39,7 +39,7 @@ from twinfit_core.algorithms import ALGORITHMS, LABELS
 from twinfit_core.errors import InputError, TwinfitError
 from twinfit_core.fileio import atomic_write_bytes, to_jsonable
 
-OPTION_KEYS = ("collisions", "region", "objective", "densify", "freeflying_budget_s")
+OPTION_KEYS = ("collisions", "cell", "collision_model", "region", "objective", "densify", "freeflying_budget_s")
 """Per-variant settings a sweep may vary (keyword arguments of the cell's experiment)."""
 Z95 = 1.959963984540054
 
@@ -145,15 +145,22 @@ def default_path_file(name: str) -> Path | None:
 
 def run_cell(cell: Cell) -> dict[str, Any]:
     """The experiment record of one cell (one worker process; no report files)."""
-    from twinfit_core.experiment import run_experiment
+    from twinfit_core.cell.choice import cell_for_assembly, cell_record, load_cell_choice
+    from twinfit_core.experiment import resolve_assembly, run_experiment
     from twinfit_core.pathwise.problem import PathwiseConfig
 
     option = dict(cell.option)
     collisions = bool(option.pop("collisions", True))
+    choice = option.pop("cell", None)
+    model = option.pop("collision_model", None)
     t0 = time.monotonic()
-    record = run_experiment(cell.assembly, cell.algorithm, valid=cell.valid, time_budget_s=cell.time_budget_s,
+    assembly = resolve_assembly(cell.assembly)
+    cell_config, source = load_cell_choice(choice, model)
+    cell_config = cell_for_assembly(cell_config, assembly)
+    record = run_experiment(assembly, cell.algorithm, valid=cell.valid, time_budget_s=cell.time_budget_s,
                             seed=cell.seed, workers=1, path_file=cell.path_file, max_trials=cell.max_trials,
-                            pathwise=PathwiseConfig(check_collisions=collisions), **option)
+                            pathwise=PathwiseConfig(check_collisions=collisions), cell=cell_config, **option)
+    record["cell"] = cell_record(cell_config, choice, source)
     record["variant"] = cell.variant
     record["cell_wall_s"] = time.monotonic() - t0
     return dict(to_jsonable(record))

@@ -10,6 +10,8 @@ allows more than its own configuration.
 through the points (:mod:`twinfit_core.execution.interpolation`), sampled densely and at every knot,
 for velocity, acceleration and jerk (:func:`~twinfit_core.execution.timing.check_limits`) and for the
 position range -- between the points too, where a spline can overshoot a range the points keep.
+Both evaluate the spline only where a limit can be reached (segment bounds from its coefficients):
+the results are those of evaluating every sample.
 """
 
 from __future__ import annotations
@@ -101,13 +103,18 @@ class MotionCheck:
 
 def check_motion(trajectory: TimedTrajectory, bounds: JointBounds, rate_hz: float = 500.0) -> MotionCheck:
     """Velocity, acceleration, jerk and position range on the controller's spline through
-    ``trajectory`` (dense samples at ``rate_hz`` and every knot)."""
+    ``trajectory`` (dense samples at ``rate_hz`` and every knot). The samples' positions are
+    evaluated only when the segments' position bounds (:meth:`JointSpline.position_bounds`) do not
+    already keep every segment inside the range (the common case: then no sample can leave it)."""
     report = check_limits(trajectory, bounds.motion, rate_hz)
     if trajectory.positions.shape[0] < 2:
         q = trajectory.positions
         t = trajectory.time[:1]
     else:
         spline = trajectory.spline()
+        lo, hi = spline.position_bounds()
+        if np.all(lo > bounds.lower) and np.all(hi < bounds.upper):
+            return MotionCheck(report, 0.0)
         t = dense_times(spline, rate_hz)
         q = spline.evaluate(t)[0]
     excess = np.maximum(bounds.lower - q, q - bounds.upper)

@@ -19,8 +19,8 @@ Assembly motion (:func:`parameterize_path`), all 12 joints on one time base:
    result is kept.
 5. The output is sampled every ``output_dt`` with position, velocity and acceleration, and
    **verified on the quintic spline the joint_trajectory_controller builds from those points**
-   (:func:`~twinfit_core.execution.timing.check_limits`), densely at ``check_rate_hz`` and at every
-   knot. Where a limit is exceeded, the speed is capped locally and steps 3-5 repeat; if violations
+   (:class:`~twinfit_core.execution.timing.DenseCheck`), densely at ``check_rate_hz`` and at every
+   knot (evaluating only the segments whose bounds can reach a limit: the same numbers). Where a limit is exceeded, the speed is capped locally and steps 3-5 repeat; if violations
    remain, the whole trajectory is slowed down uniformly by the smallest factor that satisfies every
    limit (time scaling by ``k`` divides velocity by ``k``, acceleration by ``k^2``, jerk by ``k^3``).
    The result therefore never exceeds a limit on the checked samples.
@@ -38,8 +38,8 @@ import numpy as np
 from scipy.interpolate import BSpline, make_interp_spline, make_lsq_spline
 
 from twinfit_core.errors import InputError, TwinfitError
-from twinfit_core.execution.interpolation import dense_times
 from twinfit_core.execution.timing import (
+    DenseCheck,
     LimitReport,
     Limits,
     TimedTrajectory,
@@ -318,11 +318,12 @@ def _parameterize_whole(path: np.ndarray, limits: Limits, cfg: TimingConfig) -> 
         for _ in range(cfg.max_iterations):
             total_iterations += 1
             traj, s_out, t_grid, s_t, speed = _profile(Q, s_grid, cap, acc_s, window_s, cfg)
-            report = check_limits(traj, limits, cfg.check_rate_hz)
+            check = DenseCheck(traj, limits, cfg.check_rate_hz)
+            report = check.report
             worst = max(report.velocity_ratio, report.acceleration_ratio**0.5, report.jerk_ratio ** (1 / 3))
             if worst <= cfg.margin ** (1 / 3):
                 break
-            _lower_cap(cap, traj, limits, cfg, s_grid, t_grid, s_t, speed, window_s)
+            _lower_cap(cap, check, cfg, s_grid, t_grid, s_t, speed, window_s)
         k = 1.0
         if not report.ok:
             k = max(report.velocity_ratio, report.acceleration_ratio**0.5, report.jerk_ratio ** (1 / 3)) * 1.001
@@ -346,29 +347,57 @@ def _parameterize_whole(path: np.ndarray, limits: Limits, cfg: TimingConfig) -> 
     return PathTiming(traj, s_out, S, report, iterations, slowed, path_err, notes)
 
 
-def _lower_cap(cap: np.ndarray, traj: TimedTrajectory, limits: Limits, cfg: TimingConfig, s_grid: np.ndarray,
+def _lower_cap(cap: np.ndarray, check: DenseCheck, cfg: TimingConfig, s_grid: np.ndarray,
                t_grid: np.ndarray, s_t: np.ndarray, speed: np.ndarray, window_s: float) -> None:
-    """Cap the speed around every violating sample at the needed fraction of its present speed."""
-    spline = traj.spline()
-    tc = dense_times(spline, cfg.check_rate_hz)
-    _, vv, aa, jj = spline.evaluate(tc)
-    need = np.maximum.reduce([np.max(np.abs(vv) / limits.velocity, 1),
-                              np.sqrt(np.max(np.abs(aa) / limits.acceleration, 1)),
-                              np.cbrt(np.max(np.abs(jj) / limits.jerk, 1))]) / cfg.margin ** (1 / 3)
-    bad = need > 1.0
-    if not np.any(bad):
+    """Cap the speed around every violating sample at the needed fraction of its present speed
+    (the samples of the trajectory's dense check, :meth:`DenseCheck.exceeding`)."""
+    t_bad, need_bad = check.exceeding(cfg.margin ** (1 / 3))
+    if t_bad.size == 0:
         return
-    s_lo = np.interp(tc[bad] - 0.25 * window_s, t_grid, s_t)
-    s_hi = np.interp(tc[bad] + 0.25 * window_s, t_grid, s_t)
-    f_bad = 1.0 / need[bad]
+    s_lo = np.interp(t_bad - 0.25 * window_s, t_grid, s_t)
+    s_hi = np.interp(t_bad + 0.25 * window_s, t_grid, s_t)
+    f_bad = 1.0 / need_bad
     r_now = np.interp(s_grid, s_t, speed)
     lo = np.searchsorted(s_grid, s_lo, "left")
     hi = np.searchsorted(s_grid, s_hi, "right")
-    factor = np.ones_like(cap)
-    for i0, i1, f in zip(lo, hi, f_bad, strict=True):
-        factor[i0:i1] = np.minimum(factor[i0:i1], f)
+    factor = _interval_min(cap.shape[0], lo, hi, f_bad)
     sel = factor < 1.0
     cap[sel] = np.minimum(cap[sel], factor[sel] * r_now[sel])
+
+
+def _interval_min(n: int, lo: np.ndarray, hi: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """``out[g] = min(1, min f[i] over the intervals lo[i] <= g < hi[i])`` for g in 0..n-1.
+
+    When both ends are sorted (the usual case: the samples are in time order and s(t) rises), the
+    intervals holding g are the consecutive ones from the first with hi > g to the last with
+    lo <= g, and a sparse table answers each range's minimum; otherwise one interval at a time."""
+    factor = np.ones(n)
+    if f.size == 0:
+        return factor
+    if np.any(np.diff(lo) < 0) or np.any(np.diff(hi) < 0):
+        for i0, i1, v in zip(lo, hi, f, strict=True):
+            factor[i0:i1] = np.minimum(factor[i0:i1], v)
+        return factor
+    g = np.arange(n)
+    first = np.searchsorted(hi, g, "right")  # first interval with hi > g
+    last = np.searchsorted(lo, g, "right")  # one past the last interval with lo <= g
+    has = first < last
+    if not np.any(has):
+        return factor
+    a, b = first[has], last[has]
+    table = [f]
+    while 2 ** len(table) <= f.size:
+        prev, step = table[-1], 2 ** (len(table) - 1)
+        table.append(np.minimum(prev[:-step], prev[step:]))
+    level = np.frexp((b - a).astype(np.float64))[1] - 1  # floor(log2(length)), exactly
+    width = 2 ** level
+    mins = np.empty(a.shape[0])
+    for lv in np.unique(level):
+        sel = level == lv
+        row = table[lv]
+        mins[sel] = np.minimum(row[a[sel]], row[b[sel] - width[sel]])
+    factor[has] = np.minimum(factor[has], mins)
+    return factor
 
 
 def _profile(Q: BSpline, s_grid: np.ndarray, cap: np.ndarray, acc_s: np.ndarray, window_s: float,
@@ -392,14 +421,15 @@ def _profile(Q: BSpline, s_grid: np.ndarray, cap: np.ndarray, acc_s: np.ndarray,
     speed = make_interp_spline(t_grid, b, k=3)
     position = speed.antiderivative()
     S = float(s_grid[-1])
-    scale = S / float(position(t_grid[-1]) - position(0.0))
+    p0 = position(0.0)  # one evaluation, used thrice (the same number each time)
+    scale = S / float(position(t_grid[-1]) - p0)
     b *= scale
-    s_t = (position(t_grid) - position(0.0)) * scale
+    s_t = (position(t_grid) - p0) * scale
     # output points every ~output_dt, uniformly over the whole duration
     T_out = float(t_grid[-1])
     n_out = max(int(np.ceil(T_out / cfg.output_dt)), 2)
     t_out = np.linspace(0.0, T_out, n_out + 1)
-    s_o = np.clip((position(t_out) - position(0.0)) * scale, 0.0, S)
+    s_o = np.clip((position(t_out) - p0) * scale, 0.0, S)
     s_o[-1] = S
     r_o = speed(t_out) * scale
     sdd_o = speed(t_out, 1) * scale

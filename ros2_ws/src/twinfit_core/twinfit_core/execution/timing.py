@@ -2,7 +2,9 @@
 dense check of what a controller executes, and the ruckig profiles (transfers and stops).
 
 :func:`check_limits` verifies a trajectory on the quintic spline the joint_trajectory_controller
-builds from its points (:mod:`twinfit_core.execution.interpolation`), densely and at every knot.
+builds from its points (:mod:`twinfit_core.execution.interpolation`), densely and at every knot;
+:class:`DenseCheck` evaluates only the segments whose coefficient bounds can reach the maxima, with
+the report of evaluating every sample (:func:`check_limits_dense`, the reference).
 Transfers (:func:`point_to_point`) are ruckig profiles with phase synchronization (straight lines in
 joint space); :func:`stop_trajectory` is a ruckig velocity-interface profile to standstill. The
 timing of an assembly path is :mod:`twinfit_core.execution.path_timing`.
@@ -139,7 +141,14 @@ class LimitReport:
 
 
 def check_limits(trajectory: TimedTrajectory, limits: Limits, rate_hz: float = 500.0) -> LimitReport:
-    """Check the controller's spline through ``trajectory`` at ``rate_hz`` and at every knot."""
+    """Check the controller's spline through ``trajectory`` at ``rate_hz`` and at every knot
+    (:class:`DenseCheck`: the same report as :func:`check_limits_dense`, evaluating only the
+    segments where the maxima can lie)."""
+    return DenseCheck(trajectory, limits, rate_hz).report
+
+
+def check_limits_dense(trajectory: TimedTrajectory, limits: Limits, rate_hz: float = 500.0) -> LimitReport:
+    """The reference of :func:`check_limits`: every dense sample evaluated."""
     if trajectory.positions.shape[0] < 2:
         return LimitReport(0.0, 0.0, 0.0, 0.0, 1)
     spline = trajectory.spline()
@@ -147,17 +156,92 @@ def check_limits(trajectory: TimedTrajectory, limits: Limits, rate_hz: float = 5
     _, v, a, j = spline.evaluate(t)
     rv, ra, rj = (np.abs(x) / lim for x, lim in ((v, limits.velocity), (a, limits.acceleration),
                                                    (j, limits.jerk)))
-    # the jerk of a quintic segment is a parabola: add its vertex where it lies inside the segment
+    worst = np.maximum(np.maximum(rv.max(1), ra.max(1)), rj.max(1))
+    return LimitReport(float(rv.max()), float(ra.max()), max(float(rj.max()), _jerk_vertex_ratio(spline, limits)),
+                       float(t[int(np.argmax(worst))]), int(t.shape[0]))
+
+
+def _jerk_vertex_ratio(spline: JointSpline, limits: Limits, rows: np.ndarray | None = None) -> float:
+    """The jerk of a quintic segment is a parabola: its vertex where it lies inside the segment
+    (largest ratio over the segments ``rows``, default all)."""
     c = spline.coeffs
     h = np.diff(spline.times)[:, None]
+    if rows is not None:
+        c, h = c[rows], h[rows]
     with np.errstate(divide="ignore", invalid="ignore"):
         tau = np.where(np.abs(c[:, 5]) > 1e-300, -24.0 * c[:, 4] / (120.0 * c[:, 5]), -1.0)
     inside = (tau > 0) & (tau < h)
     j_vertex = np.where(inside, np.abs(6 * c[:, 3] + 24 * c[:, 4] * tau + 60 * c[:, 5] * tau**2), 0.0)
-    rj_vertex = float(np.max(j_vertex / limits.jerk)) if j_vertex.size else 0.0
-    worst = np.maximum(np.maximum(rv.max(1), ra.max(1)), rj.max(1))
-    return LimitReport(float(rv.max()), float(ra.max()), max(float(rj.max()), rj_vertex),
-                       float(t[int(np.argmax(worst))]), int(t.shape[0]))
+    return float(np.max(j_vertex / limits.jerk)) if j_vertex.size else 0.0
+
+
+class DenseCheck:
+    """The dense check of the controller's spline through a trajectory (samples at ``rate_hz`` and
+    on both sides of every knot, :func:`dense_times`), evaluated only where a limit can be reached.
+
+    Each segment's |velocity|, |acceleration| and |jerk| are bounded from its coefficients
+    (:meth:`JointSpline.derivative_bounds`: exact extrema, a Bernstein bound for the velocity,
+    plus a rounding slack). A segment whose bounds stay below the largest value already known at
+    the knots (the points' own velocities, accelerations and jerks, which are samples too) cannot
+    hold the maximum, so its samples are skipped: :attr:`report` is the :func:`check_limits_dense`
+    report, sample for sample. :meth:`exceeding` gives the samples above a fraction of the limits
+    the same way."""
+
+    def __init__(self, trajectory: TimedTrajectory, limits: Limits, rate_hz: float = 500.0) -> None:
+        self.limits = limits
+        self.rate_hz = rate_hz
+        self.spline: JointSpline | None = None
+        if trajectory.positions.shape[0] < 2:
+            self.report = LimitReport(0.0, 0.0, 0.0, 0.0, 1)
+            return
+        spline = self.spline = trajectory.spline()
+        self.times = dense_times(spline, rate_hz)
+        self.segment, self.tau = spline.segments_of(self.times)
+        c = spline.coeffs
+        self.finite = bool(np.all(np.isfinite(c)))
+        if not self.finite:  # NaN/inf in the points: the reference's arithmetic says what it says
+            self.report = check_limits_dense(trajectory, limits, rate_hz)
+            return
+        uv, ua, uj = spline.derivative_bounds()
+        self.bounds = (uv / limits.velocity, ua / limits.acceleration, uj / limits.jerk)  # (K, J) ratios
+        seg_v, seg_a, seg_j = (b.max(axis=1) for b in self.bounds)
+        # the samples at the knots (tau = 0) are the coefficients themselves: lower bounds of the maxima
+        kv = float(np.max(np.abs(c[:, 1]) / limits.velocity))
+        ka = float(np.max(np.abs(2 * c[:, 2]) / limits.acceleration))
+        kj = float(np.max(np.abs(6 * c[:, 3]) / limits.jerk))
+        kw = max(kv, ka, kj)
+        seg = (seg_v >= kv) | (seg_a >= ka) | (seg_j >= kj) | (np.maximum(np.maximum(seg_v, seg_a), seg_j) >= kw)
+        idx = np.flatnonzero(seg[self.segment])
+        rv, ra, rj = self._ratios(idx)
+        worst = np.maximum(np.maximum(rv.max(1), ra.max(1)), rj.max(1))
+        self.evaluated = int(idx.shape[0])
+        rj_max = float(rj.max())
+        # a vertex can raise the jerk ratio only on a segment whose jerk bound reaches the samples' max
+        vertex = _jerk_vertex_ratio(spline, limits, np.flatnonzero(seg_j >= rj_max))
+        self.report = LimitReport(float(rv.max()), float(ra.max()), max(rj_max, vertex),
+                                  float(self.times[idx[int(np.argmax(worst))]]), int(self.times.shape[0]))
+
+    def _ratios(self, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        assert self.spline is not None
+        v, a, j = self.spline.derivatives_at(self.segment[idx], self.tau[idx])
+        lim = self.limits
+        return np.abs(v) / lim.velocity, np.abs(a) / lim.acceleration, np.abs(j) / lim.jerk
+
+    def exceeding(self, level: float) -> tuple[np.ndarray, np.ndarray]:
+        """The dense samples where ``need = max(|v|/v_max, sqrt(|a|/a_max), cbrt(|j|/j_max)) / level``
+        exceeds 1 (over all joints): their times and needs, in time order."""
+        if self.spline is None:
+            return np.zeros(0), np.zeros(0)
+        if self.finite:
+            bv, ba, bj = (b.max(axis=1) for b in self.bounds)
+            seg = np.maximum.reduce([bv, np.sqrt(ba), np.cbrt(bj)]) / level > 1.0
+            idx = np.flatnonzero(seg[self.segment])
+        else:
+            idx = np.arange(self.times.shape[0])
+        rv, ra, rj = self._ratios(idx)
+        need = np.maximum.reduce([np.max(rv, 1), np.sqrt(np.max(ra, 1)), np.cbrt(np.max(rj, 1))]) / level
+        bad = need > 1.0
+        return self.times[idx[bad]], need[bad]
 
 
 def point_to_point(q_start: np.ndarray, q_goal: np.ndarray, limits: Limits, output_dt: float = 0.01,
@@ -260,5 +344,6 @@ def concatenate(trajectories: list[TimedTrajectory]) -> TimedTrajectory:
     return TimedTrajectory(np.concatenate(times), np.concatenate(pos), np.concatenate(vel), np.concatenate(acc))
 
 
-__all__ = ["Limits", "LimitReport", "TimedTrajectory", "check_limits", "concatenate", "point_to_point",
+__all__ = ["DenseCheck", "Limits", "LimitReport", "TimedTrajectory", "check_limits", "check_limits_dense",
+           "concatenate", "point_to_point",
            "stop_trajectory", "ur5e_limits"]

@@ -21,15 +21,30 @@ are returned best first by the objective: ``makespan`` -> ``makespan_deg``, ``mi
 A trial that has started is not interrupted: the budget and a cancel take effect between trials, so
 either may be exceeded by at most one trial's duration (workers finish their current trial in the
 background and exit).
+
+Executability: with a ``check_factory`` (:data:`CheckFactory`), the process that found a valid
+placement checks it at once (``check(joint_path) -> ''`` or why it cannot be executed), beside the
+other workers' trials, and the placement carries the verdict (:attr:`ValidPlacement.verdict`). The
+checks share the search's budget: none starts after the deadline or once the search has stopped
+(the main process tells the workers through an event), and one under way then is abandoned (in a
+process's main thread, a timer looks every :data:`CHECK_POLL_S`), so such a placement is returned
+unchecked (verdict ``None``). The budget is then exceeded by at most one trial and a poll period.
+
+One module because the in-process and pool loops, the workers' runner, its checks and the search
+state share one set of stop rules (target, budget, cancel, max_trials) and one deadline: split,
+each part would restate when the search is over.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 import multiprocessing
 import os
+import signal
+import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
@@ -48,12 +63,47 @@ TrialFunction = Callable[[str, PathwiseProblem, Placement, PathwiseConfig, Any],
 """``trial(algorithm, problem, placement, config, world) -> PathwiseResult`` (default: ``solve``)."""
 WorldFactory = Callable[[PathwiseProblem], Any]
 """Builds the per-process collision world of a problem (default: ``make_world``)."""
+ExecutionCheck = Callable[[Any], str]
+"""``check(joint_path) -> ''`` when the valid placement's joint path can be executed, else why not."""
+CheckFactory = Callable[[PathwiseProblem], ExecutionCheck]
+"""Builds the per-process :data:`ExecutionCheck` of a problem (picklable: pool workers build their own)."""
 
 PROGRESS_PERIOD_S = 0.2
 """Progress is reported at most every this many seconds (and at the end): ~5 Hz while working."""
 CHUNK_TARGET_S = 0.25
 """A chunk of trials sent to a worker aims at this duration (1 trial at first, then measured)."""
 MAX_CHUNK = 64
+CHECK_POLL_S = 0.1
+"""How often a running executability check looks whether the deadline passed or the search stopped."""
+
+
+class CheckInterrupted(Exception):
+    """An executability check abandoned at the deadline or at the search's stop."""
+
+
+@contextlib.contextmanager
+def _interrupt_when(stopped: Callable[[], bool]) -> Iterator[None]:
+    """Inside the block, :class:`CheckInterrupted` is raised soon after ``stopped()`` becomes true
+    (a SIGALRM timer every :data:`CHECK_POLL_S`), where that is possible: in the main thread of a
+    process with SIGALRM whose timer is unused; elsewhere the block just runs to its end."""
+    usable = (hasattr(signal, "setitimer") and threading.current_thread() is threading.main_thread()
+              and signal.getitimer(signal.ITIMER_REAL) == (0.0, 0.0))
+    if not usable:
+        yield
+        return
+
+    def on_alarm(signum: int, frame: Any) -> None:
+        if stopped():
+            signal.setitimer(signal.ITIMER_REAL, 0.0)
+            raise CheckInterrupted()
+
+    previous = signal.signal(signal.SIGALRM, on_alarm)
+    signal.setitimer(signal.ITIMER_REAL, CHECK_POLL_S, CHECK_POLL_S)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0.0)
+        signal.signal(signal.SIGALRM, previous)
 
 
 @dataclass(frozen=True)
@@ -109,10 +159,18 @@ class ValidPlacement:
     placement: Placement
     result: PathwiseResult
     seconds: float = 0.0
+    verdict: str | None = None
+    """The executability check's: '' executable, else why not; None = not checked."""
+    check_seconds: float = 0.0
 
     @property
     def metrics(self) -> dict[str, float]:
         return dict(self.result.metrics)
+
+    @property
+    def executable(self) -> bool | None:
+        """True / False by the check, None when it was not checked."""
+        return None if self.verdict is None else not self.verdict
 
 
 @dataclass
@@ -132,6 +190,24 @@ class SearchResult:
     @property
     def best(self) -> ValidPlacement | None:
         return self.placements[0] if self.placements else None
+
+    @property
+    def checked(self) -> int:
+        """Reported valid placements with a verdict of the executability check."""
+        return sum(v.verdict is not None for v in self.placements)
+
+    @property
+    def executable(self) -> int:
+        return sum(v.verdict == "" for v in self.placements)
+
+    @property
+    def not_checked(self) -> int:
+        return sum(v.verdict is None for v in self.placements)
+
+    @property
+    def check_seconds(self) -> float:
+        """Sum of the reported placements' check durations (in whichever process ran them)."""
+        return float(sum(v.check_seconds for v in self.placements))
 
     @property
     def seconds_per_valid(self) -> float:
@@ -175,6 +251,8 @@ class TrialOutcome:
     placement: Placement
     result: PathwiseResult
     seconds: float
+    verdict: str | None = None
+    check_seconds: float = 0.0
 
 
 def _default_trial(algorithm: str, problem: PathwiseProblem, placement: Placement, config: PathwiseConfig,
@@ -191,8 +269,11 @@ class _TrialRunner:
 
     def __init__(self, problem: PathwiseProblem, algorithm: str, pathwise: PathwiseConfig,
                  region: PlacementRegion, seed: int, trial_fn: TrialFunction | None,
-                 world_factory: WorldFactory | None) -> None:
+                 world_factory: WorldFactory | None, check_factory: CheckFactory | None = None,
+                 stop_event: Any = None) -> None:
         self.problem = problem
+        self.check = check_factory(problem) if check_factory is not None else None
+        self.stop_event = stop_event
         self.algorithm = algorithm
         self.pathwise = pathwise
         self.region = region
@@ -213,12 +294,31 @@ class _TrialRunner:
                                     static_poses=None, moving_poses=None, metrics={})
         return TrialOutcome(index, placement, result, time.perf_counter() - t0)
 
+    def stopped(self, deadline_unix: float) -> bool:
+        """The deadline has passed or the main process has stopped the search."""
+        return time.time() >= deadline_unix or (self.stop_event is not None and self.stop_event.is_set())
+
+    def run_checked(self, index: int, deadline_unix: float) -> TrialOutcome:
+        """One trial and, when it is valid and the search goes on, its executability check."""
+        o = self.run(index)
+        if self.check is not None and o.result.success and not self.stopped(deadline_unix):
+            t0 = time.perf_counter()
+            try:
+                with _interrupt_when(lambda: self.stopped(deadline_unix)):
+                    o.verdict = str(self.check(o.result.joint_path))
+            except CheckInterrupted:  # the budget ran out (or the search stopped) during the check
+                o.verdict = None
+            except TwinfitError as exc:  # a refusal the check raised instead of returning
+                o.verdict = str(exc) or type(exc).__name__
+            o.check_seconds = time.perf_counter() - t0
+        return o
+
     def run_chunk(self, indices: Sequence[int], deadline_unix: float) -> list[TrialOutcome]:
-        out = []
+        out: list[TrialOutcome] = []
         for i in indices:
-            if out and time.time() >= deadline_unix:
+            if out and self.stopped(deadline_unix):
                 break
-            out.append(self.run(i))
+            out.append(self.run_checked(i, deadline_unix))
         return out
 
 
@@ -256,17 +356,18 @@ class PlacementSearch:
     """Sample placements until ``valid_target`` valid ones, the budget, ``max_trials`` or a cancel."""
 
     def __init__(self, problem: PathwiseProblem, config: SearchConfig, *, trial_fn: TrialFunction | None = None,
-                 world_factory: WorldFactory | None = None) -> None:
+                 world_factory: WorldFactory | None = None, check_factory: CheckFactory | None = None) -> None:
         self.problem = problem
         self.config = config
         self.region = config.region if config.region is not None else default_region(problem)
         self.trial_fn = trial_fn
         self.world_factory = world_factory
+        self.check_factory = check_factory
 
-    def _runner_args(self) -> tuple[Any, ...]:
+    def _runner_args(self, stop_event: Any = None) -> tuple[Any, ...]:
         c = self.config
         return (self.problem, c.algorithm, c.pathwise, self.region, int(c.seed), self.trial_fn,
-                self.world_factory)
+                self.world_factory, self.check_factory, stop_event)
 
     def run(self, progress: ProgressCallback | None = None,
             should_stop: Callable[[], bool] | None = None, continuing: SearchResult | None = None) -> SearchResult:
@@ -286,14 +387,16 @@ class PlacementSearch:
         runner = _TrialRunner(*self._runner_args())
         index = int(self.config.first_trial)
         while not state.check_stop():
-            state.add([runner.run(index)])
+            state.add([runner.run_checked(index, state.deadline_unix)])
             index += 1
             state.report()
 
     def _run_pool(self, state: _SearchState) -> None:
         c = self.config
-        executor = ProcessPoolExecutor(max_workers=c.workers, mp_context=_pool_context(),
-                                       initializer=_init_worker, initargs=self._runner_args())
+        context = _pool_context()
+        stop_event = context.Event()  # set when the search stops: no worker starts another trial or check
+        executor = ProcessPoolExecutor(max_workers=c.workers, mp_context=context,
+                                       initializer=_init_worker, initargs=self._runner_args(stop_event))
         pending: dict[Future[list[TrialOutcome]], range] = {}
         next_index = int(c.first_trial)
         try:
@@ -318,6 +421,7 @@ class PlacementSearch:
                         state.truncated = True
                 state.report()
         finally:
+            stop_event.set()
             executor.shutdown(wait=False, cancel_futures=True)
 
 
@@ -341,12 +445,17 @@ class _SearchState:
         self.truncated = False
         self._last_report = -math.inf
         self._trial_time = 0.0
+        self._work_time = 0.0  # trials and checks: what a chunk's duration is made of
         self._trials_before = 0
+        self.checked = 0
+        self.executable = 0
 
     def count_before(self, before: SearchResult) -> None:
         """Progress counts the trials, valid placements and bests of ``before`` too."""
         self._trials_before = before.trials
         self.valid_count += before.valid
+        self.checked += before.checked
+        self.executable += before.executable
         for v in before.placements:
             self.best_makespan = _nanmin(self.best_makespan, v.result.metrics.get("makespan_deg", math.nan))
             self.best_error = _nanmin(self.best_error, v.result.metrics.get("path_error_m", math.nan))
@@ -355,8 +464,12 @@ class _SearchState:
         for o in outcomes:
             self.outcomes[o.index] = o
             self._trial_time += o.seconds
+            self._work_time += o.seconds + o.check_seconds
             if o.result.success:
                 self.valid_count += 1
+                if o.verdict is not None:
+                    self.checked += 1
+                    self.executable += o.verdict == ""
                 m = o.result.metrics
                 self.best_makespan = _nanmin(self.best_makespan, m.get("makespan_deg", math.nan))
                 self.best_error = _nanmin(self.best_error, m.get("path_error_m", math.nan))
@@ -368,7 +481,7 @@ class _SearchState:
     def chunk_size(self) -> int:
         if not self.outcomes:
             return 1
-        mean = self._trial_time / len(self.outcomes)
+        mean = self._work_time / len(self.outcomes)
         return int(min(MAX_CHUNK, max(1, CHUNK_TARGET_S / max(mean, 1e-6))))
 
     def elapsed(self) -> float:
@@ -393,9 +506,12 @@ class _SearchState:
         if not force and now - self._last_report < PROGRESS_PERIOD_S:
             return
         self._last_report = now
-        self.progress({"trials": self._trials_before + len(self.outcomes), "valid": self.valid_count,
-                       "best_makespan_deg": self.best_makespan, "best_path_error_m": self.best_error,
-                       "elapsed_s": now - self.t0})
+        info = {"trials": self._trials_before + len(self.outcomes), "valid": self.valid_count,
+                "best_makespan_deg": self.best_makespan, "best_path_error_m": self.best_error,
+                "elapsed_s": now - self.t0}
+        if self.checked:
+            info.update(checked=self.checked, executable=self.executable)
+        self.progress(info)
 
     def finish(self) -> SearchResult:
         c = self.config
@@ -407,7 +523,8 @@ class _SearchState:
             used = [self.outcomes[i] for i in range(first, c.max_trials or 0)]
         else:  # budget / cancel: everything completed (may have gaps)
             used = [self.outcomes[i] for i in sorted(self.outcomes)]
-        valid = [ValidPlacement(o.index, o.placement, o.result, o.seconds) for o in used if o.result.success]
+        valid = [ValidPlacement(o.index, o.placement, o.result, o.seconds, o.verdict, o.check_seconds)
+                 for o in used if o.result.success]
         valid.sort(key=lambda v: _rank_key(v, c.ranking))
         failures: dict[str, int] = {}
         for o in used:
