@@ -82,14 +82,14 @@ def test_a_missing_execution_params_file_stops_the_planner_at_start_with_one_lin
 
 def test_plans_are_checked_against_the_operation_in_the_streamers_file(start_node, ros_node, tmp_path):
     """The planner reads the streamer's parameter file (``execution_params``): with R1's home there
-    4 cm above the table, the pair R1 carries home after the release would go into the table, so
-    the planner refuses at once with the reason, stores nothing and keeps serving."""
+    so low that its open gripper touches the table, no operation can start, so the planner refuses
+    at once with the reason, stores nothing and keeps serving."""
     from conftest import REPO
     from twinfit_interfaces.srv import PlanAssembly
 
     text = (REPO / "config" / "execution.yaml").read_text()
     home = "home: [0.0, -2.3, 2.3, -1.5708, -1.5708, 0.0, 0.0, -2.3, 2.3, -1.5708, -1.5708, 0.0]"
-    low = text.replace(home, "home: [0.0, -2.07, 2.72, -2.21, -1.5708, 0.0, 0.0, -2.3, 2.3, -1.5708, -1.5708, 0.0]")
+    low = text.replace(home, "home: [0.0, -1.75, 2.72, -2.21, -1.5708, 0.0, 0.0, -2.3, 2.3, -1.5708, -1.5708, 0.0]")
     assert low != text
     # and the streamer in a cell file of its own: the planner (built-in cell) warns at start
     cell = 'cell_config: ""                   # "" = built-in default cell; else e.g. config/cell.yaml'
@@ -108,8 +108,8 @@ def test_plans_are_checked_against_the_operation_in_the_streamers_file(start_nod
     req.valid_placements = 1
     resp = call_service(ros_node, PlanAssembly, "/twinfit/plan_assembly", req, timeout=120, resend_after=None)
     assert not resp.success
-    assert ("no plan of 'builtin' can be executed: the home configuration with R1 holding the assembled pair "
-            "is in collision (B1+B2 with table)") in resp.message, resp.message
+    assert ("no plan of 'builtin' can be executed: the home configuration with open, empty grippers is in "
+            "collision (left/") in resp.message and "with table)" in resp.message, resp.message
     assert not list(plans.glob("*.npz"))
     assert "plans are checked in another cell than they run in" in node.output()
     assert node.alive()

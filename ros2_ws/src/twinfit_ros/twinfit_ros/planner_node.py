@@ -467,7 +467,7 @@ class PlannerNode(Node):
             T_link = pose_from_msg(request.pose, "pose")
             T_base = T_BASE_LINK_BASE @ T_link  # base_link -> base is a rotation by pi about z (self-inverse)
             tool = None if request.flange else self.cell.tool.tool0_tcp
-            sol, valid = ik(T_base[None], tool=tool)
+            sol, valid = ik(T_base[None], self.cell.kinematics.params, tool=tool)
             response.solutions = [
                 IKSolution(branch=k, positions=[float(v) for v in sol[0, k]]) for k in range(8) if valid[0, k]
             ]
@@ -509,8 +509,9 @@ class PlannerNode(Node):
             response.result_seed = int(stats.get("worker_seed", request.seed))
             response.tree_size = int(result.tree_size)
             response.planning_s = float(result.planning_s)
-            response.max_penetration_m = float(stats.get("max_penetration", stats.get("max_penetration_m", math.nan)))
-            response.min_clearance_m = float(stats.get("min_clearance", stats.get("min_clearance_m", math.nan)))
+            # None where the exact check did not run (the budget ended first): not a number
+            response.max_penetration_m = _stat(stats, "max_penetration", "max_penetration_m")
+            response.min_clearance_m = _stat(stats, "min_clearance", "min_clearance_m")
             if len(path) > 1:
                 dt, dr = se3.distance(path[:-1], path[1:])
                 response.length_translation_m = float(np.sum(dt))
@@ -719,5 +720,15 @@ def main(args: list[str] | None = None) -> None:
         raise errors[0]
 
 
+def _stat(stats: dict, *keys: str) -> float:
+    """The first of ``keys`` in ``stats`` that holds a number, else NaN."""
+    for key in keys:
+        value = stats.get(key)
+        if isinstance(value, (int, float)):
+            return float(value)
+    return math.nan
+
+
 if __name__ == "__main__":
     main()
+

@@ -52,7 +52,6 @@ from builtin_interfaces.msg import Duration, Time
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.node import Node
-from rclpy.serialization import serialize_message
 from std_msgs.msg import Float64
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from twinfit_core.cell.config import default_cell_config, load_cell_config
@@ -528,9 +527,9 @@ class TrajectoryStreamer(Node):
             time.sleep(0.002)
 
     def _send(self, tr: TimedTrajectory, stamp: float, first: int, last: int, t_offset: float = 0.0) -> None:
-        """Both arms' messages are built and serialized first, then published back to back: below
-        full speed a scaled controller starts as much later as it received its message later."""
-        wire: dict[str, bytes] = {}
+        """Both arms' messages are built first, then published back to back (the message objects:
+        ``serialize_message`` returns its buffer with trailing bytes that recorded bags keep)."""
+        wire: dict[str, JointTrajectory] = {}
         for k, arm in enumerate(ARMS):
             msg = JointTrajectory()
             msg.header.stamp = _time(stamp)
@@ -543,7 +542,7 @@ class TrajectoryStreamer(Node):
                 pt.accelerations = tr.accelerations[i, cols].tolist()
                 pt.time_from_start = _duration(tr.time[i] + t_offset)
                 msg.points.append(pt)
-            wire[arm] = serialize_message(msg)
+            wire[arm] = msg
         for arm in ARMS:
             self.traj_pubs[arm].publish(wire[arm])
 
