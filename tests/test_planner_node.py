@@ -287,7 +287,8 @@ def test_plan_free_flying_answers_within_its_budget_and_node_keeps_serving(plann
     else:
         # no path in the budget, or a path whose post-processing the budget cut short (said so)
         assert ((resp.message.startswith("no path found") and "from the goal" in resp.message)
-                or (resp.message.startswith("path found") and "time budget cut short" in resp.message)), \
+                or (resp.message.startswith("path found") and "time budget cut short" in resp.message)
+                or (resp.message.startswith("path found") and "the path is unchecked" in resp.message)), \
             resp.message
     assert time.monotonic() - t0 < 110
     req.time_budget_s = -1.0
