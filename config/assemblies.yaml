@@ -12,7 +12,7 @@
 #   static_pose / assembled_pose / goal_pose: [x, y, z, a, b, c] (metres, R = Rx(c) Ry(b) Rz(a)),
 #       [x, y, z, qx, qy, qz, qw] or {xyz: [...], quat: [...]}
 #   left_grasp (B1 in the left TCP frame) / right_grasp (B2 in the right TCP frame): same forms
-#   relative_path: a path file (csv/npz/json, twinfit_core.freeflying.read_path) of B2 in B1's frame,
+#   relative_path: a path file (csv/npz/json/npy, twinfit_core.freeflying.read_path) of B2 in B1's frame,
 #       disassembled goal -> assembled; planning then skips the free-flying planner
 #   densify: true                      re-interpolate relative_path in SE(3) to the path-wise IK's step bounds
 #       (without it, a step beyond them is refused with its size and pose index)
@@ -32,18 +32,22 @@ assemblies:
     description: the built-in bayonet (keyed shaft through a keyhole plate; no files needed)
   az:
     dataset: puzzle/az
+    relative_path: paths/az.npy
     scale: 0.07
     description: tight puzzle 'az' of the published two-arm results
   abc:
     dataset: puzzle/abc_light
+    relative_path: paths/abc.npy
     scale: 0.1
     description: tight puzzle 'abc' of the published two-arm results
   "16505":
     dataset: general/16505
+    relative_path: paths/16505.npy
     scale: 0.09
     description: Fusion 360 assembly 16505 of the published two-arm results
   "06397":
     dataset: general/06397
+    relative_path: paths/06397.npy
     scale: 0.25
     description: Fusion 360 assembly 06397 of the published two-arm results (touching)
   alpha:

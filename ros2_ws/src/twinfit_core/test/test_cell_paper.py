@@ -231,3 +231,138 @@ def test_a_bad_cell_file_gives_one_line(tmp_path, capsys):
     assert main(["plan", "--assembly", "builtin", "--path", str(BUILTIN_PATH), "--quiet", "--cell", str(bad)]) == 2
     err = capsys.readouterr().err
     assert "bad_cell.yaml: kinematics.d1 must be > 0 m" in err and err.strip().count("\n") == 0
+
+
+# ----------------------------------------------------------------------------- execution in the paper cell
+class _Named:
+    """An assembly as far as the per-assembly TCP needs it: its registry name."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+
+
+@pytest.fixture(scope="module")
+def paper_az():
+    """``--cell paper`` specialized to az (TCP 0.1254 m beyond the flange)."""
+    return cell_for_assembly(load_cell_choice("paper")[0], _Named("az"))
+
+
+Q_ARM = np.array([0.3, -1.2, 1.4, -1.8, -1.5, 0.2])  # a configuration away from the singularities
+
+
+def test_straight_tcp_lines_follow_the_paper_arms_fk(paper_az):
+    from twinfit_core.execution.operation import tool_z_line
+
+    params, tool = paper_az.kinematics.params, paper_az.tool.tool0_tcp
+    q = np.concatenate([Q_ARM, Q_ARM[::-1] * [1, 1, 1, 1, 1, -1]])
+    line = tool_z_line(q, paper_az, -0.05, 1000.0, arms=("left", "right"))
+    np.testing.assert_allclose(line[0], q, atol=1e-9)
+    for cols in (slice(0, 6), slice(6, 12)):
+        T0 = fk(q[cols], params, tool)
+        T = fk(line[:, cols], params, tool)
+        along = (T[:, :3, 3] - T0[:3, 3]) @ T0[:3, 2]  # signed distance along the start's tool z
+        off = np.linalg.norm(T[:, :3, 3] - T0[:3, 3] - along[:, None] * T0[:3, 2], axis=1)
+        assert off.max() < 1e-6 and along[-1] == pytest.approx(-0.05, abs=1e-6)
+        np.testing.assert_allclose(T[:, :3, :3], np.broadcast_to(T0[:3, :3], T[:, :3, :3].shape), atol=1e-6)
+        # the UR5e's fk of the same joints is no straight line: the arm model decided the joints
+        U = fk(line[:, cols], UR5E, tool)
+        u_along = (U[:, :3, 3] - U[0, :3, 3]) @ U[0, :3, 2]
+        assert np.linalg.norm(U[:, :3, 3] - U[0, :3, 3] - u_along[:, None] * U[0, :3, 2], axis=1).max() > 1e-4
+
+
+def test_the_pair_bottom_relative_poses_and_deviation_use_the_paper_arms_fk(paper_az):
+    from twinfit_core.execution.deviation import relative_deviation, relative_poses
+    from twinfit_core.execution.operation_end import _reverse_right_tcp, pair_bottom
+
+    params, tool = paper_az.kinematics.params, paper_az.tool.tool0_tcp
+    pts = np.array([[0.0, 0.0, 0.05], [0.02, -0.03, 0.1], [-0.04, 0.01, 0.0]])
+    q_left = np.stack([Q_ARM, Q_ARM + 0.1])
+    world = paper_az.left.base_pose @ fk(q_left, params, tool)
+    expected = np.min(np.einsum("kij,pj->kpi", world[:, :3, :3], pts)[..., 2] + world[:, None, 2, 3], axis=1)
+    np.testing.assert_allclose(pair_bottom(paper_az, q_left, pts), expected, atol=1e-12)
+
+    g1, g2 = se3.make(se3.rot_x(0.4), [0.0, 0.01, 0.03]), se3.make(se3.rot_y(-0.2), [0.02, 0.0, 0.04])
+    q_plan = np.concatenate([Q_ARM, Q_ARM + [0.2, 0.1, -0.1, 0.0, 0.3, 0.0]])[None]
+    q_real = q_plan + np.array([0.0] * 6 + [0.01, -0.02, 0.0, 0.015, 0.0, 0.0])
+
+    def rel(q):
+        b1 = paper_az.left.base_pose @ fk(q[:, :6], params, tool) @ g1
+        b2 = paper_az.right.base_pose @ fk(q[:, 6:], params, tool) @ g2
+        return se3.inverse(b1) @ b2
+
+    np.testing.assert_allclose(relative_poses(q_real, paper_az, g1, g2), rel(q_real), atol=1e-12)
+    dev = relative_deviation(q_real, q_plan, paper_az, g1, g2)
+    shift = float(np.linalg.norm(rel(q_real)[0, :3, 3] - rel(q_plan)[0, :3, 3]))
+    assert dev.max_translation_m == pytest.approx(shift, abs=1e-12) and shift > 1e-3
+    # the default cell's arm puts the parts elsewhere on the same joints
+    default = relative_deviation(q_real, q_plan, default_cell_config(), g1, g2)
+    assert abs(default.max_translation_m - shift) > 1e-5
+
+    # R2 back along its path until its TCP (paper fk) moved the distance
+    path = np.repeat(q_plan, 30, axis=0)
+    path[:, 6] += np.linspace(-0.3, 0.0, 30)
+    back = _reverse_right_tcp(path, paper_az, 0.05)
+    tcp = fk(back[:, 6:], params, tool)[:, :3, 3]
+    moved = np.linalg.norm(tcp - tcp[0], axis=1)
+    assert moved[-1] >= 0.05 and moved[-2] < 0.05
+
+
+# ----------------------------------------------------------------------------- grasps without a gripper
+def _cube(lo, hi, spacing: float = 0.005) -> np.ndarray:
+    axes = [np.linspace(a, b, int(np.ceil((b - a) / spacing)) + 1) for a, b in zip(lo, hi, strict=True)]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+
+
+def test_grasps_are_ranked_with_the_cells_tool_without_finger_terms(paper_az):
+    from twinfit_core import grasps
+
+    tool = paper_az.tool
+    p0, p1, radius, finger = grasps._capsule_arrays(0.05, tool)
+    assert not finger.any() and len(radius) == 1  # the wrist only
+    np.testing.assert_allclose(p0[0], [0.0, 0.0, -tool.tcp_xyz[2]], atol=1e-12)  # behind the flange
+    assert grasps._capsule_arrays(0.05)[3].sum() == 4  # the 2F-85's knuckles and pads
+
+    # B1 a bar held at the TCP, B2 a block beside it where the 2F-85's pads would be
+    bar = _cube((-0.01, -0.01, -0.005), (0.01, 0.01, 0.06))
+    block = _cube((-0.01, 0.03, -0.03), (0.01, 0.05, 0.0))
+    path = np.repeat(np.eye(4)[None], 2, axis=0)
+    right = grasps.end_grasp(block, np.array([0.0, -1.0, 0.0]), 0.01)  # from the side away from the bar
+    with_fingers = grasps.grasps_clearance(bar, block, path, np.eye(4), right)
+    without = grasps.grasps_clearance(bar, block, path, np.eye(4), right, tool=tool)
+    assert with_fingers < 0.0 < without
+
+    # the ranking maximizes the tool's own clearance; a cell without a gripper has no release opening
+    # to rank by and no fingers to retreat from
+    assert grasps.release_needs(paper_az) is None and grasps.release_needs(default_cell_config()) is not None
+    assert grasps.retreat_distance(bar, 0.05, np.array([0.0, 0.0, -1.0]), 0.012, tool=tool) == 0.0
+    left_t, right_t = grasps.default_grasps(bar, block, path, tool=tool)
+    left_f, right_f = grasps.default_grasps(bar, block, path)
+    chosen = grasps.grasps_clearance(bar, block, path, left_t, right_t, tool=tool)
+    assert chosen > 0.0
+    assert chosen >= grasps.grasps_clearance(bar, block, path, left_f, right_f, tool=tool) - 1e-3
+
+
+def test_choose_grasps_judges_the_assemblys_own_grasps_with_the_cells_tool(paper_az):
+    from twinfit_core import grasps
+
+    class Part:
+        def __init__(self, vertices):
+            self.vertices = vertices
+
+    class Pair:
+        """Own grasps whose 2F-85 fingers would reach into the other part (but not the wrist)."""
+
+        def __init__(self):
+            self.name = "az"
+            self.static = Part(_cube((-0.01, -0.01, -0.005), (0.01, 0.01, 0.06)))
+            self.moving = Part(_cube((-0.01, 0.03, -0.03), (0.01, 0.05, 0.0)))
+            self.left_grasp = np.eye(4)
+            self.right_grasp = grasps.end_grasp(self.moving.vertices, np.array([0.0, -1.0, 0.0]), 0.01)
+
+    pair = Pair()
+    path = np.repeat(np.eye(4)[None], 2, axis=0)
+    lg, rg = grasps.choose_grasps(pair, path, paper_az)
+    np.testing.assert_allclose(lg, pair.left_grasp, atol=1e-12)  # no gripper: nothing collides, kept
+    np.testing.assert_allclose(rg, pair.right_grasp, atol=1e-12)
+    lg2, rg2 = grasps.choose_grasps(pair, path, default_cell_config())
+    assert not (np.allclose(lg2, pair.left_grasp) and np.allclose(rg2, pair.right_grasp))  # the 2F-85 would

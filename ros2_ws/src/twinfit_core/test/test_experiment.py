@@ -153,3 +153,36 @@ def test_cli_experiment_in_the_toward_moving_arm_region(tmp_path, box_dataset, c
     with pytest.raises(SystemExit) as exc:  # an argparse error: one line, exit code 2
         main(args + ["--region", "sideways"])
     assert exc.value.code == 2 and "sideways" in capsys.readouterr().err
+
+
+def test_records_of_two_cells_or_collision_models_are_kept_apart(tmp_path):
+    from twinfit_core.cell.choice import cell_record, load_cell_choice
+    from twinfit_core.experiment_report import run_key
+
+    def in_cell(record, choice, model=None):
+        cell, source = load_cell_choice(choice, model)
+        return dict(record, cell=cell_record(cell, choice, source))
+
+    old = _record("16505", "single_cpw", [200.0, 100.0], [2e-4, 4e-4])  # written before cells were recorded
+    assert run_key(old) == run_key(in_cell(old, "default")) == ("16505", "single_cpw", True, "default", "full")
+    update_runs(tmp_path, old)
+    update_runs(tmp_path, in_cell(_record("16505", "single_cpw", [300.0], [1e-4]), "paper"))
+    update_runs(tmp_path, in_cell(_record("16505", "single_cpw", [310.0], [1e-4]), "paper", "full"))
+    update_runs(tmp_path, in_cell(_record("16505", "gpw", [150.0], [1e-4]), "paper"))
+    runs = update_runs(tmp_path, in_cell(_record("16505", "single_cpw", [250.0], [1e-4]), "paper"))  # replaces
+    keys = [run_key(r) for r in runs]
+    assert len(keys) == len(set(keys)) == 4
+    paper_single = [r for r in runs if run_key(r) == ("16505", "single_cpw", True, "paper", "arms_only")]
+    assert [r["makespan_deg"]["best"] for r in paper_single] == [250.0]
+    assert any(r["makespan_deg"]["best"] == 100.0 and "cell" not in r for r in runs)  # the old record stays
+    # reductions pair runs of the same cell and collision model only
+    red = reductions(runs)
+    assert red["16505 [paper / arms_only]"]["gpw"]["makespan_mean"] == pytest.approx(40.0)
+    assert "gpw" not in red.get("16505", {}) and "gpw" not in red.get("16505 [paper / full]", {})
+    md = (tmp_path / "table.md").read_text()
+    for label in ("default / full", "paper / arms_only", "paper / full"):
+        assert f"| 16505 | single-arm CPW-IK | full | {label} |" in md
+    with open(tmp_path / "results.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert sorted((r["cell"], r["collision_model"]) for r in rows if r["algorithm"] == "single_cpw") == [
+        ("default", "full"), ("paper", "arms_only"), ("paper", "full")]

@@ -116,3 +116,19 @@ def test_validate_an_imported_path(tmp_path: Path, bayonet) -> None:
     graze = se3.make(np.eye(3), [-(CLEARANCE + 0.05e-3), 0, 0]) @ a.q_start
     assert not validate_path(e, graze[None], 1.0, 1.0).ok
     assert validate_path(e, graze[None], 1.0, 1.0, tolerance=0.1e-3).ok
+
+
+def test_a_bare_npy_array_of_poses_reads_and_a_bad_one_is_refused(tmp_path: Path) -> None:
+    from twinfit_core.freeflying.paths import read_path
+
+    poses = np.stack([se3.make(se3.rot_z(0.1 * i), [0.01 * i, 0.0, 0.0]) for i in range(5)])
+    np.save(tmp_path / "p.npy", poses)
+    got, meta = read_path(tmp_path / "p.npy")
+    np.testing.assert_allclose(got, poses, atol=1e-12)
+    assert meta == {}
+    np.save(tmp_path / "bad.npy", np.zeros((3, 3)))
+    with pytest.raises(InputError, match="poses must have shape"):
+        read_path(tmp_path / "bad.npy")
+    (tmp_path / "junk.npy").write_bytes(b"not numpy")
+    with pytest.raises(InputError, match="not a readable .npy"):
+        read_path(tmp_path / "junk.npy")

@@ -300,3 +300,18 @@ def test_the_toward_moving_arm_region_points_b2s_approach_at_the_right_arm(tiny_
     for i in range(100):
         p1 = sample_placement(tiny_problem, algorithm, region, 0, i).static_pose  # B1's world pose
         assert math.acos(np.clip((p1[:3, :3] @ d) @ right, -1.0, 1.0)) <= math.radians(40.0) + 1e-9
+
+
+@pytest.mark.parametrize("algorithm", ["single_cpw", "dual_cpw", "gpw"])
+def test_collision_failures_name_the_bodies(box_problem, algorithm):
+    # parts sampled through the table top: the trials that fail by collision say which bodies touched
+    low = PlacementRegion(center=(0.0, 0.0, 0.03), half_extent=(0.1, 0.15, 0.03))
+    cfg = SearchConfig(algorithm=algorithm, pathwise=PathwiseConfig(), valid_target=50, time_budget_s=60.0,
+                       seed=3, max_trials=12, region=low)
+    r = PlacementSearch(box_problem, cfg).run()
+    assert r.failures.get("collision", 0) > 0
+    assert 0 < sum(r.collision_pairs.values()) <= r.failures["collision"]
+    for pair in r.collision_pairs:
+        a, b = pair.split("|")
+        assert a and b and a <= b
+    assert any("table" in pair for pair in r.collision_pairs)

@@ -474,3 +474,60 @@ def test_the_registrys_alpha_plans_with_a_grasp_that_releases():
     assert release_clearance(asm.static.vertices, asm.moving.vertices, plan.relative_path[-1], plan.right_grasp,
                              opening) >= needed
     assert plan.metrics["makespan_deg"] > 0.0
+
+
+# --------------------------------------------------------------------------- the cell a plan was planned in
+def _paper_cell(collision_model=None):
+    from twinfit_core.cell.choice import cell_for_assembly, load_cell_choice
+
+    class Named:
+        name = "az"
+
+    cell, _ = load_cell_choice("paper", collision_model)
+    return cell_for_assembly(cell, Named())
+
+
+@pytest.mark.parametrize("suffix", [".npz", ".json"])
+def test_a_plan_records_its_cell_and_is_refused_in_another(tmp_path, suffix):
+    from twinfit_core.cell.choice import cell_record, load_cell_choice
+    from twinfit_core.cell.config import default_cell_config
+    from twinfit_core.plan_store import PlanStore
+
+    paper = _paper_cell()
+    plan = _plan(cell=cell_record(paper))
+    path = plan.save(tmp_path / f"{plan.plan_id}{suffix}")
+    back = AssemblyPlan.load(path)
+    assert back.cell["name"] == "paper" and back.cell["collision_model"] == "arms_only"
+    assert back.cell["model"] == "ur5_cb" and back.cell["gripper"] == "none"
+    _assert_same(plan, back)
+    assert AssemblyPlan.load(path, cell=paper).plan_id == plan.plan_id  # its own cell: accepted
+    with pytest.raises(InputError) as err:
+        AssemblyPlan.load(path, cell=default_cell_config())
+    msg = str(err.value)
+    assert "\n" not in msg and f"plan {plan.plan_id} was planned in the paper cell" in msg
+    assert "not in the cell in use (default: ur5e, collision model full" in msg and "--cell paper" in msg
+    with pytest.raises(InputError, match="planned in the paper cell"):
+        PlanStore(tmp_path).load(plan.plan_id, cell=load_cell_choice("default")[0])
+    # the paper cell with the full collision model is another cell for this plan
+    with pytest.raises(InputError, match="collision model arms_only vs full"):
+        PlanStore(tmp_path).load(plan.plan_id, cell=_paper_cell("full"))
+    assert PlanStore(tmp_path).load(plan.plan_id, cell=paper).cell == back.cell
+
+
+def test_a_plan_without_a_cell_loads_as_the_default_cells(tmp_path):
+    from pathlib import Path
+
+    from twinfit_core.cell.config import default_cell_config, load_cell_config
+
+    d = _plan().to_dict()
+    assert "cell" not in d  # built without a cell: none recorded
+    old = tmp_path / "old.json"
+    old.write_text(json.dumps(d))
+    plan = AssemblyPlan.load(old)
+    assert plan.cell["name"] == "default" and plan.cell["model"] == "ur5e" and plan.cell["collision_model"] == "full"
+    assert AssemblyPlan.load(old, cell=default_cell_config()).plan_id == plan.plan_id
+    # the default cell's file is the same cell (compared by content, not by name)
+    repo = Path(__file__).resolve().parents[4]
+    assert AssemblyPlan.load(old, cell=load_cell_config(repo / "config" / "cell.yaml")).plan_id == plan.plan_id
+    with pytest.raises(InputError, match="planned in the default cell .*arm model ur5e vs ur5_cb"):
+        AssemblyPlan.load(old, cell=_paper_cell())

@@ -386,6 +386,7 @@ def make_record(assembly: str, algorithm: str, search: Any, *, waypoints: int, s
         "seconds_per_valid": search.seconds_per_valid if search.valid else None,
         "trials_per_s": search.trials_per_s, "trial_seconds": search.trial_seconds,
         "stopped_reason": search.stopped_reason, "failures": dict(search.failures),
+        "collision_pairs": dict(search.collision_pairs),
         "path_source": path_source, "path_s": path_s, "best_plan_id": plan_id,
         "best_trial": search.placements[0].trial if search.placements else None,
     }

@@ -1,7 +1,8 @@
 """Tables and plots of experiment records (:mod:`twinfit_core.experiment`).
 
 An output directory accumulates runs: ``runs.json`` holds the latest record per (assembly,
-algorithm); every update rewrites, atomically, ``results.json`` (all records), ``results.csv``
+algorithm, collisions, cell, collision model) (:func:`run_key`; a record without a cell is the
+default cell's, with the full collision model); every update rewrites, atomically, ``results.json`` (all records), ``results.csv``
 (one row per record), ``table.md`` (ours beside the published numbers, and the reductions against
 single-arm CPW-IK measured in the same directory) and, when matplotlib is installed, the plots
 ``makespan_box.png``, ``success_rate.png`` and ``path_error_box.png``. The published numbers are
@@ -23,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from twinfit_core.algorithms import ALGORITHMS, LABELS, TWO_ARM_ALGORITHMS
+from twinfit_core.cell.choice import record_or_default
 from twinfit_core.experiment import (
     PUBLISHED_ASSEMBLIES,
     PUBLISHED_REDUCTION_PCT,
@@ -32,7 +34,7 @@ from twinfit_core.experiment import (
 from twinfit_core.fileio import atomic_write_bytes as _atomic_write
 from twinfit_core.fileio import to_jsonable
 
-CSV_COLUMNS = ("assembly", "algorithm", "collisions", "objective", "waypoints", "workers", "trials", "valid", "success_rate",
+CSV_COLUMNS = ("assembly", "algorithm", "collisions", "cell", "collision_model", "objective", "waypoints", "workers", "trials", "valid", "success_rate",
                "success_rate_ci95_low", "success_rate_ci95_high", "executable", "checked", "not_checked",
                "executable_rate", "executable_rate_ci95_low", "executable_rate_ci95_high", "check_s_mean",
                "budget_s", "wall_s",
@@ -53,21 +55,29 @@ def load_runs(out_dir: str | Path) -> list[dict[str, Any]]:
 
 
 def update_runs(out_dir: str | Path, record: Mapping[str, Any]) -> list[dict[str, Any]]:
-    """Add ``record`` (replacing the previous one of its assembly and algorithm) and rewrite all outputs."""
+    """Add ``record`` (replacing the previous one of its :func:`run_key`) and rewrite all outputs."""
     return update_report(out_dir, record)[0]
 
 
 def update_report(out_dir: str | Path, record: Mapping[str, Any]) -> tuple[list[dict[str, Any]], dict[str, Path]]:
     """:func:`update_runs`, also returning the files written (:func:`write_report`)."""
-    runs = [r for r in load_runs(out_dir) if _key(r) != _key(record)]
+    runs = [r for r in load_runs(out_dir) if run_key(r) != run_key(record)]
     runs.append(dict(to_jsonable(record)))
-    runs.sort(key=lambda r: (not r.get("collisions", True), str(r["assembly"]), _alg_index(r["algorithm"])))
+    runs.sort(key=lambda r: (not r.get("collisions", True), *_cell_of(r), str(r["assembly"]),
+                             _alg_index(r["algorithm"])))
     return runs, write_report(out_dir, runs)
 
 
-def _key(r: Mapping[str, Any]) -> tuple[str, str, bool]:
-    """Runs are kept per assembly, algorithm and collision model (full / kinematics only)."""
-    return str(r["assembly"]), str(r["algorithm"]), bool(r.get("collisions", True))
+def _cell_of(r: Mapping[str, Any]) -> tuple[str, str]:
+    """``(cell name, collision model)`` of a record; ``("default", "full")`` for one without a cell."""
+    cell = record_or_default(r.get("cell"))
+    return str(cell.get("name", "default")), str(cell.get("collision_model", "full"))
+
+
+def run_key(r: Mapping[str, Any]) -> tuple[str, str, bool, str, str]:
+    """Runs are kept per assembly, algorithm, collision checks (on / kinematics only), cell and
+    collision model: records of two cells or collision models never replace each other."""
+    return (str(r["assembly"]), str(r["algorithm"]), bool(r.get("collisions", True)), *_cell_of(r))
 
 
 def _alg_index(a: str) -> int:
@@ -90,8 +100,15 @@ def write_report(out_dir: str | Path, runs: Sequence[Mapping[str, Any]]) -> dict
     return files
 
 
+def _cell_label(r: Mapping[str, Any]) -> str:
+    """``cell / collision model`` of a record, for the tables."""
+    name, model = _cell_of(r)
+    return f"{name} / {model}"
+
+
 def _flat(r: Mapping[str, Any]) -> dict[str, Any]:
     row = {k: r.get(k) for k in CSV_COLUMNS}
+    row["cell"], row["collision_model"] = _cell_of(r)
     for m in ("makespan_deg", "path_error_m"):
         for s in ("best", "median", "mean"):
             row[f"{m}_{s}"] = (r.get(m) or {}).get(s)
@@ -111,10 +128,13 @@ def to_csv(runs: Sequence[Mapping[str, Any]]) -> str:
     return buf.getvalue()
 
 
-def _get(runs: Sequence[Mapping[str, Any]], assembly: str, algorithm: str,
-         collisions: bool = True) -> Mapping[str, Any] | None:
+def _get(runs: Sequence[Mapping[str, Any]], assembly: str, algorithm: str, collisions: bool = True,
+         cell: tuple[str, str] | None = None) -> Mapping[str, Any] | None:
+    """The run of ``assembly`` and ``algorithm`` with those collision checks (and, given, that
+    ``(cell, collision model)``: :func:`_cell_of`), the first one if several."""
     for r in runs:
-        if r["assembly"] == assembly and r["algorithm"] == algorithm and bool(r.get("collisions", True)) == collisions:
+        if r["assembly"] == assembly and r["algorithm"] == algorithm and bool(r.get("collisions", True)) == collisions \
+                and (cell is None or _cell_of(r) == cell):
             return r
     return None
 
@@ -133,9 +153,12 @@ def reductions(runs: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, dict[st
     out: dict[str, dict[str, dict[str, float]]] = {}
     for single in (r for r in runs if r["algorithm"] == "single_cpw"):
         col = bool(single.get("collisions", True))
+        cell = _cell_of(single)
         a = single["assembly"] if col else f"{single['assembly']} (kinematics only)"
+        if cell != ("default", "full"):
+            a += f" [{_cell_label(single)}]"
         for alg in TWO_ARM_ALGORITHMS:
-            other = _get(runs, single["assembly"], alg, col)
+            other = _get(runs, single["assembly"], alg, col, cell)
             if other is None:
                 continue
             red = {}
@@ -184,21 +207,23 @@ def _cell_text(text: str) -> str:
 
 def markdown_table(runs: Sequence[Mapping[str, Any]]) -> str:
     lines = ["# Placement-search experiments", "",
-             "Ours: this code on this machine (full collision model: arms, grippers, parts, table). "
+             "Ours: this code on this machine, in each row's cell and collision model (default / full: two UR5e "
+             "with 2F-85 grippers; arms, grippers, parts, table). "
              "Published: the two-arm paper's success rates; reference code: the published code run here.", "",
              "Success: valid / trials [95 % interval]. Executable: placements the trajectory streamer would "
              "execute, of the checked valid ones [95 % Wilson interval]; check: mean seconds per placement; "
              "wall: the whole run against its budget.", "",
-             "| assembly | algorithm | collisions | waypoints | trials | valid | success | published | executable | "
+             "| assembly | algorithm | collisions | cell / collision model | waypoints | trials | valid | success | published | executable | "
              "check (s) | s / valid | trials/s | makespan best / median / mean (deg) | path error median (mm) | "
              "wall / budget (s) | stop |",
-             "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|---|"]
+             "|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---:|---:|---|"]
     for r in runs:
         mk = r.get("makespan_deg") or {}
         pe = r.get("path_error_m") or {}
         lines.append(
             f"| {r['assembly']} | {LABELS.get(r['algorithm'], r['algorithm'])} | "
-            f"{'full' if r.get('collisions', True) else 'none (kinematics)'} | {r.get('waypoints', '')} | "
+            f"{'full' if r.get('collisions', True) else 'none (kinematics)'} | {_cell_text(_cell_label(r))} | "
+            f"{r.get('waypoints', '')} | "
             f"{r.get('trials')} | {r.get('valid')} | {_rate(r.get('success_rate'), r.get('success_rate_ci95'))} | "
             f"{_fmt(r.get('published_success_rate'), pct=True)} | {executable_cell(r)} | "
             f"{_fmt((r.get('check_s') or {}).get('mean'), '.2f')} | {_fmt(r.get('seconds_per_valid'))} | "

@@ -14,6 +14,12 @@ also retreat (:func:`retreat_clear`). :func:`grip_opening` is how far a gripper 
 :func:`release_opening` how far R2 opens at the release, :func:`retreat_distance` how far it must
 then move along a free direction of its fingers (:data:`RETREAT_DIRECTIONS`) to be clear of the
 assembled pair.
+
+Every gripper term is the cell's tool's (``tool``, a :class:`~twinfit_core.cell.config.ToolConfig`;
+None = the default 2F-85 tool, :func:`cell_tool`): its TCP places the wrist behind the part, and a
+tool without a gripper (``gripper: none``, the part held at the TCP) has no finger capsules, so no
+finger clearance counts, no release opening ranks its grasps and nothing needs a retreat to leave
+its fingers.
 """
 
 from __future__ import annotations
@@ -82,8 +88,10 @@ def exit_direction(moving_vertices: np.ndarray, relative_path: np.ndarray) -> np
     return d / n if n > 1e-9 else np.array([0.0, 0.0, 1.0])
 
 
-WRIST_CAPSULE = ((0.0, 0.0, -0.16), (0.0, 0.0, -0.26), 0.045)
-"""Default grasps: wrist 3 and the flange behind the gripper (TCP frame, m), added to the 2F-85 capsules."""
+WRIST_CAPSULE = ((0.0, 0.0, 0.0), (0.0, 0.0, -0.1), 0.045)
+"""Default grasps: wrist 3 behind the flange (flange frame ``tool0``, m), added to the tool's capsules."""
+DEFAULT_TOOL = ToolConfig()
+"""The 2F-85 tool of the default cell: what the grasp functions rank with when given no tool."""
 SPINS = (0.0, 0.25 * np.pi, 0.5 * np.pi, 0.75 * np.pi)
 
 
@@ -108,35 +116,48 @@ def _segment_distances(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.n
     return np.linalg.norm(rel - t[..., None] * ab[None], axis=-1)
 
 
+def cell_tool(cell: Any) -> ToolConfig:
+    """The tool the grasps of ``cell`` are ranked with: its ``tool`` (a ToolConfig), else the 2F-85's."""
+    tool = getattr(cell, "tool", None)
+    return tool if isinstance(tool, ToolConfig) else DEFAULT_TOOL
+
+
+def _capsule_arrays(opening: float, tool: ToolConfig | None = None
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The tool's gripper (the cell geometry's 2F-85 at ``opening``; none without a gripper) plus the
+    wrist, in the TCP frame: ``(p0 (K, 3), p1 (K, 3), radius (K,), is_finger (K,))``."""
+    return _tool_capsules(round(float(opening), 6), DEFAULT_TOOL if tool is None else tool)
+
+
 @functools.lru_cache(maxsize=256)
-def _capsule_arrays(opening: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The 2F-85 of the cell geometry (at ``opening``) plus the wrist, in the TCP frame:
-    ``(p0 (K, 3), p1 (K, 3), radius (K,), is_finger (K,))``."""
-    tool0_tcp = ToolConfig().tool0_tcp  # the capsules come in the flange frame: bring them to the TCP's
+def _tool_capsules(opening: float, tool: ToolConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    tool0_tcp = tool.tool0_tcp  # the capsules come in the flange frame: bring them to the TCP's
     to_tcp = se3.inverse(tool0_tcp)
-    caps = gripper_capsules(tool0_tcp, opening)
+    caps = gripper_capsules(tool0_tcp, opening) if tool.has_gripper else ()
     p0 = np.array([c.p0 for c in caps] + [WRIST_CAPSULE[0]], dtype=float)
     p1 = np.array([c.p1 for c in caps] + [WRIST_CAPSULE[1]], dtype=float)
     radius = np.array([c.radius for c in caps] + [WRIST_CAPSULE[2]], dtype=float)
-    finger = np.array([c.kind.startswith("finger") for c in caps] + [False])
+    finger = np.array([c.kind.startswith("finger") for c in caps] + [False], dtype=bool)
     return se3.transform_points(to_tcp, p0), se3.transform_points(to_tcp, p1), radius, finger
 
 
-def gripper_points(grasp: np.ndarray, opening: float, per_capsule: int = 8) -> tuple[np.ndarray, np.ndarray]:
-    """Points along the axes of the gripper (+ wrist) capsules in the held PART's frame, and their radii."""
-    p0, p1, radius, _ = _capsule_arrays(round(float(opening), 6))
+def gripper_points(grasp: np.ndarray, opening: float, per_capsule: int = 8,
+                   tool: ToolConfig | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Points along the axes of the tool's gripper (+ wrist) capsules in the held PART's frame, and their radii."""
+    p0, p1, radius, _ = _capsule_arrays(opening, tool)
     s = np.linspace(0.0, 1.0, per_capsule)[None, :, None]
     pts = (p0[:, None, :] + s * (p1 - p0)[:, None, :]).reshape(-1, 3)
     return se3.transform_points(se3.inverse(np.asarray(grasp, dtype=float)), pts), np.repeat(radius, per_capsule)
 
 
 def _grasp_clearance(own: np.ndarray, other: np.ndarray, grasp: np.ndarray, opening: float,
-                     other_gripper: tuple[np.ndarray, np.ndarray] | None = None) -> float:
-    """Smallest clearance (m) of the gripper at ``grasp`` to the held part ``own (M, 3)`` (fingers
+                     other_gripper: tuple[np.ndarray, np.ndarray] | None = None,
+                     tool: ToolConfig | None = None) -> float:
+    """Smallest clearance (m) of the tool at ``grasp`` to the held part ``own (M, 3)`` (fingers
     excluded: they hold it), to the other part at every path pose ``other (N, M, 3)`` (own frame) and,
     if given, to the other gripper's capsule points ``(N, K, 3)`` with radii ``(K,)``."""
-    p0, p1, radius, finger = _capsule_arrays(round(float(opening), 6))
-    best = _gripper_clearance(other.reshape(-1, 3), grasp, opening)
+    p0, p1, radius, finger = _capsule_arrays(opening, tool)
+    best = _gripper_clearance(other.reshape(-1, 3), grasp, opening, tool)
     body = ~finger
     own_d = _segment_distances(se3.transform_points(grasp, own), p0[body], p1[body]) - radius[body]
     best = min(best, float(own_d.min()))
@@ -155,28 +176,29 @@ def _path_sample(relative_path: np.ndarray, count: int) -> np.ndarray:
 
 def grasps_clearance(static_vertices: np.ndarray, moving_vertices: np.ndarray, relative_path: np.ndarray,
                      left_grasp: np.ndarray, right_grasp: np.ndarray, path_samples: int = 40,
-                     points: int = 120) -> float:
-    """Smallest clearance (m, capsule model) of the two grippers to the parts and to each other along
-    the relative path (negative: they collide wherever the placement is)."""
+                     points: int = 120, tool: ToolConfig | None = None) -> float:
+    """Smallest clearance (m, capsule model of ``tool``) of the two grippers to the parts and to each
+    other along the relative path (negative: they collide wherever the placement is)."""
     V1 = _subsample(np.asarray(static_vertices, dtype=float), points)
     V2 = _subsample(np.asarray(moving_vertices, dtype=float), points)
     q = _path_sample(relative_path, path_samples)
     w1, w2 = grip_opening(V1, left_grasp), grip_opening(V2, right_grasp)
-    c1 = _grasp_clearance(V1, se3.transform_points(q, V2), left_grasp, w1)
-    g1_pts, g1_r = gripper_points(left_grasp, w1)
+    c1 = _grasp_clearance(V1, se3.transform_points(q, V2), left_grasp, w1, tool=tool)
+    g1_pts, g1_r = gripper_points(left_grasp, w1, tool=tool)
     c2 = _grasp_clearance(V2, se3.transform_points(se3.inverse(q), V1), right_grasp, w2,
-                          (se3.transform_points(se3.inverse(q), g1_pts), g1_r))
+                          (se3.transform_points(se3.inverse(q), g1_pts), g1_r), tool)
     return min(c1, c2)
 
 
 def release_clearance(static_vertices: np.ndarray, moving_vertices: np.ndarray, assembled: np.ndarray,
-                      right_grasp: np.ndarray, opening: float, points: int = 120) -> float:
+                      right_grasp: np.ndarray, opening: float, points: int = 120,
+                      tool: ToolConfig | None = None) -> float:
     """Smallest clearance (m, capsule model, fingers included) of R2's gripper at ``right_grasp``
     opened to ``opening`` from both parts at the ``assembled`` relative pose: the release, where the
     cell's collision world counts R2's opened fingers against B2 too (within its safety margin)."""
     V1 = _subsample(np.asarray(static_vertices, dtype=float), points)
     V2 = _subsample(np.asarray(moving_vertices, dtype=float), points)
-    return _gripper_clearance(_release_points(V1, V2, assembled), right_grasp, opening)
+    return _gripper_clearance(_release_points(V1, V2, assembled), right_grasp, opening, tool)
 
 
 def _release_points(V1: np.ndarray, V2: np.ndarray, assembled: np.ndarray) -> np.ndarray:
@@ -193,7 +215,10 @@ vertices are subsampled; the collision world checks the whole meshes)."""
 def release_needs(cell: Any) -> tuple[float, float] | None:
     """``(stroke, clearance)`` of a cell's release for :func:`default_grasps`: the widest opening of
     its gripper and the clearance its collision world needs at the release, the safety margin plus
-    :data:`RELEASE_SLACK_M` (None for a cell without them). R2 opens to :func:`release_opening`."""
+    :data:`RELEASE_SLACK_M` (None for a cell without them, or whose tool has no gripper: no fingers
+    open there). R2 opens to :func:`release_opening`."""
+    if not cell_tool(cell).has_gripper:
+        return None
     gripper = getattr(cell, "gripper", None)
     stroke, margin = getattr(gripper, "stroke", None), getattr(cell, "safety_margin", None)
     if stroke is None or margin is None:
@@ -208,7 +233,8 @@ RELEASE_OPENINGS = 5
 
 
 def release_opening(static_vertices: np.ndarray, moving_vertices: np.ndarray, assembled: np.ndarray,
-                    right_grasp: np.ndarray, stroke: float, clearance: float) -> float:
+                    right_grasp: np.ndarray, stroke: float, clearance: float,
+                    tool: ToolConfig | None = None) -> float:
     """R2's opening (m) at the release: at least B2's width between the pads plus ``clearance`` each
     side (:func:`grip_opening`), at most ``stroke``; of :data:`RELEASE_OPENINGS` openings in that
     range, the one whose gripper stays clearest of both parts at the ``assembled`` relative pose
@@ -217,7 +243,7 @@ def release_opening(static_vertices: np.ndarray, moving_vertices: np.ndarray, as
     V2 = np.asarray(moving_vertices, dtype=float)
     points = _release_points(np.asarray(static_vertices, dtype=float), V2, assembled)
     openings = _release_openings(V2, right_grasp, stroke, clearance)
-    clear = np.array([_gripper_clearance(points, right_grasp, w) for w in openings])
+    clear = np.array([_gripper_clearance(points, right_grasp, w, tool) for w in openings])
     return float(openings[int(np.flatnonzero(clear >= clear.max() - 1e-3)[0])])
 
 
@@ -241,14 +267,17 @@ RETREAT_MAX_M = 0.3
 
 
 def retreat_distance(points_tcp: np.ndarray, opening: float, direction: np.ndarray, clearance: float,
-                     max_m: float = RETREAT_MAX_M) -> float | None:
+                     max_m: float = RETREAT_MAX_M, tool: ToolConfig | None = None) -> float | None:
     """How far (m, rounded up to the mm) a gripper opened to ``opening`` must move along
     ``direction`` (its TCP frame) until no point of ``points_tcp`` (the assembled pair in its TCP
     frame, e.g. :func:`surface_points`) lies between or beside its fingers any more: inside the box
     around both fingers (pads and linkages, capsule model) grown by ``clearance``, now or later on
     the way. None if farther than ``max_m``. However wide the gripper opened, a part between its
-    fingers is not released until it is out of that box: the arm holding it could not move it away."""
-    p0, p1, radius, finger = _capsule_arrays(round(float(opening), 6))
+    fingers is not released until it is out of that box: the arm holding it could not move it away.
+    A ``tool`` without fingers has nothing to leave: 0."""
+    p0, p1, radius, finger = _capsule_arrays(opening, tool)
+    if not np.any(finger):
+        return 0.0
     ends = np.vstack([p0[finger], p1[finger]])
     grow = float(radius[finger].max()) + float(clearance)
     lo, hi = ends.min(axis=0) - grow, ends.max(axis=0) + grow
@@ -272,12 +301,12 @@ def retreat_distance(points_tcp: np.ndarray, opening: float, direction: np.ndarr
 
 
 def retreat_clear(points: np.ndarray, grasp: np.ndarray, opening: float, distance_m: float, clearance: float,
-                  samples: int = 4) -> bool:
+                  samples: int = 4, tool: ToolConfig | None = None) -> bool:
     """Whether the gripper at ``grasp`` opened to ``opening`` can move ``distance_m`` along one of
     :data:`RETREAT_DIRECTIONS` keeping ``clearance`` from ``points`` (the parts at the release, in the
     held part's frame; capsule model, ``samples`` positions along each direction)."""
     pts = se3.transform_points(np.asarray(grasp, dtype=float), np.asarray(points, dtype=float))
-    p0, p1, radius, _ = _capsule_arrays(round(float(opening), 6))
+    p0, p1, radius, _ = _capsule_arrays(opening, tool)
     steps = np.linspace(0.0, float(distance_m), samples + 1)[1:]
     for _, u in RETREAT_DIRECTIONS:
         moved = pts[None, :, :] - steps[:, None, None] * np.asarray(u)[None, None, :]
@@ -305,23 +334,24 @@ def surface_points(vertices: np.ndarray, faces: np.ndarray, spacing_m: float = 0
     return np.vstack([V, w[:, :1] * a[face] + w[:, 1:2] * b[face] + w[:, 2:] * c[face]])
 
 
-def _gripper_clearance(points: np.ndarray, grasp: np.ndarray, opening: float) -> float:
-    """Smallest clearance of all the gripper's capsules (fingers included) at ``opening`` from
+def _gripper_clearance(points: np.ndarray, grasp: np.ndarray, opening: float, tool: ToolConfig | None = None) -> float:
+    """Smallest clearance of all the tool's capsules (fingers included) at ``opening`` from
     ``points`` in the held part's frame."""
-    p0, p1, radius, _ = _capsule_arrays(round(float(opening), 6))
+    p0, p1, radius, _ = _capsule_arrays(opening, tool)
     return float((_segment_distances(se3.transform_points(grasp, points), p0, p1) - radius).min())
 
 
 def default_grasps(static_vertices: np.ndarray, moving_vertices: np.ndarray, relative_path: np.ndarray,
                    depth_m: float = GRASP_DEPTH_M, path_samples: int = 40, points: int = 120,
                    left_grasp: np.ndarray | None = None,
-                   release: tuple[float, float] | None = None) -> tuple[np.ndarray, np.ndarray]:
+                   release: tuple[float, float] | None = None,
+                   tool: ToolConfig | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(left, right) grasps for an assembly without its own: each part held at one end (:func:`end_grasp`).
 
     First B1's grasp (unless ``left_grasp`` is given), then B2's: among 26 approach directions (cube
     faces, edges, corners; part frame) x 4 finger orientations x 3 depths (``depth_m``, its half and
-    quarter), the grasp whose gripper (the cell's 2F-85 capsules at :func:`grip_opening`, plus the
-    wrist) keeps the largest clearance from the held part, from the other part and (for B2) from B1's
+    quarter), the grasp whose gripper (``tool``'s capsules: the 2F-85's at :func:`grip_opening`, none
+    for a tool without a gripper, plus the wrist behind its flange) keeps the largest clearance from the held part, from the other part and (for B2) from B1's
     gripper over the relative path (``path_samples`` poses, ``points`` vertices); among those within
     1 mm of the best, the deepest, then the one closest to the natural choice: B2 held from the side
     it leaves towards (:func:`exit_direction`), B1 from the opposite side. With ``release``
@@ -351,13 +381,13 @@ def default_grasps(static_vertices: np.ndarray, moving_vertices: np.ndarray, rel
         out = []
         for i, (a, sp, dp) in enumerate(cands):
             g = end_grasp(own, a, dp, sp)
-            score = _grasp_clearance(own, other, g, grip_opening(own, g), other_gripper)
+            score = _grasp_clearance(own, other, g, grip_opening(own, g), other_gripper, tool)
             releases, opening = True, 0.0
             if release_points is not None and release is not None:
                 # releases where one of release_opening's openings (narrowest first) clears both parts
                 opened = -np.inf
                 for opening in _release_openings(own, g, release[0], release[1]):
-                    opened = max(opened, _gripper_clearance(release_points, g, opening))
+                    opened = max(opened, _gripper_clearance(release_points, g, opening, tool))
                     if opened >= release[1]:
                         break
                 releases = opened >= release[1]
@@ -370,7 +400,7 @@ def default_grasps(static_vertices: np.ndarray, moving_vertices: np.ndarray, rel
             for k, t in enumerate(out):
                 if not t[0]:
                     break
-                if retreat_clear(release_points, t[7], t[8], RETREAT_CHECK_M, release[1]):
+                if retreat_clear(release_points, t[7], t[8], RETREAT_CHECK_M, release[1], tool=tool):
                     out.insert(0, out.pop(k))
                     break
         return [(t[1], t[0], (t[5], t[6], t[2])) for t in out]
@@ -390,11 +420,11 @@ def default_grasps(static_vertices: np.ndarray, moving_vertices: np.ndarray, rel
                 break
     best: tuple[bool, float, np.ndarray, np.ndarray] | None = None
     for left in left_options:
-        g1_pts, g1_r = gripper_points(left, grip_opening(V1, left))
+        g1_pts, g1_r = gripper_points(left, grip_opening(V1, left), tool=tool)
         score, releases, (a, sp, dp) = ranked(V2, se3.transform_points(inv_q, V1), -(R_asm.T @ d),
                                               (se3.transform_points(inv_q, g1_pts), g1_r), release_points)[0]
         right = end_grasp(moving_vertices, a, dp, sp)
-        total = min(score, grasps_clearance(V1, V2, path, left, right, path_samples, points))
+        total = min(score, grasps_clearance(V1, V2, path, left, right, path_samples, points, tool))
         if best is None or (releases and not best[0]) or (releases == best[0] and total > best[1] + 1e-3):
             best = (releases, total, left, right)
     assert best is not None
@@ -421,25 +451,26 @@ def assembly_grasps(assembly: Any) -> tuple[np.ndarray | None, np.ndarray | None
 
 
 _GRASP_CACHE: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-"""Default grasps by a hash of the parts, the path, B1's grasp and the release needs."""
+"""Default grasps by a hash of the parts, the path, B1's grasp, the release needs and the tool."""
 
 
-def _cached_default_grasps(V1: np.ndarray, V2: np.ndarray, path: np.ndarray,
-                           left: np.ndarray | None, release: tuple[float, float] | None) -> tuple[np.ndarray, np.ndarray]:
+def _cached_default_grasps(V1: np.ndarray, V2: np.ndarray, path: np.ndarray, left: np.ndarray | None,
+                           release: tuple[float, float] | None, tool: ToolConfig) -> tuple[np.ndarray, np.ndarray]:
     h = hashlib.sha256()
     for arr in (V1, V2, path) + ((left,) if left is not None else ()):
         h.update(np.ascontiguousarray(arr, dtype=float).tobytes())
-    h.update(repr(release).encode())
+    h.update(repr((release, tool.gripper, tool.tcp_xyz, tool.tcp_rpy)).encode())
     key = h.hexdigest()
     if key not in _GRASP_CACHE:
-        _GRASP_CACHE[key] = default_grasps(V1, V2, path, left_grasp=left, release=release)
+        _GRASP_CACHE[key] = default_grasps(V1, V2, path, left_grasp=left, release=release, tool=tool)
     return _GRASP_CACHE[key]
 
 
 def choose_grasps(assembly: Any, relative_path: np.ndarray, cell: Any, left_grasp: np.ndarray | None = None,
                   right_grasp: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``(left, right)`` grasps of a problem: the caller's, else the assembly's own, else the default
-    (see the module doc)."""
+    (see the module doc), each judged with ``cell``'s tool (:func:`cell_tool`)."""
+    tool = cell_tool(cell)
     V1 = np.asarray(assembly.static.vertices, dtype=float)
     V2 = np.asarray(assembly.moving.vertices, dtype=float)
     path = np.asarray(relative_path, dtype=float)
@@ -448,10 +479,10 @@ def choose_grasps(assembly: Any, relative_path: np.ndarray, cell: Any, left_gras
     rg = right_grasp if right_grasp is not None else own_right
     if lg is None or rg is None or (
             (left_grasp is None or right_grasp is None)
-            and grasps_clearance(V1, V2, path, lg, rg) < 0.0):
+            and grasps_clearance(V1, V2, path, lg, rg, tool=tool) < 0.0):
         # no grasps, or the assembly's own make the grippers collide along this path: choose B2's
         # (and B1's if it has none) so that the grippers stay clear of each other and the parts
         keep_left = left_grasp if left_grasp is not None else lg if rg is not None or right_grasp is None else None
-        lg, rg_auto = _cached_default_grasps(V1, V2, path, keep_left, release_needs(cell))
+        lg, rg_auto = _cached_default_grasps(V1, V2, path, keep_left, release_needs(cell), tool)
         rg = right_grasp if right_grasp is not None else rg_auto
     return lg, rg

@@ -36,6 +36,7 @@ import numpy as np
 
 from twinfit_core import se3
 from twinfit_core.algorithms import ALGORITHMS, OBJECTIVES, default_objective
+from twinfit_core.cell.choice import cell_record
 from twinfit_core.errors import InputError, TwinfitError
 from twinfit_core.exact_depth import DEFAULT_EXACT_DEPTH
 from twinfit_core.grasps import (
@@ -151,7 +152,7 @@ def operation_end(cell: Any, static_part: tuple[np.ndarray, np.ndarray], moving_
     pair_r2 = se3.transform_points(np.asarray(right_grasp, dtype=float) @ in_b2, surface_points(V, F))
     retreats = []
     for label, direction in RETREAT_DIRECTIONS:
-        d = retreat_distance(pair_r2, opening, np.asarray(direction), clearance)
+        d = retreat_distance(pair_r2, opening, np.asarray(direction), clearance, tool=cell.tool)
         if d is not None:
             retreats.append(RetreatMove(label, direction, d))
     pair_r1 = se3.transform_points(np.asarray(left_grasp, dtype=float), V)
@@ -482,4 +483,5 @@ def plan_from_search(assembly: Any, problem: PathwiseProblem, config: SearchConf
                         objective=config.ranking, joint_path=res.joint_path, relative_path=problem.relative_path,
                         static_pose=static_pose, moving_pose=moving_pose, left_grasp=problem.left_grasp,
                         right_grasp=problem.right_grasp, metrics=metrics,
-                        cell_bounds=assembly_cell_bounds(assembly, problem.cell), seed=config.seed)
+                        cell_bounds=assembly_cell_bounds(assembly, problem.cell), seed=config.seed,
+                        cell=cell_record(problem.cell))

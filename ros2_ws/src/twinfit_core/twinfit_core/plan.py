@@ -17,6 +17,13 @@ exactly these -- events at step 0 before the motion, at the last step after it -
 opening both grippers at home before the transfer (to receive the parts). A plan file without
 gripper events reads back with the default events.
 
+``cell`` records the cell the plan was planned in (:func:`twinfit_core.cell.choice.cell_record`:
+its name or file, arm model, DH lengths, collision model, gripper, TCP, base distance). A plan file
+without one (written before cells were recorded) reads back as planned in the default cell; a plan
+built without one (e.g. from a ``Plan`` message, which carries none) has ``cell`` None and is not
+checked. Where a plan is executed or checked against a cell, :func:`check_plan_cell` (or
+``load(path, cell=...)``) refuses it in any other cell with a one-line InputError.
+
 Files: ``.json`` (human-readable, lists of numbers) or ``.npz`` (anything else; numpy arrays and
 one JSON string of the scalar fields, read with ``allow_pickle=False``). Both are written to a
 temporary file in the target directory and renamed, so a reader never sees a half-written plan.
@@ -36,6 +43,7 @@ from typing import Any
 
 import numpy as np
 
+from twinfit_core.cell.choice import cell_mismatch, record_or_default
 from twinfit_core.errors import InputError
 from twinfit_core.fileio import atomic_write_bytes, to_jsonable
 
@@ -122,6 +130,7 @@ class AssemblyPlan:
     cell_bounds: dict[str, float] = field(default_factory=dict)
     seed: int = 0
     gripper_events: list[GripperEvent] | None = None  # None = default_gripper_events(waypoints)
+    cell: dict[str, Any] | None = None  # cell_record of the cell planned in; None = not recorded
 
     def __post_init__(self) -> None:
         for name in ARRAY_FIELDS:
@@ -141,6 +150,10 @@ class AssemblyPlan:
         self.gripper_events = _gripper_events(self.gripper_events, jp.shape[0])
         self.metrics = {str(k): _scalar(v) for k, v in dict(self.metrics).items()}
         self.cell_bounds = {str(k): _scalar(v) for k, v in dict(self.cell_bounds).items()}
+        if self.cell is not None:
+            if not isinstance(self.cell, dict):
+                raise InputError(f"plan cell must be a mapping (the cell's record), got {type(self.cell).__name__}")
+            self.cell = dict(to_jsonable(self.cell))
         if not self.plan_id:
             self.plan_id = make_plan_id(self.assembly, self.algorithm, self.objective, self.seed,
                                         jp, rp, self.static_pose)
@@ -168,10 +181,13 @@ class AssemblyPlan:
         d["metrics"] = dict(self.metrics)
         d["cell_bounds"] = dict(self.cell_bounds)
         d["gripper_events"] = [e.to_dict() for e in self.gripper_events or []]
+        if self.cell is not None:
+            d["cell"] = dict(self.cell)
         return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> AssemblyPlan:
+        """The plan of :meth:`to_dict`'s form; one without a cell is the default cell's."""
         if not isinstance(d, dict):
             raise InputError("a plan must be a JSON object / mapping")
         fmt = d.get("format", FORMAT)
@@ -187,7 +203,7 @@ class AssemblyPlan:
         return cls(plan_id=str(d["plan_id"]), assembly=str(d["assembly"]), algorithm=str(d["algorithm"]),
                    objective=str(d["objective"]), seed=int(d["seed"]),
                    metrics=dict(d.get("metrics") or {}), cell_bounds=dict(d.get("cell_bounds") or {}),
-                   gripper_events=d.get("gripper_events"), **arrays)
+                   gripper_events=d.get("gripper_events"), cell=record_or_default(d.get("cell")), **arrays)
 
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write atomically (temp file + rename): ``.json`` as JSON, otherwise ``.npz``."""
@@ -198,6 +214,8 @@ class AssemblyPlan:
             meta = {k: getattr(self, k) for k in SCALAR_FIELDS}
             meta.update(format=FORMAT, metrics=self.metrics, cell_bounds=self.cell_bounds,
                         gripper_events=[e.to_dict() for e in self.gripper_events or []])
+            if self.cell is not None:
+                meta["cell"] = self.cell
             buf = io.BytesIO()
             np.savez_compressed(buf, meta=np.array(json.dumps(to_jsonable(meta))),
                                 **{k: getattr(self, k) for k in ARRAY_FIELDS})
@@ -206,9 +224,16 @@ class AssemblyPlan:
         return path
 
     @classmethod
-    def load(cls, path: str | os.PathLike[str]) -> AssemblyPlan:
-        """Read a plan written by :meth:`save`; any damaged or foreign file raises InputError."""
-        path = Path(path)
+    def load(cls, path: str | os.PathLike[str], cell: Any = None) -> AssemblyPlan:
+        """Read a plan written by :meth:`save`; any damaged or foreign file raises InputError, and so,
+        with ``cell`` (a ``CellConfig``), does a plan planned in another cell (:func:`check_plan_cell`)."""
+        plan = cls._read(Path(path))
+        if cell is not None:
+            check_plan_cell(plan, cell, where=str(path))
+        return plan
+
+    @classmethod
+    def _read(cls, path: Path) -> AssemblyPlan:
         if not path.is_file():
             raise InputError(f"plan file {path} does not exist")
         try:
@@ -228,6 +253,20 @@ class AssemblyPlan:
         except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError, UnicodeDecodeError) as exc:
             raise InputError(f"{path} is not a readable twinfit plan (truncated or damaged file: "
                              f"{type(exc).__name__}: {exc})") from None
+
+
+def check_plan_cell(plan: AssemblyPlan, cell: Any, where: str = "") -> None:
+    """Refuse (one-line InputError) ``plan`` in ``cell`` when it was planned in another cell: its
+    joint path would put the parts elsewhere (another arm model or tool) or was checked against other
+    collisions (:func:`twinfit_core.cell.choice.cell_mismatch`). A plan without a recorded cell
+    (``cell`` None: not known, e.g. from a message) is not checked."""
+    if plan.cell is None:
+        return
+    why = cell_mismatch(plan.cell, cell)
+    if why:
+        name = plan.cell.get("name", "default")
+        raise InputError(f"{where + ': ' if where else ''}plan {plan.plan_id} was {why}: plan it again in this "
+                         f"cell, or use the cell it was planned in (--cell {name})")
 
 
 def _scalar(v: Any) -> Any:

@@ -10,8 +10,9 @@ ids (16 hex digits) match it. The same check guards other request strings that c
 A damaged store never stops a reader: :meth:`PlanStore.ids` skips what is not a readable plan
 file (a dangling link, a directory named like a plan, a file that vanished while listing) and
 reports it through ``warn`` (once per file version); :meth:`PlanStore.load` raises a one-line
-InputError for it. A truncated ``.npz`` is found by its missing zip directory, a truncated
-``.json`` by parsing it; each file version is checked once.
+InputError for it (and, given the cell in use, for a plan of another cell). A truncated ``.npz`` is
+found by its missing zip directory, a truncated ``.json`` by parsing it; each file version is
+checked once.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ import threading
 import zipfile
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from twinfit_core.errors import InputError
 from twinfit_core.plan import AssemblyPlan
@@ -84,16 +86,17 @@ class PlanStore:
         """Write ``plan`` atomically as ``<plan_id>.npz``."""
         return plan.save(self.path(plan.plan_id))
 
-    def load(self, plan_id: str) -> AssemblyPlan:
+    def load(self, plan_id: str, cell: Any = None) -> AssemblyPlan:
         """The stored plan ``plan_id`` (``.npz`` first, then ``.json``); one-line InputError if the
-        id is invalid, no plan has it or its file is damaged."""
+        id is invalid, no plan has it, its file is damaged or, with ``cell`` (the ``CellConfig`` it
+        is to run or be checked in), it was planned in another cell (:func:`~twinfit_core.plan.check_plan_cell`)."""
         check_plan_id(plan_id)
         for suffix in PLAN_SUFFIXES:
             path = self.path(plan_id, suffix)
             if path.is_symlink() and not path.exists():
                 raise InputError(f"plan {plan_id!r}: {path} is a dangling link")
             if path.is_file():
-                return AssemblyPlan.load(path)
+                return AssemblyPlan.load(path, cell=cell)
         raise InputError(f"plan {plan_id!r} not found in {self.directory}")
 
     def ids(self, limit: int = 200, warn: Callable[[str], None] | None = None) -> list[str]:

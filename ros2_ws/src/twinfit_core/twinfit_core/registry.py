@@ -306,13 +306,17 @@ def _parse_entry(
     return AssemblyEntry(kind="meshes", **meshes, **fields)
 
 
+PATH_FILE_SUFFIXES = (".csv", ".npz", ".json", ".npy")
+"""The path files :func:`twinfit_core.freeflying.read_path` reads (without importing the planner here)."""
+
+
 def _path_file(value: Any, base: Path, field_name: str) -> Path:
     if not isinstance(value, str) or not value:
-        raise InputError(f"{field_name} must be the path of a .csv, .npz or .json path file")
+        raise InputError(f"{field_name} must be the path of a {', '.join(PATH_FILE_SUFFIXES)} path file")
     path = Path(os.path.expandvars(value)).expanduser()
     path = path if path.is_absolute() else base / path
-    if path.suffix.lower() not in (".csv", ".npz", ".json"):
-        raise InputError(f"{field_name}: {path} is not a .csv, .npz or .json path file")
+    if path.suffix.lower() not in PATH_FILE_SUFFIXES:
+        raise InputError(f"{field_name}: {path} is not a {', '.join(PATH_FILE_SUFFIXES)} path file")
     if not path.is_file():
         raise InputError(f"{field_name}: {path} does not exist")
     return path

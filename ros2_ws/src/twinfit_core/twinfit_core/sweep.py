@@ -283,6 +283,8 @@ def pooled_rows(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
             "executable_rate": (sum(executable) / valid) if executable and valid else None,
             "not_executable": sorted({str(r.get("not_executable")) for r in rs if r.get("not_executable")}),
             "seconds": sum(float(r.get("seconds") or 0.0) for r in rs),
+            "failures": _summed(r.get("failures") for r in rs),
+            "collision_pairs": _summed(r.get("collision_pairs") for r in rs),
         }
         if published is not None and trials:
             row["published_within_or_below"] = bool(float(published) <= hi)
@@ -290,6 +292,15 @@ def pooled_rows(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
     order = {a: i for i, a in enumerate(ALGORITHMS)}
     rows.sort(key=lambda r: (r["variant"], r["assembly"], order.get(r["algorithm"], len(order))))
     return rows
+
+
+def _summed(tables: Any) -> dict[str, int]:
+    """Count tables added up (missing ones skipped), largest first."""
+    out: dict[str, int] = {}
+    for t in tables:
+        for k, n in (t or {}).items():
+            out[str(k)] = out.get(str(k), 0) + int(n)
+    return dict(sorted(out.items(), key=lambda kv: (-kv[1], kv[0])))
 
 
 def _median(v: Sequence[float]) -> float:
@@ -345,6 +356,13 @@ def markdown_table(rows: Sequence[Mapping[str, Any]]) -> str:
                                                      if a in PUBLISHED_REDUCTION_PCT.get("makespan_mean", {}) else "")
                  for a, v in sorted(algs.items(), key=lambda kv: ALGORITHMS.index(kv[0]))]
         lines.append(f"- {variant}: " + (", ".join(parts) or "no assembly with single-arm CPW-IK and another"))
+    lines += ["", "Why trials failed (counts), and the bodies of the collisions (the three most frequent pairs):", "",
+              "| variant | assembly | algorithm | failures | collisions by pair |", "|---|---|---|---|---|"]
+    for r in rows:
+        fails = ", ".join(f"{k} {n}" for k, n in (r.get("failures") or {}).items()) or "-"
+        pairs = ", ".join(f"{k.replace('|', ' / ')} {n}" for k, n in list((r.get("collision_pairs") or {}).items())[:3])
+        lines.append(f"| {r['variant']} | {r['assembly']} | {LABELS.get(r['algorithm'], r['algorithm'])} | {fails} | "
+                     f"{pairs or '-'} |")
     return "\n".join(lines) + "\n"
 
 
@@ -404,8 +422,8 @@ def _plots(out: Path, records: Sequence[Mapping[str, Any]], rows: Sequence[Mappi
     fig, ax = plt.subplots(figsize=(max(4.0, 1.2 * len(rows)), 3.8))
     xs = list(range(len(rows)))
     rates = [float(r["success_rate"]) for r in rows]
-    lo = [rate - float(r["success_rate_ci95"][0]) for rate, r in zip(rates, rows, strict=True)]
-    hi = [float(r["success_rate_ci95"][1]) - rate for rate, r in zip(rates, rows, strict=True)]
+    lo = [max(0.0, rate - float(r["success_rate_ci95"][0])) for rate, r in zip(rates, rows, strict=True)]
+    hi = [max(0.0, float(r["success_rate_ci95"][1]) - rate) for rate, r in zip(rates, rows, strict=True)]
     ax.errorbar(xs, rates, yerr=[lo, hi], fmt="o", capsize=3, label="ours (95 % CI)")
     pub = [(x, float(r["published_success_rate"])) for x, r in zip(xs, rows, strict=True)
            if r.get("published_success_rate") is not None]

@@ -275,7 +275,7 @@ class TrajectoryStreamer(Node):
         if goal.plan_id:  # the id is checked against the store's pattern before any file is touched
             from twinfit_core.plan_store import PlanStore
 
-            return PlanStore(self.plan_dir).load(goal.plan_id)
+            return PlanStore(self.plan_dir).load(goal.plan_id, cell=self.cell)
         from twinfit_ros.plan_msgs import plan_from_msg
 
         return plan_from_msg(goal.plan)

@@ -9,11 +9,16 @@
 
 ``collision_model`` (``full`` / ``arms_only``), when given, replaces the file's. A cell with
 ``tool.part_d6`` is then specialized to the assembly (:func:`cell_for_assembly`), and
-:func:`cell_record` is what the plan and experiment records state about it.
+:func:`cell_record` is what the plan and experiment records state about it. :func:`cell_mismatch`
+says why a recorded cell is not the one in use (by content: the arm model and its DH lengths, the
+collision model, the gripper, the base distance and a fixed TCP; the name only for the message), so
+that a plan is not executed in a cell it was not planned in; a record without a cell is the default
+cell's (:func:`record_or_default`).
 """
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import replace
 from pathlib import Path
@@ -64,6 +69,7 @@ def load_cell_choice(choice: str | None, collision_model: str | None = None) -> 
         cell, source = load_cell_config(Path(name).expanduser()), name
     else:
         raise InputError(f"--cell must be one of {', '.join(CELL_NAMES)} or a cell YAML file, got {name!r}")
+    cell = replace(cell, name=name)
     if collision_model is not None and collision_model != cell.collision_model:
         cell = replace(cell, collision_model=collision_model)
     return cell, source
@@ -97,10 +103,62 @@ def cell_for_assembly(cell: CellConfig, assembly: Any) -> CellConfig:
     return replace(cell, tool=replace(cell.tool, tcp_xyz=(0.0, 0.0, float(beyond))))
 
 
-def cell_record(cell: CellConfig, choice: str | None, source: str) -> dict[str, Any]:
-    """What a plan / experiment record states about its cell (JSON-ready)."""
+def cell_record(cell: CellConfig, choice: str | None = None, source: str | None = None) -> dict[str, Any]:
+    """What a plan / experiment record states about its cell (JSON-ready). ``choice``: the
+    ``--cell`` value (default: the cell's own name, else "default"); ``source``: where it was read
+    (default: the name)."""
     k = cell.kinematics
-    return {"name": "default" if choice is None else str(choice), "source": source, "model": k.model,
+    name = str(choice) if choice is not None else (cell.name or "default")
+    return {"name": name, "source": name if source is None else str(source), "model": k.model,
             "dh": {n: float(getattr(k.params, n)) for n in DH_NAMES}, "collision_model": cell.collision_model,
             "gripper": cell.tool.gripper, "tcp_xyz": [float(v) for v in cell.tool.tcp_xyz],
             "tcp_rpy": [float(v) for v in cell.tool.tcp_rpy], "base_distance": float(cell.base_distance)}
+
+
+def default_cell_record() -> dict[str, Any]:
+    """The record of the built-in cell: what a plan or experiment record without a cell stands for."""
+    return cell_record(default_cell_config(), "default", "default")
+
+
+def record_or_default(record: Any) -> dict[str, Any]:
+    """``record`` (a :func:`cell_record`) where there is one, else :func:`default_cell_record`
+    (records written before cells were recorded were all made in the default cell)."""
+    return dict(record) if isinstance(record, dict) and record else default_cell_record()
+
+
+DH_TOLERANCE_M = 1e-9
+"""DH lengths, base distances and TCP offsets (m) closer than this are the same."""
+
+
+def cell_mismatch(record: Any, cell: CellConfig) -> str:
+    """Why the recorded cell ``record`` (:func:`cell_record`; missing = the default cell) is not
+    ``cell``, '' when it is: the arm model or its DH lengths, the collision model, the gripper or the
+    base distance differ, or the TCP where ``cell``'s is fixed (a cell with per-assembly tool
+    distances, ``tool.part_d6``, sets it per assembly, so there the TCP is not compared)."""
+    rec = record_or_default(record)
+    ours = cell_record(cell)
+    why = []
+    if str(rec.get("model")) != ours["model"]:
+        why.append(f"arm model {rec.get('model')} vs {ours['model']}")
+    else:
+        dh = rec.get("dh") or {}
+        off = [n for n in DH_NAMES if abs(float(dh.get(n, math.nan)) - ours["dh"][n]) > DH_TOLERANCE_M
+               or not math.isfinite(float(dh.get(n, math.nan)))]
+        if off:
+            why.append(f"DH {', '.join(off)} differ")
+    for key, what in (("collision_model", "collision model"), ("gripper", "gripper")):
+        if str(rec.get(key)) != ours[key]:
+            why.append(f"{what} {rec.get(key)} vs {ours[key]}")
+    if not abs(float(rec.get("base_distance", math.nan)) - ours["base_distance"]) <= DH_TOLERANCE_M:
+        why.append(f"base distance {rec.get('base_distance')} m vs {ours['base_distance']} m")
+    fixed_tcp = not cell.tool.part_d6 and cell.tool.part_d6_clearance is None
+    if fixed_tcp and not why:
+        tcp = [*(rec.get("tcp_xyz") or []), *(rec.get("tcp_rpy") or [])]
+        mine = [*ours["tcp_xyz"], *ours["tcp_rpy"]]
+        if len(tcp) != 6 or max(abs(float(a) - b) for a, b in zip(tcp, mine, strict=True)) > DH_TOLERANCE_M:
+            why.append(f"TCP {rec.get('tcp_xyz')} vs {ours['tcp_xyz']}")
+    if not why:
+        return ""
+    return (f"planned in the {rec.get('name', 'default')} cell ({rec.get('model')}, collision model "
+            f"{rec.get('collision_model')}), not in the cell in use ({ours['name']}: {ours['model']}, collision "
+            f"model {ours['collision_model']}; {'; '.join(why)})")

@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -44,7 +44,7 @@ from numpy.typing import NDArray
 from twinfit_core import se3
 from twinfit_core.cell.geometry import ELBOW_OFFSET, SHOULDER_OFFSET
 from twinfit_core.errors import InputError
-from twinfit_core.kinematics.ur5e import UR5E, JointLimits, URParams
+from twinfit_core.kinematics.ur5e import UR5E, JointLimits, URParams, fk
 
 Vec3 = tuple[float, float, float]
 Vec6 = tuple[float, float, float, float, float, float]
@@ -185,6 +185,9 @@ class CellConfig:
     obstacles: tuple[BoxObstacle, ...] = ()
     kinematics: KinematicsConfig = field(default_factory=KinematicsConfig)
     collision_model: str = "full"
+    name: str = field(default="", compare=False, repr=False)
+    """What plans and records call the cell: ``default``, ``paper`` or its file ('' when built
+    otherwise). Not part of its content: cells of the same content are equal whatever their names."""
 
     def __post_init__(self) -> None:
         if self.collision_model not in COLLISION_MODELS:
@@ -202,6 +205,21 @@ class CellConfig:
         return float(np.linalg.norm(np.subtract(self.left.base_xyz, self.right.base_xyz)))
 
 
+def arm_params(cell: Any) -> URParams:
+    """The DH lengths fk/ik of ``cell``'s arms take: its ``kinematics`` where it has one (a
+    :class:`CellConfig`), else the UR5e's (a cell-like object without an arm model, or None)."""
+    kinematics = getattr(cell, "kinematics", None)
+    return getattr(kinematics, "params", UR5E)
+
+
+def tcp_poses(cell: Any, arm: str, q: Any) -> NDArray[np.float64]:
+    """World poses (K, 4, 4) of ``arm``'s TCP at joint vectors ``q`` (K, 6) or (6,) in ``cell``:
+    ``T_world_base @ fk(q, arm model) @ T_tool0_tcp`` with the cell's own arm model and tool."""
+    mount = cell.left if arm == "left" else cell.right
+    return mount.base_pose @ fk(np.atleast_2d(np.asarray(q, dtype=float)), arm_params(cell),
+                                tool=cell.tool.tool0_tcp)
+
+
 def default_cell_config(base_distance: float = DEFAULT_BASE_DISTANCE,
                         table_height: float = DEFAULT_TABLE_HEIGHT) -> CellConfig:
     """The built-in cell: two UR5e facing each other across the table at ``base_distance``."""
@@ -211,6 +229,7 @@ def default_cell_config(base_distance: float = DEFAULT_BASE_DISTANCE,
         left=ArmMount(base_xyz=(-b / 2, 0.0, 0.0), base_rpy=(0.0, 0.0, math.pi)),
         right=ArmMount(base_xyz=(b / 2, 0.0, 0.0), base_rpy=(0.0, 0.0, 0.0)),
         table=TableConfig(height=h),
+        name="default",
     )
 
 
@@ -272,7 +291,7 @@ def load_cell_config(path: str | Path) -> CellConfig:
     except yaml.YAMLError as exc:
         raise InputError(f"cell config {path} is not valid YAML: {str(exc).splitlines()[0]}") from None
     try:
-        return cell_config_from_dict(data)
+        return replace(cell_config_from_dict(data), name=str(path))
     except InputError as exc:
         raise InputError(f"{path}: {exc}") from None
 

@@ -1,7 +1,8 @@
 """How far the moving part strays from the planned relative path on a sampled trajectory.
 
 The relative pose of the parts is ``q = B1^-1 B2`` with ``B1 = base_L fk(q_L) tcp g_L`` (R1 holds
-B1) and ``B2 = base_R fk(q_R) tcp g_R``. The planned relative path is the polyline of the
+B1) and ``B2 = base_R fk(q_R) tcp g_R``, fk of the cell's own arm model and tool
+(:func:`twinfit_core.cell.config.tcp_poses`). The planned relative path is the polyline of the
 relative poses at the plan's joint path; the deviation of a sample is the distance of B2's origin
 (in B1's frame) to that polyline and the rotation angle to the nearest planned pose.
 """
@@ -9,10 +10,12 @@ relative poses at the plan's joint path; the deviation of a sample is the distan
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from twinfit_core import se3
+from twinfit_core.cell.config import tcp_poses
 
 
 @dataclass(frozen=True)
@@ -22,18 +25,15 @@ class RelativeDeviation:
     samples: int
 
 
-def relative_poses(q: np.ndarray, cell, left_grasp: np.ndarray, right_grasp: np.ndarray) -> np.ndarray:
-    """``B1^-1 B2`` (K, 4, 4) for joint vectors ``q`` (K, 12) [left | right]."""
-    from twinfit_core.kinematics.ur5e import fk
-
+def relative_poses(q: np.ndarray, cell: Any, left_grasp: np.ndarray, right_grasp: np.ndarray) -> np.ndarray:
+    """``B1^-1 B2`` (K, 4, 4) for joint vectors ``q`` (K, 12) [left | right] in ``cell``."""
     q = np.atleast_2d(np.asarray(q, dtype=np.float64))
-    tcp = cell.tool.tool0_tcp
-    b1 = cell.left.base_pose @ fk(q[:, :6], tool=tcp) @ left_grasp
-    b2 = cell.right.base_pose @ fk(q[:, 6:], tool=tcp) @ right_grasp
+    b1 = tcp_poses(cell, "left", q[:, :6]) @ left_grasp
+    b2 = tcp_poses(cell, "right", q[:, 6:]) @ right_grasp
     return se3.inverse(b1) @ b2
 
 
-def relative_deviation(q_samples: np.ndarray, q_plan: np.ndarray, cell, left_grasp: np.ndarray,
+def relative_deviation(q_samples: np.ndarray, q_plan: np.ndarray, cell: Any, left_grasp: np.ndarray,
                        right_grasp: np.ndarray, window: int = 4) -> RelativeDeviation:
     """Deviation of sampled joint vectors from the plan's relative path (see the module doc).
 

@@ -39,6 +39,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
 from twinfit_core.errors import InputError, TwinfitError
 from twinfit_core.execution.operation_end import (
@@ -52,6 +53,7 @@ from twinfit_core.execution.operation_end import (
 from twinfit_core.execution.path_timing import PathTiming, TimingConfig, parameterize_path
 from twinfit_core.execution.routes import EdgeChecker, require_collision_free, transfer_route
 from twinfit_core.execution.timing import Limits, TimedTrajectory
+from twinfit_core.kinematics.ur5e import UR5E_LIMITS
 from twinfit_core.plan import GripperEvent
 
 PHASES = ("home", "open", "transfer", "approach", "close", "assembly", "release", "retreat", "put_down",
@@ -163,8 +165,6 @@ def operation_config_from_parameters(values: Mapping[str, Any]) -> OperationConf
 def load_node_parameters(path: str | Path, node: str = STREAMER_NODE) -> dict[str, Any]:
     """The ``ros__parameters`` of ``node`` in a ROS 2 parameter file (over those of ``/**``).
     InputError with one line when the file or the section cannot be read."""
-    import yaml
-
     file = Path(path).expanduser()
     try:
         data = yaml.safe_load(file.read_text())
@@ -191,7 +191,7 @@ def load_operation_config(path: str | Path, node: str = STREAMER_NODE) -> Operat
 
 def build_operation(joint_path: np.ndarray, limits: Limits, *, start: np.ndarray | None = None,
                     config: OperationConfig | None = None, timing: TimingConfig | None = None,
-                    cell=None, collision_free: EdgeChecker | None = None,
+                    cell: Any = None, collision_free: EdgeChecker | None = None,
                     gripper_events: Sequence[GripperEvent] | None = None,
                     collision_free_after_release: EdgeChecker | None = None,
                     after_release: OperationEnd | None = None) -> Operation:
@@ -309,13 +309,11 @@ def gripper_phases(events: Sequence[GripperEvent] | None, waypoints: int, config
     return close, release
 
 
-def _position_limits(cell) -> tuple[np.ndarray, np.ndarray]:
+def _position_limits(cell: Any) -> tuple[np.ndarray, np.ndarray]:
     """Joint position range (12,) x 2 of both arms: the cell's, else the UR5e's."""
     if cell is not None:
         lower, upper = np.asarray(cell.limits.lower, dtype=np.float64), np.asarray(cell.limits.upper, dtype=np.float64)
     else:
-        from twinfit_core.kinematics.ur5e import UR5E_LIMITS
-
         lower, upper = UR5E_LIMITS.lower, UR5E_LIMITS.upper
     return np.tile(lower, 2), np.tile(upper, 2)
 
@@ -362,7 +360,7 @@ def representation_near(path: np.ndarray, reference: np.ndarray,
     return out, shifts
 
 
-def tool_z_line(q: np.ndarray, cell, distance: float, steps_per_m: float,
+def tool_z_line(q: np.ndarray, cell: Any, distance: float, steps_per_m: float,
                  arms: tuple[str, ...]) -> np.ndarray:
     """Joint path (K, 12) moving the TCPs of ``arms`` along their own tool z by ``distance`` (m)
     from ``q``; the other arm stands still. IK branch and representation follow ``q``."""

@@ -18,17 +18,19 @@ so the candidates are ranked per plan by joint distance (:meth:`OperationEnd.put
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from twinfit_core import se3
+from twinfit_core.cell.config import arm_params, tcp_poses
 from twinfit_core.errors import TwinfitError
 from twinfit_core.execution.path_timing import PathTiming, TimingConfig, parameterize_path
 from twinfit_core.execution.routes import EdgeChecker, require_collision_free
 from twinfit_core.execution.timing import Limits
+from twinfit_core.kinematics.ur5e import JointLimits, closest_representation, fk, ik, within_limits
 
 PUT_DOWN_CLEARANCE_M = 0.05
 """Default: the assembled pair's lowest point this far (m) above the table at the put-down pose."""
@@ -46,13 +48,6 @@ PUT_DOWN_TRIES = 3
 """Per plan, the :data:`PUT_DOWN_SCREEN` nearest put-down poses are checked with R2 at the end of its
 retreat, and the ways to at most :data:`PUT_DOWN_TRIES` of the free ones (nearest first) are tried
 before the operation is refused."""
-
-
-def _arm_params(cell):
-    """The cell's arm model (DH lengths) for fk/ik: its ``kinematics`` where it has one, else the UR5e's."""
-    from twinfit_core.kinematics.ur5e import UR5E
-
-    return getattr(getattr(cell, "kinematics", None), "params", UR5E)
 
 
 @dataclass(frozen=True)
@@ -91,8 +86,6 @@ class OperationEnd:
         """The put-down configurations (K, 6) in the order tried from R1 at ``q_left`` (6,): R1's home
         first when it is one, then by the largest joint move (the one that times a synchronized
         point-to-point move), each in the representation nearest ``q_left`` within ``lower``/``upper``."""
-        from twinfit_core.kinematics.ur5e import JointLimits, closest_representation
-
         if not len(self.put_down):
             return self.put_down
         limits = JointLimits(lower=np.asarray(lower, dtype=float), upper=np.asarray(upper, dtype=float),
@@ -105,12 +98,10 @@ class OperationEnd:
         return q[order]
 
 
-def pair_bottom(cell, q_left: np.ndarray, pair_tcp: np.ndarray) -> np.ndarray:
+def pair_bottom(cell: Any, q_left: np.ndarray, pair_tcp: np.ndarray) -> np.ndarray:
     """World z (m) of the assembled pair's lowest point (``pair_tcp``: its vertices in R1's TCP frame)
     with R1 at ``q_left`` (K, 6) -> (K,)."""
-    from twinfit_core.kinematics.ur5e import fk
-
-    T = cell.left.base_pose @ fk(np.atleast_2d(q_left), _arm_params(cell), tool=cell.tool.tool0_tcp)
+    T = tcp_poses(cell, "left", q_left)
     return np.min(np.einsum("kj,pj->kp", T[:, 2, :3], pair_tcp) + T[:, 2, 3:4], axis=1)
 
 
@@ -130,7 +121,7 @@ def _rotations() -> np.ndarray:
     return np.array(out)
 
 
-def put_down_candidates(cell, check, pair_tcp: np.ndarray, home: np.ndarray,
+def put_down_candidates(cell: Any, check: Callable[[np.ndarray], np.ndarray], pair_tcp: np.ndarray, home: np.ndarray,
                         clearance_m: float = PUT_DOWN_CLEARANCE_M) -> tuple[np.ndarray, bool, str]:
     """R1's put-down configurations for the assembled pair: ``(q (K, 6), home_first, why_none)``.
 
@@ -142,8 +133,6 @@ def put_down_candidates(cell, check, pair_tcp: np.ndarray, home: np.ndarray,
     the pair's footprint centred at :data:`PUT_DOWN_REACH_M` x :data:`PUT_DOWN_SIDE_M` from R1's
     base and wholly over the table; every IK solution within the joint limits (nearest home's
     representation) that is free with R2 at home."""
-    from twinfit_core.kinematics.ur5e import closest_representation, ik, within_limits
-
     pair = np.asarray(pair_tcp, dtype=float)
     home = np.asarray(home, dtype=float).reshape(12)
     limits = cell.limits.to_joint_limits()
@@ -169,7 +158,7 @@ def put_down_candidates(cell, check, pair_tcp: np.ndarray, home: np.ndarray,
         else []
     home_candidate = bool(found)
     if poses:
-        sols, valid = ik(se3.inverse(base) @ np.array(poses), _arm_params(cell), tool=cell.tool.tool0_tcp)
+        sols, valid = ik(se3.inverse(base) @ np.array(poses), arm_params(cell), tool=cell.tool.tool0_tcp)
         q = closest_representation(sols[valid], home[None, :6], limits)
         found.append(q[within_limits(q, limits)])
     q = np.vstack(found) if found else np.zeros((0, 6))
@@ -185,7 +174,7 @@ def put_down_candidates(cell, check, pair_tcp: np.ndarray, home: np.ndarray,
     return q, home_first, ""
 
 
-def retreat_motion(path: np.ndarray, cell, min_distance_m: float, steps_per_m: float, limits: Limits,
+def retreat_motion(path: np.ndarray, cell: Any, min_distance_m: float, steps_per_m: float, limits: Limits,
                    timing: TimingConfig | None, checker: EdgeChecker | None, moves: Sequence[RetreatMove],
                    notes: list[str]) -> tuple[np.ndarray, PathTiming]:
     """R2's retreat from the end of the assembly joint ``path`` (N, 12): the first of ``moves``
@@ -274,18 +263,16 @@ def put_down_and_return(q_retreat: np.ndarray, home: np.ndarray, end: OperationE
                        f"(first: {refused[0]})")
 
 
-def tcp_line(q: np.ndarray, cell, direction: np.ndarray, distance: float, steps_per_m: float,
+def tcp_line(q: np.ndarray, cell: Any, direction: np.ndarray, distance: float, steps_per_m: float,
              arms: tuple[str, ...], label: str = "") -> np.ndarray:
     """Joint path (K, 12) moving the TCPs of ``arms`` straight by ``distance`` (m) along ``direction``
     (a unit vector in each TCP's own frame at ``q``; the orientation stays) from ``q``; the other arm
     stands still. IK branch and representation follow ``q``. ``label`` names the direction in errors."""
-    from twinfit_core.kinematics.ur5e import closest_representation, fk, ik
-
     u = np.asarray(direction, dtype=float)
     u = u / np.linalg.norm(u)
     what = label or ("along its tool z" if np.allclose(u, [0.0, 0.0, 1.0]) else f"along {np.round(u, 3).tolist()}")
     n = max(int(np.ceil(abs(distance) * steps_per_m)), 2)
-    tcp, params = cell.tool.tool0_tcp, _arm_params(cell)
+    tcp, params = cell.tool.tool0_tcp, arm_params(cell)
     out = np.repeat(q[None, :], n + 1, axis=0)
     for arm in arms:
         cols = slice(0, 6) if arm == "left" else slice(6, 12)
@@ -322,13 +309,11 @@ def _reverse_right(path: np.ndarray, distance_rad: float) -> np.ndarray:
     return out
 
 
-def _reverse_right_tcp(path: np.ndarray, cell, distance_m: float) -> np.ndarray:
+def _reverse_right_tcp(path: np.ndarray, cell: Any, distance_m: float) -> np.ndarray:
     """R2 back along its assembly joint path (R1 still at the end) until its TCP is ``distance_m``
     from where it ended (or the whole path back)."""
-    from twinfit_core.kinematics.ur5e import fk
-
     right = path[::-1, 6:]
-    tcp = fk(right, _arm_params(cell), tool=cell.tool.tool0_tcp)[:, :3, 3]
+    tcp = fk(right, arm_params(cell), tool=cell.tool.tool0_tcp)[:, :3, 3]
     moved = np.linalg.norm(tcp - tcp[0], axis=1)
     k = int(np.argmax(moved >= distance_m)) + 1 if np.any(moved >= distance_m) else right.shape[0]
     k = min(max(k, 2), right.shape[0])

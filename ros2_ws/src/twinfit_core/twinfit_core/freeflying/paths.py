@@ -41,13 +41,15 @@ FloatArray = NDArray[np.float64]
 QUAT_HEADER = ("x", "y", "z", "qx", "qy", "qz", "qw")
 EULER_HEADER = ("x", "y", "z", "a", "b", "c")
 SUFFIXES = (".csv", ".npz", ".json")
+READ_SUFFIXES = (*SUFFIXES, ".npy")
+"""What :func:`read_path` also reads: a bare ``(N, 4, 4)`` ``.npy`` array (no metadata)."""
 _QUAT_TOL = 1e-3
 
 
-def _suffix(path: Path) -> str:
+def _suffix(path: Path, allowed: tuple[str, ...] = SUFFIXES) -> str:
     s = path.suffix.lower()
-    if s not in SUFFIXES:
-        raise InputError(f"path file {path}: unknown format '{path.suffix}' (use .csv, .npz or .json)")
+    if s not in allowed:
+        raise InputError(f"path file {path}: unknown format '{path.suffix}' (use {', '.join(allowed)})")
     return s
 
 
@@ -105,10 +107,16 @@ def _rows_to_poses(rows: FloatArray, header: tuple[str, ...], where: str) -> Flo
 def read_path(path: str | Path) -> tuple[FloatArray, dict[str, Any]]:
     """Read a path file; returns ``(poses (N, 4, 4), metadata)``."""
     path = Path(path)
-    kind = _suffix(path)
+    kind = _suffix(path, READ_SUFFIXES)
     if not path.is_file():
         raise InputError(f"path file {path} does not exist")
     where = str(path)
+    if kind == ".npy":  # a bare (N, 4, 4) array of poses, no metadata
+        try:
+            poses = np.load(path, allow_pickle=False)
+        except (OSError, ValueError, EOFError) as exc:
+            raise InputError(f"{where}: not a readable .npy array ({type(exc).__name__}: {exc})") from None
+        return _check_poses(poses, where), {}
     if kind == ".npz":
         try:
             with np.load(path, allow_pickle=False) as z:

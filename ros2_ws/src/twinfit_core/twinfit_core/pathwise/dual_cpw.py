@@ -111,6 +111,7 @@ def solve_dual_cpw(problem: PathwiseProblem, placement: Placement, config: Pathw
         k = int(out.failed_layer or 0)
         reason = out.reason if out.reason != "kinematics" else "joint jump"
         base_metrics["seconds"] = time.perf_counter() - t0
+        base_metrics.update(collisions.failure_metrics(reason))
         return PathwiseResult.failure(f"{reason} at layer {k}", k, base_metrics)
     m = dict(base_metrics)
     m.update(metrics.path_metrics(problem, out.joint_path, velocity_limits(cell), config.joint_norm,

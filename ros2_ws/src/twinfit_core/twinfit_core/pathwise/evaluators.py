@@ -82,6 +82,8 @@ class CollisionEvaluator:
         self.world = world if enabled else None
         self.states_checked = 0
         self.edges_checked = 0
+        self.last_pair = ""
+        """The bodies of the latest colliding configuration seen (``"a|b"``, names sorted), or ''."""
 
     @property
     def active(self) -> bool:
@@ -93,7 +95,17 @@ class CollisionEvaluator:
         if self.world is None or q.shape[0] == 0:
             return np.ones(q.shape[0], dtype=bool)
         self.states_checked += q.shape[0]
-        return ~np.asarray(self.world.check(q).colliding, dtype=bool)
+        res = self.world.check(q, report_pairs=True)
+        colliding = np.asarray(res.colliding, dtype=bool)
+        if colliding.any() and res.pairs is not None:
+            named = [p for p in res.pairs if p]
+            if named:
+                self.last_pair = "|".join(sorted(str(n) for n in named[-1]))
+        return ~colliding
+
+    def failure_metrics(self, reason: str) -> dict[str, str]:
+        """``{"collision_pair": ...}`` for a collision failure whose pair is known, else ``{}``."""
+        return {"collision_pair": self.last_pair} if "collision" in reason and self.last_pair else {}
 
     def edges_free(self, qa: np.ndarray, qb: np.ndarray, endpoints_free: bool = False) -> np.ndarray:
         """Joint-linear motions ``qa -> qb`` (each ``(M, 12)``) -> ``(M,)`` True where collision-free.

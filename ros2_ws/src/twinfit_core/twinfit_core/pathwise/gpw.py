@@ -101,7 +101,8 @@ def solve_gpw(problem: PathwiseProblem, placement: Placement, config: PathwiseCo
     collisions = CollisionEvaluator(world, config.check_collisions)
     free0 = collisions.states_free(np.concatenate([th1, th2], axis=1))  # a colliding start never succeeds
     if not free0.any():
-        base_metrics.update(starts=len(starts), states_checked=collisions.states_checked)
+        base_metrics.update(starts=len(starts), states_checked=collisions.states_checked,
+                            **collisions.failure_metrics("collision"))
         return PathwiseResult.failure("collision at layer 0", 0, base_metrics)
     starts = [st for st, ok in zip(starts, free0, strict=True) if ok]
     th1, th2 = th1[free0], th2[free0]
@@ -172,6 +173,7 @@ def solve_gpw(problem: PathwiseProblem, placement: Placement, config: PathwiseCo
         s = int(np.argmax(died_at))
         k = int(died_at[s])
         base_metrics["seconds"] = time.perf_counter() - t0
+        base_metrics.update(collisions.failure_metrics(died_why[s]))
         return PathwiseResult.failure(f"{died_why[s]} at layer {k}", k, base_metrics)
     limits = arm_limits(cell)
     candidates: list[tuple[float, int, np.ndarray]] = []
@@ -209,6 +211,7 @@ def solve_gpw(problem: PathwiseProblem, placement: Placement, config: PathwiseCo
                         joint_step_limit_rad=delta, finished_starts=len(candidates))
     if chosen is None:
         base_metrics["seconds"] = time.perf_counter() - t0
+        base_metrics.update(collisions.failure_metrics("collision"))
         return PathwiseResult.failure(f"collision at layer {first_hit}", first_hit, base_metrics)
     s, jp = chosen
     p1_path = part_poses(cell, "left", jp[:, :6], g1)

@@ -186,6 +186,8 @@ class SearchResult:
     failures: dict[str, int] = field(default_factory=dict)
     """How many trials failed, per kind of reason (:func:`failure_kind`)."""
     workers: int = 1
+    collision_pairs: dict[str, int] = field(default_factory=dict)
+    """Trials that failed by a collision, per pair of bodies (``"a|b"``) of the last collision seen."""
 
     @property
     def best(self) -> ValidPlacement | None:
@@ -221,9 +223,7 @@ class SearchResult:
         """This search and ``later``, which continued it from its next trial
         (``SearchConfig.first_trial = self.trials``), as one search; valid placements best first
         by ``ranking`` and the stop reason the later one's."""
-        failures = dict(self.failures)
-        for kind, n in later.failures.items():
-            failures[kind] = failures.get(kind, 0) + n
+        failures = _add_counts(self.failures, later.failures)
         trials = self.trials + later.trials
         placements = sorted(self.placements + later.placements, key=lambda v: _rank_key(v, ranking))
         return SearchResult(trials=trials, valid=len(placements),
@@ -231,7 +231,8 @@ class SearchResult:
                             seconds=self.seconds + later.seconds, placements=placements,
                             stopped_reason=later.stopped_reason,
                             trial_seconds=self.trial_seconds + later.trial_seconds, failures=failures,
-                            workers=later.workers)
+                            workers=later.workers,
+                            collision_pairs=_add_counts(self.collision_pairs, later.collision_pairs))
 
     def summary(self) -> dict[str, Any]:
         best = self.best.metrics if self.best else {}
@@ -527,16 +528,20 @@ class _SearchState:
                  for o in used if o.result.success]
         valid.sort(key=lambda v: _rank_key(v, c.ranking))
         failures: dict[str, int] = {}
+        pairs: dict[str, int] = {}
         for o in used:
             if not o.result.success:
                 key = failure_kind(o.result.reason)
                 failures[key] = failures.get(key, 0) + 1
+                pair = o.result.metrics.get("collision_pair") if key == "collision" else None
+                if pair:
+                    pairs[str(pair)] = pairs.get(str(pair), 0) + 1
         seconds = self.elapsed()
         result = SearchResult(trials=len(used), valid=len(valid),
                               success_rate=len(valid) / len(used) if used else 0.0, seconds=seconds,
                               placements=valid, stopped_reason=self.stopped_reason,
                               trial_seconds=sum(o.seconds for o in used), failures=failures,
-                              workers=c.workers)
+                              workers=c.workers, collision_pairs=pairs)
         if self.progress is not None:
             self.report(force=True)
         return result
@@ -544,6 +549,14 @@ class _SearchState:
 
 FAILURE_KINDS = (("unreachable", "unreachable"), ("jump", "joint_jump"), ("collision", "collision"),
                  ("limit", "joint_limit"), ("error", "error"))
+
+
+def _add_counts(a: dict[str, int], b: dict[str, int]) -> dict[str, int]:
+    """The sum of two count tables."""
+    out = dict(a)
+    for k, n in b.items():
+        out[k] = out.get(k, 0) + n
+    return out
 
 
 def failure_kind(reason: str | None) -> str:

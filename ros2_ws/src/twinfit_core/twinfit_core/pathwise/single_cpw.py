@@ -100,6 +100,7 @@ def solve_single_cpw(problem: PathwiseProblem, placement: Placement, config: Pat
             return PathwiseResult.failure("static arm: no in-limit configuration at the placement", 0, base_metrics)
         k = int(last_fail.failed_layer or 0)
         base_metrics["seconds"] = time.perf_counter() - t0
+        base_metrics.update(collisions.failure_metrics(last_fail.reason))
         return PathwiseResult.failure(f"{last_fail.reason} at layer {k}", k, base_metrics)
     out, _ = best
     joint_path = out.joint_path
