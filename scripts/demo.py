@@ -54,6 +54,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--suite", default="", help="suite file (default twinfit_bringup/config/suite_stubs.yaml)")
     p.add_argument("--algorithms", default=",".join(EXECUTED_LAST),
                    help="comma-separated; the last one's plan is executed (default: GPW-IK's)")
+    p.add_argument("--execute-all", action="store_true",
+                   help="execute every algorithm's plan, one after the other, in the same bag")
     p.add_argument("--no-collisions", action="store_true",
                    help="path-wise IK without collision checks (planner check_collisions:=false; debugging)")
     p.add_argument("--marker-triangles", type=int, default=0,
@@ -118,9 +120,12 @@ def run(args: argparse.Namespace, out: Path) -> dict[str, Any]:
         rows = report["rows"]
         wait_for_suite(node, suite)
         algorithms = selected_algorithms(args.algorithms)
-        for algorithm in algorithms[:-1]:
-            rows.append(plan(node, suite, args, algorithm, dict(ALGORITHMS)[algorithm]))
-        rows.append(plan_and_execute(node, suite, args, algorithms[-1]))
+        executed = algorithms if args.execute_all else algorithms[-1:]
+        for algorithm in algorithms:
+            if algorithm in executed:
+                rows.append(plan_and_execute(node, suite, args, algorithm))
+            else:
+                rows.append(plan(node, suite, args, algorithm, dict(ALGORITHMS)[algorithm]))
         report["total_s"] = time.monotonic() - t0
     finally:
         node.destroy_node()
