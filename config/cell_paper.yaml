@@ -26,6 +26,7 @@ kinematics:
 # arms_only: self- and arm-arm contacts of the arm links only (the published simulation's model);
 # --collision-model full adds the parts and the table
 collision_model: arms_only
+placement_rotations: euler                # the placement search turns the part by three uniform Euler angles, as the reference code
 arms:
   left:                               # R1, holds the static part B1
     base_xyz: [-0.45, 0.0, 0.0]

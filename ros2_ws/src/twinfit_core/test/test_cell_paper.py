@@ -366,3 +366,21 @@ def test_choose_grasps_judges_the_assemblys_own_grasps_with_the_cells_tool(paper
     np.testing.assert_allclose(rg, pair.right_grasp, atol=1e-12)
     lg2, rg2 = grasps.choose_grasps(pair, path, default_cell_config())
     assert not (np.allclose(lg2, pair.left_grasp) and np.allclose(rg2, pair.right_grasp))  # the 2F-85 would
+
+
+def test_the_paper_cell_samples_placements_as_the_reference_code(tmp_path):
+    import yaml
+    from twinfit_core.cell.choice import load_cell_choice
+    from twinfit_core.cell.config import cell_config_from_dict, cell_config_to_dict
+    from twinfit_core.errors import InputError
+    from twinfit_core.pathwise.region import region_from_cell
+
+    paper, _ = load_cell_choice("paper")
+    default, _ = load_cell_choice("default")
+    assert region_from_cell(paper).rotations == "euler"
+    assert region_from_cell(default).rotations == "tilt_spin"
+    data = cell_config_to_dict(paper)
+    assert cell_config_from_dict(yaml.safe_load(yaml.safe_dump(data))).placement_rotations == "euler"
+    data["placement_rotations"] = "sobol"
+    with pytest.raises(InputError, match="placement_rotations"):
+        cell_config_from_dict(data)

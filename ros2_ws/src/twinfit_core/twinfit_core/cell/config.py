@@ -54,6 +54,8 @@ DEFAULT_BASE_DISTANCE = 0.9  # m
 DEFAULT_TABLE_HEIGHT = 0.75  # m (top surface above the floor)
 COLLISION_MODELS: tuple[str, str] = ("full", "arms_only")
 """``full``: arms, grippers, parts, table, obstacles; ``arms_only``: the arm links only."""
+PLACEMENT_ROTATIONS: tuple[str, str] = ("tilt_spin", "euler")
+"""The placement search's rotation samplers a cell may choose (``placement_rotations``)."""
 GRIPPERS: tuple[str, str] = ("robotiq_2f85", "none")
 """Tool bodies: the Robotiq 2F-85 capsules, or none (the part held at the TCP, nothing between)."""
 DH_NAMES: tuple[str, ...] = ("d1", "a2", "a3", "d4", "d5", "d6")
@@ -185,6 +187,9 @@ class CellConfig:
     obstacles: tuple[BoxObstacle, ...] = ()
     kinematics: KinematicsConfig = field(default_factory=KinematicsConfig)
     collision_model: str = "full"
+    placement_rotations: str = "tilt_spin"
+    """How the placement search turns the sampled part (:class:`~twinfit_core.pathwise.region.PlacementRegion`):
+    ``tilt_spin`` uniform on SO(3), ``euler`` three uniform Euler angles (the published reference code's)."""
     name: str = field(default="", compare=False, repr=False)
     """What plans and records call the cell: ``default``, ``paper`` or its file ('' when built
     otherwise). Not part of its content: cells of the same content are equal whatever their names."""
@@ -193,6 +198,9 @@ class CellConfig:
         if self.collision_model not in COLLISION_MODELS:
             raise InputError(f"collision_model must be one of {', '.join(COLLISION_MODELS)}, "
                              f"got {self.collision_model!r}")
+        if self.placement_rotations not in PLACEMENT_ROTATIONS:
+            raise InputError(f"placement_rotations must be one of {', '.join(PLACEMENT_ROTATIONS)}, "
+                             f"got {self.placement_rotations!r}")
 
     def arm(self, name: str) -> ArmMount:
         if name not in ARMS:
@@ -253,6 +261,7 @@ def cell_config_to_dict(config: CellConfig) -> dict[str, Any]:
         "kinematics": {"model": k.model, **{n: getattr(k.params, n) for n in DH_NAMES},
                        "shoulder_offset": k.shoulder_offset, "elbow_offset": k.elbow_offset},
         "collision_model": config.collision_model,
+        "placement_rotations": config.placement_rotations,
         "arms": {"left": arm(config.left), "right": arm(config.right)},
         "table": {"size_x": config.table.size_x, "size_y": config.table.size_y,
                   "height": config.table.height},
@@ -352,7 +361,8 @@ def cell_config_from_dict(data: Any) -> CellConfig:
                                      rpy=_vec(o.get("rpy", [0.0, 0.0, 0.0]), 3, f"{where}.rpy")))
     return CellConfig(left=mounts["left"], right=mounts["right"], table=table, tool=tool, gripper=gripper,
                       limits=limits, safety_margin=margin, obstacles=tuple(obstacles), kinematics=kinematics,
-                      collision_model=root.get("collision_model", "full"))  # checked by CellConfig
+                      collision_model=root.get("collision_model", "full"),  # both checked by CellConfig
+                      placement_rotations=root.get("placement_rotations", "tilt_spin"))
 
 
 def _kinematics(raw: Any) -> KinematicsConfig:

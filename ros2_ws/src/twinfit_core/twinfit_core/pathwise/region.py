@@ -29,10 +29,11 @@ from typing import Any
 import numpy as np
 
 from twinfit_core import se3
+from twinfit_core.cell.config import PLACEMENT_ROTATIONS
 from twinfit_core.errors import InputError
 from twinfit_core.pathwise.problem import PathwiseProblem, Placement
 
-ROTATION_SAMPLERS = ("tilt_spin", "euler")
+ROTATION_SAMPLERS = PLACEMENT_ROTATIONS
 
 
 @dataclass(frozen=True)
@@ -141,8 +142,9 @@ def region_from_cell(cell: Any, reach_m: float = 0.85, height_m: float = 0.35) -
     Centre: the midpoint of the two base origins raised by ``height_m`` (about the UR5e's
     best-dexterity height above its base), at least 0.15 m above the table top (world z = 0).
     Half extents (world axes): along the base line a quarter of the reach left beyond the midpoint,
-    ``(reach_m - B/2) / 4`` (at least 0.05 m); across it and vertically 0.15 m. Rotations: uniform.
-    For the default cell (B = 0.9 m): centre (0, 0, 0.35), half extents (0.1, 0.15, 0.15).
+    ``(reach_m - B/2) / 4`` (at least 0.05 m); across it and vertically 0.15 m.
+    For the default cell (B = 0.9 m): centre (0, 0, 0.35), half extents (0.1, 0.15, 0.15). The
+    rotations are the cell's ``placement_rotations`` (uniform on SO(3) unless it says ``euler``).
     """
     left = np.asarray(cell.left.base_pose, dtype=float)[:3, 3]
     right = np.asarray(cell.right.base_pose, dtype=float)[:3, 3]
@@ -153,7 +155,8 @@ def region_from_cell(cell: Any, reach_m: float = 0.85, height_m: float = 0.35) -
     if half_b > 0:  # the box is world-axis aligned: the base line's dominant axis gets the along-extent
         half[int(np.argmax(np.abs(right - left)))] = max(0.05, 0.25 * (reach_m - half_b))
     return PlacementRegion(center=(float(center[0]), float(center[1]), float(center[2])),
-                           half_extent=(float(half[0]), float(half[1]), float(half[2])))
+                           half_extent=(float(half[0]), float(half[1]), float(half[2])),
+                           rotations=str(getattr(cell, "placement_rotations", "tilt_spin")))
 
 
 def toward_moving_arm_region(problem: PathwiseProblem, algorithm: str, max_tilt_rad: float = math.radians(60.0),
