@@ -41,6 +41,7 @@ import math
 import re
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import is_dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -48,6 +49,7 @@ import numpy as np
 import yaml
 
 from twinfit_core.algorithms import default_objective
+from twinfit_core.collision.edges import EdgeCache
 from twinfit_core.datasets import DATASET_DIRS, DATASET_SCALES, DEFAULT_SCALE, datasets_root, registry_name
 from twinfit_core.errors import InputError
 from twinfit_core.progress import ProgressCallback
@@ -203,20 +205,39 @@ def _operation_end(cell: Any, problem: Any, operation: Any) -> Any:
                                         problem.relative_path[-1])
 
 
+def _with_edge_cache(end: Any) -> Any:
+    """``end`` (an ``OperationEnd``) checking through an :class:`~twinfit_core.collision.edges.EdgeCache`
+    of its world when its checker is a world's ``check_edges``; anything else as it is."""
+    checker = getattr(end, "collision_free", None)
+    world = getattr(checker, "__self__", None)
+    if world is None or isinstance(checker, EdgeCache) or getattr(checker, "__name__", "") != "check_edges" \
+            or not is_dataclass(end):
+        return end
+    return replace(end, collision_free=EdgeCache(world))
+
+
 class ExecutionCheckFactory:
     """Builds, in each search process, the executability check of a valid placement's joint path:
     :func:`~twinfit_core.pipeline.execution_problem` in ``cell`` with ``operation`` (an
     ``OperationConfig``, None = default) and what follows the release built once per process
-    (:func:`_operation_end`). Picklable (the pool workers get it)."""
+    (:func:`_operation_end`). Picklable (the pool workers get it).
 
-    def __init__(self, cell: Any, operation: Any = None) -> None:
+    The world after the release is the same for every placement of the problem, so its edge
+    verdicts are kept across the checks of the process: the end's checker becomes an
+    :class:`~twinfit_core.collision.edges.EdgeCache` of that world (``cache_edges``; the same
+    verdicts, each edge checked once: route legs shared by candidate routes, the put-down poses)."""
+
+    def __init__(self, cell: Any, operation: Any = None, cache_edges: bool = True) -> None:
         self.cell = cell
         self.operation = operation
+        self.cache_edges = cache_edges
 
     def __call__(self, problem: Any) -> Callable[[np.ndarray], str]:
         from twinfit_core import pipeline
 
         end = _operation_end(self.cell, problem, self.operation)
+        if self.cache_edges:
+            end = _with_edge_cache(end)
         cell, operation = self.cell, self.operation
 
         def check(joint_path: np.ndarray) -> str:

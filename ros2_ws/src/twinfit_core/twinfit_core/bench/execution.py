@@ -16,6 +16,10 @@ against the straight ruckig deceleration from the same state (the fallback off t
 how far each leaves the planned motion (largest joint distance to the densely sampled plan,
 ``*_off_plan_rad``) and the parts' relative pose (``*_relative_deviation_m``, FK), the longest
 stop, and how many stops of each kind.
+
+Executability check (the table "executability check per valid placement", without ``--quick``):
+seconds per check of the plan's joint path as the experiments check each valid placement
+(:func:`executability_checks`).
 """
 
 from __future__ import annotations
@@ -31,6 +35,9 @@ from twinfit_core.execution.operation import tool_z_line
 from twinfit_core.execution.path_timing import parameterize_path, rest_to_rest_bound
 from twinfit_core.execution.stop import stop_along_path
 from twinfit_core.execution.timing import check_limits, stop_trajectory, ur5e_limits
+from twinfit_core.experiment import ExecutionCheckFactory
+from twinfit_core.freeflying.builtin_assembly import builtin_assembly
+from twinfit_core.pipeline import build_problem
 
 STOP_INSTANTS = 16
 
@@ -111,6 +118,29 @@ def _builtin_plan(quick: bool):
         return None, f"synthetic (planner unavailable: {type(exc).__name__}: {exc})"
 
 
+def executability_checks(plan: Any, cell: Any, repeats: int = 2) -> list[dict[str, Any]]:
+    """Seconds per executability check of ``plan``'s joint path as the experiments run it in a
+    search process (:class:`~twinfit_core.experiment.ExecutionCheckFactory`: the operation from
+    home, its routes, timing and collision checks): the first check of a process, the same
+    placement checked again (edge verdicts of the world after the release remembered), and the
+    check without that cache. The verdicts must agree."""
+    problem = build_problem(builtin_assembly(), plan.relative_path, cell, plan.left_grasp, plan.right_grasp)
+    out = []
+    for label, cache, n in (("first check of a process", True, 1), ("the same placement again", True, repeats),
+                            ("without the edge cache", False, 1)):
+        factory = ExecutionCheckFactory(cell, cache_edges=cache)
+        check = factory(problem)
+        if label == "the same placement again":
+            check(plan.joint_path)  # warm the process's cache
+        t0 = time.perf_counter()
+        verdicts = [check(plan.joint_path) for _ in range(n)]
+        out.append({"check": label, "s_per_check": (time.perf_counter() - t0) / n,
+                    "verdict": verdicts[0] or "executable"})
+    if len({row["verdict"] for row in out}) != 1:
+        raise RuntimeError(f"the executability checks disagree: {[row['verdict'] for row in out]}")
+    return out
+
+
 def run(args: Any) -> dict[str, Any]:
     cell = default_cell_config()
     lim = cell.limits
@@ -161,8 +191,13 @@ def run(args: Any) -> dict[str, Any]:
     summary["source"] = source
     summary["plan_tolerance_m"] = tolerance
     summary["long_path_ratio"] = rows[-1]["ratio"]
+    tables = {}
+    if plan is not None:
+        checks = executability_checks(plan, cell)
+        tables["executability check per valid placement"] = checks
+        summary["executability_check_s"] = checks[0]["s_per_check"]
     columns = ["path", "speed_scale", "points_in", "points_out", "execution_s", "constant_speed_bound_s", "ratio",
                "rest_to_rest_bound_s", "ratio_to_rest_to_rest", "stop_and_go_s", "max_velocity_over_limit",
                "max_acceleration_over_limit", "max_jerk_over_limit", "max_relative_pose_deviation_m",
                "timing_wall_s"]
-    return {"summary": summary, "rows": rows, "columns": columns}
+    return {"summary": summary, "rows": rows, "columns": columns, "tables": tables}

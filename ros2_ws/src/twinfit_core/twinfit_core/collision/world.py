@@ -188,6 +188,8 @@ class CellCollisionWorld:
         self._openings = {arm: config.gripper.default_opening for arm in ARMS}
         self._parts: dict[str, _Part] = {}
         self._boxes: list[_Box] = []
+        self._revision = 0
+        self._levers: dict[str, FloatArray] = {}
         self._verdicts = MeshVerdicts(min(NEAR_CACHE_SLACK_M, m)) if m > 0 else None
         if self.checks_environment:
             t = config.table
@@ -222,7 +224,6 @@ class CellCollisionWorld:
         self._p0 = np.array([c.p0 for c in caps], dtype=float)
         self._p1 = np.array([c.p1 for c in caps], dtype=float)
         self._r = np.array([c.radius for c in caps], dtype=float)
-        self._ends = np.stack([self._p0, self._p1], axis=-1)  # (K, 3, 2)
         self._half_len = np.linalg.norm(self._p1 - self._p0, axis=1) / 2
         self._bound_r = self._half_len + self._r
         # capsule pose in its DH frame (z along the segment) for coal
@@ -238,7 +239,6 @@ class CellCollisionWorld:
         cb_c, cb_b = cb_c.ravel(), cb_b.ravel()
         keep = ~((cb_b == 0) & (self._frame[cb_c] <= 1))  # base and shoulder stand on the table
         self._cb_c, self._cb_b = cb_c[keep], cb_b[keep]
-        self._cc_flat = self._cc_i * n + self._cc_j  # index into the flattened (K, K) Gram matrix
         self._cc_bound = self._bound_r[self._cc_i] + self._bound_r[self._cc_j] + 1e-6
         self._cc_names = [(self.capsule_names[a], self.capsule_names[b]) for a, b in zip(self._cc_i, self._cc_j,
                                                                                          strict=True)]
@@ -251,6 +251,18 @@ class CellCollisionWorld:
             self._verdicts.clear()  # capsules changed: cached mesh verdicts are void
         for name in list(self._parts):  # capsules changed: re-derive the part pairs
             self._index_part(self._parts[name])
+        self._changed()
+
+    def _changed(self) -> None:
+        """The bodies changed: drop what was derived from them (lever arms) and bump :attr:`revision`."""
+        self._revision += 1
+        self._levers.clear()
+
+    @property
+    def revision(self) -> int:
+        """A counter that changes whenever the bodies (capsules, parts) change, so that answers
+        remembered for this world (:class:`~twinfit_core.collision.edges.EdgeCache`) can tell they are void."""
+        return self._revision
 
     def set_gripper_opening(self, arm: str, opening: float) -> None:
         """Opening of an arm's gripper (m, 0..stroke); moves its finger capsules."""
@@ -281,6 +293,7 @@ class CellCollisionWorld:
         self._parts[name] = self._make_part(name, arm, grasp, models, allowed)
         if self._verdicts is not None:
             self._verdicts.clear()
+        self._changed()
         return name
 
     def set_fixed_part(self, name: str, vertices: ArrayLike, faces: ArrayLike, world_pose: ArrayLike,
@@ -294,12 +307,14 @@ class CellCollisionWorld:
         self._parts[name] = self._make_part(name, None, pose, models, frozenset(allowed))
         if self._verdicts is not None:
             self._verdicts.clear()
+        self._changed()
         return name
 
     def remove_part(self, name: str) -> None:
         self._parts.pop(name, None)
         if self._verdicts is not None:
             self._verdicts.clear()
+        self._changed()
 
     @property
     def part_names(self) -> tuple[str, ...]:
@@ -425,7 +440,11 @@ class CellCollisionWorld:
         return self.check(full, **kwargs)  # type: ignore[arg-type]
 
     def lever_arms(self, arm: str) -> FloatArray:
-        """``R_j`` (6,): bound on the distance from joint j's axis to any point that joint j moves."""
+        """``R_j`` (6,): bound on the distance from joint j's axis to any point that joint j moves
+        (computed once per arm until the bodies change: every edge check asks for it)."""
+        cached = self._levers.get(arm)
+        if cached is not None:
+            return cached.copy()
         self.config.arm(arm)  # validates the name
         a = ARMS.index(arm)
         p = self.params
@@ -444,7 +463,8 @@ class CellCollisionWorld:
         out = np.zeros(6)
         for j in range(1, 7):  # joint j rotates frames j..6 about the axis through o_{j-1}
             out[j - 1] = max(float(seg[j - 1:f].sum()) + reach_in_frame[f] for f in range(j, 7))
-        return out
+        self._levers[arm] = out
+        return out.copy()
 
     def edge_segments(self, qa: ArrayLike, qb: ArrayLike, tolerance: float | None = None) -> NDArray[np.int64]:
         """Number of segments ``n`` each edge is cut into by :meth:`check_edges` (``n + 1`` samples)."""
@@ -469,8 +489,10 @@ class CellCollisionWorld:
         n = len(q)
         frames = self._frames(q)
         Fk = frames[:, self._arm_of, self._frame]  # (n, K, 4, 4)
-        ends = np.matmul(Fk[..., :3, :3], self._ends) + Fk[..., :3, 3:4]  # (n, K, 3, 2)
-        w0, w1 = ends[..., 0], ends[..., 1]
+        R, t = Fk[..., :3, :3], Fk[..., :3, 3]
+        # capsule ends in the world, R p + t by columns (tiny batched matmuls are slower)
+        w0, w1 = ((R[..., 0] * p[:, 0, None] + R[..., 1] * p[:, 1, None] + R[..., 2] * p[:, 2, None]) + t
+                  for p in (self._p0, self._p1))
         wc = 0.5 * (w0 + w1)
         dmin = np.full(n, np.inf)
         arg: list[tuple[str, str] | None] = [None] * n
@@ -498,7 +520,10 @@ class CellCollisionWorld:
         # (2) capsule-box, (3) capsule-capsule: numpy, lower bounds then exact for candidates
         if len(self._cb_c):
             box_inv, half = self._box_inv, self._box_half
-            c_loc = np.einsum("pij,npj->npi", box_inv[:, :3, :3], wc[:, self._cb_c]) + box_inv[:, :3, 3]
+            wb = wc[:, self._cb_c]  # (n, P, 3)
+            Rb = box_inv[:, :3, :3]
+            c_loc = (wb[..., 0, None] * Rb[:, :, 0] + wb[..., 1, None] * Rb[:, :, 1] + wb[..., 2, None] * Rb[:, :, 2]
+                     + box_inv[:, :3, 3])
             lb = point_box_distance(c_loc, half) - self._bound_r[self._cb_c]
             nn, pp = np.nonzero(lb <= horizon)
             if len(nn):
@@ -509,12 +534,15 @@ class CellCollisionWorld:
                 lb[nn, pp] = segment_box_distance(a0, a1, half[pp]) - self._r[kk]
             update_min(lb, self._cb_names)
         ci, cj = self._cc_i, self._cc_j
-        # centre distances of all capsule pairs via one batched Gram matrix; the 1e-6 m slack covers
-        # its rounding, so the bound stays a lower bound
-        sq = np.einsum("nki,nki->nk", wc, wc)
-        gram = np.matmul(wc, np.swapaxes(wc, 1, 2)).reshape(n, -1)
-        d2 = sq[:, ci] + sq[:, cj] - 2.0 * gram[:, self._cc_flat]
-        lb = np.sqrt(np.maximum(d2, 0.0)) - self._cc_bound
+        # centre distances of all capsule pairs, one coordinate at a time on (K, n) rows (row gathers
+        # are contiguous); the 1e-6 m slack of the bound covers rounding, so it stays a lower bound
+        xt = np.ascontiguousarray(wc.transpose(2, 1, 0))  # (3, K, n)
+        d2 = np.zeros((len(ci), n))
+        for c in range(3):
+            dc = xt[c][ci] - xt[c][cj]
+            dc *= dc
+            d2 += dc
+        lb = (np.sqrt(d2) - self._cc_bound[:, None]).T  # (n, P)
         nn, pp = np.nonzero(lb <= horizon)
         if len(nn):
             i, j = ci[pp], cj[pp]

@@ -1,5 +1,8 @@
 """Time parameterization of dual-arm joint paths: one time base, jerk-limited, checked densely.
 
+One module because the whole-path timing and the corner-stop timing share the attempts, their
+bookkeeping and their early stops against the best result so far.
+
 Assembly motion (:func:`parameterize_path`), all 12 joints on one time base:
 
 1. The path parameter ``s`` is the constant-speed time: segment ``i`` lasts
@@ -32,6 +35,7 @@ any rest-to-rest timing and shows what the acceleration and jerk limits cost on 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -239,12 +243,18 @@ def parameterize_path(path: np.ndarray, limits: Limits, config: TimingConfig | N
         return _parameterize_whole(path, limits, cfg)
     angles = np.degrees(corner_angles(path, limits.velocity))
     reversal = np.flatnonzero(angles > REVERSAL_DEG) + 1
+    timed: dict[tuple[int, int], PathTiming] = {}  # pieces (first, last point) timed already
+
+    def piece(a: int, b: int) -> PathTiming:
+        if (a, b) not in timed:
+            timed[a, b] = _parameterize_whole(path[a:b + 1], limits, cfg)
+        return timed[a, b]
+
     if reversal.size and reversal.size <= cfg.max_corner_stops:
         # the path turns back on itself: it must stop there, and timed as one piece its derivative
         # vanishing at the turn would ask for an unbounded filter window
         bounds = (0, *(int(i) for i in reversal), path.shape[0] - 1)
-        best = _joined([_parameterize_whole(path[a:b + 1], limits, cfg)
-                        for a, b in zip(bounds[:-1], bounds[1:], strict=True)], limits, cfg,
+        best = _joined([piece(a, b) for a, b in zip(bounds[:-1], bounds[1:], strict=True)], limits, cfg,
                        f"stops where the path turns back ({reversal.size} points)")
     else:
         best = _parameterize_whole(path, limits, cfg)
@@ -255,10 +265,20 @@ def parameterize_path(path: np.ndarray, limits: Limits, config: TimingConfig | N
             continue
         tried.add(cuts)
         bounds = (0, *cuts, path.shape[0] - 1)
-        pieces = [_parameterize_whole(path[a:b + 1], limits, cfg) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
-        duration = sum(pc.trajectory.duration for pc in pieces)
+        spans = list(zip(bounds[:-1], bounds[1:], strict=True))
+        # the longest pieces first: a candidate whose pieces so far already take as long as the best
+        # cannot win (every piece takes > 0 s), so the rest of it need not be timed
+        order = sorted(range(len(spans)), key=lambda i: -constant_speed_bound(path[spans[i][0]:spans[i][1] + 1],
+                                                                              limits.velocity))
+        duration, pieces = 0.0, {}
+        for i in order:
+            pieces[i] = piece(*spans[i])
+            duration += pieces[i].trajectory.duration
+            if duration >= best.trajectory.duration - 1e-9:
+                break
         if duration < best.trajectory.duration - 1e-9:
-            best = _joined(pieces, limits, cfg, f"stops at {len(cuts)} corners sharper than {threshold:g} deg")
+            best = _joined([pieces[i] for i in range(len(spans))], limits, cfg,
+                           f"stops at {len(cuts)} corners sharper than {threshold:g} deg")
     return best
 
 
@@ -307,31 +327,33 @@ def _parameterize_whole(path: np.ndarray, limits: Limits, cfg: TimingConfig) -> 
     acc_curve = np.maximum(np.min((a_t - d2 * u_curve[:, None]) / np.maximum(d1, tiny), axis=1), a_floor)
     jerk_s = float(np.min(cfg.path_jerk_fraction * jm / np.maximum(d1, tiny).max(axis=0)))
     notes: list[str] = []
-    best: tuple[float, TimedTrajectory, np.ndarray, LimitReport, int, float] | None = None
-    total_iterations = 0
+    attempts = []
     for scale, window_factor in ((sc, wf) for sc in cfg.acceleration_scales for wf in cfg.window_factors):
         acc_s = acc_curve * scale
         # the path's own acceleration bound is capped like its speed (a reversal, where the path's
         # derivative vanishes, would otherwise ask for an unbounded filter window)
         window_s = window_factor * float(np.max(np.minimum(acc_s, 1e3))) / jerk_s
-        cap = r_curve.copy()
-        for _ in range(cfg.max_iterations):
-            total_iterations += 1
-            traj, s_out, t_grid, s_t, speed = _profile(Q, s_grid, cap, acc_s, window_s, cfg)
-            check = DenseCheck(traj, limits, cfg.check_rate_hz)
-            report = check.report
-            worst = max(report.velocity_ratio, report.acceleration_ratio**0.5, report.jerk_ratio ** (1 / 3))
-            if worst <= cfg.margin ** (1 / 3):
+        attempts.append(_Attempt(Q, s_grid, r_curve.copy(), acc_s, window_s, limits, cfg))
+    for att in attempts:  # every attempt's first profile: its fastest
+        att.step()
+    # The fastest verified attempt wins (the first of equals). A round only lowers the speed cap, so
+    # the next profile is no shorter, up to the grid step's rounding of the filter window at both
+    # ends, and a uniform slow-down only lengthens it: an attempt whose latest profile is longer than
+    # the best final duration by more than that cannot win, and its remaining rounds are skipped.
+    # The attempts are continued fastest first, so that the best is known early.
+    best: _Attempt | None = None
+    slack = 2.0 * cfg.grid_dt
+    for att in sorted(attempts, key=lambda x: x.traj.duration):
+        while not att.finished:
+            if best is not None and att.traj.duration - slack > best.duration:
                 break
-            _lower_cap(cap, check, cfg, s_grid, t_grid, s_t, speed, window_s)
-        k = 1.0
-        if not report.ok:
-            k = max(report.velocity_ratio, report.acceleration_ratio**0.5, report.jerk_ratio ** (1 / 3)) * 1.001
-        duration = traj.duration * k
-        if best is None or duration < best[0]:
-            best = (duration, traj, s_out, report, total_iterations, k)
+            att.step()
+        if att.finished and (best is None or att.duration < best.duration
+                             or (att.duration == best.duration and attempts.index(att) < attempts.index(best))):
+            best = att
     assert best is not None
-    _, traj, s_out, report, iterations, slowed = best
+    traj, s_out, report, slowed = best.traj, best.s_out, best.report, best.slowdown
+    iterations = sum(att.rounds for att in attempts)
     if slowed > 1.0:
         base = traj
         for _ in range(6):  # the checked samples move with the scaling: re-check until it holds
@@ -347,13 +369,53 @@ def _parameterize_whole(path: np.ndarray, limits: Limits, cfg: TimingConfig) -> 
     return PathTiming(traj, s_out, S, report, iterations, slowed, path_err, notes)
 
 
+class _Attempt:
+    """One (tangential acceleration scale, window) attempt of :func:`_parameterize_whole`: rounds of
+    profile, dense check and local lowering of the speed cap (steps 3-5 of the module doc) until the
+    check is met with the margin or ``max_iterations`` rounds are done; then :attr:`duration` is the
+    profile's duration after the uniform slow-down :attr:`slowdown` its report asks for."""
+
+    def __init__(self, Q: BSpline, s_grid: np.ndarray, cap: np.ndarray, acc_s: np.ndarray, window_s: float,
+                 limits: Limits, cfg: TimingConfig) -> None:
+        self.Q, self.s_grid, self.cap, self.acc_s, self.window_s = Q, s_grid, cap, acc_s, window_s
+        self.limits, self.cfg = limits, cfg
+        self.rounds = 0
+        self.pending = False  # profiled, not yet checked
+        self.finished = False
+        self.duration = np.inf
+        self.slowdown = 1.0
+
+    def step(self) -> None:
+        """Half a round: the profile (steps 3-5 of the module doc), or its dense check, which
+        finishes the attempt or lowers the cap where a limit is exceeded."""
+        cfg = self.cfg
+        if not self.pending:
+            self.rounds += 1
+            self.traj, self.s_out, self._t_grid, self._s_t, self._speed = _profile(
+                self.Q, self.s_grid, self.cap, self.acc_s, self.window_s, cfg)
+            self.pending = True
+            return
+        self.pending = False
+        check = DenseCheck(self.traj, self.limits, cfg.check_rate_hz)
+        report = self.report = check.report
+        worst = max(report.velocity_ratio, report.acceleration_ratio**0.5, report.jerk_ratio ** (1 / 3))
+        if worst <= cfg.margin ** (1 / 3) or self.rounds >= cfg.max_iterations:
+            self.finished = True
+            if not report.ok:
+                self.slowdown = worst * 1.001
+            self.duration = self.traj.duration * self.slowdown
+            return
+        _lower_cap(self.cap, check, cfg, self.s_grid, self._t_grid, self._s_t, self._speed, self.window_s)
+
+
 def _lower_cap(cap: np.ndarray, check: DenseCheck, cfg: TimingConfig, s_grid: np.ndarray,
-               t_grid: np.ndarray, s_t: np.ndarray, speed: np.ndarray, window_s: float) -> None:
+               t_grid: np.ndarray, s_of_t: Callable[[], np.ndarray], speed: np.ndarray, window_s: float) -> None:
     """Cap the speed around every violating sample at the needed fraction of its present speed
     (the samples of the trajectory's dense check, :meth:`DenseCheck.exceeding`)."""
     t_bad, need_bad = check.exceeding(cfg.margin ** (1 / 3))
     if t_bad.size == 0:
         return
+    s_t = s_of_t()
     s_lo = np.interp(t_bad - 0.25 * window_s, t_grid, s_t)
     s_hi = np.interp(t_bad + 0.25 * window_s, t_grid, s_t)
     f_bad = 1.0 / need_bad
@@ -401,7 +463,7 @@ def _interval_min(n: int, lo: np.ndarray, hi: np.ndarray, f: np.ndarray) -> np.n
 
 
 def _profile(Q: BSpline, s_grid: np.ndarray, cap: np.ndarray, acc_s: np.ndarray, window_s: float,
-             cfg: TimingConfig) -> tuple[TimedTrajectory, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+             cfg: TimingConfig) -> tuple[TimedTrajectory, np.ndarray, np.ndarray, Callable[[], np.ndarray], np.ndarray]:
     """Steps 3-5 of the module doc: forward/backward pass, time grid, box filter, output points."""
     ds = np.diff(s_grid)
     a_seg = np.minimum(acc_s[:-1], acc_s[1:])
@@ -424,7 +486,10 @@ def _profile(Q: BSpline, s_grid: np.ndarray, cap: np.ndarray, acc_s: np.ndarray,
     p0 = position(0.0)  # one evaluation, used thrice (the same number each time)
     scale = S / float(position(t_grid[-1]) - p0)
     b *= scale
-    s_t = (position(t_grid) - p0) * scale
+
+    def s_t() -> np.ndarray:  # s on the time grid: only a round that lowers the cap needs it
+        return (position(t_grid) - p0) * scale
+
     # output points every ~output_dt, uniformly over the whole duration
     T_out = float(t_grid[-1])
     n_out = max(int(np.ceil(T_out / cfg.output_dt)), 2)

@@ -5,6 +5,11 @@ Every leg is a straight joint line timed rest to rest. With a collision checker,
 (direct, one arm at a time, via ready poses), then a seeded route search (:func:`search_route`),
 and returns the first whose sampled trajectory is collision-free; if none is, it refuses with
 "the <phase> motion collides".
+
+With the cell's collision world behind the checker (its ``check_edges``, or an
+:class:`~twinfit_core.collision.edges.EdgeCache` that a caller keeps across transfers), the legs of
+several candidate routes are checked in one batch, each edge once, and sampled trajectories with
+:func:`~twinfit_core.collision.edges.first_colliding_edge`: the same samples, fewer world checks.
 """
 
 from __future__ import annotations
@@ -13,11 +18,33 @@ from collections.abc import Callable
 
 import numpy as np
 
+from twinfit_core.collision.edges import EdgeCache
+from twinfit_core.collision.world import CellCollisionWorld
 from twinfit_core.errors import TwinfitError
 from twinfit_core.execution.timing import Limits, TimedTrajectory, concatenate, point_to_point
+from twinfit_core.kinematics.ur5e import UR5E_LIMITS
 
 #: ``collision_free(qa (N, 12), qb (N, 12)) -> (N,) bool`` (e.g. ``CellCollisionWorld.check_edges``)
 EdgeChecker = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+#: :func:`transfer_route` screens the legs of the candidate routes in these groups (candidate
+#: indices where a group ends; the last group runs to the end): the direct line alone (usually
+#: free), then the next few, then all the others at once
+SCREEN_GROUPS = (1, 8)
+#: :func:`search_route` checks the steps of up to this many iterations in one batch
+SEARCH_BATCH = 8
+
+
+def edge_cache(collision_free: EdgeChecker | None) -> EdgeCache | None:
+    """The :class:`EdgeCache` behind an edge checker: the checker itself, a fresh cache of the world
+    whose ``check_edges`` it is, or None for any other checker (then it is called as it is)."""
+    if isinstance(collision_free, EdgeCache):
+        return collision_free
+    world = getattr(collision_free, "__self__", None)
+    if isinstance(world, CellCollisionWorld) and getattr(collision_free, "__func__", None) is \
+            CellCollisionWorld.check_edges:
+        return EdgeCache(world)
+    return None
 
 
 def folded_like_home(q_arm: np.ndarray, home_arm: np.ndarray) -> tuple[float, float]:
@@ -115,13 +142,15 @@ def search_route(qa: np.ndarray, qb: np.ndarray, collision_free: EdgeChecker, *,
     bidirectional RRT (RRT-connect) in joint space, then shortcut greedily; None if no route within
     ``iterations``. Samples are drawn from the box around both ends widened by 1 rad, within the UR5e
     joint range (default) or ``lower``/``upper`` (12,). Deterministic for a given seed."""
-    from twinfit_core.kinematics.ur5e import UR5E_LIMITS
-
     lo = np.tile(UR5E_LIMITS.lower, 2) if lower is None else np.asarray(lower, dtype=np.float64)
     hi = np.tile(UR5E_LIMITS.upper, 2) if upper is None else np.asarray(upper, dtype=np.float64)
     box_lo = np.maximum(np.minimum(qa, qb) - widen_rad, lo)
     box_hi = np.minimum(np.maximum(qa, qb) + widen_rad, hi)
     rng = np.random.default_rng(seed)
+    # the random targets, drawn in the order the loop below uses them (the draws do not depend on
+    # what the checks find, so drawing them first gives the same numbers)
+    targets: list[np.ndarray | None] = [None if rng.random() < 0.1 else rng.uniform(box_lo, box_hi)
+                                        for _ in range(iterations)]
 
     def free(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         return np.asarray(collision_free(np.atleast_2d(a), np.atleast_2d(b)), dtype=bool)
@@ -131,20 +160,28 @@ def search_route(qa: np.ndarray, qb: np.ndarray, collision_free: EdgeChecker, *,
     count = [1, 1]
     nodes[0][0], nodes[1][0] = qa, qb
 
-    def extend(t: int, target: np.ndarray) -> tuple[int, bool]:
-        """One step of tree ``t`` toward ``target``: (index of the new node or -1, reached)."""
+    def step(t: int, target: np.ndarray) -> tuple[int, np.ndarray, bool]:
+        """Tree ``t``'s nearest node to ``target``, the new node one step toward it, and whether
+        that reaches it."""
         dist = np.linalg.norm(nodes[t][:count[t]] - target, axis=1)
         i = int(np.argmin(dist))
         d = target - nodes[t][i]
         n = float(np.max(np.abs(d)))
         reached = n <= step_rad
-        q_new = target if reached else nodes[t][i] + d * (step_rad / n)
-        if not free(nodes[t][i], q_new)[0]:
-            return -1, False
+        return i, (target if reached else nodes[t][i] + d * (step_rad / n)), reached
+
+    def add(t: int, i: int, q_new: np.ndarray) -> int:
         k = count[t]
         nodes[t][k], parent[t][k] = q_new, i
         count[t] += 1
-        return k, reached
+        return k
+
+    def extend(t: int, target: np.ndarray) -> tuple[int, bool]:
+        """One step of tree ``t`` toward ``target``: (index of the new node or -1, reached)."""
+        i, q_new, reached = step(t, target)
+        if not free(nodes[t][i], q_new)[0]:
+            return -1, False
+        return add(t, i, q_new), reached
 
     def branch(t: int, k: int) -> list[np.ndarray]:
         out = []
@@ -153,12 +190,26 @@ def search_route(qa: np.ndarray, qb: np.ndarray, collision_free: EdgeChecker, *,
             k = int(parent[t][k])
         return out
 
-    for it in range(iterations):
-        t = it % 2
-        q_rand = nodes[1 - t][0] if rng.random() < 0.1 else rng.uniform(box_lo, box_hi)
-        k, _ = extend(t, q_rand)
-        if k < 0:
+    # Most steps toward a random target collide and leave both trees as they were, so the steps of
+    # the next few iterations are proposed from the same trees and checked in one batch; the first
+    # free one is taken as the loop one iteration at a time would take it (the later ones were
+    # proposed from trees that this step changes, and are proposed again).
+    it, batch = 0, 1
+    while it < iterations:
+        span = range(it, min(it + batch, iterations))
+        proposals = []
+        for j in span:
+            t = j % 2
+            goal = targets[j]
+            proposals.append((t, *step(t, nodes[1 - t][0] if goal is None else goal)))
+        ok = free(np.array([nodes[t][i] for t, i, _, _ in proposals]), np.array([q for _, _, q, _ in proposals]))
+        if not ok.any():
+            it, batch = span.stop, min(2 * batch, SEARCH_BATCH)
             continue
+        m = int(np.argmax(ok))
+        t, i, q_new, _ = proposals[m]
+        k = add(t, i, q_new)
+        it, batch = span[m] + 1, 1
         while True:  # connect the other tree to the new node
             j, reached = extend(1 - t, nodes[t][k])
             if j < 0:
@@ -202,25 +253,39 @@ def transfer_route(name: str, qa: np.ndarray, qb: np.ndarray, limits: Limits,
         tr = point_to_point(qa, qb, limits, output_dt=output_dt)
         require_collision_free(name, tr, None, notes if notes is not None else [])
         return tr, "direct"
+    cache = edge_cache(collision_free)
+    check: EdgeChecker = cache if cache is not None else collision_free
     ends = np.array([qa, qb])
-    ends_free = np.asarray(collision_free(ends, ends), dtype=bool)
+    ends_free = np.asarray(check(ends, ends), dtype=bool)
     if not np.all(ends_free):
         where = "start" if not ends_free[0] else "goal"
         raise TwinfitError(f"the {name} motion collides: its {where} configuration is in collision")
     candidates = route_candidates(qa, qb, h)
-    for route, waypoints in candidates:
-        tr = _route_trajectory(name, waypoints, limits, collision_free, output_dt)
+    screened = 0
+    for i, (route, waypoints) in enumerate(candidates):
+        if cache is not None and i >= screened:
+            screened = next((g for g in SCREEN_GROUPS if g > i), len(candidates))
+            _screen_legs(cache, [w for _, w in candidates[i:screened]])
+        tr = _route_trajectory(name, waypoints, limits, check, output_dt)
         if tr is not None:
             return tr, route
     if search_iterations > 0:
-        waypoints = search_route(qa, qb, collision_free, iterations=search_iterations, seed=0)
+        waypoints = search_route(qa, qb, check, iterations=search_iterations, seed=0)
         if waypoints is not None:
-            tr = _route_trajectory(name, waypoints, limits, collision_free, output_dt)
+            tr = _route_trajectory(name, waypoints, limits, check, output_dt)
             if tr is not None:
                 return tr, f"searched ({len(waypoints) - 1} legs)"
     raise TwinfitError(f"the {name} motion collides: none of {len(candidates)} joint-space routes "
                        f"(direct, one arm at a time, via ready poses) is collision-free"
                        + (f", nor a route search of {search_iterations} iterations" if search_iterations else ""))
+
+
+def _screen_legs(cache: EdgeCache, routes: list[list[np.ndarray]]) -> None:
+    """Check the legs of ``routes`` (waypoint lists) in one batch (each edge once), so that the
+    routes' own screening answers from ``cache``."""
+    starts = [w for way in routes for w in way[:-1]]
+    if starts:
+        cache(np.array(starts), np.array([w for way in routes for w in way[1:]]))
 
 
 def _route_trajectory(name: str, waypoints: list[np.ndarray], limits: Limits, collision_free: EdgeChecker,
@@ -249,7 +314,11 @@ def require_collision_free(name: str, tr: TimedTrajectory, collision_free: EdgeC
     q = tr.positions
     if q.shape[0] < 2:
         return
-    free = np.asarray(collision_free(q[:-1], q[1:]), dtype=bool)
-    if not np.all(free):
-        k = int(np.argmin(free))
+    cache = edge_cache(collision_free)
+    if cache is not None:  # the same edges and samples, each point once, few batches
+        k = cache.first_colliding_edge(q)
+    else:
+        free = np.asarray(collision_free(q[:-1], q[1:]), dtype=bool)
+        k = -1 if np.all(free) else int(np.argmin(free))
+    if k >= 0:
         raise TwinfitError(f"the {name} motion collides (at t = {tr.time[k]:.2f} s)")
