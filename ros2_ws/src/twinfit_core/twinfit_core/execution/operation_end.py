@@ -214,9 +214,9 @@ def put_down_and_return(q_retreat: np.ndarray, home: np.ndarray, end: OperationE
                         notes: list[str]) -> list:
     """R1 carries the pair from the end of the retreat to its put-down pose (``put_down``, R2 waits)
     and R2 returns home (``return``, R1 stays): in that order, else R2 first, else both in one
-    ``return`` (its routes then include the seeded route search, :func:`transfer_route`); for the
-    first of the put-down poses (:meth:`OperationEnd.put_down_order`, screened and tried as
-    :data:`PUT_DOWN_TRIES` says) that way is collision-free. Without the pair's put-down poses:
+    ``return``. The put-down poses (:meth:`OperationEnd.put_down_order`, screened and tried as
+    :data:`PUT_DOWN_TRIES` says) are all tried these ways without a route search before the last
+    way's seeded route search (:func:`transfer_route`) is tried pose by pose. Without the pair's put-down poses:
     R1's home. ``transfer(name, qa, qb, checker, notes, search_iterations)`` makes one phase
     (:func:`~twinfit_core.execution.routes.transfer_route`; ``search_iterations`` None = its default)."""
     if end is not None and end.no_put_down:
@@ -236,27 +236,31 @@ def put_down_and_return(q_retreat: np.ndarray, home: np.ndarray, end: OperationE
             raise TwinfitError(f"the put_down motion collides: none of the {PUT_DOWN_SCREEN} nearest put-down poses "
                                f"of R1 is free with R2 at the end of its retreat")
     refused = []
-    for k, target in enumerate(targets[:PUT_DOWN_TRIES]):
+    # every put-down pose by the ways without a route search first, then the searched way pose by pose
+    attempts = [(k, way, False) for k in range(min(len(targets), PUT_DOWN_TRIES)) for way in range(3)]
+    attempts += [(k, 2, True) for k in range(min(len(targets), PUT_DOWN_TRIES))]
+    for k, way, search in attempts:
+        target = targets[k]
         goal = np.concatenate([target, home[6:]])
-        ways = (("put_down", np.concatenate([target, q_retreat[6:]]), "return"),
-                ("return", np.concatenate([q_retreat[:6], home[6:]]), "put_down"), ("return", goal, None))
-        for first, middle, second in ways:
-            tried: list[str] = []
-            try:  # the route search only for the last way, both arms at once
-                phases = [transfer(first, q_retreat, middle, checker, tried, 0 if second else None)]
-                if second:
-                    phases.append(transfer(second, middle, goal, checker, tried, 0))
-            except TwinfitError as exc:
-                refused.append(str(exc))
-                continue
-            if end is not None and len(end.put_down):
-                notes.append("put-down: R1 " + ("at its home" if at_home[k] else f"at its put-down pose {k + 1} of "
-                                                f"{len(targets)} (joints {np.round(target, 3).tolist()})")
-                             + f", the pair at least {end.clearance_m:.3f} m above the table"
-                             + ("" if second == "return" else "; R2 returned home first" if second else
-                                "; R2 returned home at the same time"))
-            notes.extend(tried)
-            return phases
+        first, middle, second = (("put_down", np.concatenate([target, q_retreat[6:]]), "return"),
+                                 ("return", np.concatenate([q_retreat[:6], home[6:]]), "put_down"),
+                                 ("return", goal, None))[way]
+        tried: list[str] = []
+        try:  # the route search only for the last way, both arms at once
+            phases = [transfer(first, q_retreat, middle, checker, tried, None if search else 0)]
+            if second:
+                phases.append(transfer(second, middle, goal, checker, tried, 0))
+        except TwinfitError as exc:
+            refused.append(str(exc))
+            continue
+        if end is not None and len(end.put_down):
+            notes.append("put-down: R1 " + ("at its home" if at_home[k] else f"at its put-down pose {k + 1} of "
+                                            f"{len(targets)} (joints {np.round(target, 3).tolist()})")
+                         + f", the pair at least {end.clearance_m:.3f} m above the table"
+                         + ("" if second == "return" else "; R2 returned home first" if second else
+                            "; R2 returned home at the same time"))
+        notes.extend(tried)
+        return phases
     n = min(len(targets), PUT_DOWN_TRIES)
     poses = "R1's put-down pose" if n == 1 else f"any of the {n} nearest put-down poses of R1"
     raise TwinfitError(f"the put_down motion collides: no way to {poses} and R2's home is collision-free "
