@@ -51,3 +51,22 @@ def demo_plan():
                                      workers=1, cell=default_cell_config(), relative_path=relative_path)
     assert plan is not None
     return plan
+
+
+@pytest.fixture(scope="session")
+def builtin_problem():
+    """The built-in bayonet's path-wise problem in the default cell on its stored path
+    (config/paths/builtin.csv) and the collision world of it."""
+    from pathlib import Path
+
+    from twinfit_core import pipeline
+    from twinfit_core.cell.config import default_cell_config
+    from twinfit_core.experiment import read_relative_path
+    from twinfit_core.freeflying.builtin_assembly import builtin_assembly
+    from twinfit_core.pathwise import make_world
+
+    path_file = Path(__file__).resolve().parents[4] / "config" / "paths" / "builtin.csv"
+    if not path_file.is_file():
+        pytest.skip("config/paths/builtin.csv not found")
+    problem = pipeline.build_problem(builtin_assembly(), read_relative_path(path_file), default_cell_config())
+    return problem, make_world(problem)

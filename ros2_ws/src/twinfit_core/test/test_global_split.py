@@ -5,14 +5,12 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
-from pathlib import Path
 
 import numpy as np
 import pytest
 from twinfit_core import se3
-from twinfit_core.cell.config import default_cell_config
 from twinfit_core.kinematics import within_limits
-from twinfit_core.pathwise import PathwiseConfig, make_world, solve
+from twinfit_core.pathwise import PathwiseConfig, solve
 from twinfit_core.pathwise.global_split import pair_values, split_graph, split_poses
 from twinfit_core.pathwise.region import default_region, sample_placement
 from twinfit_core.pathwise.samplers import arm_limits, part_poses
@@ -88,16 +86,8 @@ def test_split_poses_keep_the_relative_path() -> None:
 
 
 @pytest.fixture(scope="module")
-def builtin() -> tuple:
-    from twinfit_core import pipeline
-    from twinfit_core.experiment import read_relative_path
-    from twinfit_core.freeflying.builtin_assembly import builtin_assembly
-
-    path_file = Path(__file__).resolve().parents[4] / "config" / "paths" / "builtin.csv"
-    if not path_file.is_file():
-        pytest.skip("config/paths/builtin.csv not found")
-    problem = pipeline.build_problem(builtin_assembly(), read_relative_path(path_file), default_cell_config())
-    return problem, make_world(problem)
+def builtin(builtin_problem: tuple) -> tuple:
+    return builtin_problem
 
 
 def _placements(problem, count: int):  # noqa: ANN001, ANN202

@@ -4,14 +4,12 @@ twists reproduce the start path, and a real improvement over GPW-IK on the built
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 from scipy.optimize import linprog
 from twinfit_core import se3
-from twinfit_core.cell.config import default_cell_config
-from twinfit_core.pathwise import PathwiseConfig, make_world, solve
+from twinfit_core.pathwise import PathwiseConfig, solve
 from twinfit_core.pathwise.metrics import makespan_rad
 from twinfit_core.pathwise.pair_motion import (
     improve_pair_motion,
@@ -47,16 +45,8 @@ def test_minimax_twists_is_within_the_p_norm_bound_of_the_linear_program(seed: i
 
 
 @pytest.fixture(scope="module")
-def builtin() -> tuple:
-    from twinfit_core import pipeline
-    from twinfit_core.experiment import read_relative_path
-    from twinfit_core.freeflying.builtin_assembly import builtin_assembly
-
-    path_file = Path(__file__).resolve().parents[4] / "config" / "paths" / "builtin.csv"
-    if not path_file.is_file():
-        pytest.skip("config/paths/builtin.csv not found")
-    problem = pipeline.build_problem(builtin_assembly(), read_relative_path(path_file), default_cell_config())
-    world = make_world(problem)
+def builtin(builtin_problem: tuple) -> tuple:
+    problem, world = builtin_problem
     config = PathwiseConfig(objective="makespan")
     region = default_region(problem)
     for i in range(12):

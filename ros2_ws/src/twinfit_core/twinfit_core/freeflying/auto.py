@@ -3,7 +3,10 @@
 :func:`plan_free_flying` plans a relative path from the assembled pose ``q_start`` (moving part in
 the static part's frame) to the disassembled ``q_goal``; :meth:`FreeFlyingResult.assembly_path`
 reverses it. In order: a straight segment when it is certified; under ``algorithm="auto"`` the
-coupled ride (:mod:`.search.linked`) when the parts are linked wire loops; threading
+coupled ride (:mod:`.search.linked`) when the parts are linked wire loops; in a fit tighter than
+``connect_clearance`` L the escape along the contacts' free motions (:mod:`.search.contact_escape`:
+a pull, a screw; with at most ``ESCAPE_SHARE`` of the budget, up to ``ESCAPE_MAX_S``, then
+straight or RRT-Connect to the goal); threading
 (:mod:`.search.wire_threading`, then straight or RRT-Connect to the goal) when a part is a wire and
 the assembled pose is less than ``threading_clearance`` L clear (with at most ``THREADING_SHARE``
 of the budget, up to ``THREADING_MAX_S``); then RRT-Connect (:mod:`.search.connect`) when the
@@ -20,6 +23,9 @@ path marked unchecked when it could check none (``stats["exact_check"]``).
 
 Deterministic for a given seed (one ``numpy`` generator drives every random choice of the sliding
 search; only the time budget, the iteration limit or ``should_stop`` can cut a run short).
+
+One module because the order of the searches, their shares of the one deadline and the hand-over
+of one search's end to the next are one decision, read in one place.
 """
 
 from __future__ import annotations
@@ -50,6 +56,7 @@ from twinfit_core.freeflying.postprocess import (
 )
 from twinfit_core.freeflying.postprocess.process import CHECK_MARGIN
 from twinfit_core.freeflying.search.connect import ConnectConfig, plan_connect
+from twinfit_core.freeflying.search.contact_escape import EscapeConfig, contact_escape
 from twinfit_core.freeflying.search.context import (
     CONTACT_FACTOR,
     MAX_CLUSTER_K,
@@ -70,6 +77,8 @@ ALGORITHMS = ("auto", "connect", "linked", "sliding", "threading")
 AUTO_FOLLOW_RATE = 0.5  # channel-following rate where the parts start in contact (follow_rate None)
 THREADING_SHARE = 0.5  # of the budget for threading under "auto" (it ends early when it applies)
 THREADING_MAX_S = 30.0  # and at most this: the rest goes to the search that follows where threading fails
+ESCAPE_SHARE = 0.5  # of the search budget for the escape along the contacts under "auto" (in a tight fit)
+ESCAPE_MAX_S = 30.0  # and at most this: the searches that follow get the rest where it fails
 POINTS_PROBE = 4  # poses of a found path whose exact point depths estimate the points check's time
 
 
@@ -196,20 +205,64 @@ def _thread_then_connect(exact_engine: Engine, engine: Engine, ctx: SlidingConte
     stats["threading_message"] = threaded.message
     if not threaded.success:
         return None
-    end = threaded.path[-1]
+    joined = _join_goal(exact_engine, engine, ctx, threaded.path, q_goal, sd_goal, frame, config, t0, tol, progress,
+                        should_stop, stats, "threading_connect_s")
+    if isinstance(joined, str):
+        stats["threading_message"] = f"{threaded.message}, but no way from there to the goal: {joined}"
+        return None
+    return np.concatenate([threaded.path, joined[0][1:]]), f"{threaded.message}, then {joined[1]}"
+
+
+def _join_goal(exact_engine: Engine, engine: Engine, ctx: SlidingContext, path: FloatArray, q_goal: FloatArray,
+               sd_goal: float, frame: TwistFrame, config: PlannerConfig, t0: float, tol: float,
+               progress: ProgressCallback | None, should_stop: Callable[[], bool] | None, stats: dict[str, Any],
+               seconds_key: str, budget_s: float | None = None) -> tuple[FloatArray, str] | str:
+    """From the end of ``path`` (a free pose) to the goal: a certified straight move, else RRT-Connect
+    (``budget_s``, default what is left of ``config``'s budget from ``t0``). The joining poses (from
+    that end) and how, or why not."""
+    end = path[-1]
     max_t, max_r = ctx.eta, ctx.eta / frame.rho
     sd_end = float(ctx.signed_distance(end[None])[0])
     ok, seg, _ = ctx.segment_valid(end, q_goal, max_t, max_r, -ctx.tolerance, sd0=sd_end, sd1=sd_goal)
     if ok:
-        return np.concatenate([threaded.path, seg[1:]]), f"{threaded.message}, then straight to the goal"
-    found = plan_connect(exact_engine, end, q_goal, frame, _connect_config(config, t0, max_iterations=None),
-                         search=engine, tolerance=tol, progress=progress, should_stop=should_stop)
-    stats["threading_connect_s"] = found.seconds
+        return seg, "straight to the goal"
+    connect_config = _connect_config(config, t0, max_iterations=None)
+    if budget_s is not None:
+        connect_config = replace(connect_config, time_budget_s=max(0.0, min(budget_s, connect_config.time_budget_s)))
+    found = plan_connect(exact_engine, end, q_goal, frame, connect_config, search=engine, tolerance=tol,
+                         progress=progress, should_stop=should_stop)
+    stats[seconds_key] = found.seconds
     if not found.success:
-        stats["threading_message"] = f"{threaded.message}, but no way from there to the goal: {found.message}"
+        return found.message
+    return found.path, f"RRT-Connect to the goal ({found.seconds:.1f} s)"
+
+
+def _escape_then_connect(exact_engine: Engine, engine: Engine, ctx: SlidingContext, q_start: FloatArray,
+                         q_goal: FloatArray, sd_start: float, sd_goal: float, frame: TwistFrame,
+                         config: PlannerConfig, t0: float, tol: float, progress: ProgressCallback | None,
+                         should_stop: Callable[[], bool] | None,
+                         stats: dict[str, Any]) -> tuple[FloatArray, str] | None:
+    """The escape along the contacts (:mod:`twinfit_core.freeflying.search.contact_escape`) with
+    ``ESCAPE_SHARE`` of the search budget (up to ``ESCAPE_MAX_S``), then the way to the goal from
+    the free pose it reaches with at most ``ESCAPE_SHARE`` of what is left; the path and a
+    message, or None."""
+    budget = max(0.0, config.time_budget_s - (time.perf_counter() - t0))
+    escape_config = EscapeConfig(free_distance=config.connect_clearance * float(engine.scale),
+                                 time_budget_s=min(ESCAPE_SHARE * budget, ESCAPE_MAX_S),
+                                 progress_hz=config.progress_hz)
+    escaped = contact_escape(ctx, q_start, q_goal, escape_config, sd_start=sd_start, should_stop=should_stop,
+                             progress=progress)
+    stats["escape_message"] = escaped.message
+    stats.update({f"escape_{k}": v for k, v in escaped.stats.items()})
+    if not escaped.success:
         return None
-    return (np.concatenate([threaded.path, found.path[1:]]),
-            f"{threaded.message}, then RRT-Connect to the goal ({found.seconds:.1f} s)")
+    left = max(0.0, config.time_budget_s - (time.perf_counter() - t0))
+    joined = _join_goal(exact_engine, engine, ctx, escaped.path, q_goal, sd_goal, frame, config, t0, tol, progress,
+                        should_stop, stats, "escape_connect_s", budget_s=ESCAPE_SHARE * left)
+    if isinstance(joined, str):
+        stats["escape_message"] = f"{escaped.message}, but no way from there to the goal: {joined}"
+        return None
+    return np.concatenate([escaped.path, joined[0][1:]]), f"{escaped.message}, then {joined[1]}"
 
 
 def _linked_plan(exact_engine: Engine, engine: Engine, loops: LinkedLoops, q_start: FloatArray, q_goal: FloatArray,
@@ -416,6 +469,14 @@ def plan_free_flying(engine: Engine, q_start: ArrayLike, q_goal: ArrayLike, conf
         if config.algorithm == "linked":
             why = "the parts are not linked wire loops" if loops is None else stats["linked_message"]
             return finish(False, f"no path found: {why}", start_only, 0)
+    if config.algorithm == "auto" and algorithm == "sliding":
+        # most parts in a tight fit leave along a motion the contacts allow (a pull, a screw): after
+        # the coupled ride (linked loops come apart only by it), before the searches of any fit
+        escaped = _escape_then_connect(exact_engine, engine, ctx, q_start, q_goal, sd_start, sd_goal, frame,
+                                       search_config, t0, tol, progress, should_stop, stats)
+        if escaped is not None:
+            stats["algorithm"] = "escape"
+            return finish(True, escaped[1], escaped[0], 0)
     if threads_first(config, sd_start, L):
         # a ring tight on a wire comes off like a bead: try that first (it ends soon where it applies)
         threaded = _thread_then_connect(exact_engine, engine, ctx, q_start, q_goal, sd_goal, frame, search_config,
