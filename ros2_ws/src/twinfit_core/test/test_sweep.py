@@ -8,6 +8,7 @@ import math
 from pathlib import Path
 
 import pytest
+from twinfit_core.algorithms import LABELS
 from twinfit_core.errors import InputError
 from twinfit_core.sweep import (
     load_sweep,
@@ -94,6 +95,13 @@ def test_report_pools_the_seeds_and_writes_table_json_and_plots(pool_records: li
     files = write_sweep_report(tmp_path, pool_records, {"sweep": "small"})
     table = files["markdown"].read_text()
     assert "single-arm CPW-IK" in table and "GPW-IK" in table and "[95 % CI]" in table
+    # the summary: one line per assembly and algorithm, the success rate of each variant in it
+    for row in rows:
+        line = next(ln for ln in table.splitlines() if ln.startswith(f"| {row['assembly']} | ") and
+                    f" {LABELS[row['algorithm']]} |" in ln)
+        assert f"{100.0 * row['success_rate']:.1f} %" in line
+    assert sum(row.get("failures", {}).get(k, 0) for row in rows for k in row.get("failures", {})) == \
+        sum(r["trials"] - r["valid"] for r in pool_records)
     data = json.loads(files["json"].read_text())
     assert len(data["cells"]) == 4 and len(data["rows"]) == 2 and "collisions=False" in data["reductions_pct"]
     for name in ("makespan_box", "path_error_box", "success_rate"):

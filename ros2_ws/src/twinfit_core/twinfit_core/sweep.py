@@ -337,10 +337,28 @@ def _num(v: Any, spec: str) -> str:
     return "-" if v is None or not math.isfinite(float(v)) else format(float(v), spec)
 
 
+def summary_table(rows: Sequence[Mapping[str, Any]]) -> str:
+    """One line per (assembly, algorithm), one column per variant: success rate (executable rate)."""
+    variants = list(dict.fromkeys(r["variant"] for r in rows))
+    by = {(r["variant"], r["assembly"], r["algorithm"]): r for r in rows}
+    keys = list(dict.fromkeys((r["assembly"], r["algorithm"]) for r in rows))
+    lines = ["| assembly | algorithm | published | " + " | ".join(variants) + " |",
+             "|---|---|---|" + "---|" * len(variants)]
+    for assembly, algorithm in keys:
+        cells = []
+        for v in variants:
+            r = by.get((v, assembly, algorithm))
+            cells.append("-" if r is None else f"{_pct(r['success_rate'])} ({_pct(r['executable_rate'])})")
+        published = next((r.get("published_success_rate") for r in rows
+                          if (r["assembly"], r["algorithm"]) == (assembly, algorithm)), None)
+        lines.append(f"| {assembly} | {LABELS.get(algorithm, algorithm)} | {_pct(published)} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def markdown_table(rows: Sequence[Mapping[str, Any]]) -> str:
     from twinfit_core.experiment import PUBLISHED_REDUCTION_PCT
 
-    lines = ["| variant | assembly | algorithm | seeds | valid / trials | success rate [95 % CI] | published | "
+    lines = ["Success rate (executable rate) per variant:", "", summary_table(rows), "| variant | assembly | algorithm | seeds | valid / trials | success rate [95 % CI] | published | "
              "executable rate | makespan mean (deg) | path error median (mm) |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
