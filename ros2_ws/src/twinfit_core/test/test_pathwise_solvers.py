@@ -104,12 +104,13 @@ class RuleWorld:
     def __init__(self, band: tuple[float, float]) -> None:
         self.band = band
 
-    def check(self, q: np.ndarray):  # noqa: ANN201 - duck-typed CollisionResult
+    def check(self, q: np.ndarray, report_pairs: bool = False):  # noqa: ANN201 - duck-typed CollisionResult
         hit = (q[:, 0] > self.band[0]) & (q[:, 0] < self.band[1])
 
         class R:
             colliding = hit
             min_distance = np.where(hit, 0.0, 1.0)
+            pairs = [("band", "joint_0") if h else None for h in hit] if report_pairs else None
 
         return R()
 

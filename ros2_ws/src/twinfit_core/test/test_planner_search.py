@@ -236,7 +236,8 @@ def test_channel_following_is_on_by_default_only_when_the_parts_start_in_contact
 
     engine, q_start, q_goal, _ = window
     touching = se3.make(np.eye(3), [0.0, 0.05, -(0.01 + 0.0125)])  # flat against the wall
-    cfg = PlannerConfig(seed=0, max_iterations=6, postprocess=False, follow_feelers=8)
+    # the sliding RRT itself (under "auto" the escape along the contacts would go first)
+    cfg = PlannerConfig(seed=0, max_iterations=6, postprocess=False, follow_feelers=8, algorithm="sliding")
     touch = plan_free_flying(engine, touching, q_goal, cfg)
     free = plan_free_flying(engine, q_start, q_goal, cfg)
     assert touch.stats["follow_rate"] == AUTO_FOLLOW_RATE and free.stats["follow_rate"] == 0.0
