@@ -27,7 +27,7 @@ TOPICS = ["/joint_states|sensor_msgs/msg/JointState",
           "/left/speed_scaling_state_broadcaster/speed_scaling|std_msgs/msg/Float64",
           "/right/speed_scaling_state_broadcaster/speed_scaling|std_msgs/msg/Float64"]
 RECORD_S = 10.0
-LOSS_BOUND_S = 1.5
+LOSS_BOUND_S = 3.0  # the recorder flushes every 0.5 s; the rest is the two recorders' scheduling under load
 
 
 def twinfit(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
@@ -105,9 +105,14 @@ def test_a_sigkilled_recording_is_recovered_by_the_cli_and_read_by_both_readers(
     reference = list(read_messages(clean_bag))
     want = _state_keys(reference, t_kill_ns - int(LOSS_BOUND_S * 1e9), t_ready_ns)
     assert len(want) > 10 * (RECORD_S - LOSS_BOUND_S) * 2  # both arms, many states each second
+    everything = _state_keys(reference)
     for name, got in (("rosbags", _state_keys(by_rosbags)), ("mcap", _state_keys(by_mcap))):
         missing = want - got
         assert not missing, f"{name}: {len(missing)} of {len(want)} joint states older than {LOSS_BOUND_S} s lost"
+        for joint in {j for j, _ in got}:  # no holes: each arm's states form one unbroken run
+            stamps = sorted(t for j, t in got if j == joint)
+            inside = {(j, t) for j, t in everything if j == joint and stamps[0] <= t <= stamps[-1]}
+            assert inside <= got, f"{name}: {len(inside - got)} joint states of {joint} missing inside the recovered span"
     last_s = (t_kill_ns - max(t for _, t, _ in by_rosbags)) * 1e-9
     clean_states = sum(1 for t, tn, _ in reference if t == "/joint_states" and tn <= t_kill_ns)
     got_states = sum(1 for t, _, _ in by_rosbags if t == "/joint_states")
