@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 
 from twinfit_core.freeflying.geometry.twists import apply_scaled_twist, pose_distance
 from twinfit_core.freeflying.search.context import SlidingContext
+from twinfit_core.freeflying.search.result import SearchOutcome
 from twinfit_core.freeflying.search.sliding import contact_screws, separating_twist
 from twinfit_core.progress import ProgressCallback
 
@@ -52,15 +53,7 @@ class EscapeConfig:
     progress_hz: float = 2.0  # how often should_stop is asked and progress told
 
 
-@dataclass
-class EscapeResult:
-    """Outcome of :func:`contact_escape`: ``path`` from the start, to a free pose when ``success``
-    (else the longest followed); ``stats["status"]``: "free", "stuck", "time budget" or "cancelled"."""
-
-    success: bool
-    message: str
-    path: FloatArray  # (N, 4, 4) relative poses from the start
-    stats: dict[str, Any] = field(default_factory=dict)
+EscapeResult = SearchOutcome  # stats["status"]: "free", "stuck", "time budget" or "cancelled"
 
 
 @dataclass(frozen=True)

@@ -42,6 +42,7 @@ from twinfit_core.freeflying.geometry.loops import LinkedLoops, assembly_linked_
 from twinfit_core.freeflying.geometry.protocol import Engine
 from twinfit_core.freeflying.geometry.twists import TwistFrame
 from twinfit_core.freeflying.search.clearance import maximize_clearance
+from twinfit_core.freeflying.search.result import SearchOutcome
 from twinfit_core.freeflying.search.rides import Ride, RideConfig, Rider, linked_rides
 
 FloatArray = NDArray[np.float64]
@@ -66,12 +67,7 @@ class LinkedConfig:
     rides: RideConfig = field(default_factory=RideConfig)
 
 
-@dataclass
-class LinkedResult:
-    success: bool
-    message: str
-    path: FloatArray  # (N, 4, 4) from q_start (to q_goal when successful)
-    stats: dict[str, Any] = field(default_factory=dict)
+LinkedResult = SearchOutcome
 
 
 def _nearest(hits: list[int], k: int) -> int | None:

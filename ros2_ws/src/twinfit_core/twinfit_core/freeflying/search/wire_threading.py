@@ -22,7 +22,7 @@ import heapq
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -34,6 +34,7 @@ from twinfit_core.freeflying.geometry.centerline import Centerline, cached_cente
 from twinfit_core.freeflying.geometry.protocol import Engine
 from twinfit_core.freeflying.geometry.twists import pose_distance
 from twinfit_core.freeflying.search.context import SlidingContext, sliding_context
+from twinfit_core.freeflying.search.result import SearchOutcome
 
 FloatArray = NDArray[np.float64]
 
@@ -56,12 +57,7 @@ class ThreadingConfig:
     roll_cost: float = 1.5  # a roll step against one step along the wire
 
 
-@dataclass
-class ThreadingResult:
-    success: bool
-    message: str
-    path: FloatArray  # (N, 4, 4) relative poses from the start
-    stats: dict[str, Any] = field(default_factory=dict)
+ThreadingResult = SearchOutcome
 
 
 @dataclass(frozen=True)
