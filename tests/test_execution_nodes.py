@@ -464,6 +464,39 @@ def test_a_stop_delivered_late_still_stops_on_the_planned_motion(cell_nodes, ros
     assert_on_planned_motion(rec, plan_dir, plan_id)
 
 
+def test_slow_message_building_still_starts_both_arms_on_their_common_stamp(cell_nodes, ros_node):
+    """Building each controller message takes 0.3 s longer than the start stamp's lead (a loaded
+    machine): both arms still start every phase at its header stamp on one time base and the monitor
+    follows them there, so the plan executes on the planned 12-joint motion."""
+    from twinfit_core.cell.config import default_cell_config
+    from twinfit_core.execution.interpolation import controller_spline
+    from twinfit_core.execution.operation import OperationConfig, build_operation
+    from twinfit_core.execution.timing import ur5e_limits
+    from twinfit_core.plan import AssemblyPlan
+
+    start, rec, plan_dir = cell_nodes
+    plan_id = make_plan(plan_dir)
+    # several messages per phase, so the hand-over between them is exercised too
+    start(streamer={"fault_injection_build_delay_s": 0.3, "max_points_per_message": 150, "chunk_refresh_s": 0.5})
+    result, _ = send_goal(ros_node, plan_id, timeout=90.0)
+    assert result.success, result.reason
+    assert result.final_error_rad < 0.01
+    assert_on_planned_motion(rec, plan_dir, plan_id)
+    # left and right at the same instants are on the same planned 12-joint state (one time base)
+    plan = AssemblyPlan.load(plan_dir / f"{plan_id}.npz")
+    op = build_operation(plan.joint_path, ur5e_limits(acceleration=ACC, jerk=JERK), start=np.array(HOME),
+                         config=OperationConfig(home=tuple(HOME), gripper_wait_s=0.3), cell=default_cell_config())
+    planned = np.concatenate([p.trajectory.sample(np.linspace(0, p.trajectory.duration, 400))[0]
+                              for p in op.phases if p.trajectory.positions.shape[0] > 1])
+    tl, ql, vl = rec.series("left")
+    tr, qr, vr = rec.series("right")
+    t_common = np.linspace(max(tl[0], tr[0]), min(tl[-1], tr[-1]), 400)
+    both = np.hstack([controller_spline(tl, ql, vl).evaluate(t_common)[0],
+                      controller_spline(tr, qr, vr).evaluate(t_common)[0]])
+    d12 = np.min(np.max(np.abs(both[:, None, :] - planned[None]), axis=2), axis=1)
+    assert d12.max() < 0.02, d12.max()
+
+
 def test_the_plan_message_carries_the_plans_gripper_events():
     from twinfit_core.plan import AssemblyPlan, GripperEvent
     from twinfit_ros.plan_msgs import plan_from_msg, plan_to_msg

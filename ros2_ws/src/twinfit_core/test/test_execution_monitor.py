@@ -55,6 +55,15 @@ def test_a_scaled_controller_counts_the_wait_for_the_stamp_at_its_factor():
     assert full.advance(1.1, 1.0) == pytest.approx(1.0)
 
 
+def test_a_controller_taking_a_message_up_after_its_stamp_starts_that_far_along():
+    """Taken up 0.2 s after its stamp, a trajectory is sampled at the current time of its time base:
+    0.2 s along at once, then advancing at the scaling."""
+    clock = TrajectoryClock(start=1.0, delay=-0.2)
+    assert clock.advance(1.0, 1.0) == pytest.approx(0.2)
+    assert clock.advance(1.5, 1.0) == pytest.approx(0.7)
+    assert clock.advance(2.5, 0.5) == pytest.approx(1.2)
+
+
 def assess_q(**kwargs):
     cfg = kwargs.pop("cfg", MonitorConfig())
     measured = kwargs.pop("measured", Q)

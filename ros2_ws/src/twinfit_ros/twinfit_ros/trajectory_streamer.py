@@ -19,8 +19,11 @@ checked: its parts cannot be checked after the release.
 Each phase goes to both ``/<arm>/scaled_joint_trajectory_controller/joint_trajectory`` topics with
 the same header stamp ``lead_s`` in the future (one time base), split into messages of at most
 ``max_points_per_message`` points: a later chunk starts with the points just ahead of the current
-trajectory time, so the controller's spline continues through them. Gripper commands are
-the plan's own gripper events (``AssemblyPlan.gripper_events``: at the start and the end of the
+trajectory time, so the controller's spline continues through them. Every message is built during
+the pre-flight and the stamp is taken just before publishing, so the lead only has to cover the
+publishing; the monitor's clocks start at the stamp even when a message was out late (the
+controller then samples it at the current time of its time base). Gripper commands are the plan's
+own gripper events (``AssemblyPlan.gripper_events``: at the start and the end of the
 assembly motion; the operation adds opening both at home), std_msgs/Float64 knuckle positions on
 ``/<arm>/robotiq_gripper/command`` (or a JointTrajectory of
 ``<arm>_robotiq_85_left_knuckle_joint``, parameter ``gripper_command_type``).
@@ -136,11 +139,15 @@ class TrajectoryStreamer(Node):
         # fault injection (tests only; < 0 = off): the feedback loop raises this long after the
         # goal's first motion was sent
         self.fault_raise_after_s = float(p("fault_injection_feedback_raise_after_s", -1.0).value)
+        # fault injection (tests only; 0 = off): building each controller message takes this much
+        # longer, as on a loaded machine
+        self.fault_build_delay_s = float(p("fault_injection_build_delay_s", 0.0).value)
         self.exit_request = ""  # why the node is ending ("" = it is not): every running motion stops
         self.motion_sent_at: float | None = None
         self.stream_state: tuple | None = None  # the streamed phase (for a stop after an exception)
         self.held_chunk: Chunk | None = None  # the last message sent of the streamed phase
         self.chunks: dict[str, list[Chunk]] = {}
+        self.chunk_msgs: dict[str, list[dict[str, JointTrajectory]]] = {}  # both arms' messages per chunk
         self.default_speed_scale = float(p("speed_scale", 1.0).value)
         self.monitor = MonitorConfig(tracking_error_rad=float(p("tracking_error_rad", 0.05).value),
                                      stale_s=float(p("stale_s", 0.2).value),
@@ -408,6 +415,7 @@ class TrajectoryStreamer(Node):
         (stop tails, :mod:`twinfit_core.execution.chunks`)."""
         bounds = JointBounds(self.bounds.lower, self.bounds.upper, limits)
         out = {}
+        self.chunk_msgs = {}
         for phase in op.phases:
             if phase.trajectory.positions.shape[0] >= 2:
                 try:
@@ -415,6 +423,8 @@ class TrajectoryStreamer(Node):
                                                   refresh_s=self.chunk_refresh_s, output_dt=self.timing.output_dt)
                 except TwinfitError as exc:
                     raise TwinfitError(f"phase {phase.name}: {exc}") from None
+                # built now, before anything is sent: a phase's start stamp then only has to cover publishing
+                self.chunk_msgs[phase.name] = [self._build(c.trajectory, 0, c.points) for c in out[phase.name]]
                 tails = len(out[phase.name]) - 1
                 if tails:
                     self.get_logger().info(f"phase {phase.name}: {tails + 1} messages, each ending in a stop tail "
@@ -526,13 +536,18 @@ class TrajectoryStreamer(Node):
                 return
             time.sleep(0.002)
 
-    def _send(self, tr: TimedTrajectory, stamp: float, first: int, last: int, t_offset: float = 0.0) -> None:
-        """Both arms' messages are built first, then published back to back (the message objects:
-        ``serialize_message`` returns its buffer with trailing bytes that recorded bags keep)."""
+    def _send(self, tr: TimedTrajectory, stamp: float, first: int, last: int) -> dict[str, float]:
+        """Both arms' messages of points ``first:last`` of ``tr``, stamped ``stamp``; see :meth:`_publish`."""
+        return self._publish(self._build(tr, first, last), stamp)
+
+    def _build(self, tr: TimedTrajectory, first: int, last: int) -> dict[str, JointTrajectory]:
+        """Both arms' messages of points ``first:last`` of ``tr``, not stamped yet: building hundreds
+        of points takes a while (more on a loaded machine), so it must not eat into a stamp's lead."""
         wire: dict[str, JointTrajectory] = {}
+        if self.fault_build_delay_s > 0.0:
+            time.sleep(self.fault_build_delay_s)
         for k, arm in enumerate(ARMS):
             msg = JointTrajectory()
-            msg.header.stamp = _time(stamp)
             msg.joint_names = self.names[6 * k:6 * k + 6]
             cols = slice(6 * k, 6 * k + 6)
             for i in range(first, last):
@@ -540,11 +555,21 @@ class TrajectoryStreamer(Node):
                 pt.positions = tr.positions[i, cols].tolist()
                 pt.velocities = tr.velocities[i, cols].tolist()
                 pt.accelerations = tr.accelerations[i, cols].tolist()
-                pt.time_from_start = _duration(tr.time[i] + t_offset)
+                pt.time_from_start = _duration(tr.time[i])
                 msg.points.append(pt)
             wire[arm] = msg
+        return wire
+
+    def _publish(self, wire: dict[str, JointTrajectory], stamp: float) -> dict[str, float]:
+        """Stamps both arms' messages with the common start time ``stamp`` and publishes them back to
+        back (the message objects: ``serialize_message`` returns its buffer with trailing bytes that
+        recorded bags keep). Returns when each arm's message was out (this node's clock)."""
+        out: dict[str, float] = {}
         for arm in ARMS:
+            wire[arm].header.stamp = _time(stamp)
             self.traj_pubs[arm].publish(wire[arm])
+            out[arm] = self._now()
+        return out
 
     def _send_gripper(self, arm: str, position: float) -> None:
         if self.gripper_type == "joint_trajectory":
@@ -575,17 +600,26 @@ class TrajectoryStreamer(Node):
             bounds = JointBounds(self.bounds.lower, self.bounds.upper, limits)
             chunks = plan_chunks(tr, bounds, max_points=self.max_points, refresh_s=self.chunk_refresh_s,
                                  output_dt=self.timing.output_dt)
+        wires = self.chunk_msgs.get(phase.name)
+        if wires is None or len(wires) != len(chunks):
+            wires = [self._build(c.trajectory, 0, c.points) for c in chunks]
+        # both arms' first messages carry one common start time lead_s ahead, taken once they are
+        # built: only publishing has to fit into the lead
         stamp = self._now() + self.lead_s
         k_sent = 0
         self.held_chunk = chunks[0]
-        self._send(chunks[0].trajectory, stamp, 0, chunks[0].points)
+        published = self._publish(wires[0], stamp)
         if self.motion_sent_at is None:
             self.motion_sent_at = time.monotonic()
         # one trajectory clock per arm: a scaled controller advances its trajectory time at its own
-        # speed scaling from the message's arrival, the wait for its stamp included (unequal
-        # scalings are a reason to stop, see the monitor)
-        sent = self._now()
-        clocks = [TrajectoryClock(start=sent, delay=max(stamp - sent, 0.0)) for _ in range(2)]
+        # speed scaling from the message's arrival, the wait for its stamp included; a message taken
+        # up after its stamp starts that far along (the controller samples it at the current time)
+        clocks = [TrajectoryClock(start=published[arm], delay=stamp - published[arm]) for arm in ARMS]
+        behind = max(published.values()) - stamp
+        if behind > 0.0:
+            self.get_logger().warning(f"phase {phase.name}: its first messages were out {behind:.3f} s after their "
+                                      f"start stamp (lead_s {self.lead_s:g} s): the controllers start that far "
+                                      f"along the plan")
         settle_end = None
         period = 1.0 / self.rate_hz
         history_t = [self._now()]
@@ -653,9 +687,19 @@ class TrajectoryStreamer(Node):
                     raise Aborted(f"aborted in phase {phase.name}: the stream fell behind (the next message was "
                                   f"due {late + self.lead_s:.3f} s before the held one's stop tail began); "
                                   f"{describe_stop(stop)}")
+                held = chunks[k_sent]
                 k_sent += 1
                 self.held_chunk = chunks[k_sent]
-                self._send(chunks[k_sent].trajectory, stamp, 0, chunks[k_sent].points)
+                published = self._publish(wires[k_sent], stamp)
+                # each controller's trajectory time when its message was out: past the held message's
+                # deadline that arm was already on its stop tail and jumps back onto the plan
+                reached = max(taus[k] + max(published[arm] - now, 0.0) * known[k] for k, arm in enumerate(ARMS))
+                if reached >= held.deadline:
+                    taus = [clocks[k].advance(self._now(), scal[k]) for k in range(2)]
+                    stop = self._stop(tr, stamp, taus, limits, known)
+                    raise Aborted(f"aborted in phase {phase.name}: the stream fell behind (the next message was out "
+                                  f"{reached - held.deadline:.3f} s after the held one's stop tail began); "
+                                  f"{describe_stop(stop)}")
             if tau >= tr.duration:
                 if relative is not None and end_time is None:
                     self.get_logger().info(f"assembly: largest relative pose deviation of the parts "

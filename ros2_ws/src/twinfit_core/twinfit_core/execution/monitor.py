@@ -38,8 +38,10 @@ class TrajectoryClock:
     at ``start`` (wall seconds) and from then on advances its own clock at ``speed_scaling`` x wall
     time; the trajectory begins once that clock has counted ``delay`` (the message's stamp lies that
     far ahead at reception), so at a factor below 1 the wait for the stamp is stretched too. 0 before
-    the trajectory begins. ``speed_scaling`` is a fraction (:func:`scaling_factor`); a non-finite one
-    does not advance the clock (the monitor stops)."""
+    the trajectory begins. A message taken up after its stamp (``delay`` < 0) is sampled at the current
+    time of its time base, as a joint_trajectory_controller samples it: it starts ``-delay`` along.
+    ``speed_scaling`` is a fraction (:func:`scaling_factor`); a non-finite one does not advance the
+    clock (the monitor stops)."""
 
     start: float
     delay: float = 0.0
@@ -53,7 +55,7 @@ class TrajectoryClock:
     def advance(self, now: float, speed_scaling: float = 1.0) -> float:
         if now <= self.start:
             self.last = now
-            return 0.0
+            return self.tau
         prev = self.start if self.last is None or self.last < self.start else self.last
         factor = float(speed_scaling)
         factor = float(np.clip(factor, 0.0, 1.0)) if math.isfinite(factor) else 0.0
