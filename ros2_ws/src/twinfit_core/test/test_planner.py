@@ -230,11 +230,38 @@ def test_plan_free_bad_input_is_a_one_line_error(tmp_path, capsys) -> None:
     (tmp_path / "0.obj").write_text("v 0 0 0\n")
     assert main(["plan-free", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "1.obj" in err and "properties.json" in err
+    assert len(err.splitlines()) == 1 and "lacks 1.obj" in err
     assert main(["plan-free", "--static", "a.obj", "--moving", "b.obj"]) == 2
-    assert "--assembled-pose" in capsys.readouterr().err
+    assert "a.obj" in capsys.readouterr().err
     assert main(["plan-free", "builtin", "--time-budget", "0"]) == 2
     assert main(["plan-free", "builtin", "--out", str(tmp_path / "p.txt")]) == 2
+
+
+def test_meshes_placed_assembled_plan_without_properties_to_a_default_goal(tmp_path, capsys) -> None:
+    """A folder of two meshes as a CAD export places them (no properties.json) plans from where they
+    are to a goal away from the static part, and says what it assumed."""
+    import trimesh
+    from twinfit_core.cli import main
+    from twinfit_core.freeflying.assembly import default_goal, load_dataset_assembly
+    from twinfit_core.freeflying.builtin_assembly import builtin_assembly
+
+    a = builtin_assembly()
+    folder = tmp_path / "placed"
+    folder.mkdir()
+    for name, part, pose in (("0.obj", a.static, a.static_pose), ("1.obj", a.moving, a.assembled_pose)):
+        trimesh.Trimesh(se3.transform_points(pose, part.vertices), part.faces, process=False).export(folder / name)
+    placed = load_dataset_assembly(folder)
+    assert np.allclose(placed.q_start, np.eye(4)) and "no properties.json" in placed.metadata["assumed"]
+    goal = default_goal(placed.static, placed.moving, np.eye(4), np.eye(4))
+    assert np.allclose(placed.q_goal, goal) and np.allclose(goal[:3, :3], np.eye(3))
+    lo_s, hi_s = placed.static.vertices.min(0), placed.static.vertices.max(0)
+    lo_m, hi_m = placed.moving.vertices.min(0) + goal[:3, 3], placed.moving.vertices.max(0) + goal[:3, 3]
+    assert np.any((lo_m > hi_s) | (hi_m < lo_s))  # the bounding boxes are apart at the goal
+    assert main(["plan-free", str(folder), "--seed", "0", "--time-budget", "60", "--json", "--quiet"]) == 0
+    captured = capsys.readouterr()
+    out = json.loads(captured.out)
+    assert out["success"] and "no properties.json" in captured.err
+    assert any("no properties.json" in w for w in out["warnings"])
 
 
 def test_plan_free_depth_by_points_reports_exact_point_depths(tmp_path, capsys) -> None:

@@ -1,9 +1,10 @@
 """``twinfit plan-free DIR``: tight free-flying path of a two-part assembly.
 
 DIR holds ``0.obj`` (static part), ``1.obj`` (moving part) and ``properties.json`` as in the
-tight-assemblies dataset; the word ``builtin`` selects the project's built-in assembly. Other
+tight-assemblies dataset (without it, the meshes are taken as placed assembled and the goal is
+:func:`~twinfit_core.freeflying.assembly.default_goal`, said in a warning); the word ``builtin`` selects the project's built-in assembly. Other
 inputs: ``--static FILE --moving FILE --assembled-pose X Y Z A B C --goal-pose X Y Z A B C``
-(``--static-pose`` defaults to identity; poses in the dataset form ``R = Rx(c) Ry(b) Rz(a)``).
+(``--static-pose`` and ``--assembled-pose`` default to identity, ``--goal-pose`` to the default goal; poses in the dataset form ``R = Rx(c) Ry(b) Rz(a)``).
 ``--scale`` multiplies the meshes and pose translations (e.g. dataset units -> metres); every
 length printed is in the scaled units (the built-in assembly is in metres and takes no scale).
 
@@ -56,15 +57,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from twinfit_core.freeflying.auto import ALGORITHMS
 
     parser.add_argument("dir", nargs="?", default=None,
-                        help="assembly folder (0.obj, 1.obj, properties.json) or 'builtin'")
+                        help="assembly folder (0.obj, 1.obj and, optionally, properties.json) or 'builtin'")
     parser.add_argument("--static", default=None, help="mesh of the static part (instead of DIR)")
     parser.add_argument("--moving", default=None, help="mesh of the moving part (instead of DIR)")
     parser.add_argument("--static-pose", nargs=6, type=float, default=None, metavar="V",
                         help="static part pose x y z a b c (default: identity)")
     parser.add_argument("--assembled-pose", nargs=6, type=float, default=None, metavar="V",
-                        help="moving part's assembled pose x y z a b c")
+                        help="moving part's assembled pose x y z a b c (default: identity, the meshes placed "
+                             "as assembled)")
     parser.add_argument("--goal-pose", nargs=6, type=float, default=None, metavar="V",
-                        help="moving part's disassembled goal pose x y z a b c")
+                        help="moving part's disassembled goal pose x y z a b c (default: moved away from the "
+                             "static part until their bounding spheres are apart)")
     parser.add_argument("--scale", type=float, default=None,
                         help="unit factor for meshes and poses (default 1; builtin: its own units)")
     parser.add_argument("--seed", type=int, default=0, help="random seed, an integer >= 0 (default 0)")
@@ -132,22 +135,29 @@ def load_problem(args: argparse.Namespace) -> Any:
             raise InputError("give either DIR or --static/--moving, not both")
         if not (args.static and args.moving):
             raise InputError("--static and --moving go together")
-        if args.assembled_pose is None or args.goal_pose is None:
-            raise InputError("--static/--moving need --assembled-pose and --goal-pose (x y z a b c)")
         from twinfit_core.freeflying.geometry.meshes import load_part
 
         s = 1.0 if scale is None else float(scale)
         poses = []
-        for name, value in (("static", args.static_pose or [0.0] * 6), ("assembled", args.assembled_pose),
+        for name, value in (("static", args.static_pose), ("assembled", args.assembled_pose),
                             ("goal", args.goal_pose)):
-            v = np.asarray(value, dtype=float)
+            v = np.asarray([0.0] * 6 if value is None else value, dtype=float)
             if not np.all(np.isfinite(v)):
                 raise InputError(f"--{name}-pose must be six finite numbers")
             v[:3] *= s
             poses.append(se3.from_xyz_euler_zyx(v))
-        return asm.Assembly(name=Path(args.moving).stem, static=load_part(args.static, s, limits=limits),
-                            moving=load_part(args.moving, s, limits=limits), static_pose=poses[0],
-                            assembled_pose=poses[1], goal_pose=poses[2], scale=s)
+        static, moving = load_part(args.static, s, limits=limits), load_part(args.moving, s, limits=limits)
+        metadata = {}
+        if args.goal_pose is None:
+            poses[2] = asm.default_goal(static, moving, poses[0], poses[1])
+            metadata["assumed"] = (f"no --goal-pose: the goal is the assembled pose moved "
+                                   f"{float(np.linalg.norm(poses[2][:3, 3] - poses[1][:3, 3])):.4g} away from "
+                                   f"the static part")
+        if args.assembled_pose is None:
+            metadata["assumed"] = ("no --assembled-pose: the parts are taken as assembled where their meshes are"
+                                   + (f"; {metadata['assumed']}" if "assumed" in metadata else ""))
+        return asm.Assembly(name=Path(args.moving).stem, static=static, moving=moving, static_pose=poses[0],
+                            assembled_pose=poses[1], goal_pose=poses[2], scale=s, metadata=metadata)
     if args.dir is None:
         raise InputError("give an assembly folder (0.obj, 1.obj, properties.json), 'builtin', "
                          "or --static/--moving with poses")
@@ -161,7 +171,7 @@ def load_problem(args: argparse.Namespace) -> Any:
     folder = Path(args.dir)
     if not folder.is_dir():
         raise InputError(f"assembly folder {folder} does not exist (or say 'builtin')")
-    missing = [n for n in ("0.obj", "1.obj", "properties.json") if not (folder / n).is_file()]
+    missing = [n for n in ("0.obj", "1.obj") if not (folder / n).is_file()]
     if missing:
         raise InputError(f"assembly folder {folder} lacks {', '.join(missing)}")
     return asm.load_dataset_assembly(folder, scale=scale, limits=limits)
@@ -244,6 +254,8 @@ def run(args: argparse.Namespace) -> int:
     clock.enter("loading meshes")
     assembly = load_problem(args)
     warnings = [*assembly.static.report.warnings, *assembly.moving.report.warnings]
+    if assembly.metadata.get("assumed"):
+        warnings.append(str(assembly.metadata["assumed"]))
     for w in warnings:  # even with --quiet: they qualify the result
         print(f"twinfit plan-free: warning: {w}", file=sys.stderr, flush=True)
     if log is not None:
