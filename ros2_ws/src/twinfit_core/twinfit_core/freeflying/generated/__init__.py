@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 from twinfit_core import se3
 from twinfit_core.errors import InputError
 from twinfit_core.freeflying.assembly import Assembly
-from twinfit_core.freeflying.generated import channels, clip, round_parts, screw, slides
+from twinfit_core.freeflying.generated import channels, clip, round_parts, screw, slides, wires
 from twinfit_core.freeflying.generated.design import SIZE, Design
 from twinfit_core.freeflying.geometry.meshes import part_from_arrays
 
@@ -41,6 +41,8 @@ FAMILIES: dict[str, Family] = {
     "channel-s": channels.channel_s,
     "screw": screw.screw,
     "clip": clip.clip,
+    "wire-ring": wires.wire_ring,
+    "hooks": wires.hooks,
 }
 CLEARANCES = (0.0005, 0.001, 0.002, 0.005, 0.01)
 """The suite's clearances, fractions of the part size."""
