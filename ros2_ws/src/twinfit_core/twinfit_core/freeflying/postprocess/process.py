@@ -2,6 +2,8 @@
 
 The searches tolerate a small penetration; this stage makes the output a free-flying path, with
 the exact (coal) checks as the final word. The first and last poses never move.
+One module because the rounds of :func:`postprocess_path` share one path, the exact check's
+cache of measured poses and the deadline's bookkeeping (what is left to check, what was cut).
 
 1. *shortcut*: waypoints joined by their straight ``se3.interpolate`` segment where it is
    certified (conservative advancement) to stay out of contact (``clearance_floor``) or no
@@ -16,7 +18,12 @@ the exact (coal) checks as the final word. The first and last poses never move.
    judged by the exact check (:func:`exact_push`) and windows of neighbours optimized together),
    the path re-interpolated and checked again, for up to ``retract_rounds`` rounds. A pose the LP
    leaves at a local optimum still too deep is not tried again; the deepest such optimum is
-   ``stats["worst_local_optimum_depth"]``.
+   ``stats["worst_local_optimum_depth"]``. Each optimizing round first restarts the LP from
+   several poses about its deepest pose (:func:`restart_clearance`, its place along the path
+   held) when the depth is measured as the result is judged; where no start gets within the
+   allowance, the passage there is measured: ``stats["passage_bound"]`` and the message say
+   that no pose at that place shallower than the best optimum was found (the geometry, not the
+   search, sets the depth there, to the sampling and the LP's locality).
 
 ``PostprocessResult.ok`` is True only when the final exact check passes. With a ``deadline``
 (:class:`~twinfit_core.freeflying.budget.Deadline`) post-processing is anytime: the improving
@@ -45,10 +52,12 @@ from twinfit_core.freeflying.budget import Deadline, RunClock
 from twinfit_core.freeflying.geometry.protocol import Engine
 from twinfit_core.freeflying.geometry.twists import TwistFrame
 from twinfit_core.freeflying.postprocess.stages import (
+    Restarts,
     exact_push,
     greedy_shortcut,
     path_tangent,
     reinterpolate,
+    restart_clearance,
     shortcut,
     smooth,
     step_sizes,
@@ -65,6 +74,7 @@ FIRST_EXACT_CHUNK = 8  # poses of the first call, before any time per pose is kn
 CHECK_MARGIN = 1.5  # the time an improving stage leaves for checking its changes, over the estimate
 ROUND_CHECK_POSES = 2  # poses a retract round leaves time to check per pose it moved (and those inserted)
 PUSH_CANDIDATES = 16  # poses one iteration of exact_push checks (its default candidates)
+RESTART_SHARE = 0.5  # the restarts of a round take at most this share of the time left
 POLISH_STALL_ROUNDS = 2  # the points polish stops after this many rounds in a row without progress
 
 
@@ -116,6 +126,11 @@ class PostprocessConfig:
     # stop after this many optimizing rounds in a row that lower neither the deepest pose's depth
     # nor the number of poses too deep (0: run every round)
     stall_rounds: int = 0
+    # the deepest pose of an optimizing round, when the measure is the engine's own: the clearance
+    # LP from this many starts about it (restart_clearance), so a pose no start frees is a measured
+    # bound of the passage there (0: off); the starts spread this many field resolutions (slack)
+    restarts: int = 6
+    restart_spread: float = 3.0
     seed: int = 0
 
 
@@ -270,6 +285,10 @@ def postprocess_path(engine: Engine, path: ArrayLike, config: PostprocessConfig,
     continuity = config.window_continuity if config.window_continuity is not None else 0.4 * max_t
     measure = depth if depth is not None else getattr(engine, "exact_depth", "field")
     optimize_exact = config.optimize_exact or measure == "points"
+    # restarts bound a passage in the measure the result is judged by (not in a field pass before
+    # a points polish)
+    restarts = config.restarts if measure == getattr(engine, "exact_depth", "field") else 0
+    bounds: dict[bytes, tuple[float, int]] = {}  # poses the restarts left too deep: (depth, starts)
 
     def optimize_neighbourhood(k: int, p_k: float) -> tuple[float, bool]:
         """Pose ``k`` with ``config.window`` neighbours either way optimized together, or twice as
@@ -293,6 +312,16 @@ def postprocess_path(engine: Engine, path: ArrayLike, config: PostprocessConfig,
                 windows += 1
                 return float(after[k - J[0]]), True
         return p_k, False
+
+    def restart(poses: FloatArray, k: int, round_stop: Callable[[], bool]) -> Restarts:
+        """:func:`restart_clearance` of pose ``k``, in at most ``RESTART_SHARE`` of the time left."""
+        end = None if deadline is None else time.perf_counter() + RESTART_SHARE * deadline.left()
+
+        def restart_stop() -> bool:
+            return round_stop() or (end is not None and time.perf_counter() >= end)
+        return restart_clearance(engine, poses[k], ctx.frame, path_tangent(poses, k, ctx.frame), rng, allowed,
+                                 restarts, config.restart_spread * float(engine.slack), 2 * config.optimize_iterations,
+                                 depth=depth, exact=optimize_exact, stop=restart_stop)
     moved = [0]  # poses the round under way has moved so far: it leaves the time to check them
 
     def round_check_poses() -> int:
@@ -334,6 +363,38 @@ def postprocess_path(engine: Engine, path: ArrayLike, config: PostprocessConfig,
                 retracted += 1
                 moved[0] += 1
         else:
+            fresh = [int(k) for k in bad if dense[k].tobytes() not in bounds]
+            deepest = max(fresh, key=lambda k: float(pen[k])) if fresh else -1
+            if restarts > 0 and fresh and not round_stop():
+                # the deepest pose first, from several starts: freed, or the passage there is
+                # measured (no start found a pose within the allowance)
+                step = f"retract round {rounds}: restarts"
+                tell(pose=deepest, depth=float(pen[deepest]))
+                found = restart(dense, deepest, round_stop)
+                moved[0] += 1
+                if found.depth > allowed and found.starts > 0:
+                    # the pose the starts were about, and the best they found (a round undone
+                    # for the deadline keeps the former: the bound holds for its place too)
+                    bounds[dense[deepest].tobytes()] = bounds[found.pose.tobytes()] = (found.depth, found.starts)
+                    settled[found.pose.tobytes()] = found.depth
+                if found.depth < float(pen[deepest]):
+                    # checked at once (its inserted neighbours only): the rest of the round may be
+                    # undone for the deadline, this pose's gain is kept
+                    dense[deepest] = found.pose
+                    trial = reinterpolate(dense, max_t, max_r)
+                    step = "exact check"
+                    trial_pen = exact_pen(trial)
+                    if np.isnan(trial_pen).any():
+                        note_cut("retract rounds (the last one undone: not checked in time)")
+                        dense, pen = (a.copy() for a in checked_state)
+                        break
+                    dense, pen = trial, trial_pen
+                    checked_state = (dense.copy(), pen.copy())
+                    moved[0] = 0
+                bad = np.flatnonzero(pen > allowed)
+                bad = bad[(bad > 0) & (bad < dense.shape[0] - 1)]
+                bad = bad[[dense[k].tobytes() not in bounds for k in bad]] if bad.size else bad
+                step = f"retract round {rounds}"
             # Poses the contact retract cannot free: maximize their clearance over all 6 DOF
             # (sequential LP on the dense contacts, the path tangent held so poses keep their
             # place along the path) up to half the allowed depth, then random twists judged by
@@ -446,6 +507,14 @@ def postprocess_path(engine: Engine, path: ArrayLike, config: PostprocessConfig,
     message = "path checked exactly" if ok else (
         f"{n_bad} poses of the post-processed path penetrate deeper than allowed "
         f"(worst {worst:.3g} > {allowed:.3g})")
+    # the deepest pose still in the path whose restarts found no start within the allowance
+    bounded = [(*bounds[q.tobytes()], i) for i, q in enumerate(dense) if q.tobytes() in bounds and pen[i] > allowed]
+    if not ok and bounded:
+        bound, starts, at = max(bounded)
+        stats["passage_bound"] = {"pose": at, "depth": bound, "starts": starts}
+        tried = "the one local clearance optimum" if starts == 1 else f"the best of {starts} local clearance optima"
+        message += (f"; the passage at pose {at} admits no pose shallower than {bound:.3g} ({tried} from starts "
+                    f"about it, its place along the path held)")
     if cut:
         message += f"; the time budget cut short: {', '.join(cut)}"
     return PostprocessResult(dense, ok, message, stats)

@@ -1,4 +1,4 @@
-"""The single stages of post-processing: shortcuts, smoothing, re-interpolation, random exact pushes.
+"""The single stages of post-processing: shortcuts, smoothing, re-interpolation, exact pushes and restarts.
 
 Each works on waypoints and their signed distances with a ``certify(q0, q1, floor, sd0, sd1)``
 that guarantees a straight ``se3.interpolate`` segment stays at or above ``floor``
@@ -9,6 +9,7 @@ lowers a path's clearance below what it allows; :mod:`.process` runs them in ord
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -17,6 +18,7 @@ from numpy.typing import ArrayLike, NDArray
 from twinfit_core import se3
 from twinfit_core.freeflying.geometry.protocol import Engine
 from twinfit_core.freeflying.geometry.twists import TwistFrame, apply_twist, twist_between
+from twinfit_core.freeflying.search.clearance import maximize_clearance
 
 FloatArray = NDArray[np.float64]
 
@@ -170,6 +172,49 @@ def exact_push(engine: Engine, q: FloatArray, pen: float, allowed: float, frame:
             continue
         best_q, best_p = cands[i], float(p[i])
     return best_q, best_p
+
+
+@dataclass(frozen=True)
+class Restarts:
+    """Outcome of :func:`restart_clearance`: the best pose, its exact depth, how many starts ran
+    and whether every start ran to a local optimum (``converged``)."""
+
+    pose: FloatArray
+    depth: float
+    starts: int
+    converged: bool
+
+
+def restart_clearance(engine: Engine, q: FloatArray, frame: TwistFrame, tangent: ArrayLike, rng: np.random.Generator,
+                      allowed: float, starts: int, spread: float, iterations: int, depth: str | None = None,
+                      exact: bool = True, stop: Callable[[], bool] | None = None) -> Restarts:
+    """The clearance LP (:func:`maximize_clearance`; on exact point values with ``exact``) from ``q`` and from
+    ``starts - 1`` random poses about it, each moved by a scaled twist of length ``spread``
+    across the path (``tangent``, a unit scaled twist, held: the starts and the LP keep the
+    pose's place along the path); the shallowest optimum by ``engine.penetration_exact``
+    (``depth``). Ends at the first optimum within ``allowed`` or when ``stop()`` is true
+    between starts. One start finds one local optimum of the max-min problem; the best of many
+    is a measured bound on how shallow the passage is at that place."""
+    t = np.asarray(tangent, dtype=float).reshape(6)
+    best_q, best_p = q, float(engine.penetration_exact(q[None], depth)[0])
+    ran, converged = 0, True
+    for i in range(starts):
+        if best_p <= allowed or (stop is not None and stop()):
+            break
+        start = q
+        if i > 0:
+            d = rng.normal(size=6)
+            d -= (d @ t) * t
+            d *= spread / max(float(np.linalg.norm(d)), 1e-12)
+            start = apply_twist(q[None], frame.unscale(d[None]), frame)[0]
+        opt = maximize_clearance(engine, start, frame, fixed=t[None], target=-0.5 * allowed, iterations=iterations,
+                                 exact=exact, stop=stop)
+        ran += 1
+        converged = converged and opt.converged
+        p = float(engine.penetration_exact(opt.pose[None], depth)[0])
+        if p < best_p:
+            best_q, best_p = opt.pose, p
+    return Restarts(best_q, best_p, ran, converged and ran == starts)
 
 
 def path_tangent(path: FloatArray, k: int, frame: TwistFrame) -> FloatArray:
