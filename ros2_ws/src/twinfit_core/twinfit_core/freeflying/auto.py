@@ -6,7 +6,9 @@ reverses it. In order: a straight segment when it is certified; under ``algorith
 coupled ride (:mod:`.search.linked`) when the parts are linked wire loops; in a fit tighter than
 ``connect_clearance`` L the escape along the contacts' free motions (:mod:`.search.contact_escape`:
 a pull, a screw; with at most ``ESCAPE_SHARE`` of the budget, up to ``ESCAPE_MAX_S``, then
-straight or RRT-Connect to the goal); threading
+straight or RRT-Connect to the goal; where it gets stuck, or finds no way on from its free pose,
+the sliding RRT below grows on from the poses it got along, ``stats["chain_*"]`` telling each
+stage's share of the path); threading
 (:mod:`.search.wire_threading`, then straight or RRT-Connect to the goal) when a part is a wire and
 the assembled pose is less than ``threading_clearance`` L clear (with at most ``THREADING_SHARE``
 of the budget, up to ``THREADING_MAX_S``); then RRT-Connect (:mod:`.search.connect`) when the
@@ -237,15 +239,25 @@ def _join_goal(exact_engine: Engine, engine: Engine, ctx: SlidingContext, path: 
     return found.path, f"RRT-Connect to the goal ({found.seconds:.1f} s)"
 
 
+@dataclass(frozen=True)
+class _Escaped:
+    """What the escape stage leaves: a path to the goal (``reached``) or the poses from the start
+    it certified on its way (the furthest toward the goal), for the sliding RRT to grow on from."""
+
+    reached: bool
+    path: FloatArray
+    message: str
+
+
 def _escape_then_connect(exact_engine: Engine, engine: Engine, ctx: SlidingContext, q_start: FloatArray,
                          q_goal: FloatArray, sd_start: float, sd_goal: float, frame: TwistFrame,
                          config: PlannerConfig, t0: float, tol: float, progress: ProgressCallback | None,
                          should_stop: Callable[[], bool] | None,
-                         stats: dict[str, Any]) -> tuple[FloatArray, str] | None:
+                         stats: dict[str, Any]) -> _Escaped:
     """The escape along the contacts (:mod:`twinfit_core.freeflying.search.contact_escape`) with
     ``ESCAPE_SHARE`` of the search budget (up to ``ESCAPE_MAX_S``), then the way to the goal from
-    the free pose it reaches with at most ``ESCAPE_SHARE`` of what is left; the path and a
-    message, or None."""
+    the free pose it reaches with at most ``ESCAPE_SHARE`` of what is left. Where it gets stuck,
+    or finds no way from its free pose, the poses it got along are kept for the search after it."""
     budget = max(0.0, config.time_budget_s - (time.perf_counter() - t0))
     escape_config = EscapeConfig(free_distance=config.connect_clearance * float(engine.scale),
                                  time_budget_s=min(ESCAPE_SHARE * budget, ESCAPE_MAX_S),
@@ -255,14 +267,28 @@ def _escape_then_connect(exact_engine: Engine, engine: Engine, ctx: SlidingConte
     stats["escape_message"] = escaped.message
     stats.update({f"escape_{k}": v for k, v in escaped.stats.items()})
     if not escaped.success:
-        return None
+        return _Escaped(False, escaped.path, escaped.message)
     left = max(0.0, config.time_budget_s - (time.perf_counter() - t0))
     joined = _join_goal(exact_engine, engine, ctx, escaped.path, q_goal, sd_goal, frame, config, t0, tol, progress,
                         should_stop, stats, "escape_connect_s", budget_s=ESCAPE_SHARE * left)
     if isinstance(joined, str):
         stats["escape_message"] = f"{escaped.message}, but no way from there to the goal: {joined}"
-        return None
-    return np.concatenate([escaped.path, joined[0][1:]]), f"{escaped.message}, then {joined[1]}"
+        return _Escaped(False, escaped.path, stats["escape_message"])
+    return _Escaped(True, np.concatenate([escaped.path, joined[0][1:]]), f"{escaped.message}, then {joined[1]}")
+
+
+def _chain_stats(path: FloatArray, escape_poses: int, goal_poses: int, frame: TwistFrame,
+                 stats: dict[str, Any]) -> None:
+    """How much of a chained path (start, escape part, sliding RRT part, final segment to the
+    goal) each stage made: poses after the start and the centre's travel (parts' units)."""
+    centres = frame.world_center(path)
+    steps = np.linalg.norm(np.diff(centres, axis=0), axis=1)  # steps[i]: from pose i to i + 1
+    ends = {"escape": escape_poses, "rrt": len(path) - 1 - goal_poses, "goal": len(path) - 1}
+    begin = 0
+    for stage, end in ends.items():
+        stats[f"chain_{stage}_poses"] = end - begin
+        stats[f"chain_{stage}_travel"] = float(np.sum(steps[begin:end]))
+        begin = end
 
 
 def _linked_plan(exact_engine: Engine, engine: Engine, loops: LinkedLoops, q_start: FloatArray, q_goal: FloatArray,
@@ -469,14 +495,17 @@ def plan_free_flying(engine: Engine, q_start: ArrayLike, q_goal: ArrayLike, conf
         if config.algorithm == "linked":
             why = "the parts are not linked wire loops" if loops is None else stats["linked_message"]
             return finish(False, f"no path found: {why}", start_only, 0)
+    escape_seed: FloatArray | None = None
     if config.algorithm == "auto" and algorithm == "sliding":
         # most parts in a tight fit leave along a motion the contacts allow (a pull, a screw): after
         # the coupled ride (linked loops come apart only by it), before the searches of any fit
         escaped = _escape_then_connect(exact_engine, engine, ctx, q_start, q_goal, sd_start, sd_goal, frame,
                                        search_config, t0, tol, progress, should_stop, stats)
-        if escaped is not None:
+        if escaped.reached:
             stats["algorithm"] = "escape"
-            return finish(True, escaped[1], escaped[0], 0)
+            return finish(True, escaped.message, escaped.path, 0)
+        if len(escaped.path) > 1:  # the sliding RRT grows on from where the escape got
+            escape_seed = escaped.path
     if threads_first(config, sd_start, L):
         # a ring tight on a wire comes off like a bead: try that first (it ends soon where it applies)
         threaded = _thread_then_connect(exact_engine, engine, ctx, q_start, q_goal, sd_goal, frame, search_config,
@@ -501,9 +530,19 @@ def plan_free_flying(engine: Engine, q_start: ArrayLike, q_goal: ArrayLike, conf
         return finish(found.success, found.message, found.path, found.iterations, sum(found.tree_sizes))
 
     slid = plan_sliding(ctx, q_start, q_goal, sd_start, sd_goal, _sliding_config(search_config, follow_rate, margin), rng,
-                        t0, stats, progress=progress, should_stop=should_stop, iteration_limit=iteration_limit)
+                        t0, stats, progress=progress, should_stop=should_stop, iteration_limit=iteration_limit,
+                        seed_path=escape_seed)
     best_d = slid.best_distance_to_goal
-    return finish(slid.success, slid.message, slid.path, slid.iterations, slid.tree_size)
+    message = slid.message
+    if escape_seed is not None:
+        stats["chained_from"] = "escape"
+        if slid.success:
+            _chain_stats(slid.path, stats["path_seeded_poses"] - 1, stats["path_goal_poses"], frame, stats)
+            message = (f"{message}, grown on from the escape along the contacts "
+                       f"({stats['chain_escape_poses']} of its {len(escape_seed) - 1} steps kept)")
+        else:
+            message = f"{message}, grown on from the escape along the contacts ({len(escape_seed) - 1} steps)"
+    return finish(slid.success, message, slid.path, slid.iterations, slid.tree_size)
 
 
 def _sliding_config(config: PlannerConfig, follow_rate: float, sample_margin: float) -> SlidingConfig:

@@ -9,7 +9,9 @@ step the previous twist is projected on the current null space (so a screw keeps
 step of ``eta`` is taken and the pose pushed back out when it sinks below a target. A candidate
 ends "free" (clear by ``free_distance``), "stuck" (the projected twist collapses, the pushes undo
 the steps, or it circles without getting anywhere) or out of time. Lengths are in units of the
-step ``eta``, the part's size and the clearance measured at the start.
+step ``eta``, the part's size and the clearance measured at the start. Where no candidate gets
+free the result's path is the furthest one got toward the goal (the candidate up to its pose
+nearest the goal), for a search to continue from.
 """
 
 from __future__ import annotations
@@ -267,7 +269,7 @@ def contact_escape(ctx: SlidingContext, q_start: FloatArray, q_goal: FloatArray,
     candidates = escape_candidates(ctx, q_start, q_goal, sd, clearance)
     stats["candidates"] = len(candidates)
     stats["status"] = "stuck"  # unless a candidate ends otherwise
-    best: list[FloatArray] = [start_path[0]]
+    best, best_gap = start_path, _goal_gap(ctx, start_path, q_goal)[1]
     for d in candidates[:config.max_candidates]:
         status, path = _follow(ctx, q_start, q_goal, sd, d, clearance, config.free_distance, over)
         stats["tried"].append({"status": status, "steps": len(path) - 1})
@@ -275,8 +277,9 @@ def contact_escape(ctx: SlidingContext, q_start: FloatArray, q_goal: FloatArray,
             stats["status"], stats["seconds"] = status, time.perf_counter() - t0
             return EscapeResult(True, f"escaped along the contacts in {len(path) - 1} steps",
                                 np.asarray(path), stats)
-        if len(path) > len(best):
-            best = path
+        nearest, gap = _goal_gap(ctx, np.asarray(path), q_goal)
+        if gap < best_gap:  # the candidate up to its pose nearest the goal: what follows it undoes
+            best, best_gap = np.asarray(path[:nearest + 1]), gap
         if status in ("time budget", "cancelled"):
             stats["status"] = status
             break
@@ -284,4 +287,12 @@ def contact_escape(ctx: SlidingContext, q_start: FloatArray, q_goal: FloatArray,
     if not candidates:
         return EscapeResult(False, "no free motion toward the goal at the start", start_path, stats)
     ends = ", ".join(f"{t['status']} after {t['steps']} steps" for t in stats["tried"])
-    return EscapeResult(False, f"no escape along the contacts ({ends})", np.asarray(best), stats)
+    stats["kept_steps"] = len(best) - 1  # the poses a search after it can grow on from
+    return EscapeResult(False, f"no escape along the contacts ({ends})", best, stats)
+
+
+def _goal_gap(ctx: SlidingContext, path: FloatArray, q_goal: FloatArray) -> tuple[int, float]:
+    """The index of the pose of ``path`` whose centre is nearest the goal's, and that distance."""
+    gaps = np.linalg.norm(ctx.frame.world_center(path) - ctx.frame.world_center(q_goal), axis=1)
+    i = int(np.argmin(gaps))
+    return i, float(gaps[i])

@@ -85,15 +85,29 @@ class SlidingResult:
 def plan_sliding(ctx: SlidingContext, q_start: FloatArray, q_goal: FloatArray, sd_start: float, sd_goal: float,
                  config: SlidingConfig, rng: np.random.Generator, t0: float, stats: dict[str, Any],
                  progress: ProgressCallback | None = None, should_stop: Callable[[], bool] | None = None,
-                 iteration_limit: Callable[[], int | None] | None = None) -> SlidingResult:
+                 iteration_limit: Callable[[], int | None] | None = None,
+                 seed_path: FloatArray | None = None) -> SlidingResult:
     """Grows the sliding RRT (module doc) from ``q_start`` (signed distance ``sd_start``) until a
     certified segment reaches ``q_goal``, the budget (from ``t0``) passes, ``should_stop()`` or
     ``iteration_limit()`` (:func:`~twinfit_core.freeflying.budget.stop_reason`) ends it. ``stats``
-    gets the goal fade."""
+    gets the goal fade.
+
+    ``seed_path``: poses from ``q_start`` (its first) an earlier stage reached, added as a chain of
+    nodes from the root before the first iteration, so the tree grows on from where that stage
+    got (its end is the node nearest the goal and farthest from the start the picks favour).
+    ``stats["seeded_nodes"]`` counts them and, when found, ``stats["path_seeded_poses"]`` counts
+    the found path's poses from the chain (the root included) and ``stats["path_goal_poses"]``
+    those of the final segment to the goal (the goal included)."""
     frame, eta, L = ctx.frame, ctx.eta, float(ctx.engine.scale)
     max_t_check, max_r_check = eta, eta / frame.rho
     tree = PoseTree(q_start, frame, capacity=4096, sd=sd_start)
     best_i, best_d = 0, float(pose_distance(q_start, q_goal, frame))
+    seeded = _seed_chain(ctx, tree, seed_path)
+    stats["seeded_nodes"] = seeded
+    if seeded:
+        d_seed = tree.distances(q_goal)
+        best_i = int(np.argmin(d_seed))
+        best_d = float(d_seed[best_i])
     c_start, c_goal = frame.world_center(q_start), frame.world_center(q_goal)
     lo = np.minimum(c_start, c_goal) - config.sample_margin
     hi = np.maximum(c_start, c_goal) + config.sample_margin
@@ -214,7 +228,10 @@ def plan_sliding(ctx: SlidingContext, q_start: FloatArray, q_goal: FloatArray, s
             ok, seg, _ = ctx.segment_valid(q, q_goal, max_t_check, max_r_check, -ctx.tolerance, sd0=sd_q,
                                            sd1=sd_goal)
             if ok:
-                path = np.concatenate([tree.path_to(last), seg[1:]])
+                chain = tree.chain(last)
+                path = np.concatenate([tree.poses[chain], seg[1:]])
+                stats["path_seeded_poses"] = int(np.count_nonzero(np.asarray(chain) <= seeded))
+                stats["path_goal_poses"] = len(seg) - 1
                 best_d = 0.0
                 report(force=True)
                 return SlidingResult(True, f"path found after {iterations} iterations", path, iterations, tree.size,
@@ -225,6 +242,19 @@ def plan_sliding(ctx: SlidingContext, q_start: FloatArray, q_goal: FloatArray, s
     return SlidingResult(False, f"no path found ({budget}, {iterations} iterations, {tree.size} nodes); "
                                 f"partial path ends {best_d:.3g} from the goal", tree.path_to(best_i), iterations,
                          tree.size, best_d)
+
+
+def _seed_chain(ctx: SlidingContext, tree: PoseTree, seed_path: FloatArray | None) -> int:
+    """Adds the poses of ``seed_path`` after its first (the tree's root) as a chain of nodes from
+    the root, their signed distances in one batched query; the number added."""
+    if seed_path is None or len(seed_path) < 2:
+        return 0
+    poses = np.asarray(seed_path, dtype=float)[1:]
+    sds = ctx.signed_distance(poses)
+    parent = 0
+    for q, sd in zip(poses, sds, strict=True):
+        parent = tree.add(q, parent, sd=float(sd))
+    return len(poses)
 
 
 def goal_fade(stalled: int, stall_iterations: int, floor: float) -> float:
