@@ -1,13 +1,16 @@
-"""The generated wire puzzles: a ring on a bent wire with an end stop, and a hook threaded on a
-hook. Their known paths are collision-free at the stated clearance (and collide once it is
-negative), the threaded part is tight on the wire all along its ride, names rebuild the same
-meshes, face counts follow the target, and the suite holds both families."""
+"""The generated wire puzzles: a ring on a bent wire with an end stop, a hook threaded on a
+hook, and linked loops (a hairpin hooked into a horseshoe). Their known paths are collision-free
+at the stated clearance (and collide once it is negative), the threaded part is tight on the
+wire all along its ride, names rebuild the same meshes, face counts follow the target, the suite
+holds the families, and the linked loops read as linked wire loops (the planner's coupled ride
+is tried on them)."""
 
 from __future__ import annotations
 
 import coal
 import numpy as np
 import pytest
+from twinfit_core import se3
 from twinfit_core.collision.bvh import bvh_mesh
 from twinfit_core.freeflying.generated import (
     FAMILIES,
@@ -19,8 +22,9 @@ from twinfit_core.freeflying.generated import (
     suite,
 )
 from twinfit_core.freeflying.generated.verify import path_collisions, start_clearance
+from twinfit_core.freeflying.geometry.loops import assembly_linked_loops
 
-WIRES = ["wire-ring", "hooks"]
+WIRES = ["wire-ring", "hooks", "linked"]
 VARIANTS = [(0.01, 500, 3), (0.002, 2000, 2), (0.001, 500, 1)]
 
 
@@ -102,3 +106,22 @@ def test_suite_holds_the_wire_puzzles() -> None:
     wires = suite(WIRES)
     assert {parse_name(n)[0] for n in wires} == set(WIRES)
     assert len({parse_name(n)[1] for n in wires}) >= 4 and len({parse_name(n)[2] for n in wires}) >= 3
+
+
+def test_linked_loops_read_as_linked_wire_loops() -> None:
+    """On a suite instance both parts are wires with a loop (an end back within a few radii of
+    its own body) pierced by the other part's wire: the planner's coupled ride applies. At the
+    goal the loops are apart."""
+    name = "linked_c0.002_f2k_s2"
+    assert name in suite(["linked"])
+    inst = generated_assembly(name)
+    a = inst.assembly
+    loops = assembly_linked_loops(a, a.q_start)
+    assert loops is not None
+    assert loops.static_pierced_by and loops.moving_pierced_by
+    assert loops.static_loop.centre_gap > 0.0 and loops.moving_loop.centre_gap > 0.0
+    assert assembly_linked_loops(a, a.q_goal) is None
+    # the goal is no straight pull: the planner's direct segment (slerp about the frames' origin,
+    # the horseshoe's axis) lifts the hairpin while turning it, into the horseshoe's wire
+    seg = se3.interpolate(a.q_start, a.q_goal, np.linspace(0.0, 1.0, 200))
+    assert path_collisions(GeneratedInstance(name, "linked", a, seg, inst.clearance, inst.faces)).any()

@@ -43,6 +43,7 @@ FAMILIES: dict[str, Family] = {
     "clip": clip.clip,
     "wire-ring": wires.wire_ring,
     "hooks": wires.hooks,
+    "linked": wires.linked,
 }
 CLEARANCES = (0.0005, 0.001, 0.002, 0.005, 0.01)
 """The suite's clearances, fractions of the part size."""

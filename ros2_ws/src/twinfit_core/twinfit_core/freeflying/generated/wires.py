@@ -6,7 +6,11 @@ disc wider than the ring, the other free. *hooks*: an open hook (a circular arc 
 wide gap) and a second hook threaded on it, its plane across the first one's wire, its own gap
 narrower than the wire (the first hook cannot slip out through it). In both the threaded part leaves by riding the other part's wire (its centre on the centre
 line, its axis along the tangent, carried by rotation-minimizing frames) past the wire's free
-end, the hook then out through the gap.
+end, the hook then out through the gap. *linked*: two linked loops of wire whose gaps are wider
+than the other's wire but narrow enough to read as loops
+(:func:`~twinfit_core.freeflying.geometry.loops.wire_loops`): a hairpin hooked into a
+horseshoe, each one's leg lying in the other's slot; they slide along each other and come apart
+together past the horseshoe's tips.
 
 The clearance ``c`` is the ring's hole radius minus the wire's radius: ``a = r + c``. A ring of
 core radius ``Rc = a + r`` centred on a centre line whose bends have radii ``rho >= Rc`` keeps
@@ -32,6 +36,7 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 MIN_SIDES = 8
+LINKED_SIDES = 16  # section vertices of the linked loops at least
 
 
 @dataclass(frozen=True)
@@ -243,3 +248,95 @@ def hooks(rng: np.random.Generator, c: float, spacing: float) -> Design:
     out = translate(ride[-1], np.array([core + 2.0 * r + abs(c) + EXIT_MARGIN, 0.0, 0.0]), c)
     return Design(static, (Vm, Fm), chain(ride, out),
                   "hook threaded on a hook: ride it round to the wide gap, off the wire's end and out")
+
+
+def _stations(lo: float, hi: float, step: float, through: float) -> FloatArray:
+    """Stations from ``lo`` to ``hi`` at most ``step`` apart, one of them at ``through`` (the
+    tight contacts' section: vertex faces vertex there)."""
+    k = np.arange(-np.ceil((through - lo) / step), np.ceil((hi - through) / step) + 1)
+    inner = through + step * k
+    inner = inner[(inner - lo > 0.2 * step) & (hi - inner > 0.2 * step)]
+    return np.concatenate([[lo], inner, [hi]])
+
+
+def _frames(t: FloatArray, n1: FloatArray) -> FloatArray:
+    """Frames (columns tangent, first normal, their cross product) of rows of tangents and normals."""
+    n1 = np.broadcast_to(n1, t.shape)
+    return np.stack([t, n1, np.cross(t, n1)], axis=-1)
+
+
+def _u_turn(centre: FloatArray, e1: FloatArray, e2: FloatArray, half: float, count: int) -> tuple[FloatArray,
+                                                                                                  FloatArray]:
+    """The interior points of a half circle of radius ``half`` about ``centre`` from ``centre -
+    half e1`` to ``centre + half e1`` through ``centre - half e2``, and their frames (first
+    normal towards the centre)."""
+    b = np.pi + np.pi * np.arange(1, count) / count
+    radial = np.cos(b)[:, None] * e1 + np.sin(b)[:, None] * e2
+    tangent = -np.sin(b)[:, None] * e1 + np.cos(b)[:, None] * e2
+    return centre + half * radial, _frames(tangent, -radial)
+
+
+def linked(rng: np.random.Generator, c: float, spacing: float) -> Design:
+    """A hairpin hooked into a horseshoe: turn it along the horseshoe's slot and off its tips.
+
+    The horseshoe (static) is a hairpin bent round the z axis: two concentric arcs of wire of
+    radii ``R -+ h`` in the plane z = 0 from a half-circle turn at angle 0 to two free tips, the
+    inner one at ``span``, the outer one a few radii further. The hairpin (moving) lies in the
+    half plane at angle ``phi0``: two straight legs along z at radii ``R`` and ``R + 2 h``,
+    joined by a half-circle turn below the horseshoe, free tips above it, the outer one higher
+    (tips side by side, a slot's width apart, read as a closed ring to the centre line). On the
+    radial line at ``phi0``, z = 0, the four wires are ``h = 2 r + c + deviation`` apart centre
+    to centre: each leg lies in the other part's slot with a gap of ``c`` on either side, the
+    slots ``2 h`` wide centre to centre (a wire passes them; they read as loops). A turn about z
+    keeps every gap (the arcs are round about it) until the hairpin's leg leaves the slot past
+    the tips, which undoes both links at once; the hairpin sliding along z off its own tips is
+    the other way out. The known path turns it and then lifts it clear. The horseshoe's arcs
+    are faceted within ``|c| / 6`` (the deviation), the legs are straight, and the sections at
+    ``phi0`` and z = 0 put a vertex on each contact's radial line."""
+    r = rng.uniform(0.025, 0.04)
+    radius = rng.uniform(12.0, 20.0) * r  # the slot's middle
+    span = np.radians(rng.uniform(90.0, 160.0))
+    # finer sections than the other wires': the centre line's radius, which the loop test is in
+    # units of, reads short on coarse polygons of a part this small
+    sides = _sides(2.0 * np.pi * r, spacing, at_least=LINKED_SIDES)
+    far = radius + 4.0 * r + 2.0 * abs(c)  # beyond the horseshoe's outer surface
+    step = min(_bend_step(far, c), spacing / far)
+    deviation = far * (1.0 - np.cos(0.5 * step))
+    half = 2.0 * r + c + deviation
+    lo, hi = (half + 4.0 * r) / radius, span - 10.0 * r / radius  # clear of the turn, inside the tips' loops
+    phi0 = lo + rng.uniform(0.0, 0.7) * (hi - lo)
+    below, above = rng.uniform(1.5, 3.0) * r, rng.uniform(6.0, 9.0) * r
+    lead = rng.uniform(3.0, 5.0) * r  # the outer tips' lead (arc length)
+    span_out = span + lead / (radius + half)
+    z = np.array([0.0, 0.0, 1.0])
+
+    def radial(a: FloatArray) -> tuple[FloatArray, FloatArray]:
+        return (np.stack([np.cos(a), np.sin(a), np.zeros_like(a)], axis=1),
+                np.stack([-np.sin(a), np.cos(a), np.zeros_like(a)], axis=1))
+
+    (e_in, t_in), (e_out, t_out) = radial(_stations(0.0, span, step, phi0)), radial(_stations(0.0, span_out, step, phi0))
+    turns = max(4, int(np.ceil(np.pi * half / spacing)))
+    turn, turn_frames = _u_turn(np.array([radius, 0.0, 0.0]), np.array([1.0, 0.0, 0.0]),
+                                np.array([0.0, 1.0, 0.0]), half, turns)
+    points = np.vstack([((radius - half) * e_in)[::-1], turn, (radius + half) * e_out])
+    frames = np.concatenate([_frames(-t_in, e_in)[::-1], turn_frames, _frames(t_out, -e_out)])
+    static = _tube(points, frames, np.full(len(points), r), sides, closed=False)
+
+    u = np.array([np.cos(phi0), np.sin(phi0), 0.0])  # radial in the hairpin's plane
+    h_in, h_out = _stations(-below, above, spacing, 0.0)[:, None], _stations(-below, above + lead, spacing, 0.0)[:, None]
+    turn, turn_frames = _u_turn((radius + half) * u - below * z, u, z, half, turns)
+    points = np.vstack([(radius * u + h_in * z)[::-1], turn, (radius + 2.0 * half) * u + h_out * z])
+    frames = np.concatenate([_frames(np.broadcast_to(-z, (len(h_in), 3)), u), turn_frames,
+                             _frames(np.broadcast_to(z, (len(h_out), 3)), -u)])
+    moving = _tube(points, frames, np.full(len(points), r), sides, closed=False)
+
+    # past the tips, the hairpin's plane turned away until the nearest points are the margin
+    # apart, then lifted above the horseshoe: the frames' origin is on the turn's axis, so a goal
+    # only turned about it would be the straight segment's slerp
+    inner = radius - half - r
+    past = float(np.arcsin(min(1.0, (r + abs(c) + EXIT_MARGIN) / inner)))
+    turn_off = screw_z(np.eye(4), span_out - phi0 + past, 0.0, radius + 2.0 * half + r, c)
+    lift = translate(turn_off[-1], (below + half + 2.0 * r + abs(c) + EXIT_MARGIN) * z, c)
+    path = chain(turn_off, lift)
+    return Design(static, moving, path,
+                  "hairpin hooked into a horseshoe of wire: turn it along the horseshoe's slot and off its tips")
