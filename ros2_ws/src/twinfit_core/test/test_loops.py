@@ -92,9 +92,8 @@ def test_ride_pairs_take_the_crossed_pairs_first_with_each_wires_loop_end_as_way
     assert ride_pairs([r for r in rides if r[0].rail_part == "static"], linked) == []  # no second ride
 
 
-@pytest.mark.parametrize("name, rides, past_the_crux", [("puzzle/az", [0, 530], True), ("puzzle/alpha", [0, 384], False)])
-def test_the_planner_takes_the_linked_puzzles_apart_by_the_coupled_ride(name: str, rides: list[int],
-                                                                       past_the_crux: bool) -> None:
+@pytest.mark.parametrize("name, past_the_crux", [("puzzle/az", True), ("puzzle/alpha", False)])
+def test_the_planner_takes_the_linked_puzzles_apart_by_the_coupled_ride(name: str, past_the_crux: bool) -> None:
     """The dataset's az and alpha (linked hooks): the coupled ride (az: past its crux, the second
     ride; alpha: its second crossed pair undoes both links) and the goal; post-processed and
     checked by exact point depths."""
@@ -102,10 +101,13 @@ def test_the_planner_takes_the_linked_puzzles_apart_by_the_coupled_ride(name: st
         pytest.skip(f"the dataset is not at {DATASET} (../shared beside the repository)")
     from twinfit_core.freeflying.assembly import load_dataset_assembly
     from twinfit_core.freeflying.auto import PlannerConfig, plan_free_flying
+    from twinfit_core.freeflying.geometry.centerline import cached_centerline
     from twinfit_core.freeflying.geometry.engine import TightFitEngine
 
     a = load_dataset_assembly(DATASET / name)
     engine = TightFitEngine(a.static, a.moving, exact_depth="points")
+    moving_line = cached_centerline(a.moving.vertices, a.moving.faces, getattr(engine, "cache_dir", None))
+    rides = [0, len(moving_line.frames) - 1]  # the static wire to its first end, the moving one to its last
     phases = []
     result = plan_free_flying(engine, a.q_start, a.q_goal, PlannerConfig(seed=0, time_budget_s=240.0),
                               progress=lambda p: phases.append(p.get("phase", "")))

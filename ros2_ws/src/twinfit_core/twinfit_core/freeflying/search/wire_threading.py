@@ -80,10 +80,12 @@ ROUTE_CHUNK = 512  # poses per signed-distance query while scoring the routes' s
 
 
 def _routes(curve: Centerline, wire: str, q_start: FloatArray, signed_distance: Callable[[FloatArray], FloatArray],
-            extension: float, candidates: int,
+            extension: float, candidates: int, ring_centre: FloatArray,
             should_stop: Callable[[], bool] | None = None) -> list[tuple[float, _Route]]:
     """Candidate routes: for every centre-line sample as ``s0``, how deep the ring carried a few
-    steps either way goes; the best ``candidates`` starts, each towards both ends. The poses are
+    steps either way goes; the best ``candidates`` starts, each towards both ends, the sample
+    nearest the ring's centre (``ring_centre`` in the ring's mesh frame) first whatever its score:
+    the carried ring is modelled as sitting at its start. The poses are
     queried in chunks (seconds in all on large parts), ``should_stop()`` looked at between them
     (:class:`~twinfit_core.freeflying.budget.OutOfTime`)."""
     frames = extend_straight(curve.frames, extension, curve.step)
@@ -102,16 +104,18 @@ def _routes(curve: Centerline, wire: str, q_start: FloatArray, signed_distance: 
         sd[c:c + ROUTE_CHUNK] = np.asarray(signed_distance(X[c:c + ROUTE_CHUNK]), dtype=float)
     sd = sd.reshape(len(inner), len(offsets))
     scores = (sd[:, :2].min(axis=1), sd[:, 2:].min(axis=1))  # forward, backward
+    centre = se3.transform_points(x0, np.asarray(ring_centre, dtype=float)[None])[0]
+    nearest = int(inner[np.argmin(np.linalg.norm(frames[inner, :3, 3] - centre, axis=1))])
     out: list[tuple[float, _Route]] = []
     for direction, score in enumerate(scores):
-        chosen: list[int] = []
+        chosen: list[int] = [nearest]
         for i in np.argsort(-score):
-            if all(abs(int(inner[i]) - c) > 10 for c in chosen):
-                chosen.append(int(inner[i]))
             if len(chosen) >= candidates:
                 break
+            if all(abs(int(inner[i]) - c) > 10 for c in chosen):
+                chosen.append(int(inner[i]))
         for k0 in chosen:
-            s = float(score[k0 - pad])
+            s = math.inf if k0 == nearest else float(score[k0 - pad])
             if direction == 0:
                 out.append((s, _Route(wire, frames[k0:], K - pad - k0, x0)))
             else:
@@ -285,7 +289,7 @@ def plan_threading(engine: Engine, q_start: ArrayLike, config: ThreadingConfig |
                 continue  # not a wire with free ends
             extension = float(np.max(other.vertices.max(axis=0) - other.vertices.min(axis=0)))
             found = _routes(curve, wire, q_start, engine.signed_distance, extension, config.s0_candidates,
-                            should_stop=out_of_time)
+                            other.vertices.mean(axis=0), should_stop=out_of_time)
             routes += [(curve.spread, -score, route) for score, route in found]
             stats[f"{wire}_spread"] = curve.spread
     except OutOfTime as exc:
