@@ -82,6 +82,9 @@ THREADING_MAX_S = 30.0  # and at most this: the rest goes to the search that fol
 ESCAPE_SHARE = 0.5  # of the search budget for the escape along the contacts under "auto" (in a tight fit)
 ESCAPE_MAX_S = 30.0  # and at most this: the searches that follow get the rest where it fails
 POINTS_PROBE = 4  # poses of a found path whose exact point depths estimate the points check's time
+# the field pass before a points polish stops after this many optimizing rounds in a row without
+# progress: the polish optimizes the same poses again on exact values, and needs the time
+FIELD_PASS_STALL_ROUNDS = 1
 
 
 @dataclass(frozen=True)
@@ -563,8 +566,9 @@ def _postprocess(exact_engine: Engine, engine: Engine, ctx: SlidingContext, path
     """Post-processing of a path found, on the full-resolution engine, until ``clock``'s deadline;
     with depth measured by points, the field's rounds first (cheap), then exact point depths where
     still too deep. The field's pass stops early enough for the points' check of the path (its
-    seconds per pose measured on a few poses), by at most half of the time left. ``stats`` gets
-    the field rounds' numbers in that case."""
+    seconds per pose measured on a few poses), by at most half of the time left, and after
+    ``FIELD_PASS_STALL_ROUNDS`` optimizing rounds without progress. ``stats`` gets the field
+    rounds' numbers in that case."""
     deadline = clock.deadline
     post_cfg = postprocess_config(config, L, frame, ctx.threshold)
     post_ctx = ctx
@@ -586,14 +590,16 @@ def _postprocess(exact_engine: Engine, engine: Engine, ctx: SlidingContext, path
         exact_engine.penetration_exact(probe, "points")
     # at most half of what is left: skipped, the field's pass would leave the points the raw path
     points_check_s = min(CHECK_MARGIN * poses * (time.perf_counter() - t) / len(probe), 0.5 * max(0.0, deadline.left()))
-    by_field = postprocess_path(exact_engine, path, post_cfg, frame=frame, context=post_ctx, depth="field",
+    field_cfg = replace(post_cfg, stall_rounds=FIELD_PASS_STALL_ROUNDS)
+    by_field = postprocess_path(exact_engine, path, field_cfg, frame=frame, context=post_ctx, depth="field",
                                 clearance=False, deadline=Deadline(deadline.at - points_check_s), progress=progress,
                                 clock=clock)
     post = polish_by_points(exact_engine, by_field.path, post_cfg, frame=frame, context=post_ctx,
                             deadline=deadline, progress=progress, clock=clock)
     post.stats["budget_cut"] = list(dict.fromkeys(by_field.stats["budget_cut"] + post.stats["budget_cut"]))
     stats.update({f"{k}_field": v for k, v in by_field.stats.items()
-                  if k in ("max_penetration", "allowed_penetration", "postprocess_s")})
+                  if k in ("max_penetration", "allowed_penetration", "postprocess_s", "retract_rounds",
+                           "stopped_stalled", "worst_by_round", "bad_by_round")})
     post.stats["postprocess_s"] += by_field.stats["postprocess_s"]
     post.stats["exact_check_s"] += by_field.stats["exact_check_s"]
     post.stats["max_penetration_before"] = by_field.stats["max_penetration_before"]

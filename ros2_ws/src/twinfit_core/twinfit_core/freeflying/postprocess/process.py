@@ -25,6 +25,15 @@ cache of measured poses and the deadline's bookkeeping (what is left to check, w
    that no pose at that place shallower than the best optimum was found (the geometry, not the
    search, sets the depth there, to the sampling and the LP's locality).
 
+The exact check measures the path after the shortcuts and smoothing in full; the raw path too
+(the fallback of a later check cut short) only where that takes at most ``RAW_CHECK_SHARE`` of
+the time left (``check_raw``), else a probe of a few poses of it (the start's depth, the seconds
+per pose): both would double the check where the shortcuts change the path, and take the time
+of the improving stages and the retract rounds.
+``stats["max_penetration_before"]`` is the raw path's deepest pose of those checked
+(``raw_checked_poses`` of ``raw_poses``; all of them without a deadline). The final exact distances (``min_clearance``) are measured only where they can be
+the least (:func:`least_clearance`).
+
 ``PostprocessResult.ok`` is True only when the final exact check passes. With a ``deadline``
 (:class:`~twinfit_core.freeflying.budget.Deadline`) post-processing is anytime: the improving
 stages stop early enough to leave the time that checking what they changed needs (the exact
@@ -76,6 +85,8 @@ ROUND_CHECK_POSES = 2  # poses a retract round leaves time to check per pose it 
 PUSH_CANDIDATES = 16  # poses one iteration of exact_push checks (its default candidates)
 RESTART_SHARE = 0.5  # the restarts of a round take at most this share of the time left
 POLISH_STALL_ROUNDS = 2  # the points polish stops after this many rounds in a row without progress
+RAW_CHECK_SHARE = 0.25  # the raw path is checked in full where that takes at most this share of the time left
+STALL_PROGRESS = 0.1  # of exact_tolerance: the least lowering of the deepest depth a round's progress is
 
 
 class Chunks:
@@ -104,6 +115,46 @@ class Chunks:
         self.last = (poses, seconds)
 
 
+def moving_radius(engine: Engine) -> float | None:
+    """The largest distance of the moving part's vertices from its frame origin, or None when the
+    engine does not give them: a pose change of translation ``dt`` and rotation angle ``a`` moves
+    no point of the part farther than ``dt + a * radius`` (the farthest point of a triangle from
+    the origin is one of its vertices)."""
+    verts = getattr(getattr(engine, "moving", None), "vertices", None)
+    if verts is None or len(verts) == 0:
+        return None
+    return float(np.max(np.linalg.norm(np.asarray(verts, dtype=float), axis=1)))
+
+
+def least_clearance(engine: Engine, poses: FloatArray, pen: FloatArray, radius: float | None,
+                    stop: Callable[[int, int], bool] | None = None) -> FloatArray:
+    """Exact distances (``engine.distance_exact``) of the poses whose least is the path's least
+    clearance, in path order; NaN where ``stop(poses left, poses measured)`` came first. None are measured when a pose
+    penetrates (``pen > 0``: the least signed distance is then minus the deepest depth; all come
+    back 0). A pose is not measured where the last measured pose's distance, less the motion bound
+    between the two (``radius``, :func:`moving_radius`), is still no less than the least
+    distance so far (the distance is 1-Lipschitz in the motion of the part's points): it gets
+    that lower bound, so the least of the values returned is the least distance over all poses."""
+    n = len(poses)
+    if np.any(pen > 0):
+        return np.zeros(n)
+    dist = np.full(n, np.nan)
+    least, last, measured = np.inf, -1, 0
+    for j in range(n):
+        if last >= 0 and radius is not None:
+            dt, dr = (float(v) for v in se3.distance(poses[last], poses[j]))
+            bound = float(dist[last]) - (dt + dr * radius)
+            if bound >= least:
+                dist[j] = bound
+                continue
+        if stop is not None and stop(n - j, measured):
+            break
+        dist[j] = float(np.asarray(engine.distance_exact(poses[j:j + 1]), dtype=float)[0])
+        measured += 1
+        least, last = min(least, float(dist[j])), j
+    return dist
+
+
 @dataclass(frozen=True)
 class PostprocessConfig:
     """Settings of :func:`postprocess_path`; lengths in the parts' units."""
@@ -124,13 +175,17 @@ class PostprocessConfig:
     max_windows: int = 10  # window optimizations per path at most (each is costly)
     window_continuity: float | None = None  # neighbours' total moves at most this apart (default 0.4 max_t)
     # stop after this many optimizing rounds in a row that lower neither the deepest pose's depth
-    # nor the number of poses too deep (0: run every round)
+    # (by STALL_PROGRESS of exact_tolerance) nor the number of poses too deep (0: run every round)
     stall_rounds: int = 0
     # the deepest pose of an optimizing round, when the measure is the engine's own: the clearance
     # LP from this many starts about it (restart_clearance), so a pose no start frees is a measured
     # bound of the passage there (0: off); the starts spread this many field resolutions (slack)
     restarts: int = 6
     restart_spread: float = 3.0
+    # the whole raw path checked before the shortcuts (the fallback where the deadline cuts the
+    # check after them): None where that takes at most RAW_CHECK_SHARE of the time left, else
+    # only a probe of it
+    check_raw: bool | None = None
     seed: int = 0
 
 
@@ -170,7 +225,7 @@ def postprocess_path(engine: Engine, path: ArrayLike, config: PostprocessConfig,
     max_t, max_r = config.max_step_translation, config.max_step_rotation
     exact_s = 0.0
     exact_poses = 0  # poses the exact check measured (its seconds per pose: exact_s / exact_poses)
-    depth_chunks, distance_chunks = Chunks(), Chunks()
+    depth_chunks = Chunks()
 
     known: dict[bytes, float] = {}
     cut: list[str] = []  # the stages the deadline cut short
@@ -245,37 +300,57 @@ def postprocess_path(engine: Engine, path: ArrayLike, config: PostprocessConfig,
     if out_of_time():
         return unchecked("the time budget ended before post-processing")
     raw_dense = reinterpolate(path, max_t, max_r)  # the raw path at the output's resolution
-    raw_pen = exact_pen(raw_dense)
-    if np.isnan(raw_pen).any():  # every later stage would stop at once
+    # A probe spread along the raw path: the start's depth and the seconds per pose the stops
+    # below reserve. The whole raw path only where its check takes a small share of the time
+    # left (config.check_raw None): it is the fallback of a later check cut short, but doubles
+    # the check where the shortcuts change the path and takes the time of the rounds.
+    probe = np.unique(np.linspace(0, raw_dense.shape[0] - 1, min(FIRST_EXACT_CHUNK, raw_dense.shape[0])).astype(int))
+    probe_pen = exact_pen(raw_dense[probe])
+    if np.isnan(probe_pen).any():  # every later stage would stop at once
         return unchecked("the time budget ended during the exact check")
-    start_pen = float(raw_pen[0])
+    start_pen = float(probe_pen[0])
     allowed = start_pen + config.exact_tolerance
-    checked_state = (raw_dense, raw_pen)  # the last path checked in full: what a round cut short falls back to
     check_all = int(raw_dense.shape[0])  # poses the check after the shortcuts and smoothing may need
+    check_raw = config.check_raw
+    if check_raw is None:  # the fallback's check is worth at most a share of the time left
+        check_raw = deadline is None or CHECK_MARGIN * per_pose_s() * check_all <= RAW_CHECK_SHARE * deadline.left()
+    # the last path checked in full: what a round cut short falls back to (None: none yet)
+    checked_state: tuple[FloatArray, FloatArray] | None = None
+    if check_raw:
+        raw_pen = exact_pen(raw_dense)
+        if np.isnan(raw_pen).any():  # every later stage would stop at once
+            return unchecked("the time budget ended during the exact check")
+        checked_state = (raw_dense, raw_pen)
 
     waypoints = path
-    sd = ctx.signed_distance(waypoints)
 
     def certify(q0: FloatArray, q1: FloatArray, floor: float, sd0: float, sd1: float) -> bool:
         return ctx.certify_segment(q0, q1, floor, max_t, max_r, sd0=sd0, sd1=sd1)[0]
 
-    step = "shortcuts"
-    tell(waypoints=int(waypoints.shape[0]))
-    if config.greedy_shortcut:
-        # jumps no deeper than half the exact depth allowed (the fields' values are not exact)
-        waypoints, sd = greedy_shortcut(waypoints, sd, certify, config.clearance_floor, deepest=-0.5 * allowed,
-                                        stop=stop("shortcuts", check_all))
-    waypoints, sd = shortcut(waypoints, sd, certify, config.shortcut_attempts, config.clearance_floor, rng,
-                             stop=stop("shortcuts", check_all))
-    step = "smoothing"
-    tell(waypoints=int(waypoints.shape[0]))
-    waypoints, sd = smooth(waypoints, sd, ctx.signed_distance, config.smooth_iterations, config.clearance_floor,
-                           certify, stop=stop("smoothing", check_all))
+    improving = config.greedy_shortcut or config.shortcut_attempts > 0 or config.smooth_iterations > 0
+    if improving and stop("shortcuts", check_all)():
+        note_cut("smoothing")  # no time for either: not even the waypoints' signed distances they start from
+    elif improving:
+        sd = ctx.signed_distance(waypoints)
+        step = "shortcuts"
+        tell(waypoints=int(waypoints.shape[0]))
+        if config.greedy_shortcut:
+            # jumps no deeper than half the exact depth allowed (the fields' values are not exact)
+            waypoints, sd = greedy_shortcut(waypoints, sd, certify, config.clearance_floor, deepest=-0.5 * allowed,
+                                            stop=stop("shortcuts", check_all))
+        waypoints, sd = shortcut(waypoints, sd, certify, config.shortcut_attempts, config.clearance_floor, rng,
+                                 stop=stop("shortcuts", check_all))
+        step = "smoothing"
+        tell(waypoints=int(waypoints.shape[0]))
+        waypoints, sd = smooth(waypoints, sd, ctx.signed_distance, config.smooth_iterations, config.clearance_floor,
+                               certify, stop=stop("smoothing", check_all))
     dense = reinterpolate(waypoints, max_t, max_r)
 
     step = "exact check"
     pen = exact_pen(dense)
     if np.isnan(pen).any():  # not checked in full by the deadline: the raw path, if it was
+        if checked_state is None:
+            return unchecked("the time budget ended during the exact check")
         note_cut("shortcuts and smoothing (undone: their path was not checked in time)")
         dense, pen = (a.copy() for a in checked_state)
     checked_state = (dense.copy(), pen.copy())
@@ -452,21 +527,37 @@ def postprocess_path(engine: Engine, path: ArrayLike, config: PostprocessConfig,
         bad_by_round.append(int(np.sum(pen[1:-1] > allowed)))
         if rounds > config.field_rounds and len(worst_by_round) >= 2:
             # an optimizing round that lowered neither measure: the next one starts where it did
-            improved = worst_by_round[-1] < worst_by_round[-2] or bad_by_round[-1] < bad_by_round[-2]
+            # (by a share of the tolerance: a round that moves the deepest pose by a rounding
+            # error has not improved it)
+            gain = worst_by_round[-2] - worst_by_round[-1]
+            improved = gain > STALL_PROGRESS * abs(config.exact_tolerance) or bad_by_round[-1] < bad_by_round[-2]
             stalled = 0 if improved else stalled + 1
+    # The raw path's depth (a statistic): its poses checked so far, and the rest where there is
+    # no deadline (with one, the time goes to the result, not to a path it replaced).
+    raw_pen = np.array([known.get(q.tobytes(), np.nan) for q in raw_dense])
+    if deadline is None and np.isnan(raw_pen).any():
+        step = "exact check (raw path)"
+        raw_pen = exact_pen(raw_dense)
+    raw_checked = int(np.sum(~np.isnan(raw_pen)))
     t = time.perf_counter()
     if clearance:  # NaN where the deadline cut it; without (another stage measures it) 0
         step = "clearance"
-        dist = np.full(len(dense), np.nan)
-        c = 0
-        while c < len(dense) and not stop("clearance")():
-            tell(poses=int(dense.shape[0]), measured=c)
-            n = distance_chunks.size(deadline)
-            t_call = time.perf_counter()
-            with exact_stage():
-                dist[c:c + n] = np.asarray(engine.distance_exact(dense[c:c + n]), dtype=float)
-            distance_chunks.record(len(dense[c:c + n]), time.perf_counter() - t_call)
-            c += n
+
+        def clearance_stop(left: int, measured: int) -> bool:
+            """The deadline, or sooner where the poses left cannot all be measured by then at the
+            seconds per pose so far (of ``FIRST_EXACT_CHUNK`` poses at least): a least clearance
+            cut short is not known (NaN) anyway."""
+            tell(poses=int(dense.shape[0]), measured=measured)
+            if stop("clearance")():
+                return True
+            if deadline is None or measured < FIRST_EXACT_CHUNK:
+                return False
+            if (time.perf_counter() - t) / measured * left <= deadline.left():
+                return False
+            note_cut("clearance")
+            return True
+        with exact_stage():
+            dist = least_clearance(engine, dense, pen, moving_radius(engine), clearance_stop)
     else:
         dist = np.zeros(len(dense))
     exact_s += time.perf_counter() - t
@@ -480,7 +571,9 @@ def postprocess_path(engine: Engine, path: ArrayLike, config: PostprocessConfig,
     stats = {
         "poses": int(dense.shape[0]),
         "start_penetration": start_pen,
-        "max_penetration_before": float(np.max(raw_pen)),
+        "max_penetration_before": float(np.nanmax(raw_pen)) if raw_checked else None,
+        "raw_checked_poses": raw_checked,  # of the raw path's poses at the output's resolution
+        "raw_poses": int(raw_dense.shape[0]),
         "max_penetration": max(worst, start_pen),
         "allowed_penetration": allowed,
         "min_clearance": float(np.min(signed)),
