@@ -217,7 +217,7 @@ def test_goal_inside_the_static_part_fails_at_once_and_cancel_stops(builtin) -> 
     result = plan_free_flying(engine, assembly.q_start, assembly.q_goal, PlannerConfig(time_budget_s=60.0),
                               should_stop=lambda: next(calls) >= 2)
     assert not result.success and "cancelled" in result.message
-    assert result.iterations == 2
+    assert result.iterations <= 2  # stopped at the third question, in whichever stage asked it
 
 
 # --------------------------------------------------------------------------- command line

@@ -26,10 +26,9 @@ cache of measured poses and the deadline's bookkeeping (what is left to check, w
    search, sets the depth there, to the sampling and the LP's locality).
 
 The exact check measures the path after the shortcuts and smoothing in full; the raw path too
-(the fallback of a later check cut short) only where that takes at most ``RAW_CHECK_SHARE`` of
-the time left (``check_raw``), else a probe of a few poses of it (the start's depth, the seconds
-per pose): both would double the check where the shortcuts change the path, and take the time
-of the improving stages and the retract rounds.
+(the fallback of a later check cut short) where that check can end within the time left
+(``check_raw``), else only a probe of a few poses of it (the start's depth, the seconds per
+pose): a check that cannot end is no fallback.
 ``stats["max_penetration_before"]`` is the raw path's deepest pose of those checked
 (``raw_checked_poses`` of ``raw_poses``; all of them without a deadline). The final exact distances (``min_clearance``) are measured only where they can be
 the least (:func:`least_clearance`).
@@ -85,7 +84,7 @@ ROUND_CHECK_POSES = 2  # poses a retract round leaves time to check per pose it 
 PUSH_CANDIDATES = 16  # poses one iteration of exact_push checks (its default candidates)
 RESTART_SHARE = 0.5  # the restarts of a round take at most this share of the time left
 POLISH_STALL_ROUNDS = 2  # the points polish stops after this many rounds in a row without progress
-RAW_CHECK_SHARE = 0.25  # the raw path is checked in full where that takes at most this share of the time left
+RAW_CHECK_SHARE = 1.0  # the raw path is checked in full where that takes at most this share of the time left
 STALL_PROGRESS = 0.1  # of exact_tolerance: the least lowering of the deepest depth a round's progress is
 
 
@@ -183,7 +182,7 @@ class PostprocessConfig:
     restarts: int = 6
     restart_spread: float = 3.0
     # the whole raw path checked before the shortcuts (the fallback where the deadline cuts the
-    # check after them): None where that takes at most RAW_CHECK_SHARE of the time left, else
+    # check after them): None where that can end within RAW_CHECK_SHARE of the time left, else
     # only a probe of it
     check_raw: bool | None = None
     seed: int = 0
@@ -301,9 +300,9 @@ def postprocess_path(engine: Engine, path: ArrayLike, config: PostprocessConfig,
         return unchecked("the time budget ended before post-processing")
     raw_dense = reinterpolate(path, max_t, max_r)  # the raw path at the output's resolution
     # A probe spread along the raw path: the start's depth and the seconds per pose the stops
-    # below reserve. The whole raw path only where its check takes a small share of the time
-    # left (config.check_raw None): it is the fallback of a later check cut short, but doubles
-    # the check where the shortcuts change the path and takes the time of the rounds.
+    # below reserve. The whole raw path where its check can end in time (config.check_raw None):
+    # the fallback of a later check cut short; a check that cannot end would only take the time
+    # of the rounds.
     probe = np.unique(np.linspace(0, raw_dense.shape[0] - 1, min(FIRST_EXACT_CHUNK, raw_dense.shape[0])).astype(int))
     probe_pen = exact_pen(raw_dense[probe])
     if np.isnan(probe_pen).any():  # every later stage would stop at once
@@ -312,7 +311,7 @@ def postprocess_path(engine: Engine, path: ArrayLike, config: PostprocessConfig,
     allowed = start_pen + config.exact_tolerance
     check_all = int(raw_dense.shape[0])  # poses the check after the shortcuts and smoothing may need
     check_raw = config.check_raw
-    if check_raw is None:  # the fallback's check is worth at most a share of the time left
+    if check_raw is None:  # a fallback only where its check can end
         check_raw = deadline is None or CHECK_MARGIN * per_pose_s() * check_all <= RAW_CHECK_SHARE * deadline.left()
     # the last path checked in full: what a round cut short falls back to (None: none yet)
     checked_state: tuple[FloatArray, FloatArray] | None = None
